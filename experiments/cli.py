@@ -1,0 +1,140 @@
+"""The `dexsim` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from experiments.config import ConfigError, apply_overrides, build, load_toml
+from experiments.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
+from experiments.store import RunMismatchError
+
+EXIT_OK, EXIT_FAILURES, EXIT_USAGE = 0, 1, 2
+
+
+def _error(message: str) -> None:
+    print(f"dexsim: error: {message}", file=sys.stderr)
+
+
+def _label_config(args):
+    from experiments.label import LabelConfig
+    mapping = load_toml(args.config) if args.config else {}
+    explicit = []
+    if args.grasps is not None:
+        explicit.append(f"sampler.n_grasps={args.grasps}")
+    if args.draws is not None:
+        explicit.append(f"n_draws={args.draws}")
+    if args.seed is not None:
+        explicit.append(f"seed={args.seed}")
+    if args.width is not None:
+        explicit.append(f"prepare.gripper_width={args.width}")
+    mapping = apply_overrides(mapping, explicit + list(args.set))
+    return build(LabelConfig, mapping)
+
+
+def _print_label_summary(run, out) -> None:
+    import pandas as pd
+    rows = [r for r in run.rows if r["status"] == "ok"]
+    if rows:
+        df = pd.DataFrame(rows)
+        df["size_mm"] = [f"{r['extent_x'] * 1e3:.0f}x{r['extent_y'] * 1e3:.0f}x{r['extent_z'] * 1e3:.0f}"
+                         for r in rows]
+        df["mass_g"] = df["mass"] * 1e3
+        cols = ["object", "size_mm", "faces", "watertight", "mass_g", "n_grasps", "pf_mean", "pf_max"]
+        if "seconds" in df:
+            cols.append("seconds")
+        print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"), file=out)
+    for r in run.failures:
+        print(f"failed: {r['source']}: {r['reason']}", file=out)
+    print(f"labels written to {run.folder}", file=out)
+
+
+def cmd_label(args) -> int:
+    from experiments.label import label_run
+    if not args.meshes and not args.manifest:
+        _error("give mesh files or folders, or --manifest FILE (the bundled one is " f"{BUNDLED_MANIFEST})")
+        return EXIT_USAGE
+    config = _label_config(args)
+    sources = load_manifest(args.manifest) if args.manifest else []
+    sources += sources_from_paths(args.meshes, scale=args.scale)
+    run = label_run(sources, config, args.out, progress=not args.quiet)
+    for r in run.failures:
+        _error(f"{r['source']}: {r['reason']}")
+    _print_label_summary(run, sys.stdout)
+    return EXIT_FAILURES if run.failures else EXIT_OK
+
+
+def cmd_demo(args) -> int:
+    """The main job on the bundled objects, as far as it exists."""
+    from experiments.label import LabelConfig, label_run
+    run = label_run(load_manifest(BUNDLED_MANIFEST), LabelConfig(), args.out / "label", progress=not args.quiet)
+    _print_label_summary(run, sys.stdout)
+    return EXIT_FAILURES if run.failures else EXIT_OK
+
+
+def cmd_objects(args) -> int:
+    for s in load_manifest(args.manifest):
+        print(f"{s.name:14s} {s.category:10s} scale {s.scale:<6g} {s.path}")
+    return EXIT_OK
+
+
+def _add_label_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--grasps", type=int, help="antipodal candidates per object (default 250)")
+    p.add_argument("--draws", type=int, help="Monte Carlo draws per grasp for P_F (default 100)")
+    p.add_argument("--seed", type=int, help="run seed (default 0)")
+    p.add_argument("--width", type=float, help="gripper maximum opening in metres (default 0.10)")
+    p.add_argument("--config", type=Path, help="TOML file with label settings")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set noise.object_rotation=0.2 (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dexsim",
+        description="Plan robust parallel-jaw grasps the Dex-Net 1.0 way (P_F by Monte Carlo) "
+                    "and check them in PyBullet and MuJoCo.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("label", help="sample antipodal grasps on meshes and label P_F and epsilon",
+                       description="Prepare each mesh (clean, principal frame, SDF), sample antipodal "
+                                   "candidates and label their probability of force closure under "
+                                   "pose and friction noise. Writes Parquet tables to --out.")
+    p.add_argument("meshes", nargs="*", help="mesh files (OBJ, STL, PLY, OFF, GLB) or folders of them")
+    p.add_argument("--manifest", type=Path, help=f"TOML list of objects (bundled: {BUNDLED_MANIFEST})")
+    p.add_argument("--scale", type=float, default=1.0, help="file units to metres for MESH arguments (default 1)")
+    p.add_argument("--out", type=Path, default=Path("results/label"), help="output folder (default results/label)")
+    _add_label_options(p)
+    p.set_defaults(func=cmd_label)
+
+    p = sub.add_parser("demo", help="run the main job on the bundled objects",
+                       description="Label the bundled pybullet_data objects and print a summary.")
+    p.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default results/demo)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("objects", help="list the bundled objects")
+    p.add_argument("--manifest", type=Path, default=BUNDLED_MANIFEST)
+    p.set_defaults(func=cmd_objects)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return args.func(args)
+    except (ConfigError, RunMismatchError) as exc:
+        _error(str(exc))
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        _error("interrupted; run the same command again to resume")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

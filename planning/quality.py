@@ -1,0 +1,350 @@
+"""Force closure and the Ferrari-Canny epsilon for two-contact parallel-jaw grasps.
+
+Contact model (Section III-C of the paper): at contact i with position c_i,
+unit *inward* normal n_i (the direction the jaw pushes) and friction
+coefficient mu, the friction cone is discretised into ``l`` forces
+
+    f_ij = n_i + mu (cos(2 pi j / l) t_i1 + sin(2 pi j / l) t_i2),
+
+each with torque rho_i x f_ij about the reference point (rho_i = c_i - z).
+The paper writes the cone around "n_i"; only the inward normal makes the
+finger push, so n_i is inward throughout this module.
+
+Two soft-finger models are offered:
+
+* ``"paper"``: each contact adds the pure torque wrench [0, n_i]
+  (unbounded by the normal force, one-sided), as in the paper.
+* ``"coupled"``: torsion is bounded by the normal force, |tau_n| <= kappa f_n,
+  through the wrenches [n_i, rho_i x n_i +- kappa n_i], as the 2017 Dex-Net
+  code does; kappa (metres) is ``torsion_arm``.
+
+F = 1 iff the origin lies in the interior of the convex hull of the wrench
+set, which for a finite set is the same as the wrenches positively spanning
+R^6. Force closure does not depend on the torque reference point or on
+torque units (both are invertible linear maps of wrench space), so neither
+appears in :func:`force_closure`.
+
+Two evaluators give the same answer:
+
+* :func:`force_closure_lp` -- the exact reference, one HiGHS linear program
+  per grasp (slow, obviously correct).
+* :func:`force_closure` -- the fast path, vectorised over any number of
+  contact pairs. It is exact, not a heuristic: by Farkas' lemma the grasp is
+  *not* in force closure iff some nonzero wrench-space direction y has
+  y . w <= 0 for every wrench w. For two contacts the torque part of y
+  separates along the contact axis, and the search for y collapses to a
+  question about a handful of 2-D (paper model) or 3-D (coupled model)
+  vectors: do they all lie strictly inside one open half-space (Gordan's
+  alternative)? The derivation is in ``docs/force_closure.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, QhullError
+
+SoftFingerModel = Literal["paper", "coupled"]
+
+# Below this length (m) two contacts coincide and no axis is defined.
+_MIN_CONTACT_SEPARATION = 1e-9
+# Gordan vectors shorter than this (relative to their row's largest) are zero.
+_ZERO_VECTOR_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class FrictionModel:
+    """How a contact's wrench set is built.
+
+    cone_facets: l, the number of forces discretising each friction cone.
+    soft_finger: "paper" ([0, n_i]) or "coupled" (torsion <= kappa * f_n).
+    torsion_arm: kappa in metres for the coupled model; the default is the
+        (2/3) mu a of a uniformly pressed disc of radius a = 5 mm at mu = 0.5.
+    """
+
+    cone_facets: int = 8
+    soft_finger: SoftFingerModel = "paper"
+    torsion_arm: float = 2.0 / 3.0 * 0.5 * 0.005
+
+    def __post_init__(self) -> None:
+        if self.cone_facets < 3:
+            raise ValueError(f"cone_facets must be at least 3, got {self.cone_facets}")
+        if self.soft_finger not in ("paper", "coupled"):
+            raise ValueError(f"soft_finger must be 'paper' or 'coupled', got {self.soft_finger!r}")
+        if self.torsion_arm <= 0:
+            raise ValueError(f"torsion_arm must be positive, got {self.torsion_arm}")
+
+
+def tangent_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents (..., 3) completing each unit normal (..., 3) to a right-handed frame.
+
+    The first tangent is n x e, with e the coordinate axis least aligned with n,
+    so the basis is a deterministic function of n.
+    """
+    n = np.asarray(normals, dtype=float)
+    least = np.argmin(np.abs(n), axis=-1)
+    e = np.zeros_like(n)
+    np.put_along_axis(e, least[..., None], 1.0, axis=-1)
+    t1 = np.cross(n, e)
+    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
+    t2 = np.cross(n, t1)
+    return t1, t2
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def friction_cone(normals: np.ndarray, mu: np.ndarray, facets: int) -> np.ndarray:
+    """Edge forces (..., l, 3) of the polyhedral friction cone around unit inward normals (..., 3)."""
+    n = np.asarray(normals, dtype=float)
+    t1, t2 = tangent_basis(n)
+    theta = 2.0 * np.pi * np.arange(facets) / facets
+    mu = np.asarray(mu, dtype=float)[..., None, None]
+    return (n[..., None, :]
+            + mu * (np.cos(theta)[:, None] * t1[..., None, :] + np.sin(theta)[:, None] * t2[..., None, :]))
+
+
+def friction_cone_facet_normals(normals: np.ndarray, mu: np.ndarray, facets: int) -> np.ndarray:
+    """Outward facet normals (..., l, 3) of the friction cone: the generators of its polar cone.
+
+    For the cone with edges n + mu e(theta_j), the facet between edges j and
+    j+1 has outward normal e(theta_j + pi/l) - mu cos(pi/l) n (orthogonal to
+    both edges, negative on n).
+    """
+    n = np.asarray(normals, dtype=float)
+    t1, t2 = tangent_basis(n)
+    theta = 2.0 * np.pi * (np.arange(facets) + 0.5) / facets
+    mu = np.asarray(mu, dtype=float)[..., None, None]
+    e_mid = np.cos(theta)[:, None] * t1[..., None, :] + np.sin(theta)[:, None] * t2[..., None, :]
+    return e_mid - mu * np.cos(np.pi / facets) * n[..., None, :]
+
+
+def wrench_set(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
+               reference: np.ndarray, model: FrictionModel = FrictionModel(),
+               torque_scale: float = 1.0) -> np.ndarray:
+    """The grasp's wrenches (..., m, 6): [force, torque * torque_scale].
+
+    contacts: (..., 2, 3) contact points (m); normals: (..., 2, 3) unit inward
+    normals; mu: (...) friction coefficients; reference: (3,) or (..., 3) point
+    the torques are taken about (m). With l cone facets, m = 2(l + 1) for the
+    paper model and 2(l + 2) for the coupled model.
+    """
+    c = np.asarray(contacts, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    mu = np.broadcast_to(np.asarray(mu, dtype=float), c.shape[:-2])
+    rho = c - np.asarray(reference, dtype=float)[..., None, :]
+    forces = friction_cone(n, mu[..., None], model.cone_facets)           # (..., 2, l, 3)
+    torques = np.cross(rho[..., None, :], forces)
+    zero = np.zeros_like(n)
+    if model.soft_finger == "paper":
+        extra_f = zero[..., None, :]                                       # (..., 2, 1, 3)
+        extra_t = n[..., None, :]
+    else:
+        kappa = model.torsion_arm
+        base_t = np.cross(rho, n)
+        extra_f = np.stack([n, n], axis=-2)
+        extra_t = np.stack([base_t + kappa * n, base_t - kappa * n], axis=-2)
+    f_all = np.concatenate([forces, extra_f], axis=-2)
+    t_all = np.concatenate([torques, extra_t], axis=-2) * torque_scale
+    w = np.concatenate([f_all, t_all], axis=-1)                            # (..., 2, k, 6)
+    return w.reshape(*w.shape[:-3], -1, 6)
+
+
+def origin_interior_lp(wrenches: np.ndarray) -> tuple[bool, float]:
+    """Whether the origin is in the interior of conv(wrenches (m, d)), by linear programming.
+
+    Solves max t s.t. sum_j lambda_j w_j = 0, sum_j lambda_j = 1,
+    lambda_j >= t. The origin is interior iff the wrenches span R^d and
+    t* > 0 (then every wrench carries positive weight in a representation of
+    the origin, which is the relative interior). Returns (interior, t*).
+    """
+    w = np.asarray(wrenches, dtype=float)
+    m, d = w.shape
+    if np.linalg.matrix_rank(w, tol=1e-10 * max(1.0, np.abs(w).max())) < d:
+        return False, 0.0
+    # Variables: lambda_1..m, t. Minimise -t.
+    cost = np.zeros(m + 1)
+    cost[-1] = -1.0
+    a_eq = np.zeros((d + 1, m + 1))
+    a_eq[:d, :m] = w.T
+    a_eq[d, :m] = 1.0
+    b_eq = np.zeros(d + 1)
+    b_eq[d] = 1.0
+    a_ub = np.hstack([-np.eye(m), np.ones((m, 1))])                       # t - lambda_j <= 0
+    b_ub = np.zeros(m)
+    bounds = [(0, None)] * m + [(None, None)]
+    res = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
+    if res.status != 0:
+        return False, 0.0
+    t_star = float(-res.fun)
+    return t_star > 1e-9, t_star
+
+
+def force_closure_lp(contacts: np.ndarray, normals: np.ndarray, mu: float,
+                     model: FrictionModel = FrictionModel()) -> bool:
+    """Exact reference: force closure of one grasp by linear programming.
+
+    contacts: (2, 3) m; normals: (2, 3) unit inward; mu: friction coefficient.
+    Torques are taken about the contacts' midpoint and divided by half the
+    contact separation so that the LP is well conditioned (F is invariant to both).
+    """
+    c = np.asarray(contacts, dtype=float)
+    if mu <= 0:
+        return False
+    half = 0.5 * np.linalg.norm(c[1] - c[0])
+    if half < _MIN_CONTACT_SEPARATION:
+        return False
+    w = wrench_set(c, normals, mu, c.mean(axis=0), model, torque_scale=1.0 / half)
+    return origin_interior_lp(w)[0]
+
+
+def _axis_terms(contacts: np.ndarray, normals: np.ndarray):
+    c = np.asarray(contacts, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    d = c[..., 1, :] - c[..., 0, :]
+    length = np.linalg.norm(d, axis=-1)
+    ok = length > _MIN_CONTACT_SEPARATION
+    a = d / np.where(ok, length, 1.0)[..., None]
+    n1, n2 = n[..., 0, :], n[..., 1, :]
+    t1 = np.einsum("...i,...i->...", a, n1)
+    t2 = np.einsum("...i,...i->...", a, n2)
+    safe_len = np.where(ok, length, 1.0)[..., None]
+    q1 = np.cross(n1, a) / safe_len
+    q2 = np.cross(n2, a) / safe_len
+    return ok, a, n1, n2, t1, t2, q1, q2
+
+
+def _in_open_half_plane(vectors: np.ndarray) -> np.ndarray:
+    """Whether all 2-D vectors (..., k, 2) lie strictly inside one open half-plane through 0.
+
+    True iff, sorted by angle, some gap between neighbours exceeds pi. A zero
+    vector can never be strictly inside, so any zero vector gives False.
+    """
+    norms = np.linalg.norm(vectors, axis=-1)
+    scale = norms.max(axis=-1, keepdims=True)
+    has_zero = (norms <= _ZERO_VECTOR_TOL * np.maximum(scale, 1e-300)).any(axis=-1)
+    ang = np.sort(np.arctan2(vectors[..., 1], vectors[..., 0]), axis=-1)
+    gaps = np.diff(ang, axis=-1)
+    wrap = 2.0 * np.pi - (ang[..., -1] - ang[..., 0])
+    max_gap = np.maximum(gaps.max(axis=-1), wrap)
+    return (max_gap > np.pi) & ~has_zero
+
+
+def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 80) -> np.ndarray:
+    """Whether all 3-D vectors (..., k, 3) have x . h > 0 for some x with x_2 > 0, x_3 > 0.
+
+    Writes x = (s, r, 1 - r) with r in (0, 1): each vector gives one linear
+    inequality in (s, r). For fixed r the feasible s form an interval
+    (lo(r), hi(r)) with lo convex and hi concave in r, so feasibility is
+    max_r hi(r) - lo(r) > 0, a concave maximisation solved by golden-section
+    search over r. Vectors with h_1 = 0 enter as constraints on r alone.
+    """
+    h1, h2, h3 = vectors[..., 0], vectors[..., 1], vectors[..., 2]
+    scale = np.maximum(np.abs(vectors).max(axis=(-1, -2)), 1e-300)     # (...)
+    tiny = 1e-14 * scale[..., None]
+    pos = h1 > tiny
+    neg = h1 < -tiny
+    flat = ~(pos | neg)
+    safe_h1 = np.where(flat, 1.0, h1)
+
+    def margin(r: np.ndarray) -> np.ndarray:
+        rr = r[..., None]
+        rhs = -(rr * h2 + (1.0 - rr) * h3)          # need s * h1 > rhs
+        bound = rhs / safe_h1
+        lo = np.where(pos, bound, -np.inf).max(axis=-1)
+        hi = np.where(neg, bound, np.inf).min(axis=-1)
+        flat_margin = np.where(flat, -rhs, np.inf).min(axis=-1)   # need -rhs > 0
+        width = hi - lo
+        width = np.where(np.isfinite(width), width, np.where(hi > lo, 1.0, -1.0))
+        # Both the interval width and the flat constraints must be positive;
+        # the smaller of the two (in consistent units) is the margin.
+        return np.minimum(width, flat_margin / scale)
+
+    golden = (np.sqrt(5.0) - 1.0) / 2.0
+    a = np.zeros(vectors.shape[:-2])
+    b = np.ones(vectors.shape[:-2])
+    c = b - golden * (b - a)
+    d = a + golden * (b - a)
+    fc, fd = margin(c), margin(d)
+    for _ in range(iterations):
+        left = fc >= fd                     # the maximum lies in [a, d]
+        a, b = np.where(left, a, c), np.where(left, d, b)
+        c_new = np.where(left, b - golden * (b - a), d)
+        d_new = np.where(left, c, a + golden * (b - a))
+        f_new = margin(np.where(left, c_new, d_new))
+        fc, fd = np.where(left, f_new, fd), np.where(left, fc, f_new)
+        c, d = c_new, d_new
+    best = np.maximum(fc, fd)
+    return best > 1e-12
+
+
+def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
+                  model: FrictionModel = FrictionModel()) -> np.ndarray:
+    """Fast exact force closure, vectorised over grasps and draws.
+
+    contacts: (..., 2, 3) contact points (m); normals: (..., 2, 3) unit inward
+    normals; mu: (...) friction coefficients. Returns a bool array (...).
+    Agrees with :func:`force_closure_lp` except within rounding of the boundary.
+    """
+    c = np.asarray(contacts, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    mu = np.broadcast_to(np.asarray(mu, dtype=float), c.shape[:-2])
+    ok, a, n1, n2, t1, t2, q1, q2 = _axis_terms(c, n)
+    ok &= mu > 0
+    safe_mu = np.where(mu > 0, mu, 1.0)
+    l = model.cone_facets
+    p1 = friction_cone_facet_normals(n1, safe_mu, l)                        # (..., l, 3)
+    p2 = friction_cone_facet_normals(n2, safe_mu, l)
+    a_p1 = np.einsum("...ki,...i->...k", p1, a)
+    a_p2 = np.einsum("...ki,...i->...k", p2, a)
+    if model.soft_finger == "paper":
+        ok &= t1 * t2 < 0
+        s1 = np.where(t1 >= 0, 1.0, -1.0)
+        safe_t1 = np.where(t1 == 0, 1.0, t1)
+        safe_t2 = np.where(t2 == 0, 1.0, t2)
+        g = s1[..., None] * (q1 / safe_t1[..., None] - q2 / safe_t2[..., None])
+        g_p1 = np.einsum("...ki,...i->...k", p1, g)
+        g_p2 = np.einsum("...ki,...i->...k", p2, g)
+        h = np.concatenate([
+            np.stack([-a_p1, -g_p1], axis=-1),
+            np.stack([a_p2, g_p2], axis=-1),
+            np.broadcast_to(np.array([0.0, 1.0]), (*a_p1.shape[:-1], 1, 2)),
+        ], axis=-2)
+        return ok & _in_open_half_plane(h)
+    kappa = model.torsion_arm
+    ok &= ~((t1 == 0) & (t2 == 0))
+    abs1, abs2 = np.abs(t1), np.abs(t2)
+    sg1 = np.where(t1 >= 0, 1.0, -1.0)
+    sg2 = np.where(t2 >= 0, 1.0, -1.0)
+    big_g = (sg1 * abs2)[..., None] * q1 - (sg2 * abs1)[..., None] * q2
+    g_p1 = np.einsum("...ki,...i->...k", p1, big_g)
+    g_p2 = np.einsum("...ki,...i->...k", p2, big_g)
+    n1_p1 = np.einsum("...ki,...i->...k", p1, n1) * abs2[..., None]
+    n2_p2 = np.einsum("...ki,...i->...k", p2, n2) * abs1[..., None]
+    # Images of the generators (y, 0) and (0, z) of P1 x P2, with delta = z - y.
+    h_y = np.stack([-a_p1, -kappa * g_p1 + n1_p1, kappa * g_p1 + n1_p1], axis=-1)
+    h_z = np.stack([a_p2, kappa * g_p2 + n2_p2, -kappa * g_p2 + n2_p2], axis=-1)
+    h = np.concatenate([h_y, h_z], axis=-2)
+    return ok & _in_open_half_space_3d(h)
+
+
+def ferrari_canny_l1(wrenches: np.ndarray) -> float:
+    """Ferrari-Canny epsilon (L1): radius of the largest origin-centred ball in conv(wrenches (m, 6)).
+
+    Zero when the origin is not strictly inside the hull (no force closure).
+    Units are those of the wrenches; scale torques before calling to make
+    forces and torques comparable.
+    """
+    w = np.asarray(wrenches, dtype=float)
+    try:
+        hull = ConvexHull(w)
+    except QhullError:
+        return 0.0
+    offsets = hull.equations[:, -1]        # normal . x + offset <= 0 inside, unit normals
+    if (offsets >= 0).any():
+        return 0.0
+    return float(-offsets.max())

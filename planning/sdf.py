@@ -1,0 +1,243 @@
+"""Signed distance fields on a regular grid: build, interpolate, differentiate, ray march.
+
+The grid is computed by mesh2sdf (compiled); this module only samples it.
+Values are metres, negative inside the object. Trilinear interpolation and
+its gradient are vectorised over any number of points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mesh2sdf
+import numpy as np
+import trimesh
+from scipy.ndimage import map_coordinates
+
+
+@dataclass(frozen=True)
+class SdfConfig:
+    """resolution: grid nodes along each side of the (cubic) grid.
+    padding: empty cells between the object's bounding box and the grid's edge.
+    """
+
+    resolution: int = 64
+    padding: int = 3
+
+    def __post_init__(self) -> None:
+        if self.resolution < 8:
+            raise ValueError(f"SDF resolution must be at least 8, got {self.resolution}")
+        if not 0 <= self.padding < self.resolution // 4:
+            raise ValueError(f"SDF padding must be in [0, resolution/4), got {self.padding}")
+
+
+class SignedDistanceField:
+    """A signed distance grid: ``values[i, j, k]`` is the distance at ``origin + spacing * (i, j, k)``.
+
+    Outside the grid the field continues as the nearest boundary value plus
+    the distance to the grid box, so it stays positive (the grid is padded).
+    """
+
+    def __init__(self, values: np.ndarray, origin: np.ndarray, spacing: float):
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        if values.ndim != 3 or min(values.shape) < 2:
+            raise ValueError(f"SDF values must be a 3-D grid, got shape {values.shape}")
+        self.values = values
+        self.origin = np.asarray(origin, dtype=float).reshape(3)
+        self.spacing = float(spacing)
+        self.shape = values.shape
+        self._gradient_grids = np.gradient(values, self.spacing)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) lower and upper corners of the grid box (m)."""
+        upper = self.origin + self.spacing * (np.array(self.shape) - 1)
+        return np.stack([self.origin, upper])
+
+    def _grid_coords(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Grid coordinates (3, N) of points (..., 3), clamped to the grid, and each
+        point's distance (N,) to the grid box (0 inside)."""
+        g = ((np.asarray(points, dtype=float).reshape(-1, 3) - self.origin) / self.spacing).T
+        gc = np.clip(g, 0.0, (np.array(self.shape) - 1)[:, None])
+        return gc, np.sqrt(((g - gc) ** 2).sum(axis=0)) * self.spacing
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (m) at points (..., 3), shape (...)."""
+        p = np.asarray(points, dtype=float)
+        gc, outside = self._grid_coords(p)
+        vals = map_coordinates(self.values, gc, order=1, mode="nearest", prefilter=False)
+        return (vals + outside).reshape(p.shape[:-1])
+
+    def gradient(self, points: np.ndarray) -> np.ndarray:
+        """Gradient (..., 3) of the field at points (..., 3): trilinear interpolation of the
+        central-difference gradient grids."""
+        p = np.asarray(points, dtype=float)
+        gc, _ = self._grid_coords(p)
+        grad = np.stack([map_coordinates(g, gc, order=1, mode="nearest", prefilter=False)
+                         for g in self._gradient_grids], axis=-1)
+        return grad.reshape(p.shape)
+
+    def surface_normals(self, points: np.ndarray) -> np.ndarray:
+        """Unit outward normals (..., 3), the normalised gradient; NaN where the gradient vanishes."""
+        g = self.gradient(points)
+        norm = np.linalg.norm(g, axis=-1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(norm > 1e-12, g / norm, np.nan)
+
+    def _box_interval(self, origins: np.ndarray, directions: np.ndarray):
+        """Entry and exit parameters (N,) of lines o + t d through the grid box (slab method)."""
+        lo, hi = self.bounds
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / directions
+            t0 = (lo - origins) * inv
+            t1 = (hi - origins) * inv
+        tmin = np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1))
+        tmax = np.where(np.isnan(t0), np.inf, np.maximum(t0, t1))
+        # A zero direction component: inside the slab means unbounded, outside means empty.
+        parallel = directions == 0
+        inside_slab = (origins >= lo) & (origins <= hi)
+        tmin = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), tmin)
+        tmax = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), tmax)
+        return tmin.max(axis=-1), tmax.min(axis=-1)
+
+    def first_crossing(self, origins: np.ndarray, directions: np.ndarray, max_length,
+                       min_step: float | None = None, refine_steps: int = 8):
+        """March many lines at once to their first entry into the object.
+
+        origins, directions: (N, 3), directions unit; max_length: scalar or (N,), m.
+        Sphere tracing: each step advances by 0.9 of the local distance (at
+        least ``min_step``, default a quarter cell), so it skips empty space
+        quickly; a sign change is then refined by false position.
+
+        Returns (t, status) with t (N,) the distance along each line to the
+        surface (NaN where none) and status (N,) int8: 0 hit, 1 no surface
+        within max_length, 2 the line starts inside the object (t = 0).
+        """
+        o = np.asarray(origins, dtype=float).reshape(-1, 3)
+        d = np.asarray(directions, dtype=float).reshape(-1, 3)
+        n = len(o)
+        length = np.broadcast_to(np.asarray(max_length, dtype=float), (n,)).copy()
+        step_min = 0.25 * self.spacing if min_step is None else float(min_step)
+        t = np.full(n, np.nan)
+        status = np.ones(n, dtype=np.int8)
+
+        f0 = self(o)
+        inside = f0 <= 0
+        status[inside] = 2
+        t[inside] = 0.0
+        t_in, t_out = self._box_interval(o, d)
+        start = np.maximum(t_in, 0.0)
+        stop = np.minimum(t_out, length)
+        active = np.flatnonzero(~inside & (start <= stop))
+        cur = start[active]
+        f_cur = self(o[active] + cur[:, None] * d[active])
+        lo_t = np.empty(0)
+        hi_t = np.empty(0)
+        hit_idx = np.empty(0, dtype=np.intp)
+        prev = cur
+        while active.size:
+            crossed = f_cur <= 0
+            if crossed.any():
+                # Entered the object between the previous sample and this one.
+                hit_idx = np.concatenate([hit_idx, active[crossed]])
+                lo_t = np.concatenate([lo_t, prev[crossed]])
+                hi_t = np.concatenate([hi_t, cur[crossed]])
+            keep = ~crossed & (cur < stop[active])
+            active, cur, f_cur = active[keep], cur[keep], f_cur[keep]
+            if not active.size:
+                break
+            prev = cur
+            cur = np.minimum(cur + np.maximum(0.9 * f_cur, step_min), stop[active])
+            f_cur = self(o[active] + cur[:, None] * d[active])
+        if hit_idx.size:
+            t[hit_idx] = self._refine_root(o[hit_idx], d[hit_idx], lo_t, hi_t, refine_steps)
+            status[hit_idx] = 0
+        return t, status
+
+    def _refine_root(self, o, d, lo_t, hi_t, steps):
+        """Zero of f(o + t d) in brackets [lo_t, hi_t] with f(lo) > 0 >= f(hi), by the
+        Illinois variant of false position (superlinear, never leaves the bracket)."""
+        f_lo = self(o + lo_t[:, None] * d)
+        f_hi = self(o + hi_t[:, None] * d)
+        side = np.zeros(len(lo_t), dtype=np.int8)
+        for _ in range(steps):
+            denom = f_lo - f_hi
+            t_new = np.where(denom > 0, lo_t + f_lo / np.where(denom > 0, denom, 1.0) * (hi_t - lo_t),
+                             0.5 * (lo_t + hi_t))
+            f_new = self(o + t_new[:, None] * d)
+            below = f_new <= 0
+            # Halve the stale end's value when the same end is kept twice (Illinois).
+            f_lo = np.where(below & (side == -1), 0.5 * f_lo, f_lo)
+            f_hi = np.where(~below & (side == 1), 0.5 * f_hi, f_hi)
+            hi_t, f_hi = np.where(below, t_new, hi_t), np.where(below, f_new, f_hi)
+            lo_t, f_lo = np.where(below, lo_t, t_new), np.where(below, f_lo, f_new)
+            side = np.where(below, -1, 1).astype(np.int8)
+        denom = f_lo - f_hi
+        return np.where(denom > 0, lo_t + f_lo / np.where(denom > 0, denom, 1.0) * (hi_t - lo_t),
+                        0.5 * (lo_t + hi_t))
+
+    def first_crossing_reference(self, origins: np.ndarray, directions: np.ndarray,
+                                 max_length, step: float | None = None):
+        """Slow reference for :meth:`first_crossing`: dense fixed steps of ``step``
+        (default a twentieth of a cell), then bisection. Same return values."""
+        o = np.asarray(origins, dtype=float).reshape(-1, 3)
+        d = np.asarray(directions, dtype=float).reshape(-1, 3)
+        n = len(o)
+        length = np.broadcast_to(np.asarray(max_length, dtype=float), (n,))
+        h = self.spacing / 20.0 if step is None else float(step)
+        t = np.full(n, np.nan)
+        status = np.ones(n, dtype=np.int8)
+        for i in range(n):
+            ts = np.append(np.arange(0.0, length[i], h), length[i])
+            f = self(o[i] + ts[:, None] * d[i])
+            if f[0] <= 0:
+                t[i], status[i] = 0.0, 2
+                continue
+            below = np.flatnonzero(f <= 0)
+            if not below.size:
+                continue
+            lo, hi = ts[below[0] - 1], ts[below[0]]
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                if self(o[i] + mid * d[i]) <= 0:
+                    hi = mid
+                else:
+                    lo = mid
+            t[i], status[i] = 0.5 * (lo + hi), 0
+        return t, status
+
+
+def build_sdf(mesh: trimesh.Trimesh, config: SdfConfig = SdfConfig(),
+              watertight: bool | None = None) -> tuple[SignedDistanceField, trimesh.Trimesh | None]:
+    """Compute the signed distance grid of a mesh (metres) with mesh2sdf.
+
+    The cubic grid has ``config.resolution`` nodes per side, with the mesh's
+    longest side spanning all but ``2 * padding`` cells. For a mesh that is
+    not watertight the sign of a plain distance computation is unreliable, so
+    mesh2sdf's repair is used: the unsigned field's level set at one cell is
+    remeshed (marching cubes, largest component) and that closed surface's
+    field is returned, with the repaired mesh (in metres) as the second value.
+    The repaired surface lies about one cell outside the original one.
+    """
+    if watertight is None:
+        watertight = bool(mesh.is_watertight)
+    size = config.resolution
+    lo, hi = mesh.bounds
+    centre = 0.5 * (lo + hi)
+    spacing = float((hi - lo).max()) / (size - 1 - 2 * config.padding)
+    # mesh2sdf puts node i at -1 + 2 i / size in its normalised cube.
+    origin = centre - 0.5 * (size - 1) * spacing
+    to_unit = 2.0 / (size * spacing)
+    verts = (mesh.vertices - origin) * to_unit - 1.0
+    faces = np.asarray(mesh.faces, dtype=np.uint32)
+    if watertight:
+        values = mesh2sdf.compute(verts.astype(np.float32), faces, size)
+        repaired = None
+    else:
+        values, fixed = mesh2sdf.compute(verts.astype(np.float32), faces, size, fix=True,
+                                         level=2.0 / size, return_mesh=True)
+        repaired = trimesh.Trimesh((np.asarray(fixed.vertices) + 1.0) / to_unit + origin,
+                                   fixed.faces, process=True)
+    # Rounded to float32, the precision the grid is stored in, so a reloaded field is identical.
+    values = (np.asarray(values, dtype=np.float64) / to_unit).astype(np.float32)
+    return SignedDistanceField(values, origin, spacing), repaired
