@@ -117,7 +117,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("objects", help="list the bundled objects")
     p.add_argument("--manifest", type=Path, default=BUNDLED_MANIFEST)
     p.set_defaults(func=cmd_objects)
+
+    # Subcommands defined beside the code they run: each module has register(subparsers).
+    for register in _command_registrars():
+        register(sub)
     return parser
+
+
+def _command_registrars():
+    """register(subparsers) functions of the command modules (imported lazily by their commands)."""
+    return []
 
 
 def main(argv: list[str] | None = None) -> int:
