@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from planning.sdf import SdfConfig, SignedDistanceField, build_sdf
+from planning.sdf import SdfConfig, SignedDistanceField, build_sdf, grid_mass_properties
 
 SUPPORTED_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
 
@@ -80,8 +80,8 @@ class MassProperties:
     """Uniform-density mass properties in the principal frame.
 
     volume m^3, mass kg, com (3,) m, inertia (3, 3) kg m^2 about the com.
-    method: "mesh" (closed mesh, exact) or "sdf-repair" (not watertight: the
-    closed surface mesh2sdf rebuilt about one SDF cell outside the mesh).
+    method: "mesh" (closed mesh, exact) or "sdf-grid" (not watertight:
+    integrated over the SDF grid, whose sign came from a flood fill).
     """
 
     volume: float
@@ -266,15 +266,14 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
         trimesh.repair.fix_normals(m)
         if m.volume < 0:
             m.invert()
-    sdf, repaired = build_sdf(m, config.sdf, watertight=watertight)
+    sdf, repair = build_sdf(m, config.sdf, watertight=watertight)
     if watertight:
         mass = _mass_properties(m, config.density, "mesh")
     else:
-        if repaired is None or len(repaired.faces) == 0 or not repaired.is_watertight:
-            raise MeshError(source, "not watertight, and the SDF repair found no closed surface")
-        mass = _mass_properties(repaired, config.density, "sdf-repair")
-        notes.append("not watertight: mass properties from mesh2sdf's repaired surface "
-                     f"({sdf.spacing * 1e3:.1f} mm outside the mesh)")
+        volume, com, inertia = grid_mass_properties(sdf, config.density)
+        mass = MassProperties(volume, volume * config.density, com, inertia, "sdf-grid")
+        notes.append(f"not watertight: {repair}; mass properties integrated over the SDF grid "
+                     f"({sdf.spacing * 1e3:.1f} mm cells)")
     if not mass.volume > 0:
         raise MeshError(source, "zero volume: the surface encloses nothing")
     return PreparedObject(name=name, source=source, source_sha256=source_sha256, mesh=m,
@@ -295,11 +294,13 @@ def _fmt_extents(ext: np.ndarray) -> str:
 
 
 def save_prepared(obj: PreparedObject, folder: str | Path) -> None:
-    """Write a prepared object to a folder: mesh.ply (principal frame, m), sdf.npy
-    (float32 grid) and object.json (everything else). Byte-for-byte deterministic."""
+    """Write a prepared object to a folder: vertices.npy (V, 3) float64 m and faces.npy
+    (F, 3) of the principal-frame mesh, sdf.npy (float32 grid, m) and object.json
+    (everything else). Exact round trip; byte-for-byte deterministic."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    obj.mesh.export(folder / "mesh.ply", encoding="binary")
+    np.save(folder / "vertices.npy", np.asarray(obj.mesh.vertices, dtype=np.float64))
+    np.save(folder / "faces.npy", np.asarray(obj.mesh.faces, dtype=np.int64))
     np.save(folder / "sdf.npy", obj.sdf.values.astype(np.float32))
     meta = {
         "name": obj.name, "source": obj.source, "source_sha256": obj.source_sha256,
@@ -316,7 +317,7 @@ def load_prepared(folder: str | Path) -> PreparedObject:
     """Read a prepared object written by :func:`save_prepared`."""
     folder = Path(folder)
     meta = json.loads((folder / "object.json").read_text())
-    mesh = trimesh.load(folder / "mesh.ply", process=False)
+    mesh = trimesh.Trimesh(np.load(folder / "vertices.npy"), np.load(folder / "faces.npy"), process=False)
     m = meta["mass"]
     mass = MassProperties(m["volume"], m["mass"], np.array(m["com"]), np.array(m["inertia"]), m["method"])
     sdf = SignedDistanceField(np.load(folder / "sdf.npy"), np.array(meta["sdf"]["origin"]), meta["sdf"]["spacing"])

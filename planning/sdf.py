@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mesh2sdf
+import mesh2sdf.core
 import numpy as np
 import trimesh
+from scipy import ndimage
 from scipy.ndimage import map_coordinates
 
 
@@ -208,16 +209,16 @@ class SignedDistanceField:
 
 
 def build_sdf(mesh: trimesh.Trimesh, config: SdfConfig = SdfConfig(),
-              watertight: bool | None = None) -> tuple[SignedDistanceField, trimesh.Trimesh | None]:
+              watertight: bool | None = None) -> tuple[SignedDistanceField, str | None]:
     """Compute the signed distance grid of a mesh (metres) with mesh2sdf.
 
     The cubic grid has ``config.resolution`` nodes per side, with the mesh's
-    longest side spanning all but ``2 * padding`` cells. For a mesh that is
-    not watertight the sign of a plain distance computation is unreliable, so
-    mesh2sdf's repair is used: the unsigned field's level set at one cell is
-    remeshed (marching cubes, largest component) and that closed surface's
-    field is returned, with the repaired mesh (in metres) as the second value.
-    The repaired surface lies about one cell outside the original one.
+    longest side spanning all but ``2 * padding`` cells. A watertight mesh's
+    field comes straight from mesh2sdf. For a mesh that is not watertight the
+    sign of a plain distance computation is unreliable, so the sign comes
+    from a flood fill of the unsigned distance instead (see
+    :func:`_sign_by_flood_fill`); the second return value then says what the
+    repair did (None for a watertight mesh).
     """
     if watertight is None:
         watertight = bool(mesh.is_watertight)
@@ -228,16 +229,56 @@ def build_sdf(mesh: trimesh.Trimesh, config: SdfConfig = SdfConfig(),
     # mesh2sdf puts node i at -1 + 2 i / size in its normalised cube.
     origin = centre - 0.5 * (size - 1) * spacing
     to_unit = 2.0 / (size * spacing)
-    verts = (mesh.vertices - origin) * to_unit - 1.0
-    faces = np.asarray(mesh.faces, dtype=np.uint32)
-    if watertight:
-        values = mesh2sdf.compute(verts.astype(np.float32), faces, size)
-        repaired = None
-    else:
-        values, fixed = mesh2sdf.compute(verts.astype(np.float32), faces, size, fix=True,
-                                         level=2.0 / size, return_mesh=True)
-        repaired = trimesh.Trimesh((np.asarray(fixed.vertices) + 1.0) / to_unit + origin,
-                                   fixed.faces, process=True)
+    verts = ((mesh.vertices - origin) * to_unit - 1.0).astype(np.float32)
+    values = mesh2sdf.core.compute(verts, np.asarray(mesh.faces, dtype=np.uint32), size)
+    values = np.asarray(values, dtype=np.float64) / to_unit
+    repair = None
+    if not watertight:
+        values, sealed = _sign_by_flood_fill(np.abs(values), spacing)
+        repair = ("sign by flood fill; the surface's leaks were sealed" if sealed else
+                  "sign by flood fill; no enclosed volume, so the surface was thickened by one cell")
     # Rounded to float32, the precision the grid is stored in, so a reloaded field is identical.
-    values = (np.asarray(values, dtype=np.float64) / to_unit).astype(np.float32)
-    return SignedDistanceField(values, origin, spacing), repaired
+    return SignedDistanceField(values.astype(np.float32), origin, spacing), repair
+
+
+def _sign_by_flood_fill(unsigned: np.ndarray, spacing: float) -> tuple[np.ndarray, bool]:
+    """Signed distances from unsigned ones (m) on a grid whose border is outside the object.
+
+    Nodes farther than one cell from the surface and connected to the grid's
+    border are outside; the other far nodes are enclosed. With an enclosed
+    region, each near node takes the side of the region it is nearer to, so
+    leaks narrower than about two cells are sealed and the surface stays
+    where it was. With none (an open sheet), the object is the one-cell-thick
+    shell around the surface. Returns (signed values, whether anything was enclosed).
+    (mesh2sdf's own ``fix`` re-computes a signed field from a marching-cubes
+    mesh that need not be watertight either, so its sign can still be wrong.)
+    """
+    far = unsigned > spacing
+    labels, _ = ndimage.label(far)
+    border = np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(), labels[:, :, [0, -1]].ravel()])
+    outside = np.isin(labels, np.unique(border[border > 0]))
+    enclosed = far & ~outside
+    if not enclosed.any():
+        return unsigned - spacing, False
+    to_outside = ndimage.distance_transform_edt(~outside)
+    to_enclosed = ndimage.distance_transform_edt(~enclosed)
+    inner_side = ~outside & (to_enclosed < to_outside)
+    return np.where(inner_side, -unsigned, unsigned), True
+
+
+def grid_mass_properties(sdf: SignedDistanceField, density: float):
+    """Volume (m^3), centre of mass (3,) and inertia (3, 3) about it (kg m^2) of the
+    region where the field is negative, by integration over the grid. Each node
+    counts for the fraction clip(1/2 - f / h, 0, 1) of its cell, which makes the
+    volume smooth in the surface's position to well under a cell."""
+    idx = np.indices(sdf.shape).reshape(3, -1).T
+    pts = sdf.origin + idx * sdf.spacing
+    frac = np.clip(0.5 - sdf.values.reshape(-1) / sdf.spacing, 0.0, 1.0)
+    keep = frac > 0
+    pts, w = pts[keep], frac[keep] * sdf.spacing ** 3
+    volume = float(w.sum())
+    com = (w[:, None] * pts).sum(0) / volume
+    r = pts - com
+    second = np.einsum("n,ni,nj->ij", w, r, r) * density
+    inertia = np.trace(second) * np.eye(3) - second
+    return volume, com, inertia
