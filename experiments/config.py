@@ -100,7 +100,9 @@ def _coerce(hint, value, key: str):
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"config key {key!r} must be a list")
-        return tuple(value) if origin is tuple else list(value)
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        items = [_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value)] if args else list(value)
+        return tuple(items) if origin is tuple else items
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"config key {key!r} must be a number, got {value!r}")

@@ -125,3 +125,45 @@ def first_difference(a, b, path: str = "") -> str | None:
                 return found
         return None
     return None if a == b else f"{path or 'value'}: {a!r} -> {b!r}"
+
+
+class RunStore:
+    """A run folder: manifest.json plus result chunks, one Parquet file per finished task.
+
+    Layout: ``chunks/<stage>/<task id>.parquet``. A chunk is written atomically
+    once its task has finished, so after a crash at any moment each task is
+    either wholly present or absent; rerunning the same command runs only the
+    absent ones. The final tables are rebuilt from the chunks, sorted by their
+    keys, so they do not depend on the order in which tasks finished.
+    """
+
+    def __init__(self, folder: str | Path, kind: str, config: dict):
+        self.folder = open_run(folder, kind, config)
+        self._drop_partial_writes()
+
+    def _drop_partial_writes(self) -> None:
+        for tmp in self.folder.rglob(".*.tmp"):
+            tmp.unlink()
+
+    def chunk_path(self, stage: str, task_id: str) -> Path:
+        safe = "".join(c if c.isalnum() or c in "-_.=" else "_" for c in task_id)
+        return self.folder / "chunks" / stage / f"{safe}.parquet"
+
+    def has_chunk(self, stage: str, task_id: str) -> bool:
+        return self.chunk_path(stage, task_id).exists()
+
+    def write_chunk(self, stage: str, task_id: str, table: pa.Table) -> None:
+        atomic_write_table(self.chunk_path(stage, task_id), table)
+
+    def read_stage(self, stage: str, sort_by: list[str]) -> pa.Table | None:
+        """All chunks of a stage as one table sorted by ``sort_by``, or None if there are none."""
+        paths = sorted((self.folder / "chunks" / stage).glob("*.parquet"))
+        if not paths:
+            return None
+        table = pa.concat_tables([pq.read_table(p) for p in paths], promote_options="permissive")
+        return table.sort_by([(k, "ascending") for k in sort_by]).combine_chunks()
+
+    def write_table(self, name: str, table: pa.Table) -> Path:
+        path = self.folder / f"{name}.parquet"
+        atomic_write_table(path, table)
+        return path

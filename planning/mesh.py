@@ -54,6 +54,10 @@ class PrepareConfig:
         fit_fraction * gripper_width down to exactly that size.
     density: kg/m^3, for mass and inertia.
     min_faces: fewer triangles than this cannot enclose a volume.
+    max_faces: more triangles than this are refused (decimate the mesh first).
+    max_extent: a longest side beyond this (m) is not a graspable object: most
+        likely the file is in millimetres. It is refused when rescale is off,
+        and rescaled with a warning note when it is on.
     """
 
     scale: float = 1.0
@@ -63,6 +67,8 @@ class PrepareConfig:
     density: float = 1000.0
     sdf: SdfConfig = field(default_factory=SdfConfig)
     min_faces: int = 4
+    max_faces: int = 500_000
+    max_extent: float = 2.0
 
     def __post_init__(self) -> None:
         if not (self.scale > 0 and np.isfinite(self.scale)):
@@ -241,6 +247,9 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
         raise MeshError(source, f"{bad} vertices have NaN or infinite coordinates")
     if len(mesh.faces) < config.min_faces:
         raise MeshError(source, f"only {len(mesh.faces)} triangle(s): a closed surface needs at least {config.min_faces}")
+    if len(mesh.faces) > config.max_faces:
+        raise MeshError(source, f"{len(mesh.faces)} triangles exceed the limit of {config.max_faces} "
+                                "(prepare.max_faces); decimate the mesh first")
     m = clean_mesh(trimesh.Trimesh(verts * config.scale, mesh.faces, process=False))
     if len(m.faces) < config.min_faces:
         raise MeshError(source, f"only {len(m.faces)} valid triangle(s) after removing degenerate and duplicate ones")
@@ -252,6 +261,12 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
     if ext.min() <= 1e-6 * ext.max():
         raise MeshError(source, f"zero volume: the mesh is flat (bounding box {_fmt_extents(ext)})")
     scale = config.scale
+    if ext.max() > config.max_extent:
+        hint = (f"longest side {ext.max():.3g} m is not a graspable object; if the file is in millimetres "
+                "use scale 0.001")
+        if not config.rescale:
+            raise MeshError(source, hint)
+        notes.append(hint)
     if config.rescale and ext.min() > config.fit_fraction * config.gripper_width:
         factor = config.fit_fraction * config.gripper_width / ext.min()
         m.apply_scale(factor)

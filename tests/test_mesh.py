@@ -135,6 +135,24 @@ def test_bad_inputs_give_one_clear_line(tmp_path, name):
     assert expected in message
 
 
+def test_millimetre_files_are_flagged(tmp_path):
+    path = tmp_path / "box_mm.stl"
+    trimesh.creation.box((40.0, 50.0, 70.0)).export(path)      # a 40 x 50 x 70 mm box written in mm
+    with pytest.raises(MeshError, match="in millimetres use scale 0.001"):
+        prepare_file(path, config=PrepareConfig(rescale=False, sdf=SdfConfig(resolution=24)))
+    obj = prepare_file(path, config=COARSE)                      # rescaled, with the same warning kept
+    assert any("millimetres" in n for n in obj.notes) and obj.extents.max() < 0.2
+    assert prepare_file(path, config=PrepareConfig(scale=0.001, sdf=SdfConfig(resolution=24))).extents.max() \
+        == pytest.approx(0.07)
+
+
+def test_enormous_meshes_are_refused(tmp_path):
+    path = tmp_path / "dense.ply"
+    trimesh.creation.icosphere(subdivisions=5, radius=0.03).export(path)    # 20,480 triangles
+    with pytest.raises(MeshError, match="triangles exceed the limit of 10000"):
+        prepare_file(path, config=PrepareConfig(max_faces=10_000, sdf=SdfConfig(resolution=24)))
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(MeshError, match="no such file"):
         prepare_file(tmp_path / "nope.obj")

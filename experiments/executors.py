@@ -1,0 +1,208 @@
+"""Where sweep tasks run: in this process, in a local process pool, or on a Ray cluster.
+
+All three take the same list of tasks and report each task's result back to
+the calling process as it completes; the caller does every write, so the
+results (and the tables made from them) do not depend on the executor. A
+task that raises is retried up to ``retries`` times and then reported as a
+failure; a worker process that dies takes its task down with it (the pool is
+rebuilt and the task retried), never the sweep.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Iterable, Literal
+
+ExecutorKind = Literal["serial", "pool", "ray"]
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """kind: "serial", "pool" (local processes, the default) or "ray".
+    workers: processes (pool) or CPUs (local Ray); 0 means all cores.
+    address: an existing Ray cluster ("auto" or "ray://host:port"); empty starts a local one.
+    retries: further attempts after a task raises or its worker dies.
+    """
+
+    kind: ExecutorKind = "pool"
+    workers: int = 0
+    address: str = ""
+    retries: int = 2
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("serial", "pool", "ray"):
+            raise ValueError(f"executor kind must be serial, pool or ray, got {self.kind!r}")
+        if self.workers < 0 or self.retries < 0:
+            raise ValueError("workers and retries must be non-negative")
+
+    @property
+    def n_workers(self) -> int:
+        return self.workers or os.cpu_count() or 1
+
+
+@dataclass(frozen=True)
+class Task:
+    """A unit of work: ``fn(*args)`` with a unique, deterministic id. fn must be a
+    module-level function so that it can be sent to another process."""
+
+    id: str
+    fn: Callable
+    args: tuple = ()
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """What came back: the value, or the last error's one-line summary and traceback."""
+
+    task: Task
+    value: Any = None
+    error: str = ""
+    detail: str = ""
+    attempts: int = 1
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.error
+
+
+@dataclass
+class _Outcome:
+    value: Any = None
+    error: str = ""
+    detail: str = ""
+    seconds: float = 0.0
+
+
+def _call(fn: Callable, args: tuple) -> _Outcome:
+    """Run one task, turning any exception into data (so every executor reports it alike)."""
+    start = time.perf_counter()
+    try:
+        return _Outcome(value=fn(*args), seconds=time.perf_counter() - start)
+    except Exception as exc:  # a task's failure must never stop the sweep
+        return _Outcome(error=f"{type(exc).__name__}: {exc}".splitlines()[0][:500],
+                        detail=traceback.format_exc(), seconds=time.perf_counter() - start)
+
+
+def _limit_threads() -> None:
+    """One numerical thread per worker process: the parallelism is across workers."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    try:
+        import torch
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+Callback = Callable[[TaskResult], None]
+
+
+def run_tasks(tasks: Iterable[Task], config: ExecutorConfig, on_result: Callback,
+              ray_temp_dir: Path | None = None) -> None:
+    """Run every task with the configured executor, calling on_result (in this process) once per task."""
+    tasks = list(tasks)
+    if not tasks:
+        return
+    if config.kind == "serial":
+        _run_serial(tasks, config, on_result)
+    elif config.kind == "pool":
+        _run_pool(tasks, config, on_result)
+    else:
+        _run_ray(tasks, config, on_result, ray_temp_dir)
+
+
+def _run_serial(tasks: list[Task], config: ExecutorConfig, on_result: Callback) -> None:
+    for task in tasks:
+        for attempt in range(1, config.retries + 2):
+            out = _call(task.fn, task.args)
+            if not out.error:
+                break
+        on_result(TaskResult(task, out.value, out.error, out.detail, attempt, out.seconds))
+
+
+def _run_pool(tasks: list[Task], config: ExecutorConfig, on_result: Callback) -> None:
+    # "spawn": workers start clean, with no copy of the parent's simulator or GL state.
+    context = get_context("spawn")
+    attempts = {t.id: 0 for t in tasks}
+    queue = list(reversed(tasks))
+    while queue:
+        with ProcessPoolExecutor(max_workers=config.n_workers, mp_context=context,
+                                 initializer=_limit_threads) as pool:
+            running = {}
+            broken = False
+            while (queue or running) and not broken:
+                while queue and len(running) < 2 * config.n_workers:
+                    task = queue.pop()
+                    attempts[task.id] += 1
+                    running[pool.submit(_call, task.fn, task.args)] = task
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    task = running.pop(future)
+                    try:
+                        out = future.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        out = _Outcome(error="worker process died (BrokenProcessPool)")
+                    if out.error and attempts[task.id] <= config.retries:
+                        queue.append(task)
+                    else:
+                        on_result(TaskResult(task, out.value, out.error, out.detail, attempts[task.id],
+                                             out.seconds))
+            if broken:
+                # Every task still in flight died with the pool: they get another attempt.
+                for task in running.values():
+                    if attempts[task.id] <= config.retries:
+                        queue.append(task)
+                    else:
+                        on_result(TaskResult(task, error="worker process died", attempts=attempts[task.id]))
+                pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _ray_call(fn: Callable, args: tuple) -> _Outcome:
+    _limit_threads()
+    return _call(fn, args)
+
+
+def _run_ray(tasks: list[Task], config: ExecutorConfig, on_result: Callback, temp_dir: Path | None) -> None:
+    import ray
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        if config.address:
+            ray.init(address=config.address, log_to_driver=False)
+        else:
+            kwargs = {"_temp_dir": str(Path(temp_dir).resolve())} if temp_dir else {}
+            ray.init(num_cpus=config.n_workers, include_dashboard=False, log_to_driver=False,
+                     configure_logging=False, **kwargs)
+    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
+    try:
+        attempts = {t.id: 0 for t in tasks}
+        queue = list(reversed(tasks))
+        running: dict[Any, Task] = {}
+        while queue or running:
+            while queue and len(running) < 2 * config.n_workers:
+                task = queue.pop()
+                attempts[task.id] += 1
+                running[remote.remote(task.fn, task.args)] = task
+            done, _ = ray.wait(list(running), num_returns=1)
+            for ref in done:
+                task = running.pop(ref)
+                try:
+                    out = ray.get(ref)
+                except ray.exceptions.RayError as exc:   # the worker died
+                    out = _Outcome(error=f"Ray worker failed: {type(exc).__name__}")
+                if out.error and attempts[task.id] <= config.retries:
+                    queue.append(task)
+                else:
+                    on_result(TaskResult(task, out.value, out.error, out.detail, attempts[task.id], out.seconds))
+    finally:
+        if started_here:
+            ray.shutdown()
