@@ -10,6 +10,7 @@ rebuilt and the task retried), never the sweep.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 import traceback
@@ -171,6 +172,22 @@ def _ray_call(fn: Callable, args: tuple) -> _Outcome:
     return _call(fn, args)
 
 
+def _short_ray_dir(folder: Path) -> Path:
+    """A path to folder short enough for Ray's Unix sockets (at most 107 bytes including
+    Ray's ~65-byte session suffix): a symlink in /tmp when the folder's own path is long,
+    so that Ray's files still live in the folder."""
+    folder = folder.resolve()
+    folder.mkdir(parents=True, exist_ok=True)
+    if len(str(folder)) <= 40:
+        return folder
+    link = Path("/tmp") / f"dexsim-ray-{hashlib.blake2b(str(folder).encode(), digest_size=4).hexdigest()}"
+    if link.is_symlink() and link.resolve() != folder:
+        link.unlink()
+    if not link.exists():
+        link.symlink_to(folder, target_is_directory=True)
+    return link
+
+
 def _run_ray(tasks: list[Task], config: ExecutorConfig, on_result: Callback, temp_dir: Path | None) -> None:
     import ray
 
@@ -179,7 +196,7 @@ def _run_ray(tasks: list[Task], config: ExecutorConfig, on_result: Callback, tem
         if config.address:
             ray.init(address=config.address, log_to_driver=False)
         else:
-            kwargs = {"_temp_dir": str(Path(temp_dir).resolve())} if temp_dir else {}
+            kwargs = {"_temp_dir": str(_short_ray_dir(Path(temp_dir)))} if temp_dir else {}
             ray.init(num_cpus=config.n_workers, include_dashboard=False, log_to_driver=False,
                      configure_logging=False, **kwargs)
     remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
