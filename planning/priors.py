@@ -1,0 +1,260 @@
+"""Similarity kernel and CCBP priors from prior objects (Sections IV-A, IV-C).
+
+The kernel between grasp-object pairs Y_p, Y_q is the unit-bandwidth squared exponential
+
+    k(Y_p, Y_q) = exp(-1/2 sum_m w_m^2 ||phi_m(Y_p) - phi_m(Y_q)||^2)
+
+over the grasp feature maps of ``planning.features`` ("center", "axis", "moment_arms",
+"heightmaps") and the object's global shape feature psi(O) ("shape", a (100,) vector
+per object supplied by the caller, e.g. the database's). A weight of 0 drops a feature
+(all weights 0: every pair fully correlated, k = 1); a weight of +inf makes any
+difference in that feature decorrelate completely (all +inf: k is 1 for identical
+features and 0 otherwise).
+
+Before the first iteration every candidate grasp k of the new object gets the prior
+(Equations IV.1, IV.2)
+
+    alpha_k = alpha0 + sum_{j, l} k(Y_k, Y_jl) S_jl,   beta_k = beta0 + sum_{j, l} k(Y_k, Y_jl) (N_jl - S_jl)
+
+over the grasps l of the prior objects j (in practice the N_n nearest by psi), with
+S successes out of N trials each. The weights are chosen by grid search maximising the
+mean log-likelihood of the true P_F mu under the prior means (Section IV-C's
+cross-entropy), (1/M) sum_i mu_i log m_i + (1 - mu_i) log(1 - m_i), m = alpha / (alpha + beta),
+over a validation split (:func:`select_weights`).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, fields
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+from planning.bandits import Beliefs
+from planning.features import FEATURE_NAMES
+
+KERNEL_FEATURES = (*FEATURE_NAMES, "shape")
+
+
+@dataclass(frozen=True)
+class KernelWeights:
+    """w_m per feature map, in inverse units of the feature (center, moment_arms and
+    heightmaps are metres, so 1/m; axis and shape are unitless). The defaults are
+    starting points of roughly one length scale each (2 cm centres, about 8 degrees
+    of axis, 2 cm moment arms, a few mm of heightmap difference); choose them for a
+    database with :func:`select_weights`."""
+
+    center: float = 50.0
+    axis: float = 5.0
+    moment_arms: float = 50.0
+    heightmaps: float = 20.0
+    shape: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            w = getattr(self, f.name)
+            if np.isnan(w) or w < 0:
+                raise ValueError(f"kernel weight {f.name} must be non-negative, got {w}")
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class PriorObject:
+    """One prior object: its grasps' features (dict of (L, d_m) arrays, the keys of
+    FEATURE_NAMES), its global shape feature psi (D,), and per grasp the successes S (L,)
+    and trials N (L,) of its brute-force labels."""
+
+    name: str
+    features: dict[str, np.ndarray]
+    shape: np.ndarray
+    successes: np.ndarray
+    trials: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.successes)
+        if len(self.trials) != n or any(len(self.features[m]) != n for m in FEATURE_NAMES):
+            raise ValueError(f"prior object {self.name}: features, successes and trials disagree in length")
+
+
+def _term(weight: float, d2: np.ndarray) -> np.ndarray:
+    """w^2 d^2 with the limits w = 0 (always 0) and w = inf (0 where d = 0, else inf)."""
+    if weight == 0:
+        return np.zeros_like(d2)
+    if np.isinf(weight):
+        return np.where(d2 == 0, 0.0, np.inf)
+    return weight * weight * d2
+
+
+def squared_distances(features_a: dict[str, np.ndarray], features_b: dict[str, np.ndarray],
+                      names=FEATURE_NAMES) -> dict[str, np.ndarray]:
+    """||phi_m(a) - phi_m(b)||^2 (K_a, K_b) per feature map m (scipy's cdist: exact
+    differences, so identical features give exactly 0)."""
+    return {m: cdist(np.asarray(features_a[m], dtype=float), np.asarray(features_b[m], dtype=float),
+                     "sqeuclidean") for m in names}
+
+
+def kernel_from_distances(d2: dict[str, np.ndarray], weights: KernelWeights,
+                          shape_d2: float | np.ndarray = 0.0) -> np.ndarray:
+    """The kernel (K_a, K_b) from per-feature squared distances and the squared shape
+    distance (a scalar, or broadcastable to (K_a, K_b))."""
+    w = weights.as_dict()
+    exponent = sum(_term(w[m], d2[m]) for m in d2)
+    exponent = exponent + _term(w["shape"], np.asarray(shape_d2, dtype=float))
+    return np.exp(-0.5 * exponent)
+
+
+def kernel_matrix(features_a: dict[str, np.ndarray], features_b: dict[str, np.ndarray],
+                  weights: KernelWeights, shape_a: np.ndarray | None = None,
+                  shape_b: np.ndarray | None = None) -> np.ndarray:
+    """Kernel (K_a, K_b) between the grasps of two sets of features (dicts of (K, d_m)
+    arrays). shape_a, shape_b: the objects' psi (D,); None for both means the same object
+    (no shape term). Vectorised over both grasp sets."""
+    if (shape_a is None) != (shape_b is None):
+        raise ValueError("give the shape feature of both objects or of neither")
+    shape_d2 = 0.0 if shape_a is None else float(((np.asarray(shape_a) - np.asarray(shape_b)) ** 2).sum())
+    return kernel_from_distances(squared_distances(features_a, features_b), weights, shape_d2)
+
+
+def kernel_matrix_reference(features_a, features_b, weights: KernelWeights, shape_a=None, shape_b=None):
+    """Slow reference for :func:`kernel_matrix`: one pair and one feature at a time."""
+    w = weights.as_dict()
+    ka, kb = len(features_a[FEATURE_NAMES[0]]), len(features_b[FEATURE_NAMES[0]])
+    out = np.zeros((ka, kb))
+    for p in range(ka):
+        for q in range(kb):
+            pairs = [(w[m], np.asarray(features_a[m][p], float) - np.asarray(features_b[m][q], float))
+                     for m in FEATURE_NAMES]
+            if shape_a is not None:
+                pairs.append((w["shape"], np.asarray(shape_a, float) - np.asarray(shape_b, float)))
+            total = 0.0
+            for weight, diff in pairs:
+                d2 = float(diff @ diff)
+                if weight == 0 or d2 == 0:
+                    continue
+                total += np.inf if np.isinf(weight) else weight * weight * d2
+            out[p, q] = np.exp(-0.5 * total)
+    return out
+
+
+def ccbp_prior(features: dict[str, np.ndarray], shape: np.ndarray, priors: list[PriorObject],
+               weights: KernelWeights, alpha0: float = 1.0, beta0: float = 1.0) -> Beliefs:
+    """Equations IV.1 / IV.2: Beta priors (K,) of a new object's K grasps (features:
+    dict of (K, d_m); shape: its psi (D,)) from the labelled grasps of prior objects.
+    With no prior objects this is Beta(alpha0, beta0) for every grasp."""
+    k = len(features[FEATURE_NAMES[0]])
+    alpha = np.full(k, float(alpha0))
+    beta = np.full(k, float(beta0))
+    for obj in priors:
+        kern = kernel_matrix(features, obj.features, weights, shape, obj.shape)
+        s = np.asarray(obj.successes, dtype=float)
+        alpha += kern @ s
+        beta += kern @ (np.asarray(obj.trials, dtype=float) - s)
+    return Beliefs(alpha, beta)
+
+
+def ccbp_prior_reference(features, shape, priors: list[PriorObject], weights: KernelWeights,
+                         alpha0: float = 1.0, beta0: float = 1.0) -> Beliefs:
+    """Slow reference for :func:`ccbp_prior`: the double sums of IV.1 / IV.2 term by term."""
+    k = len(features[FEATURE_NAMES[0]])
+    alpha, beta = np.full(k, float(alpha0)), np.full(k, float(beta0))
+    for obj in priors:
+        kern = kernel_matrix_reference(features, obj.features, weights, shape, obj.shape)
+        for i in range(k):
+            for l in range(len(obj.successes)):
+                alpha[i] += kern[i, l] * obj.successes[l]
+                beta[i] += kern[i, l] * (obj.trials[l] - obj.successes[l])
+    return Beliefs(alpha, beta)
+
+
+def log_likelihood(pf: np.ndarray, prior: Beliefs) -> float:
+    """Mean of mu log m + (1 - mu) log(1 - m) over grasps, mu = pf (K,) the true P_F and
+    m the prior means (the negated cross-entropy of Section IV-C)."""
+    mu = np.asarray(pf, dtype=float)
+    total = prior.alpha + prior.beta
+    return float(np.mean(mu * np.log(prior.alpha / total) + (1.0 - mu) * np.log(prior.beta / total)))
+
+
+@dataclass(frozen=True)
+class ValidationObject:
+    """One validation object for :func:`select_weights`: its grasps' features (dict of
+    (K, d_m)), psi (D,), true P_F (K,), and the prior objects its prior is built from
+    (its nearest neighbours in the training split)."""
+
+    name: str
+    features: dict[str, np.ndarray]
+    shape: np.ndarray
+    pf: np.ndarray
+    neighbours: list[PriorObject]
+
+
+@dataclass(frozen=True)
+class WeightGrid:
+    """Candidate values of each weight; the search tries every combination."""
+
+    center: tuple[float, ...] = (0.0, 12.5, 25.0, 50.0, 100.0, 200.0)
+    axis: tuple[float, ...] = (0.0, 1.0, 2.0, 4.0, 8.0)
+    moment_arms: tuple[float, ...] = (0.0, 25.0, 50.0, 100.0, 200.0)
+    heightmaps: tuple[float, ...] = (0.0, 10.0, 20.0, 40.0, 80.0)
+    shape: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0)
+
+    def combinations(self) -> list[KernelWeights]:
+        names = [f.name for f in fields(self)]
+        return [KernelWeights(**dict(zip(names, values)))
+                for values in itertools.product(*(getattr(self, n) for n in names))]
+
+
+@dataclass(frozen=True)
+class WeightSearch:
+    """Result of :func:`select_weights`: the best weights, their mean log-likelihood,
+    and every combination tried with its score (in grid order)."""
+
+    best: KernelWeights
+    score: float
+    tried: list[tuple[KernelWeights, float]]
+
+
+def _validation_terms(item: ValidationObject, max_grasps: int | None, rng: np.random.Generator):
+    k = len(item.pf)
+    idx = np.arange(k) if max_grasps is None or k <= max_grasps else np.sort(rng.choice(k, max_grasps, replace=False))
+    feats = {m: np.asarray(item.features[m])[idx] for m in FEATURE_NAMES}
+    d2 = {m: np.concatenate([squared_distances(feats, n.features, (m,))[m] for n in item.neighbours], axis=1)
+          for m in FEATURE_NAMES}
+    shape_d2 = np.concatenate([np.full(len(n.successes), float(((item.shape - n.shape) ** 2).sum()))
+                               for n in item.neighbours])
+    s = np.concatenate([np.asarray(n.successes, dtype=float) for n in item.neighbours])
+    f = np.concatenate([np.asarray(n.trials, dtype=float) for n in item.neighbours]) - s
+    return d2, shape_d2[None, :], s, f, np.asarray(item.pf, dtype=float)[idx]
+
+
+def select_weights(validation: list[ValidationObject], grid: WeightGrid = WeightGrid(),
+                   alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64,
+                   seed: int = 0, progress=None) -> WeightSearch:
+    """Grid search for the kernel weights maximising the mean log-likelihood of the true
+    P_F of the validation objects' grasps under their CCBP prior means (Section IV-C).
+
+    Each validation object's pairwise squared distances to its neighbours' grasps are
+    computed once; max_grasps (None: all) subsamples its grasps, seeded, to bound memory
+    (64 x 2,500 prior grasps x 4 maps of float64 is 5 MB an object). progress: an optional
+    wrapper for the iterable of combinations (e.g. tqdm).
+    """
+    if not validation:
+        raise ValueError("weight selection needs at least one validation object")
+    rng = np.random.default_rng(seed)
+    terms = [_validation_terms(item, max_grasps, rng) for item in validation if item.neighbours]
+    if not terms:
+        raise ValueError("no validation object has neighbours to build a prior from")
+    combos = grid.combinations()
+    tried = []
+    for w in (progress(combos) if progress else combos):
+        num, count = 0.0, 0
+        for d2, shape_d2, s, f, mu in terms:
+            kern = kernel_from_distances(d2, w, shape_d2)
+            prior = Beliefs(alpha0 + kern @ s, beta0 + kern @ f)
+            num += log_likelihood(mu, prior) * len(mu)
+            count += len(mu)
+        tried.append((w, num / count))
+    best_w, best_score = max(tried, key=lambda x: x[1])
+    return WeightSearch(best_w, best_score, tried)

@@ -1,0 +1,169 @@
+"""Kernel limits, fast kernels and priors against the reference, priors that recover
+known P_F, and the weight grid search on a problem with a known best weight."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, run_bandit
+from planning.features import FEATURE_NAMES, grasp_features
+from planning.grasp import sample_antipodal
+from planning.noise import NoiseModel
+from planning.pf import estimate_pf
+from planning.priors import (KernelWeights, PriorObject, ValidationObject, WeightGrid, ccbp_prior,
+                             ccbp_prior_reference, kernel_matrix, kernel_matrix_reference, log_likelihood,
+                             select_weights)
+
+ZERO = KernelWeights(0.0, 0.0, 0.0, 0.0, 0.0)
+INF = KernelWeights(*([np.inf] * 5))
+
+
+def _random_features(rng, k):
+    return {"center": rng.normal(scale=0.02, size=(k, 3)), "axis": rng.normal(size=(k, 6)),
+            "moment_arms": rng.uniform(0.01, 0.05, (k, 2)), "heightmaps": rng.normal(scale=0.003, size=(k, 20))}
+
+
+@pytest.fixture(scope="module")
+def labelled_box(box):
+    grasps = sample_antipodal(box, seed=4).take(np.arange(40))
+    feats = grasp_features(box, grasps)
+    est, out = estimate_pf(box, grasps, NoiseModel(), seed=0, n_draws=100)
+    return grasps, feats, est, out
+
+
+def test_kernel_known_values(rng):
+    fa, fb = _random_features(rng, 3), _random_features(rng, 4)
+    w = KernelWeights(10.0, 0.0, 0.0, 0.0, 0.0)
+    d2 = ((fa["center"][:, None] - fb["center"][None]) ** 2).sum(-1)
+    np.testing.assert_allclose(kernel_matrix(fa, fb, w), np.exp(-0.5 * 100.0 * d2), rtol=1e-12)
+    psi_a, psi_b = np.zeros(100), np.full(100, 0.1)
+    w = KernelWeights(0.0, 0.0, 0.0, 0.0, 2.0)
+    # ||psi_a - psi_b||^2 = 1, so the shape factor alone is exp(-0.5 * 4) everywhere.
+    np.testing.assert_allclose(kernel_matrix(fa, fb, w, psi_a, psi_b), np.exp(-2.0))
+
+
+def test_kernel_limits(rng):
+    fa = _random_features(rng, 5)
+    fb = {m: v.copy() for m, v in fa.items()}
+    fb["center"][2] += 1e-4
+    np.testing.assert_array_equal(kernel_matrix(fa, fa, ZERO), np.ones((5, 5)))
+    k_inf = kernel_matrix(fa, fa, INF)
+    np.testing.assert_array_equal(k_inf, np.eye(5))
+    # Infinite weights: any difference at all decorrelates, even 0.1 mm.
+    assert kernel_matrix(fa, fb, INF)[2, 2] == 0.0
+    assert kernel_matrix(fa, fb, INF)[1, 1] == 1.0
+
+
+def test_kernel_matches_reference(rng):
+    fa, fb = _random_features(rng, 6), _random_features(rng, 7)
+    w = KernelWeights(30.0, 0.5, 20.0, 15.0, 0.7)
+    psi_a, psi_b = rng.normal(size=100) * 0.1, rng.normal(size=100) * 0.1
+    np.testing.assert_allclose(kernel_matrix(fa, fb, w, psi_a, psi_b),
+                               kernel_matrix_reference(fa, fb, w, psi_a, psi_b), rtol=1e-10, atol=1e-300)
+    np.testing.assert_array_equal(kernel_matrix(fa, fb, INF), kernel_matrix_reference(fa, fb, INF))
+
+
+def test_ccbp_prior_matches_reference(rng):
+    fa = _random_features(rng, 8)
+    priors = [PriorObject(f"p{i}", _random_features(rng, 9), rng.normal(size=100) * 0.05,
+                          rng.integers(0, 50, 9).astype(float), np.full(9, 50.0)) for i in range(3)]
+    w = KernelWeights(20.0, 0.5, 20.0, 10.0, 1.0)
+    fast = ccbp_prior(fa, np.zeros(100), priors, w)
+    slow = ccbp_prior_reference(fa, np.zeros(100), priors, w)
+    np.testing.assert_allclose(fast.alpha, slow.alpha, rtol=1e-12)
+    np.testing.assert_allclose(fast.beta, slow.beta, rtol=1e-12)
+    none = ccbp_prior(fa, np.zeros(100), [], w)
+    np.testing.assert_array_equal(none.alpha, np.ones(8))
+
+
+def test_prior_from_copies_recovers_pf(labelled_box):
+    grasps, feats, est, out = labelled_box
+    psi = np.linspace(0, 1, 100)
+    s = out.closure.sum(axis=1).astype(float)
+    copy = PriorObject("copy", {m: v.copy() for m, v in feats.items()}, psi.copy(), s, np.full(len(s), 100.0))
+    # Infinite weights: each grasp sees only its own copy, so the prior is Beta(1 + S, 1 + N - S).
+    prior = ccbp_prior(feats, psi, [copy], INF)
+    np.testing.assert_array_equal(prior.alpha, 1.0 + s)
+    np.testing.assert_array_equal(prior.beta, 1.0 + 100.0 - s)
+    assert np.abs(prior.mean - est.pf).max() <= 1.0 / 102 + 1e-12
+    # Sharp finite weights over real features still recover P_F closely.
+    sharp = KernelWeights(2000.0, 200.0, 2000.0, 2000.0, 1.0)
+    prior = ccbp_prior(feats, psi, [copy], sharp)
+    assert np.abs(prior.mean - est.pf).mean() < 0.03
+    # And a prior built from copies makes the best grasp the returned one before any evaluation.
+    trace = run_bandit(TableOracle(out.closure), len(grasps), BanditConfig(n_iterations=0),
+                       bandit_rng(0, "box", 0), prior=ccbp_prior(feats, psi, [copy], INF))
+    assert est.pf[trace.best_lcb[0]] >= est.pf.max() - 0.05
+
+
+def test_shape_weight_discounts_dissimilar_objects(labelled_box):
+    _, feats, _, out = labelled_box
+    s = out.closure.sum(axis=1).astype(float)
+    near = PriorObject("near", feats, np.zeros(100), s, np.full(len(s), 100.0))
+    far = PriorObject("far", feats, np.full(100, 0.3), np.zeros(len(s)), np.full(len(s), 100.0))
+    w = KernelWeights(np.inf, np.inf, np.inf, np.inf, 1.0)
+    # ||psi_far - psi_new||^2 = 9 with weight 1: factor exp(-4.5) = 0.011 against 1 for near.
+    prior = ccbp_prior(feats, np.zeros(100), [near, far], w)
+    np.testing.assert_allclose(prior.alpha, 1 + s, rtol=1e-12)
+    np.testing.assert_allclose(prior.beta, 1 + (100 - s) + np.exp(-4.5) * 100, rtol=1e-12)
+
+
+def test_log_likelihood_prefers_the_right_mean():
+    pf = np.array([0.9, 0.1])
+    good = Beliefs(np.array([9.0, 1.0]), np.array([1.0, 9.0]))
+    bad = Beliefs(np.array([1.0, 9.0]), np.array([9.0, 1.0]))
+    assert log_likelihood(pf, good) == pytest.approx(0.9 * np.log(0.9) + 0.1 * np.log(0.1))
+    assert log_likelihood(pf, good) > log_likelihood(pf, bad)
+
+
+def test_grid_search_recovers_the_generating_length_scale():
+    # P_F is a smooth function of the grasp centre with a 2 cm length scale; the other
+    # features are noise. The best centre weight is near 1 / 2 cm, the others zero-ish.
+    rng = np.random.default_rng(9)
+
+    def make(name, k=60):
+        f = _random_features(rng, k)
+        f["center"] = rng.uniform(-0.05, 0.05, (k, 3))
+        pf = 0.5 + 0.45 * np.sin(f["center"][:, 0] / 0.02)
+        return f, pf
+
+    train = []
+    for i in range(6):
+        f, pf = make(f"t{i}")
+        s = rng.binomial(100, pf).astype(float)
+        train.append(PriorObject(f"t{i}", f, np.zeros(100), s, np.full(len(s), 100.0)))
+    val = []
+    for i in range(3):
+        f, pf = make(f"v{i}")
+        val.append(ValidationObject(f"v{i}", f, np.zeros(100), pf, train))
+    grid = WeightGrid(center=(0.0, 5.0, 50.0, 500.0), axis=(0.0, 5.0), moment_arms=(0.0, 200.0),
+                      heightmaps=(0.0, 300.0), shape=(0.0,))
+    search = select_weights(val, grid, max_grasps=None)
+    assert len(search.tried) == 4 * 2 * 2 * 2
+    assert search.best.center == 50.0
+    assert search.best.axis == 0.0 and search.best.heightmaps == 0.0
+    assert search.score == max(score for _, score in search.tried)
+    # The score is the log-likelihood of the prior the search would build.
+    v = val[0]
+    direct = log_likelihood(v.pf, ccbp_prior(v.features, v.shape, train, search.best))
+    w0 = dataclasses.replace(search.best, center=0.0)
+    assert direct > log_likelihood(v.pf, ccbp_prior(v.features, v.shape, train, w0))
+
+
+def test_bad_weights_and_priors_are_rejected(rng):
+    with pytest.raises(ValueError, match="non-negative"):
+        KernelWeights(center=-1.0)
+    f = _random_features(rng, 3)
+    with pytest.raises(ValueError, match="disagree"):
+        PriorObject("x", f, np.zeros(100), np.ones(4), np.ones(4))
+    with pytest.raises(ValueError, match="both objects"):
+        kernel_matrix(f, f, KernelWeights(), np.zeros(100), None)
+    with pytest.raises(ValueError, match="at least one"):
+        select_weights([])
+
+
+def test_feature_names_are_the_kernel_maps():
+    assert set(FEATURE_NAMES) | {"shape"} == set(KernelWeights().as_dict())
