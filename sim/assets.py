@@ -1,0 +1,182 @@
+"""Collision assets of a prepared object: convex pieces (cached on disk), a URDF and an MJCF from the same pieces.
+
+The cache key is a hash of the prepared mesh (principal frame, float32),
+its watertightness, its mass properties and the decomposition settings, so
+a second run over the same objects does no decomposition. Each entry is a
+folder written under a temporary name and renamed into place, so parallel
+workers and interrupted runs never see half an entry.
+
+Mass and inertia always come from the PreparedObject (the mesh, or its SDF
+repair), never from the pieces: the hulls of a hollow or open mesh enclose
+far less (or more) volume than the object.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+import trimesh
+
+from planning.mesh import PreparedObject
+from sim.config import DecompositionConfig
+from sim.decompose import decompose
+
+# Bump when the files written here change meaning, so old cache entries are not reused.
+ASSET_VERSION = 1
+DEFAULT_CACHE_DIR = Path("results") / "cache" / "collision"
+
+
+@dataclass(frozen=True)
+class CollisionAssets:
+    """One object's collision assets in a cache folder.
+
+    pieces: convex trimeshes (object frame, m); piece_paths: their OBJ files;
+    visual_path: the prepared mesh as OBJ (for rendering); urdf_path,
+    mjcf_path: standalone models of the object (free body, mass and inertia
+    from planning); method "coacd" or "convex-hull"; fell_back and reason:
+    whether and why CoACD was replaced by the convex hull; seconds: the
+    decomposition's wall time when it was made; cached: this call found it on
+    disk; key: the cache key.
+    """
+
+    folder: Path
+    pieces: tuple[trimesh.Trimesh, ...]
+    piece_paths: tuple[Path, ...]
+    visual_path: Path
+    urdf_path: Path
+    mjcf_path: Path
+    method: str
+    fell_back: bool
+    reason: str
+    seconds: float
+    cached: bool
+    key: str
+
+    @property
+    def n_vertices(self) -> int:
+        return int(sum(len(p.vertices) for p in self.pieces))
+
+
+def cache_key(obj: PreparedObject, config: DecompositionConfig) -> str:
+    """Hex sha256 of what determines the assets: mesh, watertightness, mass properties, settings."""
+    h = hashlib.sha256()
+    h.update(f"v{ASSET_VERSION}".encode())
+    h.update(np.ascontiguousarray(obj.mesh.vertices, dtype=np.float32).tobytes())
+    h.update(np.ascontiguousarray(obj.mesh.faces, dtype=np.int64).tobytes())
+    h.update(str(bool(obj.watertight)).encode())
+    m = obj.mass
+    h.update(np.asarray([m.mass, *m.com, *np.asarray(m.inertia).ravel()], dtype=np.float32).tobytes())
+    h.update(json.dumps(dataclasses.asdict(config), sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def collision_assets(obj: PreparedObject, cache_dir: str | Path = DEFAULT_CACHE_DIR,
+                     config: DecompositionConfig = DecompositionConfig()) -> CollisionAssets:
+    """The object's collision assets, from the cache or made now (CoACD, or the convex hull on failure)."""
+    cache_dir = Path(cache_dir)
+    key = cache_key(obj, config)
+    folder = cache_dir / f"{obj.name}-{key[:16]}"
+    if (folder / "assets.json").exists():
+        return _read(folder, cached=True)
+    dec = decompose(obj.mesh, obj.watertight, config)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=cache_dir, prefix=f".{folder.name}."))
+    try:
+        names = [f"piece_{i:03d}.obj" for i in range(len(dec.pieces))]
+        for name, piece in zip(names, dec.pieces):
+            piece.export(tmp / name)
+        obj.mesh.export(tmp / "visual.obj")
+        (tmp / "object.urdf").write_text(object_urdf(obj, names, "visual.obj"))
+        (tmp / "object.xml").write_text(object_mjcf(obj, names, "visual.obj"))
+        meta = {"key": key, "object": obj.name, "method": dec.method, "fell_back": dec.fell_back,
+                "reason": dec.reason, "seconds": dec.seconds, "coacd_params": dec.params,
+                "pieces": names, "piece_vertices": [len(p.vertices) for p in dec.pieces],
+                "config": dataclasses.asdict(config), "asset_version": ASSET_VERSION}
+        (tmp / "assets.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+        try:
+            os.rename(tmp, folder)
+        except OSError:
+            # Another worker finished the same entry first; theirs is identical.
+            if not (folder / "assets.json").exists():
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return _read(folder, cached=False)
+
+
+def _read(folder: Path, cached: bool) -> CollisionAssets:
+    meta = json.loads((folder / "assets.json").read_text())
+    paths = tuple(folder / n for n in meta["pieces"])
+    pieces = tuple(trimesh.load(p, force="mesh", process=False) for p in paths)
+    return CollisionAssets(folder=folder, pieces=pieces, piece_paths=paths, visual_path=folder / "visual.obj",
+                           urdf_path=folder / "object.urdf", mjcf_path=folder / "object.xml",
+                           method=meta["method"], fell_back=meta["fell_back"], reason=meta["reason"],
+                           seconds=meta["seconds"], cached=cached, key=meta["key"])
+
+
+def _vec(values) -> str:
+    return " ".join(f"{float(v):.9g}" for v in values)
+
+
+def object_urdf(obj: PreparedObject, piece_files: list[str], visual_file: str | None) -> str:
+    """A one-link URDF: every piece a <collision>, the prepared mesh the <visual>, the inertial from planning.
+
+    Load it with pybullet's URDF_USE_INERTIA_FROM_FILE, or Bullet recomputes
+    the inertia from the collision shapes.
+    """
+    m = obj.mass
+    i = np.asarray(m.inertia)
+    lines = ['<?xml version="1.0"?>', f"<robot name={quoteattr(obj.name)}>", '  <link name="object">',
+             "    <inertial>", f'      <origin xyz="{_vec(m.com)}" rpy="0 0 0"/>',
+             f'      <mass value="{m.mass:.9g}"/>',
+             f'      <inertia ixx="{i[0, 0]:.9g}" ixy="{i[0, 1]:.9g}" ixz="{i[0, 2]:.9g}" '
+             f'iyy="{i[1, 1]:.9g}" iyz="{i[1, 2]:.9g}" izz="{i[2, 2]:.9g}"/>', "    </inertial>"]
+    if visual_file:
+        lines += ["    <visual>", f"      <geometry><mesh filename={quoteattr(visual_file)}/></geometry>",
+                  '      <material name="object"><color rgba="0.85 0.55 0.3 1"/></material>', "    </visual>"]
+    for name in piece_files:
+        lines += ["    <collision>", f"      <geometry><mesh filename={quoteattr(name)}/></geometry>",
+                  "    </collision>"]
+    lines += ["  </link>", "</robot>", ""]
+    return "\n".join(lines)
+
+
+def mjcf_object_parts(obj: PreparedObject, piece_files: list[str], visual_file: str | None,
+                      geom_class: str = "object", prefix: str = "object") -> tuple[str, str]:
+    """The object's MJCF (<asset> children, <body>): a free body whose collision geoms are the pieces.
+
+    The visual mesh gets inertia="shell" and no collisions; the body's inertial
+    is explicit (planning's mass properties), so no geom's volume is used.
+    """
+    m = obj.mass
+    i = np.asarray(m.inertia)
+    assets = [f'<mesh name="{prefix}_piece_{k}" file={quoteattr(str(f))}/>' for k, f in enumerate(piece_files)]
+    geoms = [f'<geom name="{prefix}_piece_{k}" type="mesh" mesh="{prefix}_piece_{k}" class="{geom_class}"/>'
+             for k in range(len(piece_files))]
+    if visual_file:
+        assets.append(f'<mesh name="{prefix}_visual" file={quoteattr(str(visual_file))} inertia="shell"/>')
+        geoms.append(f'<geom name="{prefix}_visual" type="mesh" mesh="{prefix}_visual" contype="0" '
+                     'conaffinity="0" group="1" rgba="0.85 0.55 0.3 1"/>')
+    full = _vec([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]])
+    body = "\n".join([f'<body name="{prefix}">', f'  <freejoint name="{prefix}_free"/>',
+                      f'  <inertial pos="{_vec(m.com)}" mass="{m.mass:.9g}" fullinertia="{full}"/>',
+                      *("  " + g for g in geoms), "</body>"])
+    return "\n".join(assets), body
+
+
+def object_mjcf(obj: PreparedObject, piece_files: list[str], visual_file: str | None) -> str:
+    """A standalone MJCF model of the object (mesh paths relative to the file), for inspection."""
+    assets, body = mjcf_object_parts(obj, piece_files, visual_file)
+    return "\n".join([f"<mujoco model={quoteattr(obj.name)}>", '  <compiler meshdir="."/>',
+                      '  <default><default class="object"><geom rgba="0.4 0.6 0.9 0.5"/></default></default>',
+                      "  <asset>", assets, "  </asset>", "  <worldbody>", body, "  </worldbody>", "</mujoco>", ""])

@@ -1,0 +1,213 @@
+"""Simulation settings: the trial protocol, the gripper profile, each engine's contact model, decomposition.
+
+Every dataclass here is frozen, picklable and buildable from a TOML table
+with ``experiments.config.build(SimConfig, table)``; the simulated label
+moves with these numbers, so they are all recorded in a run's manifest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+Protocol = Literal["lift", "shake", "pull"]
+
+
+def _positive(owner: str, **values: float) -> None:
+    for key, value in values.items():
+        if not value > 0:
+            raise ValueError(f"{owner}.{key} must be positive, got {value}")
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """Timing and thresholds of a trial (s, m, rad, m/s).
+
+    control_period: the engine-neutral loop's period; targets are updated and
+        outcomes checked once per period.
+    close_timeout: closing gives up this long after it starts (fingers still moving).
+    settle_time: the fingers count as stalled after moving less than
+        stall_speed for this long.
+    lift_height, lift_speed: the palm rises this far at this speed (world +z).
+    hold_time: kept still after the lift (and after the shake).
+    shake_amplitude (m), shake_rotation (rad, about the closing axis),
+        shake_frequency (Hz), shake_cycles: the shake protocol's oscillation,
+        first along world x, then world y, then a twist.
+    pull_multiple: pull force as a multiple of the object's weight; pull_ramp,
+        pull_time: ramp-up and hold of each of the six pulls; pull_frame:
+        "gripper" (+-x closing axis, +-y, +-z approach) or "world".
+    loss_time: the object counts as lost after touching no part of the gripper this long.
+    max_slip: ... or after its centre moved this far in the palm frame.
+    start_penetration: a gripper part deeper than this in the object at the
+        start is start_in_collision.
+    min_gap: a pad gap narrower than this after closing means the jaws closed on nothing.
+    max_speed, max_angular_speed, max_penetration: past these the
+        simulation is unstable.
+    """
+
+    control_period: float = 0.01
+    close_timeout: float = 1.5
+    settle_time: float = 0.05
+    stall_speed: float = 0.005
+    lift_height: float = 0.10
+    lift_speed: float = 0.2
+    hold_time: float = 0.8
+    shake_amplitude: float = 0.02
+    shake_rotation: float = 0.2
+    shake_frequency: float = 2.0
+    shake_cycles: int = 2
+    pull_multiple: float = 1.0
+    pull_ramp: float = 0.05
+    pull_time: float = 0.2
+    pull_frame: Literal["gripper", "world"] = "gripper"
+    loss_time: float = 0.05
+    max_slip: float = 0.05
+    start_penetration: float = 0.001
+    min_gap: float = 0.001
+    max_speed: float = 10.0
+    max_angular_speed: float = 200.0
+    max_penetration: float = 0.01
+
+    def __post_init__(self) -> None:
+        _positive("protocol", control_period=self.control_period, close_timeout=self.close_timeout,
+                  settle_time=self.settle_time, stall_speed=self.stall_speed, lift_speed=self.lift_speed,
+                  loss_time=self.loss_time, max_slip=self.max_slip, max_speed=self.max_speed,
+                  max_angular_speed=self.max_angular_speed, max_penetration=self.max_penetration,
+                  shake_frequency=self.shake_frequency, pull_time=self.pull_time)
+        if self.lift_height < 0 or self.hold_time < 0 or self.pull_ramp < 0 or self.shake_cycles < 0:
+            raise ValueError("protocol lift_height, hold_time, pull_ramp and shake_cycles must be non-negative")
+        if self.pull_frame not in ("gripper", "world"):
+            raise ValueError(f"protocol.pull_frame must be 'gripper' or 'world', got {self.pull_frame!r}")
+
+
+@dataclass(frozen=True)
+class MujocoSettings:
+    """MuJoCo's contact model and solver.
+
+    cone: "elliptic" (exact friction cone) or "pyramidal"; condim 3 (sliding),
+    4 (+ torsional) or 6 (+ rolling); impratio > 1 makes friction stiffer than
+    the normal direction (less creep); noslip_iterations > 0 adds the
+    no-slip post-solver. solref/solimp: MuJoCo's contact softness for the
+    object's contacts (timeconst s, damping ratio; impedance).
+    weld_solref: the palm's weld to its mocap target.
+    finger_kv: velocity-servo gain (N s/m); the force still saturates at the grip force.
+    """
+
+    timestep: float = 0.002
+    cone: Literal["elliptic", "pyramidal"] = "elliptic"
+    condim: int = 4
+    impratio: float = 10.0
+    noslip_iterations: int = 0
+    solver: Literal["Newton", "CG", "PGS"] = "Newton"
+    iterations: int = 30
+    ls_iterations: int = 10
+    solref: tuple[float, float] = (0.004, 1.0)
+    solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+    weld_solref: tuple[float, float] = (0.01, 1.0)
+    finger_kv: float = 2000.0
+
+    def __post_init__(self) -> None:
+        _positive("mujoco", timestep=self.timestep, impratio=self.impratio, finger_kv=self.finger_kv)
+        if self.condim not in (3, 4, 6):
+            raise ValueError(f"mujoco.condim must be 3, 4 or 6, got {self.condim}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"mujoco.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
+        if self.solver not in ("Newton", "CG", "PGS"):
+            raise ValueError(f"mujoco.solver must be Newton, CG or PGS, got {self.solver!r}")
+        if self.iterations < 1 or self.ls_iterations < 1 or self.noslip_iterations < 0:
+            raise ValueError("mujoco iterations and ls_iterations must be >= 1, noslip_iterations >= 0")
+
+
+@dataclass(frozen=True)
+class BulletSettings:
+    """PyBullet's contact model and solver.
+
+    timestep (s), solver_iterations; spinning friction gives torsional
+    resistance (set from the torsion patch, see SimConfig); erp and
+    contact_erp: Baumgarte error reduction; contact_stiffness/damping:
+    0 keeps Bullet's rigid contacts, > 0 makes them compliant.
+    palm_max_force: the most the palm constraint pushes with (N).
+    """
+
+    timestep: float = 1.0 / 240.0
+    solver_iterations: int = 50
+    erp: float = 0.2
+    contact_erp: float = 0.2
+    contact_stiffness: float = 0.0
+    contact_damping: float = 0.0
+    palm_max_force: float = 2000.0
+
+    def __post_init__(self) -> None:
+        _positive("bullet", timestep=self.timestep, palm_max_force=self.palm_max_force)
+        if self.solver_iterations < 1:
+            raise ValueError(f"bullet.solver_iterations must be at least 1, got {self.solver_iterations}")
+        if (self.contact_stiffness > 0) != (self.contact_damping > 0):
+            raise ValueError("bullet.contact_stiffness and contact_damping are set together (both > 0) or not at all")
+
+
+@dataclass(frozen=True)
+class DecompositionConfig:
+    """CoACD settings and the caps applied to its output.
+
+    threshold: CoACD's concavity threshold (0.01-1; larger is coarser).
+    max_hulls: at most this many pieces; max_hull_vertices: at most this many
+    vertices per piece (enforced after CoACD too). preprocess_resolution: the
+    manifold pre-pass grid, used only for meshes that are not watertight
+    (watertight meshes skip it: 10-15x faster, details kept).
+    mcts_iterations, mcts_depth, mcts_nodes, resolution: CoACD's search budget.
+    time_limit: seconds before giving up on CoACD and using the convex hull.
+    seed: CoACD's random seed (fixed: the same mesh gives the same pieces).
+    """
+
+    threshold: float = 0.08
+    max_hulls: int = 16
+    max_hull_vertices: int = 48
+    preprocess_resolution: int = 30
+    mcts_iterations: int = 60
+    mcts_depth: int = 2
+    mcts_nodes: int = 15
+    resolution: int = 1000
+    time_limit: float = 120.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0.01 <= self.threshold <= 1.0:
+            raise ValueError(f"decomposition.threshold must be in [0.01, 1], got {self.threshold}")
+        if not 5 <= self.preprocess_resolution <= 1000:
+            raise ValueError(f"decomposition.preprocess_resolution must be in [5, 1000], got {self.preprocess_resolution}")
+        if self.max_hulls < 1 or self.max_hull_vertices < 4:
+            raise ValueError("decomposition.max_hulls must be >= 1 and max_hull_vertices >= 4")
+        if min(self.mcts_iterations, self.mcts_depth, self.mcts_nodes, self.resolution) < 1:
+            raise ValueError("decomposition MCTS settings and resolution must be >= 1")
+        _positive("decomposition", time_limit=self.time_limit)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that determines a simulated label.
+
+    protocol: "lift" (close with gravity off, then lift and hold), "shake"
+    (lift, then shake) or "pull" (close, then six pulls with gravity off).
+    gripper: a profile name in assets/grippers or a path to a TOML profile.
+    torsion_patch_radius: radius a (m) of the pressed disc behind torsional
+    friction; each engine's torsional coefficient is (2/3) mu a, the
+    "coupled" soft-finger model of planning.quality at the same radius.
+    """
+
+    protocol: Protocol = "lift"
+    gripper: str = "pr2"
+    torsion_patch_radius: float = 0.005
+    timing: ProtocolConfig = field(default_factory=ProtocolConfig)
+    mujoco: MujocoSettings = field(default_factory=MujocoSettings)
+    bullet: BulletSettings = field(default_factory=BulletSettings)
+    decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
+
+    def __post_init__(self) -> None:
+        if self.protocol not in ("lift", "shake", "pull"):
+            raise ValueError(f"protocol must be 'lift', 'shake' or 'pull', got {self.protocol!r}")
+        if self.torsion_patch_radius < 0:
+            raise ValueError(f"torsion_patch_radius must be non-negative, got {self.torsion_patch_radius}")
+
+    def torsional_coefficient(self, friction: float) -> float:
+        """Torsional friction (m): torque limit per newton of normal force at sliding friction ``friction``."""
+        return 2.0 / 3.0 * friction * self.torsion_patch_radius
