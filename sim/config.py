@@ -41,8 +41,8 @@ class ProtocolConfig:
     start_penetration: a gripper part deeper than this in the object at the
         start is start_in_collision.
     min_gap: a pad gap narrower than this after closing means the jaws closed on nothing.
-    max_speed, max_angular_speed, max_penetration: past these the
-        simulation is unstable.
+    max_speed, max_angular_speed, max_penetration, max_palm_error (palm
+        position off its target): past these the simulation is unstable.
     """
 
     control_period: float = 0.01
@@ -50,7 +50,7 @@ class ProtocolConfig:
     settle_time: float = 0.05
     stall_speed: float = 0.005
     lift_height: float = 0.10
-    lift_speed: float = 0.2
+    lift_speed: float = 0.25
     hold_time: float = 0.8
     shake_amplitude: float = 0.02
     shake_rotation: float = 0.2
@@ -67,12 +67,14 @@ class ProtocolConfig:
     max_speed: float = 10.0
     max_angular_speed: float = 200.0
     max_penetration: float = 0.01
+    max_palm_error: float = 0.05
 
     def __post_init__(self) -> None:
         _positive("protocol", control_period=self.control_period, close_timeout=self.close_timeout,
                   settle_time=self.settle_time, stall_speed=self.stall_speed, lift_speed=self.lift_speed,
                   loss_time=self.loss_time, max_slip=self.max_slip, max_speed=self.max_speed,
                   max_angular_speed=self.max_angular_speed, max_penetration=self.max_penetration,
+                  max_palm_error=self.max_palm_error,
                   shake_frequency=self.shake_frequency, pull_time=self.pull_time)
         if self.lift_height < 0 or self.hold_time < 0 or self.pull_ramp < 0 or self.shake_cycles < 0:
             raise ValueError("protocol lift_height, hold_time, pull_ramp and shake_cycles must be non-negative")
@@ -89,8 +91,12 @@ class MujocoSettings:
     the normal direction (less creep); noslip_iterations > 0 adds the
     no-slip post-solver. solref/solimp: MuJoCo's contact softness for the
     object's contacts (timeconst s, damping ratio; impedance).
-    weld_solref: the palm's weld to its mocap target.
-    finger_kv: velocity-servo gain (N s/m); the force still saturates at the grip force.
+    weld_solref: the palm's weld to its mocap target. iterations and
+    ls_iterations: Newton stops early when converged; capping them lower (30/10)
+    left the solver unconverged on flat pad-face contacts, and the object
+    jumped out of a secure grasp.
+    finger_kp: stiffness (N/m) of the finger servo that follows the closing setpoint; the
+        force saturates at the grip force within grip_force / finger_kp of travel.
     """
 
     timestep: float = 0.002
@@ -99,15 +105,15 @@ class MujocoSettings:
     impratio: float = 10.0
     noslip_iterations: int = 0
     solver: Literal["Newton", "CG", "PGS"] = "Newton"
-    iterations: int = 30
-    ls_iterations: int = 10
+    iterations: int = 100
+    ls_iterations: int = 50
     solref: tuple[float, float] = (0.004, 1.0)
     solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
     weld_solref: tuple[float, float] = (0.01, 1.0)
-    finger_kv: float = 2000.0
+    finger_kp: float = 20000.0
 
     def __post_init__(self) -> None:
-        _positive("mujoco", timestep=self.timestep, impratio=self.impratio, finger_kv=self.finger_kv)
+        _positive("mujoco", timestep=self.timestep, impratio=self.impratio, finger_kp=self.finger_kp)
         if self.condim not in (3, 4, 6):
             raise ValueError(f"mujoco.condim must be 3, 4 or 6, got {self.condim}")
         if self.cone not in ("elliptic", "pyramidal"):

@@ -1,0 +1,98 @@
+"""What a physics engine offers the trial protocol: one object and one gripper, reset per trial, stepped.
+
+An engine holds one scene (one object, one gripper) built once. The trial
+protocol (sim.trial) drives it only through this interface, so the protocol,
+its timing and its outcome rules are the same code for every engine.
+Poses are (4, 4) homogeneous transforms in the world frame, where the object
+nominally sits at the identity (its principal frame); world z is up.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class EngineState:
+    """A snapshot of the scene.
+
+    object_pose, palm_pose: (4, 4) world poses (the palm frame is the gripper frame).
+    object_velocity: (6,) linear (m/s) and angular (rad/s) velocity in the world frame.
+    opening: gap between the pad faces (m). pad_contact: (2,) bool, each pad
+    touching the object. gripper_contact: any part of the gripper touching it.
+    penetration: deepest gripper-object overlap (m, >= 0). warning: the
+    engine's own report of numerical trouble ("" if none).
+    """
+
+    object_pose: np.ndarray
+    object_velocity: np.ndarray
+    palm_pose: np.ndarray
+    opening: float
+    pad_contact: np.ndarray
+    gripper_contact: bool
+    penetration: float
+    warning: str = ""
+
+    @property
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.object_pose).all() and np.isfinite(self.object_velocity).all()
+                    and np.isfinite(self.palm_pose).all() and np.isfinite(self.opening))
+
+
+class Engine(ABC):
+    """One engine's scene of one object and the gripper."""
+
+    name: str
+    timestep: float
+
+    @abstractmethod
+    def reset(self, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float) -> None:
+        """Start a trial: object at object_pose, gripper open at gripper_pose (palm target there too),
+        everything at rest, gravity off, no external force, object-finger friction ``friction``."""
+
+    @abstractmethod
+    def set_gravity(self, on: bool) -> None:
+        """Gravity (world -z, 9.81 m/s^2) on the object; the gripper is always gravity-compensated."""
+
+    @abstractmethod
+    def set_palm_target(self, pose: np.ndarray) -> None:
+        """Where the palm is driven to (4, 4)."""
+
+    @abstractmethod
+    def set_fingers(self, closing: bool) -> None:
+        """Close at the spec's speed, force-limited at its grip force, or stop (hold position)."""
+
+    @abstractmethod
+    def set_object_force(self, force: np.ndarray) -> None:
+        """An external force (3,) N at the object's centre of mass, world frame, until changed."""
+
+    @abstractmethod
+    def step(self, n: int) -> None:
+        """Advance n timesteps."""
+
+    @abstractmethod
+    def state(self) -> EngineState:
+        """The current snapshot."""
+
+    @abstractmethod
+    def render(self, width: int, height: int, look_at: np.ndarray, distance: float,
+               azimuth: float, elevation: float) -> np.ndarray:
+        """An off-screen RGB frame (height, width, 3) uint8 from an orbit camera (angles in degrees)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Free the engine's resources."""
+
+
+def invert(pose: np.ndarray) -> np.ndarray:
+    """Inverse (4, 4) of a rigid transform (4, 4)."""
+    out = np.eye(4)
+    rt = pose[:3, :3].T
+    out[:3, :3] = rt
+    out[:3, 3] = -rt @ pose[:3, 3]
+    return out

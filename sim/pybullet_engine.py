@@ -1,0 +1,199 @@
+"""The PyBullet engine: the object's URDF (convex pieces, planning's inertia) and the gripper, loaded once.
+
+Scene: the gripper is one multibody whose floating base (the palm) is held by
+a fixed constraint to the world that the trial moves (changeConstraint);
+the two fingers are prismatic links along the palm's x axis, coupled by a
+gear constraint, each under a position motor towards fully closed with
+maxVelocity = the closing speed and force = the grip force, so a blocked
+finger presses with the grip force. Gravity is global in Bullet: the
+gripper carries its own weight through the palm constraint and the motors.
+
+Friction: Bullet multiplies the two bodies' lateral friction coefficients
+and adds spinning * lateral cross terms (btManifoldResult). The fingers and
+palm have lateral friction 1 and spinning 0; the object has lateral
+friction mu and spinning friction (2/3) mu a; so every object-gripper
+contact gets exactly mu and (2/3) mu a (tested on a tilted pad).
+
+Each trial starts from restoreState of the state saved after loading, so
+contact caches and solver warm starts never leak from one trial to the next.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+
+from planning.mesh import PreparedObject
+from sim.assets import CollisionAssets
+from sim.config import SimConfig
+from sim.engine import GRAVITY, Engine, EngineState
+from sim.gripper import GripperSpec
+
+# A contact point closer than this (m) counts as touching; Bullet also reports
+# points within its contact breaking threshold that do not touch yet.
+TOUCH_DISTANCE = 5e-4
+
+
+def _matrix(pos, quat_xyzw) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
+    out[:3, 3] = pos
+    return out
+
+
+def _pos_quat(pose: np.ndarray) -> tuple[list[float], list[float]]:
+    from scipy.spatial.transform import Rotation
+    return pose[:3, 3].tolist(), Rotation.from_matrix(pose[:3, :3]).as_quat().tolist()
+
+
+class PybulletEngine(Engine):
+    """One object and the gripper in PyBullet (see the module docstring)."""
+
+    name = "pybullet"
+
+    def __init__(self, obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, config: SimConfig,
+                 visual: bool = False):
+        self.spec = spec
+        self.config = config
+        s = config.bullet
+        self.timestep = s.timestep
+        self.client = pb.connect(pb.DIRECT)
+        c = self.client
+        pb.setPhysicsEngineParameter(fixedTimeStep=s.timestep, numSolverIterations=s.solver_iterations,
+                                     numSubSteps=0, erp=s.erp, contactERP=s.contact_erp, frictionERP=s.erp,
+                                     deterministicOverlappingPairs=1, physicsClientId=c)
+        pb.setGravity(0, 0, 0, physicsClientId=c)
+        flags = pb.URDF_USE_INERTIA_FROM_FILE
+        self.object = pb.loadURDF(str(assets.urdf_path), flags=flags, physicsClientId=c)
+        info = pb.getDynamicsInfo(self.object, -1, physicsClientId=c)
+        # Bullet's base pose is its inertial frame (at the com, principal axes): keep the offset.
+        self._inertial = _matrix(info[3], info[4])
+        self._inertial_inv = np.linalg.inv(self._inertial)
+        self.gripper = self._build_gripper(visual)
+        self._palm_constraint = pb.createConstraint(self.gripper, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0],
+                                                    [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        gear = pb.createConstraint(self.gripper, 0, self.gripper, 1, pb.JOINT_GEAR, [1, 0, 0],
+                                   [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        pb.changeConstraint(gear, gearRatio=-1, maxForce=10.0 * spec.grip_force, erp=0.2, physicsClientId=c)
+        for link in (-1, 0, 1):
+            pb.changeDynamics(self.gripper, link, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0,
+                              physicsClientId=c)
+            if s.contact_stiffness > 0:
+                pb.changeDynamics(self.gripper, link, contactStiffness=s.contact_stiffness,
+                                  contactDamping=s.contact_damping, physicsClientId=c)
+        pb.changeDynamics(self.object, -1, rollingFriction=0.0, linearDamping=0.0, angularDamping=0.0,
+                          physicsClientId=c)
+        for joint in (0, 1):
+            pb.setJointMotorControl2(self.gripper, joint, pb.VELOCITY_CONTROL, targetVelocity=0, force=0,
+                                     physicsClientId=c)
+        self._state_id = pb.saveState(physicsClientId=c)
+        self._force = np.zeros(3)
+
+    def _build_gripper(self, visual: bool) -> int:
+        c, spec = self.client, self.spec
+        pad_half = (np.asarray(spec.pad_size) / 2.0).tolist()
+        palm_half = (np.asarray(spec.palm_size) / 2.0).tolist()
+        palm_col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=palm_half,
+                                           collisionFramePosition=spec.palm_center.tolist(), physicsClientId=c)
+        pad_col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=pad_half, physicsClientId=c)
+        palm_vis = pad_vis = -1
+        if visual:
+            palm_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=palm_half, rgbaColor=[0.2, 0.2, 0.25, 1],
+                                            visualFramePosition=spec.palm_center.tolist(), physicsClientId=c)
+            pad_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=pad_half, rgbaColor=[0.3, 0.3, 0.35, 1],
+                                           physicsClientId=c)
+        return pb.createMultiBody(
+            baseMass=spec.palm_mass, baseCollisionShapeIndex=palm_col, baseVisualShapeIndex=palm_vis,
+            linkMasses=[spec.finger_mass] * 2, linkCollisionShapeIndices=[pad_col] * 2,
+            linkVisualShapeIndices=[pad_vis] * 2,
+            linkPositions=[spec.pad_center(0).tolist(), spec.pad_center(1).tolist()],
+            linkOrientations=[[0, 0, 0, 1]] * 2, linkInertialFramePositions=[[0, 0, 0]] * 2,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2, linkParentIndices=[0, 0],
+            linkJointTypes=[pb.JOINT_PRISMATIC] * 2, linkJointAxis=[[1, 0, 0], [-1, 0, 0]],
+            physicsClientId=c)
+
+    def reset(self, object_pose, gripper_pose, friction):
+        c = self.client
+        pb.restoreState(self._state_id, physicsClientId=c)
+        mu = float(friction)
+        pb.changeDynamics(self.object, -1, lateralFriction=mu,
+                          spinningFriction=self.config.torsional_coefficient(mu), physicsClientId=c)
+        pos, quat = _pos_quat(object_pose @ self._inertial)
+        pb.resetBasePositionAndOrientation(self.object, pos, quat, physicsClientId=c)
+        pb.resetBaseVelocity(self.object, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        pos, quat = _pos_quat(gripper_pose)
+        pb.resetBasePositionAndOrientation(self.gripper, pos, quat, physicsClientId=c)
+        pb.resetBaseVelocity(self.gripper, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        for joint in (0, 1):
+            pb.resetJointState(self.gripper, joint, 0.0, 0.0, physicsClientId=c)
+        self.set_palm_target(gripper_pose)
+        self.set_gravity(False)
+        self.set_fingers(False)
+        self._force = np.zeros(3)
+        pb.performCollisionDetection(physicsClientId=c)
+
+    def set_gravity(self, on):
+        pb.setGravity(0, 0, -GRAVITY if on else 0.0, physicsClientId=self.client)
+
+    def set_palm_target(self, pose):
+        pos, quat = _pos_quat(pose)
+        pb.changeConstraint(self._palm_constraint, jointChildPivot=pos, jointChildFrameOrientation=quat,
+                            maxForce=self.config.bullet.palm_max_force, physicsClientId=self.client)
+
+    def set_fingers(self, closing):
+        c, spec = self.client, self.spec
+        for joint in (0, 1):
+            if closing:
+                pb.setJointMotorControl2(self.gripper, joint, pb.POSITION_CONTROL, targetPosition=spec.half_travel,
+                                         maxVelocity=spec.closing_speed, force=spec.grip_force, physicsClientId=c)
+            else:
+                pb.setJointMotorControl2(self.gripper, joint, pb.VELOCITY_CONTROL, targetVelocity=0.0,
+                                         force=spec.grip_force, physicsClientId=c)
+
+    def set_object_force(self, force):
+        self._force = np.asarray(force, dtype=float).copy()
+
+    def step(self, n):
+        c = self.client
+        push = bool(np.any(self._force))
+        for _ in range(n):
+            if push:
+                # Bullet clears external forces after every step.
+                com, _ = pb.getBasePositionAndOrientation(self.object, physicsClientId=c)
+                pb.applyExternalForce(self.object, -1, self._force.tolist(), com, pb.WORLD_FRAME, physicsClientId=c)
+            pb.stepSimulation(physicsClientId=c)
+
+    def state(self) -> EngineState:
+        c = self.client
+        pos, quat = pb.getBasePositionAndOrientation(self.object, physicsClientId=c)
+        obj_pose = _matrix(pos, quat) @ self._inertial_inv
+        lin, ang = pb.getBaseVelocity(self.object, physicsClientId=c)
+        palm = _matrix(*pb.getBasePositionAndOrientation(self.gripper, physicsClientId=c))
+        q = [s[0] for s in pb.getJointStates(self.gripper, [0, 1], physicsClientId=c)]
+        opening = self.spec.max_opening - float(q[0] + q[1])
+        pads = np.zeros(2, dtype=bool)
+        touching = False
+        penetration = 0.0
+        for point in pb.getContactPoints(self.gripper, self.object, physicsClientId=c):
+            distance = point[8]
+            if distance < TOUCH_DISTANCE:
+                touching = True
+                if point[3] in (0, 1):
+                    pads[point[3]] = True
+                penetration = max(penetration, -distance)
+        return EngineState(obj_pose, np.array([*lin, *ang]), palm, opening, pads, touching, penetration)
+
+    def render(self, width, height, look_at, distance, azimuth, elevation):
+        c = self.client
+        view = pb.computeViewMatrixFromYawPitchRoll(list(map(float, look_at)), distance, azimuth - 90.0, elevation,
+                                                    0.0, 2, physicsClientId=c)
+        proj = pb.computeProjectionMatrixFOV(45.0, width / height, 0.01, 5.0, physicsClientId=c)
+        img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER,
+                                lightDirection=[0.3, 0.3, 1.0], shadow=0, physicsClientId=c)
+        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
+        return rgba[..., :3].copy()
+
+    def close(self):
+        if self.client is not None and pb.isConnected(self.client):
+            pb.disconnect(self.client)
+        self.client = None

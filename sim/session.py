@@ -1,0 +1,172 @@
+"""Sessions: one engine's scene of one object, built once, running many trials; and picklable tasks for pools.
+
+    with open_session("mujoco", obj, assets, config) as s:
+        outcome = s.run(grasps[k], draws.object_pose[k, i], draws.gripper_offset[k, i], draws.friction[k, i])
+        batch = s.run_draws(grasps, draws)          # (K, M) arrays
+
+For a process pool or Ray, send a SimTask (small, picklable) to run_task:
+each worker process keeps its prepared objects, collision assets and
+sessions in a per-process cache, so a task costs only its trials.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from planning.grasp import Grasp, GraspSet
+from planning.mesh import PreparedObject, load_prepared
+from planning.noise import Draws, NoiseModel, draws_for_grasps
+from sim.assets import CollisionAssets, collision_assets
+from sim.config import SimConfig
+from sim.engine import Engine
+from sim.gripper import GripperSpec, check_width, load_gripper
+from sim.trial import OUTCOME_CODES, FrameHook, TrialOutcome, run_trial
+
+ENGINES = ("mujoco", "pybullet")
+
+
+def make_engine(name: str, obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec,
+                config: SimConfig, visual: bool = False) -> Engine:
+    """Build one engine's scene ("mujoco" or "pybullet")."""
+    if name == "mujoco":
+        from sim.mujoco_engine import MujocoEngine
+        return MujocoEngine(obj, assets, spec, config, visual)
+    if name == "pybullet":
+        from sim.pybullet_engine import PybulletEngine
+        return PybulletEngine(obj, assets, spec, config, visual)
+    raise ValueError(f"unknown engine {name!r} (expected one of {', '.join(ENGINES)})")
+
+
+@dataclass(frozen=True)
+class TrialBatch:
+    """Outcomes of K grasps x M draws: outcome (K, M) int8 codes (sim.trial.OUTCOME_CODES), slip and
+    slip_angle (m, rad), time_of_loss (s, NaN unless dropped), closed_gap (m), sim_time (s), phase (K, M) str."""
+
+    outcome: np.ndarray
+    slip: np.ndarray
+    slip_angle: np.ndarray
+    time_of_loss: np.ndarray
+    closed_gap: np.ndarray
+    sim_time: np.ndarray
+    phase: np.ndarray
+
+    @classmethod
+    def from_outcomes(cls, outcomes: list[list[TrialOutcome]]) -> "TrialBatch":
+        def grid(fn, dtype):
+            return np.array([[fn(o) for o in row] for row in outcomes], dtype=dtype).reshape(len(outcomes), -1)
+        return cls(grid(lambda o: OUTCOME_CODES[o.outcome], np.int8), grid(lambda o: o.slip, float),
+                   grid(lambda o: o.slip_angle, float), grid(lambda o: o.time_of_loss, float),
+                   grid(lambda o: o.closed_gap, float), grid(lambda o: o.sim_time, float),
+                   grid(lambda o: o.phase, object))
+
+
+class Session:
+    """One engine, one object, many trials. The gripper comes from config.gripper and must open to the
+    width the grasps were planned for (GripperError otherwise)."""
+
+    def __init__(self, engine: str, obj: PreparedObject, assets: CollisionAssets, config: SimConfig,
+                 visual: bool = False):
+        self.spec = load_gripper(config.gripper)
+        check_width(self.spec, obj.gripper_width, f"object {obj.name!r}")
+        self.obj = obj
+        self.config = config
+        self.engine = make_engine(engine, obj, assets, self.spec, config, visual)
+
+    def run(self, grasp: Grasp, object_pose: np.ndarray, gripper_offset: np.ndarray, friction: float,
+            on_tick: FrameHook | None = None, stop_early: bool = True) -> TrialOutcome:
+        """One trial: object at object_pose (4, 4), gripper open at grasp.pose() @ gripper_offset (4, 4),
+        object-finger friction ``friction``."""
+        check_width(self.spec, grasp.width, f"a grasp on {self.obj.name!r}")
+        gripper_pose = grasp.pose() @ np.asarray(gripper_offset)
+        return run_trial(self.engine, np.asarray(object_pose), gripper_pose, float(friction), self.spec,
+                         self.config, self.obj.mass.mass, on_tick=on_tick, stop_early=stop_early)
+
+    def run_draws(self, grasps: GraspSet, draws: Draws,
+                  progress: Callable[[int], None] | None = None) -> TrialBatch:
+        """Every grasp k (K) under each of its draws i (draws shape (K, M)); progress(1) after each trial."""
+        k, m = draws.shape
+        if k != len(grasps):
+            raise ValueError(f"{len(grasps)} grasps but draws for {k}")
+        rows = []
+        for a in range(k):
+            row = []
+            for b in range(m):
+                row.append(self.run(grasps[a], draws.object_pose[a, b], draws.gripper_offset[a, b],
+                                    draws.friction[a, b]))
+                if progress:
+                    progress(1)
+            rows.append(row)
+        return TrialBatch.from_outcomes(rows)
+
+    def close(self) -> None:
+        self.engine.close()
+
+
+@contextmanager
+def open_session(engine: str, obj: PreparedObject, assets: CollisionAssets, config: SimConfig,
+                 visual: bool = False) -> Iterator[Session]:
+    """A Session that is closed on exit."""
+    session = Session(engine, obj, assets, config, visual)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+@dataclass(frozen=True)
+class SimTask:
+    """A picklable unit of work: some grasps of one prepared object, some draws each, one engine.
+
+    prepared: the folder written by planning.mesh.save_prepared; centers, axes,
+    approaches (K, 3) and width (m): the grasps; grasp_ids (K,) and draw_ids
+    (M,): which draws (with noise and seed, and object_id the name the label
+    run keyed the draws by).
+    """
+
+    engine: str
+    prepared: Path
+    cache_dir: Path
+    config: SimConfig
+    object_id: str
+    centers: np.ndarray
+    axes: np.ndarray
+    approaches: np.ndarray
+    width: float
+    grasp_ids: np.ndarray
+    draw_ids: np.ndarray
+    noise: NoiseModel
+    seed: int
+
+
+_SESSIONS: "OrderedDict[tuple, Session]" = OrderedDict()
+# Sessions a worker keeps (each holds one compiled scene; a few MB to tens of MB).
+_MAX_SESSIONS = 4
+
+
+def cached_session(engine: str, prepared: Path, cache_dir: Path, config: SimConfig) -> Session:
+    """This process's session for (engine, prepared folder, config), built on first use (LRU of a few)."""
+    key = (engine, str(Path(prepared).resolve()), str(Path(cache_dir).resolve()), config)
+    if key in _SESSIONS:
+        _SESSIONS.move_to_end(key)
+        return _SESSIONS[key]
+    obj = load_prepared(prepared)
+    assets = collision_assets(obj, cache_dir, config.decomposition)
+    session = Session(engine, obj, assets, config)
+    _SESSIONS[key] = session
+    while len(_SESSIONS) > _MAX_SESSIONS:
+        _SESSIONS.popitem(last=False)[1].close()
+    return session
+
+
+def run_task(task: SimTask) -> TrialBatch:
+    """Run a SimTask in this process (reusing its cached session): a TrialBatch (K, M)."""
+    session = cached_session(task.engine, task.prepared, task.cache_dir, task.config)
+    grasps = GraspSet(np.asarray(task.centers), np.asarray(task.axes), np.asarray(task.approaches), task.width)
+    draws = draws_for_grasps(task.noise, task.seed, task.object_id, task.grasp_ids, task.draw_ids)
+    return session.run_draws(grasps, draws)
