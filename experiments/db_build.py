@@ -1,0 +1,246 @@
+"""Building the prior-object database: select objects, label them in parallel, train the
+shape model, assemble the HDF5 file (the pipeline behind `dexsim db build`).
+
+A build folder holds:
+
+    manifest.json      kind "database", the pinned config (labels depend on it), versions, git revision
+    parts/<name>.h5    one file per object, written atomically by the worker that built it;
+                       its existence is the object's completion marker (ok or failed, with reason)
+    shape_model.h5     the trained MV-CNN + PCA, cached by the list of objects it was trained on
+    database.h5        the assembled database (planning.database), written atomically
+    build.json         object counts, shape report, stage seconds
+
+Killed at any moment (even SIGKILL), a rerun of the same command skips the
+objects whose part exists, builds the rest, and reassembles: no object is
+lost, repeated or half-written. Growing the object selection (more per
+category, more categories) reuses every existing part.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from experiments.config import to_dict
+from experiments.objects import ObjectSource, load_manifest, pybullet_data_path, unique_names
+from experiments.store import atomic_write_json, git_revision, open_run, package_versions
+from planning.corpus import CATEGORY_NAMES, generate, object_name
+from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomic_h5, build_entry,
+                               read_part_summary, write_database, write_failure_part, write_part)
+from planning.mesh import MeshError, file_sha256, load_mesh, prepare_mesh
+from planning.noise import stream_seed
+
+# The drill is left out of the default database: it is the paper's object with no near neighbour.
+DEFAULT_CATEGORIES = tuple(c for c in CATEGORY_NAMES if c != "drill")
+RANDOM_CATEGORY = "random"
+
+
+@dataclass(frozen=True)
+class ObjectSelection:
+    """Which objects go in: per_category corpus objects (indices 0..per_category-1, seed
+    corpus_seed) of each category, the first n_random of pybullet_data/random_urdfs at
+    random_scale (their URDFs' scale), and every object of the given TOML manifests."""
+
+    corpus_seed: int = 0
+    per_category: int = 25
+    categories: tuple[str, ...] = DEFAULT_CATEGORIES
+    n_random: int = 1000
+    random_scale: float = 0.015
+    manifests: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.categories) - set(CATEGORY_NAMES))
+        if unknown:
+            raise ValueError(f"unknown corpus categories {unknown} (known: {', '.join(CATEGORY_NAMES)})")
+        if self.per_category < 0 or not 0 <= self.n_random <= 1000:
+            raise ValueError("per_category must be >= 0 and n_random in 0..1000")
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """database: how each object is labelled; objects: which objects; held_out: the fraction of
+    objects (chosen by a hash of the name) kept out of MV-CNN training to measure 1-NN accuracy."""
+
+    database: DatabaseConfig = field(default_factory=DatabaseConfig)
+    objects: ObjectSelection = field(default_factory=ObjectSelection)
+    held_out: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.held_out < 1:
+            raise ValueError(f"held_out must be in [0, 1), got {self.held_out}")
+
+    def pinned(self) -> dict:
+        """The part of the config every stored number depends on (a rerun must match it)."""
+        return {"database": to_dict(self.database), "held_out": self.held_out,
+                "corpus_seed": self.objects.corpus_seed, "random_scale": self.objects.random_scale}
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """One object to build: a corpus object (category, index, seed) or a mesh file (path, scale)."""
+
+    name: str
+    category: str
+    index: int = -1
+    corpus_seed: int = 0
+    path: str = ""
+    scale: float = 1.0
+
+    @property
+    def source(self) -> str:
+        return self.path or f"corpus:{self.category}/{self.index}?seed={self.corpus_seed}"
+
+
+def select_objects(selection: ObjectSelection) -> list[ObjectSpec]:
+    """The objects of a selection, in build order (corpus by category, random, manifests)."""
+    specs = [ObjectSpec(object_name(c, i), c, i, selection.corpus_seed)
+             for c in selection.categories for i in range(selection.per_category)]
+    random_dir = pybullet_data_path() / "random_urdfs"
+    specs += [ObjectSpec(f"random_{i:03d}", RANDOM_CATEGORY, path=str(random_dir / f"{i:03d}" / f"{i:03d}.obj"),
+                         scale=selection.random_scale) for i in range(selection.n_random)]
+    sources = [s for m in selection.manifests for s in load_manifest(m)]
+    taken = [ObjectSource(s.name, Path(s.path or "."), s.scale, s.category) for s in specs]
+    renamed = unique_names(taken + sources)[len(specs):]
+    specs += [ObjectSpec(s.name, s.category or "uncategorised", path=str(s.path), scale=s.scale) for s in renamed]
+    return specs
+
+
+def _prepare(spec: ObjectSpec, config: DatabaseConfig):
+    if spec.path:
+        mesh = load_mesh(spec.path)
+        prep = dataclasses.replace(config.prepare, scale=config.prepare.scale * spec.scale)
+        sha = file_sha256(spec.path)
+    else:
+        mesh = generate(spec.category, spec.index, spec.corpus_seed)
+        prep, sha = config.prepare, ""
+    return prepare_mesh(mesh, spec.name, prep, source=spec.source, source_sha256=sha)
+
+
+def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str) -> tuple[str, str]:
+    """Worker: build one object and write its part file. Returns (name, "" or the failure reason)."""
+    start = time.perf_counter()
+    try:
+        obj = _prepare(spec, config)
+        entry = build_entry(obj, spec.category, config, {"prepare": time.perf_counter() - start})
+    except MeshError as exc:
+        reason = exc.problem
+    except (ValueError, IndexError, RuntimeError, np.linalg.LinAlgError) as exc:
+        # Third-party meshes break trimesh / mesh2sdf in ways no validation foresees; a sweep
+        # records them (with the exception type, so a bug of ours stays recognisable) and goes on.
+        reason = f"{type(exc).__name__}: {exc}"
+    else:
+        write_part(part, entry)
+        return spec.name, ""
+    write_failure_part(part, spec.name, spec.category, spec.source, reason.splitlines()[0] if reason else "failed")
+    return spec.name, reason
+
+
+def _worker_init() -> None:
+    import torch
+    torch.set_num_threads(1)
+
+
+def _held_out(name: str, seed: int, fraction: float) -> bool:
+    return stream_seed(seed, name, "held_out") / 2.0 ** 63 < fraction
+
+
+def _train_shape(parts: list[PartSummary], config: BuildConfig, folder: Path, progress: bool):
+    """Views, D2 and labels of the ok parts; the shape model (trained, or reused from the cache)."""
+    import h5py
+
+    from planning.shape.model import ShapeModel, ShapeReport, fit_shape_model
+
+    views, d2 = [], []
+    for p in parts:
+        with h5py.File(p.path, "r") as f:
+            views.append(np.asarray(f["entry/views"]))
+            d2.append(np.asarray(f["entry/d2"]))
+    views, d2 = np.stack(views), np.stack(d2)
+    classes = tuple(sorted({p.category for p in parts}))
+    labels = np.array([classes.index(p.category) for p in parts])
+    train = np.array([not _held_out(p.name, config.database.seed, config.held_out) for p in parts])
+    key = hashlib.sha256(json.dumps([[p.name for p in parts], config.pinned()], sort_keys=True).encode()).hexdigest()
+    cache = folder / "shape_model.h5"
+    if cache.exists():
+        with h5py.File(cache, "r") as f:
+            if f.attrs.get("key") == key:
+                report = ShapeReport(**{k: (tuple(v) if k == "losses" else v)
+                                        for k, v in json.loads(f.attrs["report"]).items()})
+                return ShapeModel.load(f["model"]), report, views, d2, train
+    bar = tqdm(total=config.database.train.epochs, desc="train MV-CNN", unit="epoch", disable=not progress)
+    model, report = fit_shape_model(views, labels, classes, config.database.views, train, d2,
+                                    config.database.train, config.database.net,
+                                    progress=lambda epoch, loss: (bar.update(1), bar.set_postfix(loss=f"{loss:.3f}")))
+    bar.close()
+    atomic_h5(cache, lambda f: (f.attrs.update({"key": key, "report": json.dumps(dataclasses.asdict(report))}),
+                                 model.save(f.create_group("model"))))
+    return model, report, views, d2, train
+
+
+@dataclass
+class BuildResult:
+    folder: Path
+    n_objects: int
+    failures: list[PartSummary]
+    report: object
+    seconds: dict[str, float]
+
+
+def build_database(config: BuildConfig, out: str | Path, workers: int | None = None,
+                   progress: bool = True) -> BuildResult:
+    """Build (or resume, or grow) the database in folder ``out``; see the module docstring."""
+    t0 = time.perf_counter()
+    folder = open_run(out, "database", config.pinned())
+    parts_dir = folder / "parts"
+    parts_dir.mkdir(exist_ok=True)
+    specs = select_objects(config.objects)
+    todo = [s for s in specs if not (parts_dir / f"{s.name}.h5").exists()]
+    workers = workers or os.cpu_count() or 1
+    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="db build", unit="obj", disable=not progress)
+    if todo:
+        # One BLAS / OpenMP thread per worker: the pool already uses every core.
+        saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+        os.environ.update({k: "1" for k in saved})
+        try:
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
+                                     initializer=_worker_init) as pool:
+                futures = [pool.submit(build_object, s, config.database, str(parts_dir / f"{s.name}.h5"))
+                           for s in todo]
+                for fut in as_completed(futures):
+                    name, reason = fut.result()
+                    bar.set_postfix_str(name if not reason else f"{name} failed")
+                    bar.update(1)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+    bar.close()
+    t1 = time.perf_counter()
+    summaries = [read_part_summary(parts_dir / f"{s.name}.h5") for s in specs]
+    ok = [p for p in summaries if p.status == "ok"]
+    failures = [p for p in summaries if p.status != "ok"]
+    if not ok:
+        raise MeshError(out, "no object could be labelled; nothing to build a database from")
+    model, report, views, d2, train = _train_shape(ok, config, folder, progress)
+    t2 = time.perf_counter()
+    psi = model.embed(views)
+    attrs = {"versions": package_versions(), "git_revision": git_revision(), "shape_report": dataclasses.asdict(report)}
+    write_database(folder / DATABASE_FILE, ok, failures, psi, d2, train, model, config.database, attrs)
+    t3 = time.perf_counter()
+    seconds = {"objects": t1 - t0, "shape": t2 - t1, "assemble": t3 - t2, "total": t3 - t0}
+    atomic_write_json(folder / "build.json", {"n_objects": len(ok), "n_failed": len(failures),
+                                              "built_now": len(todo), "seconds": seconds,
+                                              "shape_report": dataclasses.asdict(report)})
+    return BuildResult(folder, len(ok), failures, report, seconds)
