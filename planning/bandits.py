@@ -140,18 +140,23 @@ class LazyClosureOracle:
     """Force closure of draw n of grasp k, computed on demand in chunks and cached.
 
     The draws are ``draws_for_grasps(noise, seed, obj.name, [k], [n])``, as in
-    ``dexsim label``, evaluated by ``planning.pf.evaluate_draws``; when arm k first
-    needs draw n, draws n .. n + chunk - 1 of that arm are evaluated at once. table
-    (K, N) bool, if given, holds draws 0 .. N - 1 already computed (e.g. a label run's
-    closure column) and is used as the start of the cache.
+    ``dexsim label``, evaluated by ``planning.pf.evaluate_draws``. When arm k needs a
+    draw it has not got, the next max(chunk, computed so far) draws of that arm are
+    evaluated at once (geometric growth: an arm pulled n times costs O(log n) calls).
+    prefetch: the first such request evaluates the first ``chunk`` draws of every arm
+    that has none, in one call vectorised over arms (a per-arm call costs milliseconds
+    of fixed overhead, more than its 64 draws). table (K, N) bool, if given, holds draws
+    0 .. N - 1 already computed (e.g. a label run's closures) and starts the cache.
     """
 
     def __init__(self, obj: PreparedObject, grasps: GraspSet, noise: NoiseModel, seed: int,
-                 model: FrictionModel = FrictionModel(), chunk: int = 64, table: np.ndarray | None = None):
+                 model: FrictionModel = FrictionModel(), chunk: int = 64, table: np.ndarray | None = None,
+                 prefetch: bool = True):
         if chunk < 1:
             raise ValueError(f"chunk must be at least 1, got {chunk}")
         self.obj, self.grasps, self.noise, self.seed, self.model = obj, grasps, noise, int(seed), model
         self.chunk = int(chunk)
+        self.prefetch = prefetch
         k = len(grasps)
         start = np.zeros((k, 0), dtype=bool) if table is None else np.asarray(table, dtype=bool)
         if start.shape[0] != k:
@@ -161,6 +166,11 @@ class LazyClosureOracle:
         self.computed = np.full(k, start.shape[1], dtype=np.int64)
         self.evaluated = 0   # grasp-draws evaluated here (not taken from the table)
 
+    @property
+    def cached(self) -> np.ndarray:
+        """Closures computed so far, (K, C) bool; row k is valid up to ``computed[k]``."""
+        return self._cache
+
     def outcome(self, arm: int, n: int) -> bool:
         if n >= self.computed[arm]:
             self._extend(arm, n)
@@ -168,16 +178,21 @@ class LazyClosureOracle:
 
     def _extend(self, arm: int, n: int) -> None:
         first = int(self.computed[arm])
-        count = max(self.chunk, n + 1 - first)
+        if self.prefetch and first == 0:
+            arms = np.flatnonzero(self.computed == 0)
+            count = max(self.chunk, n + 1)
+        else:
+            arms = np.array([arm])
+            count = max(self.chunk, first, n + 1 - first)
         if first + count > self._cache.shape[1]:
             grown = np.zeros((len(self._cache), max(2 * self._cache.shape[1], first + count)), dtype=bool)
             grown[:, :self._cache.shape[1]] = self._cache
             self._cache = grown
-        draws = draws_for_grasps(self.noise, self.seed, self.obj.name, [arm], np.arange(first, first + count))
-        out = evaluate_draws(self.obj, self.grasps.take([arm]), draws, self.model)
-        self._cache[arm, first:first + count] = out.closure[0]
-        self.computed[arm] = first + count
-        self.evaluated += count
+        draws = draws_for_grasps(self.noise, self.seed, self.obj.name, arms, np.arange(first, first + count))
+        out = evaluate_draws(self.obj, self.grasps.take(arms), draws, self.model)
+        self._cache[arms, first:first + count] = out.closure
+        self.computed[arms] = first + count
+        self.evaluated += count * len(arms)
 
 
 def bandit_rng(seed: int, object_id: str, trial: int) -> np.random.Generator:

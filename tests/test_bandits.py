@@ -196,15 +196,20 @@ def test_lazy_oracle_uses_the_label_draws(box):
     grasps = sample_antipodal(box, seed=0).take(np.arange(12))
     noise = NoiseModel()
     _, outcomes = estimate_pf(box, grasps, noise, seed=3, n_draws=150)
-    lazy = LazyClosureOracle(box, grasps, noise, seed=3, chunk=40)
-    for k in (0, 5, 11):
-        got = [lazy.outcome(k, n) for n in range(150)]
-        np.testing.assert_array_equal(got, outcomes.closure[k])
-    assert lazy.computed[0] == 160 and lazy.computed[1] == 0
+    for prefetch in (False, True):
+        lazy = LazyClosureOracle(box, grasps, noise, seed=3, chunk=40, prefetch=prefetch)
+        for k in (0, 5, 11):
+            got = [lazy.outcome(k, n) for n in range(150)]
+            np.testing.assert_array_equal(got, outcomes.closure[k])
+        # Chunks of 40, then geometric growth: 40 + 40 + 80 = 160 draws for 150 pulls.
+        assert lazy.computed[0] == 160
+        # Prefetching gave every arm its first chunk in the first call.
+        assert lazy.computed[1] == (40 if prefetch else 0)
+        assert lazy.evaluated == 3 * 160 + (9 * 40 if prefetch else 0)
     # Seeded with the first 100 draws, it evaluates only what lies beyond them.
     seeded = LazyClosureOracle(box, grasps, noise, seed=3, chunk=40, table=outcomes.closure[:, :100])
     assert [seeded.outcome(4, n) for n in range(150)] == list(outcomes.closure[4])
-    assert seeded.evaluated == 80
+    assert seeded.evaluated == 100
     # A bandit on the lazy oracle sees the same outcomes as on the full table.
     cfg = BanditConfig(policy="thompson", n_iterations=300)
     a = run_bandit(LazyClosureOracle(box, grasps, noise, seed=3), 12, cfg, bandit_rng(3, "box", 0))
