@@ -49,7 +49,7 @@ def tilted_pad_poses(spec: GripperSpec, side: float, tilt: float) -> tuple[np.nd
 
 
 def slide_distance(engine: Engine, spec: GripperSpec, cube: PreparedObject, friction: float, tilt: float,
-                   duration: float = 0.5) -> float:
+                   duration: float = 1.0) -> float:
     """How far (m) the cube moves along the pad in ``duration`` s on a pad tilted by ``tilt`` rad."""
     side = float(cube.extents[0])
     gripper, start = tilted_pad_poses(spec, side, tilt)
@@ -65,7 +65,7 @@ def slide_distance(engine: Engine, spec: GripperSpec, cube: PreparedObject, fric
 
 
 def critical_tilt(engine: Engine, spec: GripperSpec, cube: PreparedObject, friction: float,
-                  angles: np.ndarray, slip: float = 0.002, duration: float = 0.5) -> float:
+                  angles: np.ndarray, slip: float = 0.002, duration: float = 1.0) -> float:
     """The smallest tilt (rad) among ``angles`` at which the cube slides more than ``slip`` m (NaN if none)."""
     for a in np.sort(np.asarray(angles, dtype=float)):
         if slide_distance(engine, spec, cube, friction, a, duration) > slip:

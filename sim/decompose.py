@@ -111,11 +111,10 @@ def convex_piece(points: np.ndarray, max_vertices: int) -> trimesh.Trimesh | Non
     """
     pts = np.asarray(points, dtype=float)
     try:
-        hull = ConvexHull(pts)
-        pts = pts[hull.vertices]
+        pts = pts[ConvexHull(pts).vertices]
         if len(pts) > max_vertices:
             pts = pts[farthest_points(pts, max_vertices)]
-            hull = ConvexHull(pts)
+        hull = ConvexHull(pts)
     except (QhullError, ValueError):
         return None
     if hull.volume < MIN_PIECE_VOLUME:

@@ -14,8 +14,9 @@ palm have lateral friction 1 and spinning 0; the object has lateral
 friction mu and spinning friction (2/3) mu a; so every object-gripper
 contact gets exactly mu and (2/3) mu a (tested on a tilted pad).
 
-Each trial starts from restoreState of the state saved after loading, so
-contact caches and solver warm starts never leak from one trial to the next.
+Each trial starts from restoreState of the state saved after loading, with
+the object and gripper first parked apart so that no contact manifold (with
+its warm-start impulses and friction anchors) survives from one trial to the next.
 """
 
 from __future__ import annotations
@@ -81,11 +82,15 @@ class PybulletEngine(Engine):
             if s.contact_stiffness > 0:
                 pb.changeDynamics(self.gripper, link, contactStiffness=s.contact_stiffness,
                                   contactDamping=s.contact_damping, physicsClientId=c)
+        # Sleeping would freeze a resting object (and its timer survives restoreState): never sleep.
         pb.changeDynamics(self.object, -1, rollingFriction=0.0, linearDamping=0.0, angularDamping=0.0,
+                          activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
+        pb.changeDynamics(self.gripper, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
                           physicsClientId=c)
         for joint in (0, 1):
             pb.setJointMotorControl2(self.gripper, joint, pb.VELOCITY_CONTROL, targetVelocity=0, force=0,
                                      physicsClientId=c)
+        self._park()
         self._state_id = pb.saveState(physicsClientId=c)
         self._force = np.zeros(3)
 
@@ -112,9 +117,19 @@ class PybulletEngine(Engine):
             linkJointTypes=[pb.JOINT_PRISMATIC] * 2, linkJointAxis=[[1, 0, 0], [-1, 0, 0]],
             physicsClientId=c)
 
+    def _park(self) -> None:
+        """Move the object far from the gripper and run collision detection, so Bullet drops their
+        contact manifold: restoreState does not, and a reused manifold's cached impulses and friction
+        anchors made a trial depend on the one before it."""
+        c = self.client
+        pb.resetBasePositionAndOrientation(self.object, [0.0, 0.0, 100.0], [0, 0, 0, 1], physicsClientId=c)
+        pb.resetBasePositionAndOrientation(self.gripper, [0.0, 0.0, -100.0], [0, 0, 0, 1], physicsClientId=c)
+        pb.performCollisionDetection(physicsClientId=c)
+
     def reset(self, object_pose, gripper_pose, friction):
         c = self.client
         pb.restoreState(self._state_id, physicsClientId=c)
+        self._park()
         mu = float(friction)
         pb.changeDynamics(self.object, -1, lateralFriction=mu,
                           spinningFriction=self.config.torsional_coefficient(mu), physicsClientId=c)

@@ -1,0 +1,78 @@
+"""Collision assets: CoACD on disk cache, the convex-hull fallback, and mass from planning in both models."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import mujoco
+import numpy as np
+import pybullet as pb
+import pytest
+import trimesh
+
+from planning.mesh import PrepareConfig, prepare_mesh
+from planning.sdf import SdfConfig
+from sim.assets import collision_assets
+from sim.config import DecompositionConfig
+from sim.decompose import convex_piece, run_coacd_limited
+
+
+@pytest.fixture(scope="module")
+def tube():
+    """A thick-walled tube (hollow): its convex hull holds far more volume than the object."""
+    mesh = trimesh.creation.annulus(r_min=0.02, r_max=0.03, height=0.06, sections=24)
+    return prepare_mesh(mesh, "tube", PrepareConfig(sdf=SdfConfig(resolution=24)))
+
+
+def test_second_call_uses_the_cache(tmp_path, box):
+    first = collision_assets(box, tmp_path)
+    assert not first.cached and first.method == "coacd" and not first.fell_back
+    start = time.perf_counter()
+    second = collision_assets(box, tmp_path)
+    assert second.cached and time.perf_counter() - start < 0.5
+    assert second.folder == first.folder and second.key == first.key
+    assert [p.name for p in second.piece_paths] == [p.name for p in first.piece_paths]
+    # A different setting is a different entry.
+    third = collision_assets(box, tmp_path, DecompositionConfig(threshold=0.2))
+    assert third.folder != first.folder and not third.cached
+
+
+def test_time_limit_falls_back_to_the_hull_and_records_it(tmp_path, tube):
+    assets = collision_assets(tube, tmp_path, DecompositionConfig(time_limit=0.01))
+    assert assets.fell_back and assets.method == "convex-hull" and len(assets.pieces) == 1
+    assert "time limit" in assets.reason
+    meta = json.loads((assets.folder / "assets.json").read_text())
+    assert meta["fell_back"] is True and "time limit" in meta["reason"]
+    assert collision_assets(tube, tmp_path, DecompositionConfig(time_limit=0.01)).fell_back
+
+
+def test_a_crashing_coacd_is_reported_not_raised(tube):
+    # CoACD throws a C++ exception (which aborts its process) for a threshold outside [0.01, 1].
+    parts, reason = run_coacd_limited(tube.mesh.vertices, tube.mesh.faces, {"threshold": 5.0}, 60.0)
+    assert parts is None and "crashed" in reason
+
+
+def test_mass_and_inertia_come_from_planning_not_the_hulls(tmp_path, tube):
+    assets = collision_assets(tube, tmp_path, DecompositionConfig(time_limit=0.01))
+    hull_mass = assets.pieces[0].volume * 1000.0
+    assert tube.mass.mass < 0.7 * hull_mass          # the tube is hollow
+    model = mujoco.MjModel.from_xml_path(str(assets.mjcf_path))
+    assert model.body_mass[model.body("object").id] == pytest.approx(tube.mass.mass, rel=1e-6)
+    client = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(assets.urdf_path), flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client)
+        info = pb.getDynamicsInfo(body, -1, physicsClientId=client)
+        assert info[0] == pytest.approx(tube.mass.mass, rel=1e-6)
+        assert sorted(info[2]) == pytest.approx(sorted(np.linalg.eigvalsh(tube.mass.inertia)), rel=1e-4)
+        np.testing.assert_allclose(info[3], tube.mass.com, atol=1e-6)
+    finally:
+        pb.disconnect(client)
+
+
+def test_vertex_cap_is_enforced():
+    pts = trimesh.creation.icosphere(subdivisions=3, radius=0.03).vertices
+    piece = convex_piece(pts, 20)
+    assert len(piece.vertices) <= 20 and piece.is_watertight
+    assert piece.volume > 0.6 * (4 / 3 * np.pi * 0.03 ** 3)
+    assert convex_piece(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]]), 20) is None
