@@ -264,11 +264,11 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
         s = engine.state()
         if on_tick:
             on_tick(engine, clock)
+        if not math.isnan(loss_time):
+            continue                      # decided; a replay keeps showing the fall
         problem = _instability(s, t, spec, cmd.palm)
         if problem:
             return done(UNSTABLE, phase, detail=problem, gap=gap)
-        if not math.isnan(loss_time):
-            continue
         slip, angle = _relative_motion(rel0, invert(s.palm_pose) @ s.object_pose)
         lost_for = 0.0 if s.gripper_contact else lost_for + dt
         if lost_for >= t.loss_time or slip > t.max_slip:
