@@ -42,11 +42,14 @@ class LabelConfig:
 
     seed: run seed; the draws and the sampler are keyed by it and the object name.
     n_draws: Monte Carlo draws per grasp for P_F. confidence: CI level.
+    gripper_collisions: also check, per draw, whether the open gripper's pads and
+        palm (sampler.jaws) start clear of the object, giving pf_clear beside pf.
     """
 
     seed: int = 0
     n_draws: int = 100
     confidence: float = 0.95
+    gripper_collisions: bool = True
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
     noise: NoiseModel = field(default_factory=NoiseModel)
@@ -80,7 +83,8 @@ def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
     grasps = sample_antipodal(obj, config.sampler, seed=stream_seed(config.seed, source.name, "antipodal"))
     contacts = find_contacts(obj, grasps.centers, grasps.axes, grasps.width)
     estimate, outcomes = estimate_pf(obj, grasps, config.noise, config.seed, config.n_draws,
-                                     config.friction, confidence=config.confidence)
+                                     config.friction, confidence=config.confidence,
+                                     jaws=config.sampler.jaws if config.gripper_collisions else None)
     epsilon = nominal_epsilon(obj, grasps, config.noise.friction_mean, config.friction)
     return ObjectLabels(source, obj, grasps, contacts, estimate, outcomes, epsilon,
                         time.perf_counter() - start)
@@ -101,7 +105,9 @@ def grasp_table(labels: ObjectLabels) -> pa.Table:
     cols |= _xyz("normal1", c.normals[:, 0]) | _xyz("normal2", c.normals[:, 1])
     cols |= {"pf": e.pf, "pf_ci_low": e.ci_low, "pf_ci_high": e.ci_high,
              "n_draws": np.full(k, e.n_draws, dtype=np.int64), "n_missed": e.n_missed.astype(np.int64),
-             "n_start_inside": e.n_start_inside.astype(np.int64), "epsilon": labels.epsilon}
+             "n_start_inside": e.n_start_inside.astype(np.int64), "epsilon": labels.epsilon,
+             "pf_clear": e.pf_clear if e.pf_clear is not None else np.full(k, np.nan),
+             "n_collision": e.n_collision.astype(np.int64) if e.n_collision is not None else np.full(k, -1)}
     return pa.table(cols)
 
 
@@ -115,6 +121,8 @@ def draw_table(labels: ObjectLabels) -> pa.Table:
         "friction": out.friction.reshape(-1),
         "contact": [CONTACT_STATUS_NAMES[int(s)] for s in out.status.reshape(-1)],
         "closure": out.closure.reshape(-1),
+        "gripper_clear": pa.array(out.gripper_clear.reshape(-1) if out.gripper_clear is not None else [None] * (k * m),
+                                  type=pa.bool_()),
     })
 
 

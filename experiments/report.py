@@ -54,7 +54,8 @@ def grasp_outcomes(draws: pd.DataFrame) -> pd.DataFrame:
     """Per (condition, object, grasp): trials, success rate, P_F, epsilon."""
     g = draws.groupby(CONDITION + ["object", "grasp_id"], sort=True)
     return g.agg(trials=("held", "size"), success=("held", "mean"), pf=("pf", "first"),
-                 epsilon=("epsilon", "first"), analytic=("closure", "mean")).reset_index()
+                 pf_clear=("pf_clear", "first"), epsilon=("epsilon", "first"),
+                 analytic=("closure", "mean")).reset_index()
 
 
 def condition_summary(draws: pd.DataFrame, reps: int, seed: int = 0) -> pd.DataFrame:
@@ -75,7 +76,17 @@ def condition_summary(draws: pd.DataFrame, reps: int, seed: int = 0) -> pd.DataF
             "auc_epsilon": cluster_bootstrap(roc_auc, dkey, (d.epsilon.to_numpy(float), held), reps, seed),
             "kappa_closure": cluster_bootstrap(cohen_kappa, dkey, (closure, held), reps, seed),
         }
+        if d.pf_clear.notna().all():
+            # The same predictors with the gripper's body checked analytically (planning.approach).
+            clear = d.gripper_clear.to_numpy(bool)
+            est["spearman_clear"] = cluster_bootstrap(spearman, gkey, (g.pf_clear.to_numpy(), g.success.to_numpy()),
+                                                      reps, seed)
+            est["auc_pf_clear"] = cluster_bootstrap(roc_auc, dkey, (d.pf_clear.to_numpy(float), held), reps, seed)
+            est["kappa_closure_clear"] = cluster_bootstrap(cohen_kappa, dkey, (closure & clear, held), reps, seed)
+        clean = d.outcome.to_numpy() != "start_in_collision"
+        est["auc_pf_clean_start"] = cluster_bootstrap(roc_auc, dkey[clean], (pf_draw[clean], held[clean]), reps, seed)
         row = dict(zip(CONDITION, key)) | {"grasps": len(g), "draws": len(d), "success_rate": held.mean(),
+                                           "success_rate_clean_start": held[clean].mean() if clean.any() else np.nan,
                                            "mean_pf": g.pf.mean(), "brier": float(np.mean((pf_draw - held) ** 2)),
                                            "closure_accuracy": float((closure == held).mean())}
         for name, e in est.items():
@@ -266,6 +277,10 @@ def build_report(run: str | Path, reps: int = 1000, videos: dict[int, Path] | No
     key_cols = CONDITION + ["grasps", "draws", "success_rate", "mean_pf", "spearman", "spearman_low",
                             "spearman_high", "kendall", "auc_pf", "auc_pf_low", "auc_pf_high", "auc_epsilon",
                             "kappa_closure", "kappa_closure_low", "kappa_closure_high", "brier"]
+    clear_cols = CONDITION + [c for c in ("spearman_clear", "spearman_clear_low", "spearman_clear_high",
+                                          "auc_pf_clear", "auc_pf_clear_low", "auc_pf_clear_high",
+                                          "kappa_closure_clear", "success_rate_clean_start", "auc_pf_clean_start")
+                              if c in summary]
     confusion_cols = CONDITION + ["tn", "fp", "fn", "tp", "closure_accuracy"]
     topk_cols = CONDITION + [f"top{k}_{m}" for k in TOP_K for m in ("success", "precision")]
     failures = t.failures if not t.failures.empty else pd.DataFrame({"note": ["no failed tasks"]})
@@ -288,6 +303,8 @@ A draw succeeds only when held. Intervals are 95 % bootstraps over grasps. All n
 files beside this page.</p>
 <h2>Per condition</h2>{_table_html(summary[key_cols])}
 <img src="pf_vs_success.png"><img src="calibration.png"><img src="roc.png">
+<h2>With the gripper's body: P_F counting draws where the open gripper starts in the object as failures,
+and P_F among the draws that started clear</h2>{_table_html(summary[clear_cols])}
 <h2>Analytic force closure against held, draw by draw</h2>{_table_html(summary[confusion_cols])}
 <h2>Precision of the top-k grasps by P_F (per object)</h2>{_table_html(summary[topk_cols])}
 <h2>PyBullet against MuJoCo on the same draws</h2>{_table_html(agreement) if not agreement.empty else "<p>one engine only</p>"}
@@ -303,3 +320,18 @@ files beside this page.</p>
 </body></html>"""
     (out / "index.html").write_text(page)
     return out / "index.html"
+
+
+def cmd_report(args) -> int:
+    page = build_report(args.run, reps=args.bootstrap)
+    print(f"report: {page}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="write the correlation report of a sweep run",
+                       description="Correlation of analytic P_F with simulated success for a finished "
+                                   "sweep folder: HTML page, PNG plots and CSV tables in RUN/report/.")
+    p.add_argument("run", type=Path, help="a sweep run folder (results/<name>)")
+    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for intervals (default 1000)")
+    p.set_defaults(func=cmd_report)

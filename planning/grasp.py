@@ -4,7 +4,7 @@ A grasp is a centre x and a unit closing axis v (Section III-A); the jaws
 open to the gripper's maximum width w. Jaw 1 starts at x - (w/2) v and
 closes along +v, jaw 2 starts at x + (w/2) v and closes along -v; each stops
 at the first point where it enters the object (Section III-C; the sign change
-of the SDF is refined by bisection instead of stopping in an epsilon band).
+of the SDF is refined by false position instead of stopping in an epsilon band).
 
 For the simulators a grasp also carries an approach direction a, orthogonal
 to v, along which the fingers point (palm on the -a side). The gripper frame
@@ -13,11 +13,12 @@ has x = v, z = a, y = z cross x.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
 
+from planning.approach import JawGeometry, choose_approaches
 from planning.mesh import MeshError, PreparedObject
 from planning.quality import friction_cone_facet_normals
 
@@ -170,6 +171,10 @@ class AntipodalConfig:
     dedupe_distance (m) and dedupe_angle (rad): a candidate closer than both to
     an accepted grasp (axis sign ignored) is a near duplicate and dropped;
     batch: contact points tried per vectorised round; max_rounds: give up after.
+    jaws, approach_angles: the gripper's boxes and how many rotations about the
+    axis are tried for a collision-free approach (planning.approach);
+    require_clear_approach: drop candidates the open gripper cannot reach at
+    any of those rotations (they could never be executed).
     """
 
     n_grasps: int = 250
@@ -179,6 +184,9 @@ class AntipodalConfig:
     dedupe_angle: float = np.deg2rad(10.0)
     batch: int = 2000
     max_rounds: int = 20
+    jaws: JawGeometry = field(default_factory=JawGeometry)
+    approach_angles: int = 16
+    require_clear_approach: bool = True
 
     def __post_init__(self) -> None:
         if self.n_grasps < 1:
@@ -242,7 +250,10 @@ def sample_antipodal(obj: PreparedObject, config: AntipodalConfig = AntipodalCon
     in the friction cone around c1's inward normal, finds the far contact c2
     as the first surface met coming back from c1 + w v, and forms x = (c1 + c2) / 2.
     A candidate is kept when the jaws, closing from x -+ (w/2) v, touch the
-    object with the axis inside both friction cones, and it is not a near
+    object with the axis inside both friction cones, the open gripper can
+    approach it without touching the object (unless not required; the
+    approach is the clearest of ``approach_angles`` rotations about the axis,
+    preferring the one towards the centre of mass), and it is not a near
     duplicate of a kept one. Raises NoGraspError if no candidate survives.
     """
     rng = np.random.default_rng(seed)
@@ -250,6 +261,7 @@ def sample_antipodal(obj: PreparedObject, config: AntipodalConfig = AntipodalCon
     half_angle = np.arctan(config.friction)
     centers: list[np.ndarray] = []
     axes: list[np.ndarray] = []
+    approaches: list[np.ndarray] = []
     tried = 0
     for _ in range(config.max_rounds):
         c1 = sample_surface_points(obj, config.batch, rng)
@@ -267,17 +279,22 @@ def sample_antipodal(obj: PreparedObject, config: AntipodalConfig = AntipodalCon
         v = v[hit]
         contacts = find_contacts(obj, x, v, width)
         keep = axis_in_cones(contacts, v, config.friction, config.cone_facets)
-        for xi, vi in zip(x[keep], v[keep]):
+        x, v = x[keep], v[keep]
+        a, gap = choose_approaches(obj, x, v, default_approaches(x, v, obj.mass.com), width, config.jaws,
+                                   config.approach_angles)
+        if config.require_clear_approach:
+            x, v, a = x[gap > 0], v[gap > 0], a[gap > 0]
+        for xi, vi, ai in zip(x, v, a):
             if not _near_duplicate(xi, vi, np.array(centers).reshape(-1, 3), np.array(axes).reshape(-1, 3), config):
                 centers.append(xi)
                 axes.append(vi)
+                approaches.append(ai)
                 if len(centers) == config.n_grasps:
                     break
         if len(centers) == config.n_grasps:
             break
     if not centers:
-        raise NoGraspError(obj.source, f"no antipodal grasp fits the {width * 1e3:.0f} mm gripper "
+        reach = " with a collision-free approach" if config.require_clear_approach else ""
+        raise NoGraspError(obj.source, f"no antipodal grasp fits the {width * 1e3:.0f} mm gripper{reach} "
                                        f"(tried {tried} contact points at friction {config.friction})")
-    c = np.array(centers)
-    a = np.array(axes)
-    return GraspSet(c, a, default_approaches(c, a, obj.mass.com), width)
+    return GraspSet(np.array(centers), np.array(axes), np.array(approaches), width)

@@ -25,7 +25,8 @@ def _tables(tmp_path, informative: bool, identical_engines: bool):
                     rows.append({"object": obj, "grasp_id": g, "draw": i, "engine": engine, "variant": "default",
                                  "protocol": "lift", "outcome": "held" if held else "dropped", "held": held,
                                  "slip": 0.0, "time_of_loss": np.nan, "friction": 0.5, "closure": closure,
-                                 "contact": "ok", "pf": pf, "epsilon": 0.1 * pf})
+                                 "contact": "ok", "pf": pf, "epsilon": 0.1 * pf, "pf_clear": pf,
+                                 "gripper_clear": True})
     run = tmp_path / "run"
     run.mkdir(parents=True)
     pd.DataFrame(rows).to_parquet(run / "draws.parquet")
