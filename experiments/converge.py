@@ -1,0 +1,563 @@
+"""`dexsim converge CONFIG`: the convergence experiments of the paper's Figs. 8 and 9.
+
+For held-out test objects it runs uniform allocation, Thompson sampling and Dex-Net 1.0
+(correlated Thompson sampling with CCBP priors from the N_n nearest of 0, 15, 150, 1,500
+prior objects) for many trials, and reports the normalised P_F of the returned grasp
+(its brute-force P_F over the best brute-force P_F among the candidates) against
+iteration.
+
+The test objects are new: corpus objects of the database's categories with indices the
+database does not hold, plus objects of categories it does not hold at all (the drill,
+the paper's shape with no near neighbour). Each is prepared, sampled and labelled exactly
+as the database's objects are (its config, seed and noise), and embedded with the
+database's shape model. The prior objects are nested random subsets of the database.
+The kernel weights are chosen by grid search on database objects (validation split),
+each with the prior from its neighbours among the others (Section IV-C).
+
+Stages, each resumable (a rerun redoes only what is missing):
+
+1. ``weights.json``: the grid search (or the configured weights).
+2. ``objects/<name>/setup.npz``: per test object, the candidate grasps, brute-force
+   closure of draws 0..truth_draws-1 (the bandits' n-th pull of grasp k is draw n, as in
+   ``dexsim label``), the CCBP prior per prior size and the K x K kernel.
+3. ``chunks/runs/<object>__<method>.parquet``: every trial's returned grasp per iteration.
+4. ``curves.csv``, ``iterations.csv``, ``curves.png``, ``summary.json`` rebuilt from 2-3.
+
+Stages 2 and 3 run in a process pool (``executor``).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+from tqdm import tqdm
+
+from experiments.config import ConfigError, apply_overrides, build, load_toml, to_dict
+from experiments.executors import ExecutorConfig, Task, TaskResult, run_tasks
+from experiments.store import RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
+from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
+from planning.noise import stream_seed
+from planning.priors import KernelWeights, PriorObject, ValidationObject, WeightGrid, ccbp_prior, kernel_matrix, \
+    select_weights
+
+BASELINES = ("uniform", "thompson", "bayes_ucb")
+_DEXNET = re.compile(r"^dexnet_(\d+)$")
+LEVELS = (0.90, 0.95)
+RULES = ("lcb", "mean")
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Test objects: per_category new corpus objects of each database category (indices
+    from first_index on, corpus seed corpus_seed; categories: restrict to these, empty: all
+    corpus categories in the database), plus per_category objects of each novel category
+    (corpus categories the database must not hold)."""
+
+    per_category: int = 1
+    categories: tuple[str, ...] = ()
+    novel_categories: tuple[str, ...] = ("drill",)
+    first_index: int = 1000
+    corpus_seed: int = 0
+
+
+@dataclass(frozen=True)
+class ConvergeConfig:
+    """database: the folder or file of ``dexsim db build``. methods: "uniform", "thompson",
+    "bayes_ucb" (independent arms) and "dexnet_<n>" (correlated Thompson sampling, prior
+    from the n_neighbours nearest of n prior objects; n = 0: no prior, correlated updates
+    only). truth_draws: brute-force draws per grasp (at least n_iterations, so no arm runs
+    out). prior_trials: 0 uses each prior grasp's stored trials N (the paper); > 0 counts
+    every prior grasp as that many trials with its P_F. weights: used as given when
+    search_weights is false. validation_objects: database objects (across categories) the
+    weights are scored on; search_grasps: grasps sampled from each. figure_categories:
+    categories whose test objects get their own panels (the paper's figures)."""
+
+    database: str = "results/db"
+    seed: int = 0
+    n_trials: int = 25
+    n_iterations: int = 2000
+    methods: tuple[str, ...] = ("uniform", "thompson", "dexnet_0", "dexnet_15", "dexnet_150", "dexnet_1500")
+    n_neighbours: int = 10
+    truth_draws: int = 2000
+    prior_trials: float = 0.0
+    confidence: float = 0.75
+    test: SplitConfig = field(default_factory=SplitConfig)
+    search_weights: bool = True
+    weights: KernelWeights = field(default_factory=KernelWeights)
+    grid: WeightGrid = field(default_factory=WeightGrid)
+    validation_objects: int = 20
+    search_grasps: int = 64
+    figure_categories: tuple[str, ...] = ()
+    executor: ExecutorConfig = field(default_factory=lambda: ExecutorConfig(kind="pool", workers=2))
+
+    def __post_init__(self) -> None:
+        for m in self.methods:
+            if m not in BASELINES and not _DEXNET.match(m):
+                raise ValueError(f"unknown method {m!r} (use {', '.join(BASELINES)} or dexnet_<n>)")
+        if len(set(self.methods)) != len(self.methods) or not self.methods:
+            raise ValueError("methods must be a non-empty list without repeats")
+        if self.n_trials < 1 or self.n_iterations < 1:
+            raise ValueError("n_trials and n_iterations must be at least 1")
+        if self.truth_draws < self.n_iterations:
+            raise ValueError(f"truth_draws ({self.truth_draws}) must be at least n_iterations ({self.n_iterations})")
+        if self.n_neighbours < 1:
+            raise ValueError("n_neighbours must be at least 1")
+
+    @property
+    def prior_sizes(self) -> list[int]:
+        return sorted({int(_DEXNET.match(m).group(1)) for m in self.methods if _DEXNET.match(m)})
+
+
+@dataclass(frozen=True)
+class HeldOutObject:
+    """A test object to generate: corpus category and index; novel: its category is not in the database."""
+
+    name: str
+    category: str
+    index: int
+    novel: bool
+
+
+def method_label(method: str) -> str:
+    m = _DEXNET.match(method)
+    if m:
+        return f"Dex-Net 1.0, {m.group(1)} prior objects"
+    return {"uniform": "uniform allocation", "thompson": "Thompson sampling", "bayes_ucb": "Bayes-UCB"}[method]
+
+
+def select_test_objects(db, split: SplitConfig) -> list[HeldOutObject]:
+    """The test objects of a split against a database (names never in the database)."""
+    from planning.corpus import CATEGORY_NAMES, object_name
+    held = set(db.categories)
+    known = [c for c in CATEGORY_NAMES if c in held and (not split.categories or c in split.categories)]
+    for c in split.novel_categories:
+        if c not in CATEGORY_NAMES:
+            raise ConfigError(f"test.novel_categories: {c!r} is not a corpus category")
+        if c in held:
+            raise ConfigError(f"test.novel_categories: the database holds {c!r} objects, so it is not novel")
+    unknown = sorted(set(split.categories) - set(CATEGORY_NAMES))
+    if unknown:
+        raise ConfigError(f"test.categories: not corpus categories: {', '.join(unknown)}")
+    out = [HeldOutObject(object_name(c, split.first_index + i), c, split.first_index + i, c in split.novel_categories)
+           for c in [*known, *split.novel_categories] for i in range(split.per_category)]
+    clash = [t.name for t in out if t.name in set(db.names)]
+    if clash:
+        raise ConfigError(f"test objects {', '.join(clash)} are in the database; raise test.first_index")
+    return out
+
+
+def prior_subsets(db, sizes: list[int], seed: int) -> tuple[dict[int, list[str]], list[str]]:
+    """Nested random subsets of the database's objects for each prior size (capped at its
+    size), and notes about sizes that had to be capped."""
+    rng = np.random.default_rng(stream_seed(seed, "converge", "prior_subsets"))
+    order = [db.names[i] for i in rng.permutation(len(db.names))]
+    notes = [f"{n} prior objects requested, the database has {len(order)}" for n in sizes if n > len(order)]
+    return {n: order[:min(n, len(order))] for n in sizes}, notes
+
+
+def _prior_object(db, name: str, prior_trials: float) -> PriorObject:
+    r = db.grasp_record(name)
+    s, n = np.asarray(r.successes, dtype=float), np.asarray(r.trials, dtype=float)
+    if prior_trials > 0:
+        s, n = r.pf * prior_trials, np.full(len(n), float(prior_trials))
+    return PriorObject(name, r.features, db.psi(name), s, n)
+
+
+def validation_names(db, count: int, seed: int) -> list[str]:
+    """Database objects for the weight search, round-robin over categories, seeded."""
+    rng = np.random.default_rng(stream_seed(seed, "converge", "validation"))
+    by_cat: dict[str, list[str]] = {}
+    for name, cat in zip(db.names, db.categories):
+        by_cat.setdefault(cat, []).append(name)
+    pools = [list(rng.permutation(by_cat[c])) for c in sorted(by_cat)]
+    out = []
+    while len(out) < min(count, len(db.names)):
+        for pool in pools:
+            if pool and len(out) < count:
+                out.append(str(pool.pop()))
+    return out
+
+
+def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWeights, dict]:
+    """The kernel weights: the configured ones, or the grid search on validation objects
+    (priors from the n_neighbours nearest among the largest prior subset, itself excluded)."""
+    if not config.search_weights:
+        return config.weights, {"searched": False}
+    subsets, _ = prior_subsets(db, config.prior_sizes or [len(db.names)], config.seed)
+    among = subsets[max(subsets)] if subsets else db.names
+    items = []
+    for name in validation_names(db, config.validation_objects, config.seed):
+        neighbours = [_prior_object(db, n, config.prior_trials)
+                      for n, _ in db.nearest(db.psi(name), config.n_neighbours, exclude=(name,), among=among)]
+        r = db.grasp_record(name)
+        items.append(ValidationObject(name, r.features, db.psi(name), r.pf, neighbours))
+    search = select_weights(items, config.grid, max_grasps=config.search_grasps, seed=config.seed,
+                            progress=lambda it: tqdm(it, desc="weight search", unit="combo", disable=not progress))
+    ranked = sorted(search.tried, key=lambda x: -x[1])
+    return search.best, {"searched": True, "score": search.score, "validation": [i.name for i in items],
+                         "top": [{"weights": w.as_dict(), "log_likelihood": s} for w, s in ranked[:10]]}
+
+
+def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_json: str, out_path: str) -> dict:
+    """Stage 2 for one test object (a pool task): generate, prepare, sample, label by brute
+    force, embed, build the priors and the kernel; writes out_path (npz) atomically."""
+    from planning.corpus import generate
+    from planning.database import GraspDatabase
+    from planning.features import grasp_features
+    from planning.grasp import sample_antipodal
+    from planning.mesh import prepare_mesh
+    from planning.pf import estimate_pf
+    from planning.shape.model import shape_feature
+
+    config = build(ConvergeConfig, json.loads(config_json))
+    weights = KernelWeights(**json.loads(weights_json))
+    start = time.perf_counter()
+    with GraspDatabase.open(db_path) as db:
+        dbc = db.config
+        mesh = generate(test.category, test.index, seed=config.test.corpus_seed)
+        source = f"corpus:{test.category}/{test.index}?seed={config.test.corpus_seed}"
+        obj = prepare_mesh(mesh, test.name, dbc.prepare, source=source)
+        grasps = sample_antipodal(obj, dbc.sampler, seed=stream_seed(dbc.seed, obj.name, "antipodal"))
+        closure = np.concatenate([estimate_pf(obj, grasps, dbc.noise, dbc.seed, min(250, config.truth_draws - first),
+                                              dbc.friction, first_draw=first)[1].closure
+                                  for first in range(0, config.truth_draws, 250)], axis=1)
+        features = grasp_features(obj, grasps)
+        psi = shape_feature(obj, db.shape_model)
+        subsets, _ = prior_subsets(db, config.prior_sizes, config.seed)
+        arrays = {"closure": np.packbits(closure, axis=1), "n_draws": np.array(closure.shape[1]),
+                  "pf": closure.mean(axis=1), "psi": psi, "kernel": kernel_matrix(features, features, weights)}
+        neighbours = {}
+        for n, among in subsets.items():
+            found = db.nearest(psi, config.n_neighbours, among=among) if among else []
+            prior = ccbp_prior(features, psi, [_prior_object(db, m, config.prior_trials) for m, _ in found], weights)
+            arrays[f"alpha_{n}"], arrays[f"beta_{n}"] = prior.alpha, prior.beta
+            neighbours[n] = [(m, db.category(m), d) for m, d in found]
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(out_path, buf.getvalue())
+    return {"object": test.name, "category": test.category, "novel": test.novel, "n_grasps": len(grasps),
+            "pf_max": float(arrays["pf"].max()), "pf_mean": float(arrays["pf"].mean()),
+            "neighbours": {str(n): v for n, v in neighbours.items()}, "seconds": time.perf_counter() - start}
+
+
+def _load_setup(path: str | Path) -> dict[str, np.ndarray]:
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    data["closure"] = np.unpackbits(data["closure"], axis=1, count=int(data["n_draws"])).astype(bool)
+    return data
+
+
+def run_method(setup_path: str, name: str, method: str, config_json: str) -> pa.Table:
+    """Stage 3 for one (object, method) (a pool task): every trial, returned grasp per iteration."""
+    config = build(ConvergeConfig, json.loads(config_json))
+    data = _load_setup(setup_path)
+    k = len(data["pf"])
+    m = _DEXNET.match(method)
+    policy = "thompson" if m else method
+    prior = Beliefs(data[f"alpha_{m.group(1)}"], data[f"beta_{m.group(1)}"]) if m else None
+    kernel = data["kernel"] if m else None
+    cfg = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
+    oracle = TableOracle(data["closure"])
+    rows = {"object": [], "method": [], "trial": [], "best_lcb": [], "best_mean": []}
+    for trial in range(config.n_trials):
+        trace = run_bandit(oracle, k, cfg, bandit_rng(config.seed, name, trial), prior=prior, kernel=kernel)
+        rows["object"].append(name)
+        rows["method"].append(method)
+        rows["trial"].append(trial)
+        rows["best_lcb"].append(trace.best_lcb.astype(np.int16))
+        rows["best_mean"].append(trace.best_mean.astype(np.int16))
+    return pa.table({"object": rows["object"], "method": rows["method"], "trial": pa.array(rows["trial"], pa.int32()),
+                     "best_lcb": pa.array(rows["best_lcb"], pa.list_(pa.int16())),
+                     "best_mean": pa.array(rows["best_mean"], pa.list_(pa.int16()))})
+
+
+def iterations_to(curve: np.ndarray, level: float) -> int:
+    """First iteration t (0 = the prior alone) at which a curve reaches level; -1 if never."""
+    hit = np.flatnonzero(np.asarray(curve) >= level - 1e-12)
+    return int(hit[0]) if hit.size else -1
+
+
+def summarise_curves(npf: dict[tuple[str, str], np.ndarray], groups: dict[str, list[str]],
+                     methods: tuple[str, ...]) -> tuple[list[dict], list[dict]]:
+    """Mean curves and iteration counts per group of objects.
+
+    npf: {(object, method): (R, T + 1)} normalised P_F of one rule; groups: {group: objects}.
+    Returns the curve rows (group, method, iteration, mean, sem, n_runs) and the iteration
+    rows (first, final, iterations to 90 / 95 %, iterations to Thompson sampling's final
+    value and the speed-up over it).
+    """
+    curves, iters = [], []
+    for group, names in groups.items():
+        means = {}
+        for method in methods:
+            runs = [npf[(o, method)] for o in names if (o, method) in npf]
+            if not runs:
+                continue
+            # Average over trials within an object first, so each object counts once.
+            # The spread is across objects, or across trials for a single object.
+            spread = np.stack([r.mean(axis=0) for r in runs]) if len(runs) > 1 else runs[0]
+            mean = spread.mean(axis=0)
+            sem = spread.std(axis=0, ddof=1) / np.sqrt(len(spread)) if len(spread) > 1 else np.zeros_like(mean)
+            means[method] = mean
+            curves += [{"group": group, "method": method, "iteration": t, "mean": float(mean[t]),
+                        "sem": float(sem[t]), "n_objects": len(runs)} for t in range(len(mean))]
+        ts_final = means["thompson"][-1] if "thompson" in means else None
+        ts_iters = iterations_to(means["thompson"], ts_final) if ts_final is not None else -1
+        for method, mean in means.items():
+            row = {"group": group, "method": method, "n_objects": len(names), "prior_only": float(mean[0]),
+                   "first": float(mean[1]) if len(mean) > 1 else float("nan"), "final": float(mean[-1])}
+            for level in LEVELS:
+                row[f"iterations_to_{int(level * 100)}"] = iterations_to(mean, level)
+            if ts_final is not None:
+                own = iterations_to(mean, ts_final)
+                row["iterations_to_thompson_final"] = own
+                # A method already there before any evaluation (own = 0) is counted as needing one.
+                row["speedup_vs_thompson"] = max(ts_iters, 1) / max(own, 1) if own >= 0 else float("nan")
+            iters.append(row)
+    return curves, iters
+
+
+def plot_curves(curves: list[dict], panels: list[str], methods: tuple[str, ...], path: Path, titles: dict) -> None:
+    """One panel per group: mean normalised P_F against iteration (log axis), with +-1 s.e.m."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    panels = [p for p in panels if any(c["group"] == p for c in curves)]
+    cols = min(2, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.5 * cols, 4.2 * rows), squeeze=False)
+    for ax, group in zip(axes.flat, panels):
+        for method in methods:
+            pts = [c for c in curves if c["group"] == group and c["method"] == method and c["iteration"] >= 1]
+            if not pts:
+                continue
+            t = np.array([c["iteration"] for c in pts])
+            m = np.array([c["mean"] for c in pts])
+            s = np.array([c["sem"] for c in pts])
+            line, = ax.plot(t, m, label=method_label(method), lw=1.6)
+            ax.fill_between(t, m - s, m + s, color=line.get_color(), alpha=0.15, lw=0)
+        ax.set_xscale("log")
+        ax.set_ylim(0.0, 1.02)
+        ax.axhline(0.9, color="0.6", lw=0.8, ls="--")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("normalised P_F of the returned grasp")
+        ax.set_title(titles.get(group, group), fontsize=10)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _csv(rows: list[dict]) -> str:
+    import pandas as pd
+    return pd.DataFrame(rows).to_csv(index=False, float_format="%.6g")
+
+
+@dataclass
+class ConvergeResult:
+    folder: Path
+    iterations: list[dict]
+    targets: dict
+    failures: list[dict]
+    notes: list[str]
+    seconds: float
+
+
+def run_converge(config: ConvergeConfig, out: str | Path, progress: bool = True) -> ConvergeResult:
+    """Run (or resume) the experiment into folder out; see the module docstring."""
+    from planning.database import GraspDatabase
+    start = time.perf_counter()
+    db = GraspDatabase.open(config.database)
+    # The executor decides where tasks run, never their numbers: a rerun may change it.
+    pinned = {k: v for k, v in to_dict(config).items() if k != "executor"}
+    store = RunStore(out, "converge", pinned)
+    folder = store.folder
+    config_json = json.dumps(to_dict(config))
+    with db:
+        tests = select_test_objects(db, config.test)
+        _, notes = prior_subsets(db, config.prior_sizes, config.seed)
+        weights_path = folder / "weights.json"
+        if weights_path.exists():
+            weights = KernelWeights(**json.loads(weights_path.read_text())["weights"])
+        else:
+            weights, info = choose_weights(db, config, progress)
+            atomic_write_json(weights_path, {"weights": weights.as_dict(), **info})
+    db_path = str(db.path)
+    failures: list[dict] = []
+    setups: dict[str, dict] = {}
+
+    def setup_path(name: str) -> Path:
+        return folder / "objects" / name / "setup.npz"
+
+    todo = []
+    for t in tests:
+        info_path = folder / "objects" / t.name / "setup.json"
+        if setup_path(t.name).exists() and info_path.exists():
+            setups[t.name] = json.loads(info_path.read_text())
+        else:
+            todo.append(Task(f"setup:{t.name}", setup_object, (db_path, t, config_json,
+                                                                 json.dumps(weights.as_dict()), str(setup_path(t.name)))))
+    bar = tqdm(total=len(tests), initial=len(tests) - len(todo), desc="converge setup", unit="obj", disable=not progress)
+
+    def on_setup(result: TaskResult) -> None:
+        name = result.task.args[1].name
+        bar.update(1)
+        if result.ok:
+            atomic_write_json(folder / "objects" / name / "setup.json", result.value)
+            setups[name] = result.value
+        else:
+            failures.append({"stage": "setup", "object": name, "method": "", "reason": result.error})
+    run_tasks(todo, config.executor, on_setup)
+    bar.close()
+
+    runs = [Task(f"{name}__{m}", run_method, (str(setup_path(name)), name, m, config_json))
+            for name in [t.name for t in tests if t.name in setups] for m in config.methods]
+    todo = [t for t in runs if not store.has_chunk("runs", t.id)]
+    bar = tqdm(total=len(runs), initial=len(runs) - len(todo), desc="converge runs", unit="run", disable=not progress)
+
+    def on_run(result: TaskResult) -> None:
+        bar.update(1)
+        if result.ok:
+            store.write_chunk("runs", result.task.id, result.value)
+        else:
+            failures.append({"stage": "runs", "object": result.task.args[1], "method": result.task.args[2],
+                             "reason": result.error})
+    run_tasks(todo, config.executor, on_run)
+    bar.close()
+
+    iterations, targets = _report(store, config, tests, setups, weights, notes, failures, time.perf_counter() - start)
+    return ConvergeResult(folder, iterations, targets, failures, notes, time.perf_counter() - start)
+
+
+def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject], setups: dict, weights: KernelWeights,
+            notes: list[str], failures: list[dict], seconds: float) -> tuple[list[dict], dict]:
+    folder = store.folder
+    table = store.read_stage("runs", ["object", "method", "trial"])
+    pf = {name: _load_setup(folder / "objects" / name / "setup.npz")["pf"] for name in setups}
+    npf: dict[str, dict[tuple[str, str], np.ndarray]] = {rule: {} for rule in RULES}
+    if table is not None:
+        df = table.to_pandas()
+        for (obj, method), part in df.groupby(["object", "method"], sort=True):
+            if not pf[obj].max() > 0:
+                continue
+            for rule in RULES:
+                npf[rule][(obj, method)] = np.stack([normalised_pf(np.asarray(b, dtype=np.int64), pf[obj])
+                                                     for b in part[f"best_{rule}"]])
+    usable = [t for t in tests if t.name in setups and pf[t.name].max() > 0]
+    for t in tests:
+        if t.name in setups and not pf[t.name].max() > 0:
+            notes.append(f"{t.name}: no candidate grasp has P_F > 0, left out of the curves")
+    groups = {"known categories": [t.name for t in usable if not t.novel],
+              "novel categories": [t.name for t in usable if t.novel]}
+    groups = {g: v for g, v in groups.items() if v}
+    groups |= {t.name: [t.name] for t in usable}
+    curve_rows, iter_rows = [], []
+    for rule in RULES:
+        c, i = summarise_curves(npf[rule], groups, config.methods)
+        curve_rows += [r | {"rule": rule} for r in c]
+        iter_rows += [r | {"rule": rule} for r in i]
+    atomic_write_text(folder / "curves.csv", _csv(curve_rows))
+    atomic_write_text(folder / "iterations.csv", _csv(iter_rows))
+    atomic_write_text(folder / "failures.csv", _csv(failures) if failures else "stage,object,method,reason\n")
+    lcb_curves = [r for r in curve_rows if r["rule"] == "lcb"]
+    singles = {v[0] for g, v in groups.items() if g.endswith("categories") and len(v) == 1}
+    panels = list(groups)[:2] + [t.name for t in usable if (t.category in config.figure_categories or t.novel)
+                                 and t.name not in singles]
+    titles = {g: f"{g} ({len(v)} objects)" for g, v in groups.items() if len(v) > 1}
+    if lcb_curves:
+        plot_curves(lcb_curves, panels, config.methods, folder / "curves.png", titles)
+    targets = _targets(iter_rows, config)
+    summary = {"targets": targets, "n_test_objects": len(tests), "n_usable": len(usable), "n_trials": config.n_trials,
+               "n_iterations": config.n_iterations, "weights": weights.as_dict(), "notes": notes,
+               "failures": failures, "seconds_this_run": seconds,
+               "objects": {n: {k: v for k, v in s.items() if k != "neighbours"} for n, s in setups.items()},
+               "neighbours": {n: s.get("neighbours") for n, s in setups.items()}}
+    atomic_write_json(folder / "summary.json", summary)
+    return iter_rows, targets
+
+
+def _targets(iter_rows: list[dict], config: ConvergeConfig) -> dict:
+    """The issue's targets, measured: Dex-Net with the most prior objects on known categories,
+    mean normalised P_F >= 0.90 from the first iteration, and >= 2x fewer iterations than
+    Thompson sampling to reach Thompson sampling's final value."""
+    sizes = config.prior_sizes
+    if not sizes:
+        return {}
+    method = f"dexnet_{max(sizes)}"
+    row = next((r for r in iter_rows if r["rule"] == "lcb" and r["group"] == "known categories"
+                and r["method"] == method), None)
+    if row is None:
+        return {}
+    out = {"method": method, "first_iteration": row["first"], "first_iteration_at_least_0.90": row["first"] >= 0.90}
+    if "speedup_vs_thompson" in row:
+        out |= {"speedup_vs_thompson": row["speedup_vs_thompson"],
+                "speedup_at_least_2": bool(row["speedup_vs_thompson"] >= 2.0)}
+    return out
+
+
+def _print_summary(result: ConvergeResult, methods: tuple[str, ...], out) -> None:
+    rows = [r for r in result.iterations if r["rule"] == "lcb" and r["group"] in ("known categories", "novel categories")]
+    if rows:
+        print(f"{'group':18s} {'method':34s} {'iter 1':>7s} {'final':>7s} {'to 90%':>7s} {'to 95%':>7s} "
+              f"{'to TS final':>11s} {'speed-up':>8s}", file=out)
+        for r in sorted(rows, key=lambda r: (r["group"], methods.index(r["method"]))):
+            print(f"{r['group']:18s} {method_label(r['method']):34s} {r['first']:7.3f} {r['final']:7.3f} "
+                  f"{r['iterations_to_90']:7d} {r['iterations_to_95']:7d} {r.get('iterations_to_thompson_final', -1):11d} "
+                  f"{r.get('speedup_vs_thompson', float('nan')):8.2f}", file=out)
+    t = result.targets
+    if t:
+        print(f"targets ({method_label(t['method'])}, known categories): normalised P_F at iteration 1 "
+              f"{t['first_iteration']:.3f} (target 0.90), speed-up over Thompson sampling "
+              f"{t.get('speedup_vs_thompson', float('nan')):.2f}x (target 2x)", file=out)
+    for note in result.notes:
+        print(f"note: {note}", file=out)
+    for f in result.failures:
+        print(f"failed: {f['object']} {f['method']} ({f['stage']}): {f['reason']}", file=out)
+    print(f"results written to {result.folder} ({result.seconds:.0f} s); -1 means never reached", file=out)
+
+
+def cmd_converge(args) -> int:
+    mapping = apply_overrides(load_toml(args.config), list(args.set))
+    if args.workers is not None:
+        mapping = apply_overrides(mapping, [f"executor.workers={args.workers}"])
+    config = build(ConvergeConfig, mapping)
+    out = args.out or Path("results") / "converge" / Path(args.config).stem
+    from planning.database import GraspDatabase
+    try:
+        GraspDatabase.open(config.database).close()
+    except (FileNotFoundError, ValueError, OSError) as exc:
+        print(f"dexsim: error: {exc}", file=sys.stderr)
+        return 2
+    result = run_converge(config, out, progress=not args.quiet)
+    _print_summary(result, config.methods, sys.stdout)
+    return 1 if result.failures else 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "converge", help="bandit convergence experiments (the paper's Figs. 8 and 9)",
+        description="Run uniform allocation, Thompson sampling and Dex-Net 1.0 (correlated Thompson sampling "
+                    "with priors from a grasp database) on held-out test objects and write the normalised P_F "
+                    "of the returned grasp against iteration (curves.csv, curves.png) and the iterations each "
+                    "method needs to reach 90 %% and 95 %% of the best grasp (iterations.csv).")
+    p.add_argument("config", type=Path, help="TOML config, e.g. experiments/configs/paper_fig9.toml")
+    p.add_argument("--out", type=Path, help="output folder (default results/converge/<config name>)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set n_trials=5 (repeatable)")
+    p.add_argument("--workers", type=int, help="worker processes (default: the config's executor.workers)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_converge)
+

@@ -1,0 +1,176 @@
+"""`dexsim converge` end to end on a tiny database, resume, bad inputs, and the curve arithmetic."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from experiments.cli import main
+from experiments.config import ConfigError, build
+from experiments.converge import ConvergeConfig, iterations_to, select_test_objects, summarise_curves
+from experiments.db_build import BuildConfig, build_database
+from planning.database import GraspDatabase
+
+TINY_DB = {
+    "database": {"n_draws": 20, "sampler": {"n_grasps": 30}, "prepare": {"sdf": {"resolution": 32}},
+                 "views": {"n_azimuth": 3, "elevations": [0.0], "radius_factors": [1.0], "image_size": 16},
+                 "train": {"epochs": 2, "threads": 1}, "net": {"channels": [4, 8], "hidden": 16}},
+    "objects": {"categories": ["box", "can", "bottle"], "per_category": 3, "n_random": 0},
+}
+
+CONFIG = """
+database = "{db}"
+n_trials = 3
+n_iterations = 60
+truth_draws = 60
+methods = ["uniform", "thompson", "dexnet_0", "dexnet_5"]
+n_neighbours = 3
+validation_objects = 3
+search_grasps = 10
+figure_categories = ["box"]
+
+[test]
+categories = ["box", "can"]
+
+[grid]
+center = [0.0, 50.0]
+axis = [0.0, 4.0]
+moment_arms = [0.0]
+heightmaps = [0.0, 20.0]
+shape = [0.0, 1.0]
+
+[executor]
+kind = "{kind}"
+workers = 2
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_db(tmp_path_factory):
+    """Nine corpus objects (3 boxes, cans, bottles) with 30 grasps and 20 draws each; no drills."""
+    folder = tmp_path_factory.mktemp("db")
+    build_database(build(BuildConfig, TINY_DB), folder, workers=1, progress=False)
+    return folder
+
+
+def _config(tmp_path, db, kind="serial", name="c.toml"):
+    path = tmp_path / name
+    path.write_text(CONFIG.format(db=db, kind=kind))
+    return path
+
+
+def test_end_to_end_writes_curves_and_iterations(tiny_db, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["converge", str(_config(tmp_path, tiny_db)), "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "Dex-Net 1.0, 5 prior objects" in printed and "targets" in printed
+    for name in ("curves.csv", "iterations.csv", "curves.png", "summary.json", "weights.json"):
+        assert (out / name).stat().st_size > 0
+    curves = pd.read_csv(out / "curves.csv")
+    groups = set(curves["group"])
+    assert {"known categories", "novel categories", "box_1000", "can_1000", "drill_1000"} <= groups
+    known = curves[(curves.group == "known categories") & (curves.rule == "lcb")]
+    assert set(known["method"]) == {"uniform", "thompson", "dexnet_0", "dexnet_5"}
+    assert (known.groupby("method")["iteration"].max() == 60).all()
+    assert curves["mean"].between(0.0, 1.0).all()
+    # Every independent method starts from the same flat prior: the same returned grasp.
+    start = known[known.iteration == 0].set_index("method")["mean"]
+    assert start["uniform"] == start["thompson"] == start["dexnet_0"]
+    iters = pd.read_csv(out / "iterations.csv")
+    assert {"iterations_to_90", "iterations_to_95", "speedup_vs_thompson"} <= set(iters.columns)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_test_objects"] == 3 and summary["failures"] == []
+    # The drill's category is not in the database, so its neighbours are other categories.
+    assert {c for _, c, _ in summary["neighbours"]["drill_1000"]["5"]} <= {"box", "can", "bottle"}
+    assert len(summary["neighbours"]["box_1000"]["5"]) == 3
+    weights = json.loads((out / "weights.json").read_text())
+    assert weights["searched"] and len(weights["top"]) == 10
+
+
+def test_rerun_resumes_and_is_deterministic(tiny_db, tmp_path):
+    cfg = _config(tmp_path, tiny_db)
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["converge", str(cfg), "--out", str(a), "--quiet"]) == 0
+    first = (a / "curves.csv").read_text()
+    # Kill mid-run: one object's setup and one run chunk lost. The rerun redoes just those.
+    (a / "objects" / "can_1000" / "setup.npz").unlink()
+    chunk = sorted((a / "chunks" / "runs").glob("box_1000__thompson*"))[0]
+    chunk.unlink()
+    stamp = {p.name: p.stat().st_mtime_ns for p in (a / "chunks" / "runs").glob("*.parquet")}
+    assert main(["converge", str(cfg), "--out", str(a), "--quiet"]) == 0
+    assert (a / "curves.csv").read_text() == first
+    after = {p.name: p.stat().st_mtime_ns for p in (a / "chunks" / "runs").glob("*.parquet")}
+    assert chunk.name in after and all(after[n] == t for n, t in stamp.items())
+    # A fresh folder gives the same numbers.
+    assert main(["converge", str(cfg), "--out", str(b), "--quiet"]) == 0
+    assert (b / "curves.csv").read_text() == first
+
+
+@pytest.mark.slow
+def test_process_pool_gives_the_serial_numbers(tiny_db, tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["converge", str(_config(tmp_path, tiny_db)), "--out", str(a), "--quiet"]) == 0
+    assert main(["converge", str(_config(tmp_path, tiny_db, kind="pool", name="p.toml")), "--out", str(b),
+                 "--quiet"]) == 0
+    assert (b / "curves.csv").read_text() == (a / "curves.csv").read_text()
+    assert (b / "iterations.csv").read_text() == (a / "iterations.csv").read_text()
+
+
+def test_a_different_config_is_refused_in_the_same_folder(tiny_db, tmp_path, capsys):
+    cfg = _config(tmp_path, tiny_db)
+    out = tmp_path / "run"
+    assert main(["converge", str(cfg), "--out", str(out), "--quiet", "--set", "n_trials=1"]) == 0
+    assert main(["converge", str(cfg), "--out", str(out), "--quiet", "--set", "n_trials=2"]) == 2
+    assert "different config (n_trials: 1 -> 2)" in capsys.readouterr().err
+
+
+def test_missing_database_is_one_clear_line(tmp_path, capsys):
+    cfg = _config(tmp_path, tmp_path / "nowhere")
+    assert main(["converge", str(cfg), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nowhere" in err[0] and "dexsim db build" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("override, message", [
+    ("methods=['thompson', 'greedy']", "unknown method 'greedy'"),
+    ("truth_draws=10", "truth_draws (10) must be at least n_iterations (60)"),
+    ("test.novel_categories=['box']", "the database holds 'box' objects"),
+    ("test.first_index=0", "are in the database"),
+    ("colour=1", "unknown config key 'colour'"),
+])
+def test_bad_configs_are_rejected(tiny_db, tmp_path, capsys, override, message):
+    cfg = _config(tmp_path, tiny_db)
+    assert main(["converge", str(cfg), "--out", str(tmp_path / "o"), "--quiet", "--set", override]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_test_objects_cover_the_database_categories(tiny_db):
+    with GraspDatabase.open(tiny_db) as db:
+        objs = select_test_objects(db, ConvergeConfig().test)
+    assert [(o.name, o.novel) for o in objs] == [("box_1000", False), ("can_1000", False),
+                                                 ("bottle_1000", False), ("drill_1000", True)]
+    with pytest.raises(ConfigError, match="not corpus categories"):
+        with GraspDatabase.open(tiny_db) as db:
+            select_test_objects(db, build(ConvergeConfig, {"test": {"categories": ["teapot"]}}).test)
+
+
+def test_iterations_to_and_speedup_known_answers():
+    assert iterations_to(np.array([0.5, 0.8, 0.92, 0.89, 0.96]), 0.9) == 2
+    assert iterations_to(np.array([0.5, 0.8]), 0.9) == -1
+    t = np.arange(101)
+    # Thompson sampling reaches its final 0.9 at t = 100; a method at 0.9 by t = 25 is 4x faster.
+    ts = np.minimum(0.5 + 0.004 * t, 0.9)[None]
+    fast = np.minimum(0.5 + 0.016 * t, 0.95)[None]
+    npf = {("o", "thompson"): np.repeat(ts, 2, axis=0), ("o", "dexnet_5"): np.repeat(fast, 2, axis=0)}
+    curves, iters = summarise_curves(npf, {"g": ["o"]}, ("thompson", "dexnet_5"))
+    row = {r["method"]: r for r in iters}
+    assert row["thompson"]["iterations_to_thompson_final"] == 100
+    assert row["dexnet_5"]["iterations_to_thompson_final"] == 25
+    assert row["dexnet_5"]["speedup_vs_thompson"] == pytest.approx(4.0)
+    assert row["dexnet_5"]["iterations_to_95"] == 29
+    assert row["thompson"]["iterations_to_90"] == 100
+    assert len(curves) == 2 * 101
