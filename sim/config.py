@@ -27,7 +27,8 @@ class ProtocolConfig:
         outcomes checked once per period.
     close_timeout: closing gives up this long after it starts (fingers still moving).
     settle_time: the fingers count as stalled after moving less than
-        stall_speed for this long.
+        stall_speed for this long; in the final hold, an object creeping
+        slower than settle_speed (m/s) for settle_time + loss_time is held.
     lift_height, lift_speed: the palm rises this far at this speed (world +z).
     hold_time: kept still after the lift (and after the shake).
     shake_amplitude (m), shake_rotation (rad, about the closing axis),
@@ -49,6 +50,7 @@ class ProtocolConfig:
     close_timeout: float = 1.5
     settle_time: float = 0.05
     stall_speed: float = 0.005
+    settle_speed: float = 0.001
     lift_height: float = 0.10
     lift_speed: float = 0.25
     hold_time: float = 0.8
@@ -71,7 +73,8 @@ class ProtocolConfig:
 
     def __post_init__(self) -> None:
         _positive("protocol", control_period=self.control_period, close_timeout=self.close_timeout,
-                  settle_time=self.settle_time, stall_speed=self.stall_speed, lift_speed=self.lift_speed,
+                  settle_time=self.settle_time, stall_speed=self.stall_speed,
+                  settle_speed=self.settle_speed, lift_speed=self.lift_speed,
                   loss_time=self.loss_time, max_slip=self.max_slip, max_speed=self.max_speed,
                   max_angular_speed=self.max_angular_speed, max_penetration=self.max_penetration,
                   max_palm_error=self.max_palm_error,

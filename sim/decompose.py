@@ -10,6 +10,7 @@ multiprocessing: spawning would re-import the caller's main script.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -76,8 +77,10 @@ def run_coacd_limited(vertices: np.ndarray, faces: np.ndarray, params: dict,
         np.savez(src, vertices=np.ascontiguousarray(vertices, dtype=np.float64),
                  faces=np.ascontiguousarray(faces, dtype=np.int32), params=json.dumps(params))
         try:
+            # One thread: CoACD's OpenMP threads make its pieces differ from run to run.
+            env = os.environ | {"OMP_NUM_THREADS": "1"}
             proc = subprocess.run([sys.executable, "-m", "sim.coacd_worker", str(src), str(dst)],
-                                  capture_output=True, text=True, timeout=time_limit, cwd=_PROJECT_ROOT)
+                                  capture_output=True, text=True, timeout=time_limit, cwd=_PROJECT_ROOT, env=env)
         except subprocess.TimeoutExpired:
             return None, f"CoACD ran past the {time_limit:g} s time limit"
         if proc.returncode != 0 or not dst.exists():

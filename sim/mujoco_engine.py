@@ -22,12 +22,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402  (MUJOCO_GL must be set before the import)
 import numpy as np  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
 
 from planning.mesh import PreparedObject  # noqa: E402
 from sim.assets import CollisionAssets, mjcf_object_parts  # noqa: E402
 from sim.config import MujocoSettings, SimConfig  # noqa: E402
-from sim.engine import GRAVITY, Engine, EngineState  # noqa: E402
+from sim.engine import GRAVITY, Engine, EngineState, quat_xyzw  # noqa: E402
 from sim.gripper import GripperSpec  # noqa: E402
 
 # Shadow maps larger than this fail in software EGL.
@@ -35,14 +34,13 @@ _SHADOW_SIZE = 1024
 
 
 def _quat_wxyz(rot: np.ndarray) -> np.ndarray:
-    x, y, z, w = Rotation.from_matrix(rot).as_quat()
+    x, y, z, w = quat_xyzw(rot)
     return np.array([w, x, y, z])
 
 
-def _pose(pos: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+def _pose(pos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
     out = np.eye(4)
-    w, x, y, z = quat_wxyz
-    out[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    out[:3, :3] = xmat.reshape(3, 3)
     out[:3, 3] = pos
     return out
 
@@ -173,8 +171,9 @@ class MujocoEngine(Engine):
     def state(self) -> EngineState:
         m, d = self.model, self.data
         q = d.qpos
-        obj_pose = _pose(q[self._obj_qpos:self._obj_qpos + 3], q[self._obj_qpos + 3:self._obj_qpos + 7])
-        palm_pose = _pose(d.xpos[self._palm_body], d.xquat[self._palm_body])
+        # Body poses from the last step's kinematics: the same instant as its contacts.
+        obj_pose = _pose(d.xpos[self._object_body], d.xmat[self._object_body])
+        palm_pose = _pose(d.xpos[self._palm_body], d.xmat[self._palm_body])
         vel = d.qvel[self._obj_qvel:self._obj_qvel + 6]
         # The free joint's angular velocity is in the body frame; the trial wants world.
         velocity = np.concatenate([vel[:3], obj_pose[:3, :3] @ vel[3:]])
@@ -199,7 +198,12 @@ class MujocoEngine(Engine):
         if self._renderer is None or (self._renderer.width, self._renderer.height) != (width, height):
             if self._renderer is not None:
                 self._renderer.close()
-            self._renderer = mujoco.Renderer(self.model, height=height, width=width)
+            try:
+                self._renderer = mujoco.Renderer(self.model, height=height, width=width)
+            except mujoco.FatalError as exc:
+                raise RuntimeError(f"MuJoCo cannot render off-screen ({exc}); it was imported with "
+                                   f"MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: set MUJOCO_GL=egl before "
+                                   "anything imports mujoco") from None
         cam = mujoco.MjvCamera()
         cam.lookat[:] = look_at
         cam.distance = distance

@@ -27,7 +27,7 @@ import pybullet as pb
 from planning.mesh import PreparedObject
 from sim.assets import CollisionAssets
 from sim.config import SimConfig
-from sim.engine import GRAVITY, Engine, EngineState
+from sim.engine import GRAVITY, Engine, EngineState, quat_xyzw
 from sim.gripper import GripperSpec
 
 # A contact point closer than this (m) counts as touching; Bullet also reports
@@ -43,8 +43,7 @@ def _matrix(pos, quat_xyzw) -> np.ndarray:
 
 
 def _pos_quat(pose: np.ndarray) -> tuple[list[float], list[float]]:
-    from scipy.spatial.transform import Rotation
-    return pose[:3, 3].tolist(), Rotation.from_matrix(pose[:3, :3]).as_quat().tolist()
+    return pose[:3, 3].tolist(), quat_xyzw(pose[:3, :3]).tolist()
 
 
 class PybulletEngine(Engine):

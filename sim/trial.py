@@ -18,7 +18,10 @@ A trial of grasp k under draw i:
      ramped up, held and released in turn.
    The object is lost when it touches no part of the gripper for ``loss_time``
    or its centre has moved ``max_slip`` in the palm frame: dropped, with the
-   time of loss measured from the start of the load phase.
+   time of loss measured from the start of the load phase. In the final hold
+   (nothing moves the palm any more) an object that touches the gripper and
+   has crept slower than ``settle_speed`` for ``settle_time + loss_time`` is
+   held, and the trial stops there (``stop_early``).
 4. Throughout, non-finite state, speeds past the bounds, penetration past
    ``max_penetration``, fingers outside their travel, the palm off its target
    by ``max_palm_error``, or an engine warning: unstable (never held).
@@ -125,7 +128,8 @@ def lift_schedule(start: np.ndarray, t: ProtocolConfig) -> Iterator[Command]:
 def shake_schedule(start: np.ndarray, t: ProtocolConfig) -> Iterator[Command]:
     """Lift, then shake_cycles of sinusoidal motion along world x, world y and a twist about the closing axis."""
     zero = np.zeros(3)
-    yield from lift_schedule(start, dataclasses.replace(t, hold_time=min(t.hold_time, 0.1)))
+    for cmd in lift_schedule(start, dataclasses.replace(t, hold_time=min(t.hold_time, 0.1))):
+        yield cmd if cmd.phase != "hold" else Command(cmd.palm, cmd.gravity, cmd.force, "pause")
     top = _translated(start, [0.0, 0.0, t.lift_height])
     n = _ticks(t.shake_cycles / t.shake_frequency, t.control_period)
     for phase in ("shake-x", "shake-y", "twist"):
@@ -254,6 +258,7 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
     load_start = clock
     lost_for, slip, angle = 0.0, 0.0, 0.0
     loss_time, loss_phase, phase = nan, "", "close"
+    still_for, last_slip, last_angle = 0.0, 0.0, 0.0
     for cmd in schedule(config.protocol, s.palm_pose.copy(), t, mass * GRAVITY):
         engine.set_gravity(cmd.gravity)
         engine.set_palm_target(cmd.palm)
@@ -276,6 +281,15 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
             loss_phase = phase
             if stop_early:
                 break
+            continue
+        # In the final hold nothing moves the palm any more: an object that has stopped creeping
+        # (and touches the gripper) stays held, so the rest of the hold decides nothing.
+        creeping = (abs(slip - last_slip) > t.settle_speed * dt or
+                    abs(angle - last_angle) > t.settle_speed / t.max_slip * dt)
+        still_for = still_for + dt if phase == "hold" and s.gripper_contact and not creeping else 0.0
+        last_slip, last_angle = slip, angle
+        if stop_early and still_for >= t.settle_time + t.loss_time:
+            break
     if not math.isnan(loss_time):
         return TrialOutcome(DROPPED, slip, angle, loss_time, loss_phase, gap, clock)
     return TrialOutcome(HELD, slip, angle, nan, phase, gap, clock)

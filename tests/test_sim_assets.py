@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 import time
 
-import mujoco
+import sim  # noqa: F401  (sets MUJOCO_GL=egl before mujoco is first imported)
+import mujoco  # noqa: E402
 import numpy as np
 import pybullet as pb
 import pytest
