@@ -44,7 +44,8 @@ def tilted_pad_poses(spec: GripperSpec, side: float, tilt: float) -> tuple[np.nd
     gripper[:3, 3] = [0.0, 0.0, 0.5]
     face = -0.5 * spec.max_opening
     local = np.eye(4)
-    local[:3, 3] = [face + 0.5 * side - _PRESS, 0.0, 0.5 * spec.pad_size[2] - 0.5 * side]
+    tip = spec.pad_size[2] - spec.palm_clearance
+    local[:3, 3] = [face + 0.5 * side - _PRESS, 0.0, tip - 0.5 * side]
     return gripper, gripper @ local
 
 

@@ -3,9 +3,11 @@
 The gripper frame is the grasp frame of planning.grasp: x is the closing
 axis, z the approach (the fingers point along +z), origin the grasp centre.
 Each finger is one box pad; when the gripper is fully open the inner faces
-of the pads sit at x = -/+ max_opening / 2 and the pads are centred at z = 0,
-so a grasp's contacts fall in the middle of the pads. The palm is a box
-behind the fingers, spanning both of them, from z = -pad_length / 2 back.
+of the pads sit at x = -/+ max_opening / 2. The palm's front face is
+``palm_clearance`` behind the grasp centre (z = -palm_clearance); the pads
+run from there to their tips at z = pad_length - palm_clearance, so a
+grasp's contacts fall on the pads, ``pad_length - palm_clearance`` short of
+the tips. The palm is a box behind the fingers, spanning both of them.
 
 The fingers are coupled (as on the PR2, the Franka hand and the Robotiq 2F-85
 in parallel mode): both move by the same amount. Each is driven by a
@@ -41,6 +43,7 @@ class GripperSpec:
     max_opening: gap between the pad faces when fully open (m).
     pad_size: (thickness along x, width along y, length along z) of each pad box (m).
     finger_mass, palm_mass: kg. palm_thickness: depth of the palm box along z (m).
+    palm_clearance: from the grasp centre back to the palm's face (m), less than the pad length.
     closing_speed: speed of each finger while closing (m/s).
     grip_force: the most each finger presses with (N).
     """
@@ -53,15 +56,20 @@ class GripperSpec:
     palm_mass: float
     closing_speed: float
     grip_force: float
+    palm_clearance: float
     description: str = ""
 
     def __post_init__(self) -> None:
         if len(self.pad_size) != 3 or min(self.pad_size) <= 0:
             raise GripperError(f"gripper {self.name!r}: pad_size must be three positive lengths, got {self.pad_size}")
-        for key in ("max_opening", "finger_mass", "palm_thickness", "palm_mass", "closing_speed", "grip_force"):
+        for key in ("max_opening", "finger_mass", "palm_thickness", "palm_mass", "closing_speed", "grip_force",
+                    "palm_clearance"):
             value = getattr(self, key)
             if not (np.isfinite(value) and value > 0):
                 raise GripperError(f"gripper {self.name!r}: {key} must be positive, got {value}")
+        if self.palm_clearance >= self.pad_size[2]:
+            raise GripperError(f"gripper {self.name!r}: palm_clearance {self.palm_clearance} must be shorter "
+                               f"than the pads ({self.pad_size[2]})")
 
     @property
     def half_travel(self) -> float:
@@ -76,13 +84,14 @@ class GripperSpec:
     @property
     def palm_center(self) -> np.ndarray:
         """Palm box centre (3,) in the gripper frame (m)."""
-        return np.array([0.0, 0.0, -0.5 * self.pad_size[2] - 0.5 * self.palm_thickness])
+        return np.array([0.0, 0.0, -self.palm_clearance - 0.5 * self.palm_thickness])
 
     def pad_center(self, finger: int, opening: float | None = None) -> np.ndarray:
         """Centre (3,) of pad ``finger`` (0: the -x jaw, 1: the +x jaw) at a pad-face gap ``opening`` (m)."""
         gap = self.max_opening if opening is None else opening
         sign = -1.0 if finger == 0 else 1.0
-        return np.array([sign * (0.5 * gap + 0.5 * self.pad_size[0]), 0.0, 0.0])
+        return np.array([sign * (0.5 * gap + 0.5 * self.pad_size[0]), 0.0,
+                         0.5 * self.pad_size[2] - self.palm_clearance])
 
 
 def available_grippers(folder: Path = GRIPPER_DIR) -> list[str]:
@@ -114,7 +123,8 @@ def load_gripper(name_or_path: str | Path = DEFAULT_GRIPPER, folder: Path = GRIP
         raise GripperError(f"{path}: missing key {missing[0]!r}")
     try:
         data["pad_size"] = tuple(float(v) for v in data["pad_size"])
-        for key in ("max_opening", "finger_mass", "palm_thickness", "palm_mass", "closing_speed", "grip_force"):
+        for key in ("max_opening", "finger_mass", "palm_thickness", "palm_mass", "closing_speed", "grip_force",
+                    "palm_clearance"):
             data[key] = float(data[key])
     except (TypeError, ValueError) as exc:
         raise GripperError(f"{path}: {exc}") from None

@@ -21,7 +21,10 @@ def test_geometry_pads_meet_the_grasp_frame():
     inner1 = spec.pad_center(1)[0] - spec.pad_size[0] / 2
     assert inner0 == pytest.approx(-0.05) and inner1 == pytest.approx(0.05)
     assert spec.palm_size[0] == pytest.approx(0.10 + 2 * spec.pad_size[0])
-    assert spec.palm_center[2] + spec.palm_thickness / 2 == pytest.approx(-spec.pad_size[2] / 2)
+    assert spec.palm_center[2] + spec.palm_thickness / 2 == pytest.approx(-spec.palm_clearance)
+    # The pads start at the palm's face and reach past the grasp centre.
+    assert spec.pad_center(0)[2] - spec.pad_size[2] / 2 == pytest.approx(-spec.palm_clearance)
+    assert spec.pad_center(0)[2] + spec.pad_size[2] / 2 > 0.01
 
 
 @pytest.mark.parametrize("text, problem", [
