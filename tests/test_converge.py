@@ -174,3 +174,18 @@ def test_iterations_to_and_speedup_known_answers():
     assert row["dexnet_5"]["iterations_to_95"] == 29
     assert row["thompson"]["iterations_to_90"] == 100
     assert len(curves) == 2 * 101
+
+
+@pytest.mark.parametrize("name", ["paper_fig8", "paper_fig9", "converge_small"])
+def test_bundled_configs_parse(name):
+    from experiments.db_build import DEFAULT_CATEGORIES
+    from experiments.objects import PROJECT_ROOT
+    from experiments.config import load_toml
+    config = build(ConvergeConfig, load_toml(PROJECT_ROOT / "experiments" / "configs" / f"{name}.toml"))
+    assert config.test.novel_categories == ("drill",) and "drill" not in DEFAULT_CATEGORIES
+    if name.startswith("paper"):
+        # The floor: >= 25 trials, >= 20 test objects across categories plus the drill.
+        assert config.n_trials >= 25 and not config.test.categories
+        assert len(DEFAULT_CATEGORIES) * config.test.per_category >= 20
+    if name == "paper_fig9":
+        assert config.prior_sizes == [0, 15, 150, 1500]
