@@ -234,18 +234,32 @@ def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_js
         subsets, _ = prior_subsets(db, config.prior_sizes, config.seed)
         arrays = {"closure": np.packbits(closure, axis=1), "n_draws": np.array(closure.shape[1]),
                   "pf": closure.mean(axis=1), "psi": psi, "kernel": kernel_matrix(features, features, weights)}
-        neighbours = {}
+        neighbours, quality = {}, {}
         for n, among in subsets.items():
             found = db.nearest(psi, config.n_neighbours, among=among) if among else []
             prior = ccbp_prior(features, psi, [_prior_object(db, m, config.prior_trials) for m, _ in found], weights)
             arrays[f"alpha_{n}"], arrays[f"beta_{n}"] = prior.alpha, prior.beta
             neighbours[n] = [(m, db.category(m), d) for m, d in found]
+            quality[n] = _prior_quality(prior, arrays["pf"], config.confidence)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(out_path, buf.getvalue())
     return {"object": test.name, "category": test.category, "novel": test.novel, "n_grasps": len(grasps),
             "pf_max": float(arrays["pf"].max()), "pf_mean": float(arrays["pf"].mean()),
-            "neighbours": {str(n): v for n, v in neighbours.items()}, "seconds": time.perf_counter() - start}
+            "neighbours": {str(n): v for n, v in neighbours.items()},
+            "priors": {str(n): v for n, v in quality.items()}, "seconds": time.perf_counter() - start}
+
+
+def _prior_quality(prior: Beliefs, pf: np.ndarray, confidence: float) -> dict:
+    """How informative and how right a prior is: its mean pseudo-observations per grasp
+    (alpha + beta - 2), the correlation of its means with the brute-force P_F, and the
+    normalised P_F of the grasp it returns before any evaluation."""
+    from scipy.special import betaincinv
+    mean = prior.mean
+    corr = float(np.corrcoef(mean, pf)[0, 1]) if mean.std() > 0 and pf.std() > 0 else float("nan")
+    best = int(np.argmax(betaincinv(prior.alpha, prior.beta, 1.0 - confidence)))
+    return {"pseudo_observations": float(np.mean(prior.alpha + prior.beta - 2.0)), "mean_vs_pf_correlation": corr,
+            "returned_npf": float(pf[best] / pf.max()) if pf.max() > 0 else float("nan")}
 
 
 def _load_setup(path: str | Path) -> dict[str, np.ndarray]:
