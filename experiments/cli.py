@@ -126,8 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _command_registrars():
     """register(subparsers) functions of the command modules (imported lazily by their commands)."""
-    from experiments import converge, db, simulate
-    return [db.register, converge.register, simulate.register]
+    from experiments import converge, db, report, simulate, sweep
+    return [sweep.register, report.register, db.register, converge.register, simulate.register]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,8 +9,9 @@ volumes against the SDF at a ring of rotations about the axis.
 
 Gripper frame (as in planning.grasp and sim.gripper): x = closing axis,
 z = approach (fingers point along +z), origin = grasp centre; the open pads'
-inner faces at x = -/+ width / 2, pads centred at z = 0; the palm spans both
-pads behind them, from z = -pad_length / 2 back by palm_thickness.
+inner faces at x = -/+ width / 2, the pads running along z from the palm's
+face at z = -palm_clearance to their tips at pad_length - palm_clearance; the
+palm spans both pads behind that face, palm_thickness deep.
 """
 
 from __future__ import annotations
@@ -25,16 +26,20 @@ from planning.mesh import PreparedObject
 @dataclass(frozen=True)
 class JawGeometry:
     """Box sizes (m) of the gripper's pads (thickness along x, width along y, length
-    along z) and palm depth along z. The defaults are the bundled PR2 profile's."""
+    along z), the distance from the grasp centre back to the palm's face, and the palm's
+    depth along z. The defaults are the bundled PR2 profile's (assets/grippers/pr2.toml)."""
 
     pad_thickness: float = 0.008
     pad_width: float = 0.022
-    pad_length: float = 0.040
+    pad_length: float = 0.055
+    palm_clearance: float = 0.035
     palm_thickness: float = 0.030
 
     def __post_init__(self) -> None:
-        if min(self.pad_thickness, self.pad_width, self.pad_length, self.palm_thickness) <= 0:
+        if min(self.pad_thickness, self.pad_width, self.pad_length, self.palm_clearance, self.palm_thickness) <= 0:
             raise ValueError("jaw geometry sizes must be positive")
+        if self.palm_clearance >= self.pad_length:
+            raise ValueError("palm_clearance must be shorter than the pads")
 
 
 def _box_grid(center: np.ndarray, size: np.ndarray, counts: tuple[int, int, int]) -> np.ndarray:
@@ -49,10 +54,11 @@ def gripper_points(width: float, jaws: JawGeometry, spacing: float = 0.015) -> n
         return tuple(max(2, int(np.ceil(s / spacing)) + 1) for s in size)
     pad = np.array([jaws.pad_thickness, jaws.pad_width, jaws.pad_length])
     offset = 0.5 * width + 0.5 * jaws.pad_thickness
+    pad_z = 0.5 * jaws.pad_length - jaws.palm_clearance
     palm = np.array([width + 2 * jaws.pad_thickness, jaws.pad_width, jaws.palm_thickness])
-    palm_centre = np.array([0.0, 0.0, -0.5 * jaws.pad_length - 0.5 * jaws.palm_thickness])
-    return np.concatenate([_box_grid(np.array([-offset, 0, 0]), pad, counts(pad)),
-                           _box_grid(np.array([offset, 0, 0]), pad, counts(pad)),
+    palm_centre = np.array([0.0, 0.0, -jaws.palm_clearance - 0.5 * jaws.palm_thickness])
+    return np.concatenate([_box_grid(np.array([-offset, 0, pad_z]), pad, counts(pad)),
+                           _box_grid(np.array([offset, 0, pad_z]), pad, counts(pad)),
                            _box_grid(palm_centre, palm, counts(palm))])
 
 

@@ -16,19 +16,21 @@ JAWS = JawGeometry()
 def test_gripper_points_fill_the_pads_and_palm():
     pts = gripper_points(0.10, JAWS)
     assert pts[:, 0].min() == pytest.approx(-0.058) and pts[:, 0].max() == pytest.approx(0.058)
-    assert pts[:, 2].max() == pytest.approx(0.02) and pts[:, 2].min() == pytest.approx(-0.05)
-    assert not ((np.abs(pts[:, 0]) < 0.05) & (pts[:, 2] > -0.02)).any()      # nothing between the open pads
+    assert pts[:, 2].max() == pytest.approx(0.02)                              # pad tips: 55 - 35 mm
+    assert pts[:, 2].min() == pytest.approx(-0.065)                            # palm back: 35 + 30 mm
+    assert not ((np.abs(pts[:, 0]) < 0.05) & (pts[:, 2] > -0.035)).any()       # nothing between the open pads
 
 
 def test_clearance_of_a_box_grasp_is_the_palm_gap(box):
-    # Box fixture: 40 (x) x 50 (y) x 80 (z) mm. Grasp across x at 10 mm below the top
-    # face, approaching from above (-z): the palm's front face is 20 mm behind the grasp
-    # line, so it clears the top face by 10 mm; the pads straddle the 40 mm side.
+    # Box fixture: 40 (x) x 50 (y) x 80 (z) mm. Grasp across x 10 mm below the top
+    # face, approaching from above (-z): the palm's face is 35 mm behind the grasp
+    # line, so it clears the top face by 25 mm; the pads, 30 mm off the 40 mm sides,
+    # clear them by 30 mm.
     centre = np.array([[0.0, 0.0, 0.03]])
     axis = np.array([[1.0, 0, 0]])
     down = np.array([[0.0, 0, -1.0]])
     gap = clearance(box, centre, axis, down, 0.10, JAWS)[0]
-    assert gap == pytest.approx(0.010, abs=1.5e-3)
+    assert gap == pytest.approx(0.025, abs=1.5e-3)
     up = np.array([[0.0, 0, 1.0]])                        # from below: the palm is deep inside
     assert clearance(box, centre, axis, up, 0.10, JAWS)[0] < -0.015       # (no point is deeper than 20 mm)
 
@@ -38,7 +40,7 @@ def test_choose_approaches_finds_the_only_free_side(box):
     axis = np.array([[1.0, 0, 0]])
     preferred = np.array([[0.0, 1.0, 0.0]])               # sideways: the palm would hit the box
     a, gap = choose_approaches(box, centre, axis, preferred, 0.10, JAWS)
-    assert np.allclose(a[0], [0, 0, -1], atol=1e-9) and gap[0] > 0.008
+    assert np.allclose(a[0], [0, 0, -1], atol=1e-9) and gap[0] > 0.02
 
 
 def test_sampled_grasps_can_be_approached(bunny):
@@ -49,8 +51,9 @@ def test_sampled_grasps_can_be_approached(bunny):
 
 
 def test_gripper_body_check_lowers_pf_only_where_the_gripper_collides(box):
-    # Near the top edge the palm clears the box by 10 mm at nominal; noise sometimes closes that gap.
-    c = np.array([[0.0, 0.0, 0.03]])
+    # 25 mm below the top face the palm clears the box by 10 mm at nominal; noise
+    # sometimes closes that gap.
+    c = np.array([[0.0, 0.0, 0.015]])
     a = np.array([[1.0, 0, 0]])
     grasp = GraspSet(c, a, np.array([[0.0, 0, -1.0]]), 0.10)
     est, out = estimate_pf(box, grasp, NoiseModel().scaled(2.0), 0, 300, jaws=JAWS)
