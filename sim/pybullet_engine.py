@@ -33,6 +33,10 @@ from sim.gripper import GripperSpec
 # A contact point closer than this (m) counts as touching; Bullet also reports
 # points within its contact breaking threshold that do not touch yet.
 TOUCH_DISTANCE = 5e-4
+# Bullet's convex shapes keep a collision margin: bodies touch this far (m) outside the true
+# surfaces and reported distances include it (a jaw 20.0 mm inside a box reads -21.0 mm).
+# Penetration is reported against the true surfaces, as in MuJoCo.
+COLLISION_MARGIN = 1e-3
 
 
 def _matrix(pos, quat_xyzw) -> np.ndarray:
@@ -194,7 +198,7 @@ class PybulletEngine(Engine):
                 touching = True
                 if point[3] in (0, 1):
                     pads[point[3]] = True
-                penetration = max(penetration, -distance)
+                penetration = max(penetration, -distance - COLLISION_MARGIN)
         return EngineState(obj_pose, np.array([*lin, *ang]), palm, opening, pads, touching, penetration)
 
     def render(self, width, height, look_at, distance, azimuth, elevation):

@@ -94,3 +94,14 @@ def test_replay_names_a_missing_grasp(label_dir, tmp_path, capsys):
 
 def test_frame_count_formula():
     assert expected_frames(2.0, 30) == 61 and expected_frames(0.0, 30) == 1 and expected_frames(0.99, 10) == 10
+
+
+def test_simulate_demo_films_best_and_worst_in_both_engines(label_dir, tmp_path):
+    from experiments.simulate import simulate_demo
+    paths = simulate_demo(label_dir, tmp_path / "demo", n_objects=1, cache_dir=tmp_path / "cache")
+    assert len(paths) == 4 and all(p.stat().st_size > 0 for p in paths)
+    summary = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert {s["engine"] for s in summary} == {"mujoco", "pybullet"}
+    assert {s["which"] for s in summary} == {"best", "worst"}
+    best = [s for s in summary if s["which"] == "best"][0]
+    assert best["pf"] >= max(s["pf"] for s in summary)

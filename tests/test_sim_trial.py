@@ -72,6 +72,15 @@ def test_gripper_starting_inside_is_start_in_collision(session):
     assert out.outcome == START_IN_COLLISION and out.sim_time == 0.0
 
 
+@pytest.mark.parametrize("depth, expected", [(0.0005, False), (0.003, True)])
+def test_start_penetration_is_measured_against_the_true_surface(session, depth, expected):
+    # Jaw 1's pad face starts `depth` inside the box's -x face (the box is 40 mm across x).
+    grasp = GraspSet(np.array([[-0.02 + 0.05 + depth, 0.0, 0.03]]), np.array([[1.0, 0, 0]]),
+                     np.array([[0, 0, -1.0]]), 0.10)[0]
+    out = session.run(grasp, I4, I4, 0.5)
+    assert (out.outcome == START_IN_COLLISION) == expected, out
+
+
 def test_pull_and_shake_protocols(steel_box, box_assets):
     for engine in ENGINES:
         for protocol in ("pull", "shake"):

@@ -45,7 +45,8 @@ def main() -> None:
     noise = NoiseModel()
     rates: dict[tuple[str, str], float] = {}
     decomposition: dict[str, tuple[float, float]] = {}
-    print(f"{'object':8s} {'engine':9s} {'trials':>6s} {'trials/s':>9s} {'target':>7s} {'ratio':>6s} "
+    print("trials/s: all trials (the outcome mix decides their length); held/s: held trials alone (full length)")
+    print(f"{'object':8s} {'engine':9s} {'trials':>6s} {'trials/s':>9s} {'held/s':>8s} {'target':>7s} {'ratio':>6s} "
           f"{'build s':>8s} {'sim s/trial':>11s}  outcomes")
     with tempfile.TemporaryDirectory(prefix="dexsim-bench-") as tmp:
         cache = Path(tmp)
@@ -65,14 +66,17 @@ def main() -> None:
                 start = time.perf_counter()
                 with open_session(engine, obj, assets, config) as session:
                     build = time.perf_counter() - start
-                    outcomes, sim_time, n = [], 0.0, 0
+                    outcomes, sim_time, n, held_wall = [], 0.0, 0, []
                     start = time.perf_counter()
                     for k in range(len(grasps)):
                         for i in range(per_grasp):
                             if n == args.trials:
                                 break
+                            began = time.perf_counter()
                             o = session.run(grasps[k], draws.object_pose[k, i], draws.gripper_offset[k, i],
                                             draws.friction[k, i])
+                            if o.outcome == "held":
+                                held_wall.append(time.perf_counter() - began)
                             outcomes.append(o.outcome)
                             sim_time += o.sim_time
                             n += 1
@@ -80,7 +84,8 @@ def main() -> None:
                 rate = n / wall
                 rates[(name, engine)] = rate
                 mix = ", ".join(f"{o} {outcomes.count(o)}" for o in OUTCOMES if outcomes.count(o))
-                print(f"{name:8s} {engine:9s} {n:6d} {rate:9.1f} {TARGETS[engine]:7.0f} "
+                held_rate = 1.0 / np.mean(held_wall) if held_wall else float("nan")
+                print(f"{name:8s} {engine:9s} {n:6d} {rate:9.1f} {held_rate:8.1f} {TARGETS[engine]:7.0f} "
                       f"{rate / TARGETS[engine]:6.2f} {build:8.2f} {sim_time / n:11.2f}  {mix}")
     print()
     print(f"decomposition and its share of a sweep of {SWEEP_GRASPS} grasps x {SWEEP_DRAWS} draws per object "
