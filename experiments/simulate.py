@@ -10,6 +10,7 @@ from its manifest, and runs draws 0..M-1 of every grasp, so that trial
     trials.parquet       one row per (object, grasp, draw, engine)
     objects.parquet      one row per (object, engine): status, collision assets, counts
     parts/<object>/<engine>/<first>-<last>.parquet   blocks of grasps; a rerun skips finished blocks
+    videos/              with --videos N: replays of trials that disagree with the analytic closure
 
 `dexsim replay LABEL_DIR --object O --grasp K --draw I --engine E --out FILE.mp4`
 renders one trial off-screen.
@@ -215,7 +216,25 @@ def cmd_simulate(args) -> int:
             print("agreement of held with analytic closure, per engine: "
                   + ", ".join(f"{e} {v:.3f}" for e, v in agree.items()))
     print(f"trials written to {Path(args.out) / 'trials.parquet'}")
+    if args.videos and len(trials):
+        for path in film_disagreements(args.label_dir, args.out, trials, args.videos, config, args.cache):
+            print(f"video: {path}")
     return EXIT_FAILURES if failures else EXIT_OK
+
+
+def film_disagreements(label_dir: Path, out: Path, trials: pd.DataFrame, count: int, config: SimConfig,
+                       cache_dir: Path = DEFAULT_CACHE_DIR) -> list[Path]:
+    """Replay videos of up to ``count`` trials whose outcome disagrees with the analytic closure of the
+    same draw (held without closure, or closure but not held), in table order, into out/videos/."""
+    paired = trials.dropna(subset=["closure"])
+    odd = paired[paired["closure"].astype(bool) != (paired["outcome"] == "held")].head(count)
+    paths = []
+    for row in odd.itertuples():
+        path = Path(out) / "videos" / f"{row.object}_g{row.grasp_id}_d{row.draw}_{row.engine}.mp4"
+        if not path.exists():
+            replay(label_dir, row.object, int(row.grasp_id), int(row.draw), row.engine, path, config, cache_dir)
+        paths.append(path)
+    return paths
 
 
 def replay(label_dir: Path, name: str, grasp_id: int, draw: int | None, engine: str, out: Path,
@@ -295,6 +314,8 @@ def register(subparsers) -> None:
     p.add_argument("--draws", type=int, default=10, help="draws per grasp (default 10)")
     p.add_argument("--out", type=Path, default=Path("results/simulate"), help="output folder")
     p.add_argument("--objects", nargs="+", help="only these labelled objects")
+    p.add_argument("--videos", type=int, default=0, metavar="N",
+                   help="also film N trials whose outcome disagrees with the analytic closure (DIR/videos/)")
     _add_sim_options(p)
     p.set_defaults(func=cmd_simulate)
 

@@ -105,3 +105,13 @@ def test_simulate_demo_films_best_and_worst_in_both_engines(label_dir, tmp_path)
     assert {s["which"] for s in summary} == {"best", "worst"}
     best = [s for s in summary if s["which"] == "best"][0]
     assert best["pf"] >= max(s["pf"] for s in summary)
+
+
+def test_simulate_films_disagreements_on_request(label_dir, tmp_path):
+    import pandas as pd
+    from experiments.simulate import film_disagreements
+    from sim.config import SimConfig
+    trials = pd.DataFrame({"object": ["block"] * 2, "grasp_id": [0, 1], "draw": [0, 0],
+                           "engine": ["pybullet", "mujoco"], "outcome": ["held", "held"], "closure": [False, True]})
+    paths = film_disagreements(label_dir, tmp_path, trials, 5, SimConfig(), tmp_path / "cache")
+    assert [p.name for p in paths] == ["block_g0_d0_pybullet.mp4"] and paths[0].stat().st_size > 0
