@@ -49,8 +49,8 @@ class Decomposition:
     seconds: float
 
 
-def coacd_params(mesh: trimesh.Trimesh, watertight: bool, config: DecompositionConfig) -> dict:
-    """CoACD arguments for one mesh.
+def coacd_params(watertight: bool, config: DecompositionConfig) -> dict:
+    """CoACD arguments for one mesh, chosen by whether it is watertight.
 
     A watertight mesh skips the manifold pre-pass ("off"): on the bundled
     meshes that pass costs 10-15x the decomposition and turns every piece into
@@ -130,7 +130,7 @@ def convex_piece(points: np.ndarray, max_vertices: int) -> trimesh.Trimesh | Non
 def decompose(mesh: trimesh.Trimesh, watertight: bool, config: DecompositionConfig) -> Decomposition:
     """Convex pieces of a mesh: CoACD within config.time_limit, else the convex hull (recorded)."""
     start = time.perf_counter()
-    params = coacd_params(mesh, watertight, config)
+    params = coacd_params(watertight, config)
     parts, reason = run_coacd_limited(mesh.vertices, mesh.faces, params, config.time_limit)
     if parts is None and params["preprocess_mode"] == "off" and "crashed" in reason:
         # Watertight to trimesh is not always 2-manifold to CoACD: try once more with its repair pass.
