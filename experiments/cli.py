@@ -66,11 +66,19 @@ def cmd_label(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """The main job on the bundled objects, as far as it exists."""
-    from experiments.label import LabelConfig, label_run
-    run = label_run(load_manifest(BUNDLED_MANIFEST), LabelConfig(), args.out / "label", progress=not args.quiet)
-    _print_label_summary(run, sys.stdout)
-    return EXIT_FAILURES if run.failures else EXIT_OK
+    """The main job on the bundled objects: a small sweep in both engines, videos, the report."""
+    import pandas as pd
+
+    from experiments.sweep import DEMO_CONFIG, best_and_worst_videos, sweep_and_report
+    store, page = sweep_and_report(DEMO_CONFIG, [], args.out, not args.quiet, extra_videos=best_and_worst_videos)
+    objects = pd.read_parquet(store.folder / "objects.parquet")
+    for r in objects[objects.status != "ok"].itertuples():
+        print(f"not used: {r.source}: {r.reason}")
+    summary = pd.read_csv(page.parent / "summary.csv")
+    cols = ["engine", "grasps", "draws", "success_rate", "mean_pf", "spearman", "auc_pf", "kappa_closure"]
+    print(summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print(f"report: {page}")
+    return EXIT_OK
 
 
 def cmd_objects(args) -> int:
@@ -109,7 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_label)
 
     p = sub.add_parser("demo", help="run the main job on the bundled objects",
-                       description="Label the bundled pybullet_data objects and print a summary.")
+                       description="Sweep the bundled pybullet_data objects (experiments/configs/demo.toml): "
+                                   "label P_F, execute a stratified sample of grasps in PyBullet and MuJoCo "
+                                   "under the same draws, film the best and worst grasps, write the report.")
     p.add_argument("--out", type=Path, default=Path("results/demo"), help="output folder (default results/demo)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)

@@ -43,13 +43,14 @@ class LabelConfig:
     seed: run seed; the draws and the sampler are keyed by it and the object name.
     n_draws: Monte Carlo draws per grasp for P_F. confidence: CI level.
     gripper_collisions: also check, per draw, whether the open gripper's pads and
-        palm (sampler.jaws) start clear of the object, giving pf_clear beside pf.
+        palm (sampler.jaws) start clear of the object, giving pf_clear beside pf
+        (about 0.5 s per 25,000 draws; `dexsim sweep` turns it on).
     """
 
     seed: int = 0
     n_draws: int = 100
     confidence: float = 0.95
-    gripper_collisions: bool = True
+    gripper_collisions: bool = False
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
     noise: NoiseModel = field(default_factory=NoiseModel)

@@ -238,11 +238,11 @@ def _table_html(df: pd.DataFrame) -> str:
     return df.to_html(index=False, float_format=lambda v: f"{v:.3f}", na_rep="n/a", border=0, classes="t")
 
 
-def build_report(run: str | Path, reps: int = 1000, videos: dict[int, Path] | None = None) -> Path:
+def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path]] | None = None) -> Path:
     """Write ``<run>/report/`` (index.html, PNGs, CSVs) and return the page's path.
 
-    videos: optional replay videos of the surprising draws, keyed by their row
-    position in ``surprising.csv`` (the sweep renders them; see experiments.sweep).
+    videos: replay videos to link, as (caption, mp4 path) pairs (the sweep renders the
+    most surprising draws; see experiments.videos).
     """
     run = Path(run)
     t = load_tables(run)
@@ -257,7 +257,7 @@ def build_report(run: str | Path, reps: int = 1000, videos: dict[int, Path] | No
     calib = {" / ".join(map(str, key)): calibration(g.pf.to_numpy(), g.success.to_numpy())
              for key, g in per_grasp.groupby(CONDITION, sort=True)}
     calib_df = pd.concat([pd.DataFrame(v).assign(condition=k) for k, v in calib.items()], ignore_index=True)
-    surprising = surprising_draws(t.draws, max(len(videos or {}), 12))
+    surprising = surprising_draws(t.draws, 12)
 
     summary.to_csv(out / "summary.csv", index=False)
     agreement.to_csv(out / "engine_agreement.csv", index=False)
@@ -290,9 +290,7 @@ def build_report(run: str | Path, reps: int = 1000, videos: dict[int, Path] | No
              if not t.objects.empty and "notes" in t.objects else pd.DataFrame())
     video_items = "".join(
         f'<li><a href="{html.escape(str(Path(p).relative_to(out)) if Path(p).is_relative_to(out) else str(p))}">'
-        f"{html.escape(str(surprising.iloc[i].object))} grasp {surprising.iloc[i].grasp_id} draw "
-        f"{surprising.iloc[i].draw} ({surprising.iloc[i].engine}): P_F {surprising.iloc[i].pf:.2f}, "
-        f"{surprising.iloc[i].outcome}</a></li>" for i, p in sorted((videos or {}).items()))
+        f"{html.escape(caption)}</a></li>" for caption, p in (videos or []))
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>dexsim report: {html.escape(run.name)}</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}}
 table.t{{border-collapse:collapse;font-size:12px;margin:0.5em 0 1.5em}}table.t td,table.t th{{padding:2px 8px;

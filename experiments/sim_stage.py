@@ -66,7 +66,7 @@ def simulation_tasks(store: RunStore, config, selection: dict[str, np.ndarray], 
                 chosen = ids[start:start + per_task]
                 rows = df.loc[name].loc[chosen]
                 sim_task = SimTask(
-                    engine=engine, prepared=store.folder / "objects" / name, cache_dir=cache_dir,
+                    engine=engine, prepared=store.folder / "objects" / name / "prepared", cache_dir=cache_dir,
                     config=sim_config, object_id=name,
                     centers=rows[["center_x", "center_y", "center_z"]].to_numpy(),
                     axes=rows[["axis_x", "axis_y", "axis_z"]].to_numpy(),

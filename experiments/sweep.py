@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 from tqdm import tqdm
 
@@ -44,6 +45,8 @@ from sim.config import SimConfig
 from sim.gripper import load_gripper
 
 SelectionMode = Literal["all", "stratified", "bandit"]
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+DEMO_CONFIG = CONFIG_DIR / "demo.toml"
 
 
 @dataclass(frozen=True)
@@ -143,7 +146,8 @@ def load_sweep_config(path: str | Path | None, overrides: list[str]) -> tuple[Sw
                        palm_clearance=spec.palm_clearance, palm_thickness=spec.palm_thickness)
     label = dataclasses.replace(
         config.label, prepare=dataclasses.replace(config.label.prepare, gripper_width=spec.max_opening),
-        sampler=dataclasses.replace(config.label.sampler, jaws=jaws))
+        sampler=dataclasses.replace(config.label.sampler, jaws=jaws),
+        gripper_collisions=planned.get("gripper_collisions", True))
     config = dataclasses.replace(config, label=label)
     variant_configs(config)              # every simulation variant must build, before any work starts
     return config, base
@@ -180,8 +184,8 @@ def _store_label(store: RunStore, result: TaskResult, source: ObjectSource) -> N
     else:
         value = result.value
     if "prepared" in value:
-        target = store.folder / "objects" / source.name
-        tmp = target.with_name(f".{source.name}.tmp-dir")
+        target = store.folder / "objects" / source.name / "prepared"
+        tmp = target.with_name(".prepared.tmp-dir")
         shutil.rmtree(tmp, ignore_errors=True)
         save_prepared(value["prepared"], tmp)
         shutil.rmtree(target, ignore_errors=True)
@@ -238,7 +242,7 @@ def bandit_selection(store: RunStore, name: str, config: SweepConfig) -> np.ndar
     from planning.bandits import BanditConfig, LazyClosureOracle, bandit_rng, run_bandit
     grasps = store.read_stage("label_grasps", ["object", "grasp_id"]).to_pandas()
     g = grasps[grasps.object == name]
-    obj = load_prepared(store.folder / "objects" / name)
+    obj = load_prepared(store.folder / "objects" / name / "prepared")
     grasp_set = GraspSet(g[["center_x", "center_y", "center_z"]].to_numpy(), g[["axis_x", "axis_y", "axis_z"]].to_numpy(),
                          g[["approach_x", "approach_y", "approach_z"]].to_numpy(), float(g.width.iloc[0]))
     oracle = LazyClosureOracle(obj, grasp_set, config.label.noise, config.label.seed, config.label.friction)
@@ -292,15 +296,61 @@ def write_tables(store: RunStore, selection: dict[str, np.ndarray], config: Swee
         store.write_table(name, table)
 
 
-def cmd_sweep(args) -> int:
+def surprising_videos(store: RunStore, config: SweepConfig) -> list[tuple[str, Path]]:
+    """Render the report's most surprising draws (high P_F dropped, low P_F held); (caption, path) pairs."""
+    from experiments.report import surprising_draws
+    from experiments.videos import render_draws
+    if config.report.videos <= 0 or not (store.folder / "draws.parquet").exists():
+        return []
+    picks = surprising_draws(pd.read_parquet(store.folder / "draws.parquet"), config.report.videos)
+    rendered = render_draws(store.folder, config, picks, store.folder / "report" / "videos",
+                            Path(config.simulation.cache_dir).resolve())
+    return [(f"{r.object} grasp {r.grasp_id} draw {r.draw}, {r.engine}/{r.variant}/{r.protocol}: "
+             f"P_F {r.pf:.2f}, {r.outcome} in the sweep, {rendered[i][1]} on camera", rendered[i][0])
+            for i, r in enumerate(picks.itertuples(index=False))]
+
+
+def best_and_worst_videos(store: RunStore, config: SweepConfig, objects: tuple[str, ...] = ("mug", "bunny"),
+                          ) -> list[tuple[str, Path]]:
+    """Videos of the highest- and lowest-P_F executed grasp of a few objects in every engine (draw 0)."""
+    from experiments.videos import render_draws
+    d = pd.read_parquet(store.folder / "draws.parquet")
+    d = d[(d.draw == 0) & (d.variant == "default") & (d.protocol == config.simulation.protocols[0])]
+    names = [n for n in objects if n in set(d.object)] or sorted(set(d.object))[:2]
+    picks, captions = [], []
+    for name in names:
+        rows = d[d.object == name]
+        for which, pf in (("best", rows.pf.max()), ("worst", rows.pf.min())):
+            grasp_id = int(rows[rows.pf == pf].grasp_id.min())
+            for _, row in rows[rows.grasp_id == grasp_id].sort_values("engine").iterrows():
+                picks.append(row)
+                captions.append(f"{name}: {which} executed grasp {grasp_id} (P_F {pf:.2f}), {row.engine}, "
+                                f"draw 0: {row.outcome}")
+    if not picks:
+        return []
+    rendered = render_draws(store.folder, config, pd.DataFrame(picks), store.folder / "report" / "videos",
+                            Path(config.simulation.cache_dir).resolve())
+    return [(captions[i], rendered[i][0]) for i in range(len(picks))]
+
+
+def sweep_and_report(config_path: Path | None, overrides: list[str], out: Path | None, progress: bool,
+                     extra_videos=None) -> tuple[RunStore, Path]:
+    """The whole main job: sweep, videos of surprising draws (and extra_videos(store) if given), report."""
     from experiments.report import build_report
-    config, base = load_sweep_config(args.config, args.set)
+    config, base = load_sweep_config(config_path, overrides)
     sources = resolve_sources(config.objects, base)
     if not sources:
         raise ConfigError("the config selects no objects (objects.manifest / objects.paths / objects.names)")
-    out = args.out or Path("results") / (Path(args.config).stem if args.config else "sweep")
-    store = run_sweep(config, sources, out, progress=not args.quiet)
-    page = build_report(store.folder, reps=config.report.bootstrap)
+    out = out or Path("results") / (Path(config_path).stem if config_path else "sweep")
+    store = run_sweep(config, sources, out, progress=progress)
+    videos = surprising_videos(store, config)
+    if extra_videos:
+        videos = extra_videos(store, config) + videos
+    return store, build_report(store.folder, reps=config.report.bootstrap, videos=videos)
+
+
+def cmd_sweep(args) -> int:
+    store, page = sweep_and_report(args.config, args.set, args.out, not args.quiet)
     failed = _failed_objects(store)
     for name, source, reason in failed:
         print(f"dexsim: object {name} ({source}) not used: {reason}")

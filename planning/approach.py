@@ -3,9 +3,10 @@
 A grasp (x, v) fixes the jaws' line but not the rotation of the gripper about
 it. The simulators execute the gripper's real boxes (two pads and a palm),
 so a grasp whose every approach drives the palm or a pad into the object
-cannot be executed at all. This module picks, per grasp, the approach that
-keeps the open gripper farthest from the object, by sampling the boxes'
-volumes against the SDF at a ring of rotations about the axis.
+cannot be executed at all. This module decides whether the open gripper's
+boxes stay clear of the object by a margin (a branch and bound on the SDF)
+and picks, per grasp, the approach that keeps them farthest, from a ring of
+rotations about the axis.
 
 Gripper frame (as in planning.grasp and sim.gripper): x = closing axis,
 z = approach (fingers point along +z), origin = grasp centre; the open pads'
@@ -42,53 +43,117 @@ class JawGeometry:
             raise ValueError("palm_clearance must be shorter than the pads")
 
 
-def _box_grid(center: np.ndarray, size: np.ndarray, counts: tuple[int, int, int]) -> np.ndarray:
-    axes = [np.linspace(c - s / 2, c + s / 2, n) for c, s, n in zip(center, size, counts)]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-
-
-def gripper_points(width: float, jaws: JawGeometry, spacing: float = 0.015) -> np.ndarray:
-    """Points (P, 3) filling the open gripper's pads and palm, in the gripper frame (m),
-    at most ``spacing`` apart along each box side."""
-    def counts(size):
-        return tuple(max(2, int(np.ceil(s / spacing)) + 1) for s in size)
-    pad = np.array([jaws.pad_thickness, jaws.pad_width, jaws.pad_length])
+def gripper_boxes(width: float, jaws: JawGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (3, 3) and half sizes (3, 3) of the open gripper's boxes in the gripper frame:
+    the -x pad, the +x pad and the palm (m)."""
     offset = 0.5 * width + 0.5 * jaws.pad_thickness
     pad_z = 0.5 * jaws.pad_length - jaws.palm_clearance
-    palm = np.array([width + 2 * jaws.pad_thickness, jaws.pad_width, jaws.palm_thickness])
-    palm_centre = np.array([0.0, 0.0, -jaws.palm_clearance - 0.5 * jaws.palm_thickness])
-    return np.concatenate([_box_grid(np.array([-offset, 0, pad_z]), pad, counts(pad)),
-                           _box_grid(np.array([offset, 0, pad_z]), pad, counts(pad)),
-                           _box_grid(palm_centre, palm, counts(palm))])
+    pad_half = 0.5 * np.array([jaws.pad_thickness, jaws.pad_width, jaws.pad_length])
+    palm_half = 0.5 * np.array([width + 2 * jaws.pad_thickness, jaws.pad_width, jaws.palm_thickness])
+    centres = np.array([[-offset, 0.0, pad_z], [offset, 0.0, pad_z],
+                        [0.0, 0.0, -jaws.palm_clearance - palm_half[2]]])
+    return centres, np.stack([pad_half, pad_half, palm_half])
 
 
-def clearance(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray, approaches: np.ndarray,
-              width: float, jaws: JawGeometry) -> np.ndarray:
-    """Smallest signed distance (m) from the open gripper's sampled volume to the object,
-    per grasp and approach: centers, axes (..., 3); approaches (..., 3) orthogonal to the
-    axes. Negative means the gripper starts inside the object."""
-    pts = gripper_points(width, jaws)
-    x = axes / np.linalg.norm(axes, axis=-1, keepdims=True)
-    z = approaches / np.linalg.norm(approaches, axis=-1, keepdims=True)
-    y = np.cross(z, x)
-    world = (centers[..., None, :] + pts[:, 0, None] * x[..., None, :] + pts[:, 1, None] * y[..., None, :]
-             + pts[:, 2, None] * z[..., None, :])
-    return obj.sdf(world).min(axis=-1)
+def _initial_cells(width: float, jaws: JawGeometry, side: float) -> tuple[np.ndarray, np.ndarray]:
+    """The boxes cut into cells no longer than ``side``: centres (C, 3) and half sizes (C, 3)."""
+    centres, halves = gripper_boxes(width, jaws)
+    cells_c, cells_h = [], []
+    for c, h in zip(centres, halves):
+        n = np.maximum(1, np.ceil(2 * h / side)).astype(int)
+        step = 2 * h / n
+        grid = np.stack(np.meshgrid(*[(np.arange(k) + 0.5) * s - hh for k, s, hh in zip(n, step, h)],
+                                    indexing="ij"), axis=-1).reshape(-1, 3)
+        cells_c.append(c + grid)
+        cells_h.append(np.broadcast_to(step / 2, grid.shape))
+    return np.concatenate(cells_c), np.concatenate(cells_h)
+
+
+_CHILD_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+
+
+def clear_of(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray, approaches: np.ndarray,
+             width: float, jaws: JawGeometry, margin: float, resolution: float = 0.0005,
+             chunk: int = 2000) -> np.ndarray:
+    """Whether the open gripper's boxes stay at least ``margin`` (m) from the object, per
+    grasp and approach: centers, axes (..., 3); approaches (..., 3) orthogonal to the axes.
+    A negative margin tolerates that much penetration.
+
+    Branch and bound on the SDF, which is 1-Lipschitz: a cell of circumradius r whose
+    centre is at distance f holds no point closer than f - r, so it is safe when
+    f - r >= margin and a violation when f < margin; otherwise it is split into eight,
+    down to cells of radius ``resolution`` (treated as safe: the answer errs by at
+    most that much). Work stays near the threshold, so deciding is cheap.
+    """
+    shape = np.broadcast_shapes(centers.shape, axes.shape, approaches.shape)[:-1]
+    c = np.broadcast_to(centers, (*shape, 3)).reshape(-1, 3)
+    x = np.broadcast_to(axes, (*shape, 3)).reshape(-1, 3)
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    z = np.broadcast_to(approaches, (*shape, 3)).reshape(-1, 3)
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    frames = np.stack([x, np.cross(z, x), z], axis=1)                       # (N, 3 axes, 3)
+    cell_c, cell_h = _initial_cells(width, jaws, side=0.016)
+    ok = np.ones(len(c), dtype=bool)
+    for start in range(0, len(c), chunk):
+        ids = np.arange(start, min(start + chunk, len(c)))
+        inst = np.repeat(ids, len(cell_c))
+        loc = np.tile(cell_c, (len(ids), 1))
+        half = np.tile(cell_h, (len(ids), 1))
+        while len(inst):
+            f = obj.sdf(c[inst] + np.einsum("ni,nij->nj", loc, frames[inst]))
+            ok[inst[f < margin]] = False
+            r = np.linalg.norm(half, axis=1)
+            split = ok[inst] & (f - r < margin) & (r > resolution)
+            half = half[split] / 2
+            inst = np.repeat(inst[split], 8)
+            loc = (loc[split][:, None, :] + _CHILD_SIGNS[None] * half[:, None, :]).reshape(-1, 3)
+            half = np.repeat(half, 8, axis=0)
+    return ok.reshape(shape)
+
+
+# The clearance levels (m) choose_approaches ranks approaches by, best first.
+CLEARANCE_LEVELS = (0.010, 0.005, 0.002, 0.0)
+
+
+def clearance_reference(obj: PreparedObject, center: np.ndarray, axis: np.ndarray, approach: np.ndarray,
+                        width: float, jaws: JawGeometry, spacing: float = 0.001) -> float:
+    """Slow reference for :func:`clear_of`, one grasp: the minimum of the SDF over a dense
+    grid (``spacing`` apart, faces included) filling each box (m)."""
+    x = axis / np.linalg.norm(axis)
+    z = approach / np.linalg.norm(approach)
+    frame = np.stack([x, np.cross(z, x), z])
+    best = np.inf
+    for c, h in zip(*gripper_boxes(width, jaws)):
+        axes = [np.linspace(cc - hh, cc + hh, int(np.ceil(2 * hh / spacing)) + 1) for cc, hh in zip(c, h)]
+        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        best = min(best, float(obj.sdf(center + pts @ frame).min()))
+    return best
 
 
 def choose_approaches(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray, preferred: np.ndarray,
                       width: float, jaws: JawGeometry, n_angles: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """For K grasps, the approach (K, 3) among ``n_angles`` rotations of ``preferred`` about
-    each axis that maximises clearance (the preferred one on ties), and that clearance (K,)
-    in m. The largest clearance leaves the most room for the gripper's pose noise."""
+    each axis that keeps the open gripper farthest from the object, and that clearance
+    (K,) in m, as the highest of CLEARANCE_LEVELS it reaches (-inf: none; the gripper
+    starts in the object at every rotation). Ties go to the rotation nearest ``preferred``;
+    the largest clearance leaves the most room for the gripper's pose noise."""
     v = axes / np.linalg.norm(axes, axis=-1, keepdims=True)
     u = preferred - np.einsum("ki,ki->k", preferred, v)[:, None] * v
     u /= np.linalg.norm(u, axis=-1, keepdims=True)
     w = np.cross(v, u)
-    theta = 2.0 * np.pi * np.arange(n_angles) / n_angles
+    # Rotations ordered by distance from the preferred one: 0, +1, -1, +2, -2, ...
+    steps = np.array([0] + [s * k for k in range(1, n_angles // 2 + 1) for s in (1, -1)])[:n_angles]
+    theta = 2.0 * np.pi * steps / n_angles
     cands = np.cos(theta)[None, :, None] * u[:, None] + np.sin(theta)[None, :, None] * w[:, None]   # (K, A, 3)
     k = len(centers)
-    gaps = clearance(obj, np.repeat(centers[:, None], n_angles, 1), np.repeat(v[:, None], n_angles, 1),
-                     cands, width, jaws)                                                              # (K, A)
-    best = np.argmax(gaps, axis=1)
-    return cands[np.arange(k), best], gaps[np.arange(k), best]
+    level = np.full((k, n_angles), -np.inf)
+    for margin in CLEARANCE_LEVELS:
+        # Only rotations of grasps that have not yet reached a higher level need checking.
+        rows = np.flatnonzero(~np.isfinite(level).any(axis=1))
+        if not rows.size:
+            break
+        sub = np.ix_(rows, np.arange(n_angles))
+        passed = clear_of(obj, centers[rows, None], v[rows, None], cands[sub], width, jaws, margin)
+        level[sub] = np.where(passed, margin, level[sub])
+    best = np.argmax(level, axis=1)                 # first maximum: the rotation nearest the preferred one
+    return cands[np.arange(k), best], level[np.arange(k), best]

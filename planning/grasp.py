@@ -283,7 +283,8 @@ def sample_antipodal(obj: PreparedObject, config: AntipodalConfig = AntipodalCon
         a, gap = choose_approaches(obj, x, v, default_approaches(x, v, obj.mass.com), width, config.jaws,
                                    config.approach_angles)
         if config.require_clear_approach:
-            x, v, a = x[gap > 0], v[gap > 0], a[gap > 0]
+            reachable = np.isfinite(gap)
+            x, v, a = x[reachable], v[reachable], a[reachable]
         for xi, vi, ai in zip(x, v, a):
             if not _near_duplicate(xi, vi, np.array(centers).reshape(-1, 3), np.array(axes).reshape(-1, 3), config):
                 centers.append(xi)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import norm
 
-from planning.approach import JawGeometry, clearance
+from planning.approach import JawGeometry, clear_of
 from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE, GraspSet, find_contacts
 from planning.mesh import PreparedObject
 from planning.noise import Draws, NoiseModel, draws_for_grasps, perturbed_grasp_in_object
@@ -97,7 +97,7 @@ def evaluate_draws(obj: PreparedObject, grasps: GraspSet, draws: Draws,
         approaches = rel[..., :3, 2].reshape(-1, 3)
         for start in range(0, k * m, _CHUNK):
             sl = slice(start, min(start + _CHUNK, k * m))
-            clear[sl] = clearance(obj, centers[sl], axes[sl], approaches[sl], grasps.width, jaws) >= -penetration
+            clear[sl] = clear_of(obj, centers[sl], axes[sl], approaches[sl], grasps.width, jaws, -penetration)
         clear = clear.reshape(k, m)
     return DrawOutcomes(closure.reshape(k, m), status.reshape(k, m), draws.friction, clear)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planning.approach import JawGeometry, choose_approaches, clearance, gripper_points
+from planning.approach import JawGeometry, choose_approaches, clear_of, clearance_reference, gripper_boxes
 from planning.grasp import AntipodalConfig, GraspSet, sample_antipodal
 from planning.noise import NoiseModel
 from planning.pf import estimate_pf
@@ -13,40 +13,63 @@ from planning.pf import estimate_pf
 JAWS = JawGeometry()
 
 
-def test_gripper_points_fill_the_pads_and_palm():
-    pts = gripper_points(0.10, JAWS)
-    assert pts[:, 0].min() == pytest.approx(-0.058) and pts[:, 0].max() == pytest.approx(0.058)
-    assert pts[:, 2].max() == pytest.approx(0.02)                              # pad tips: 55 - 35 mm
-    assert pts[:, 2].min() == pytest.approx(-0.065)                            # palm back: 35 + 30 mm
-    assert not ((np.abs(pts[:, 0]) < 0.05) & (pts[:, 2] > -0.035)).any()       # nothing between the open pads
+def test_gripper_boxes_follow_the_profile():
+    centres, halves = gripper_boxes(0.10, JAWS)
+    lo, hi = centres - halves, centres + halves
+    assert lo[0, 0] == pytest.approx(-0.058) and hi[0, 0] == pytest.approx(-0.05)   # -x pad, outside the opening
+    assert hi[0, 2] == pytest.approx(0.02) and lo[0, 2] == pytest.approx(-0.035)     # tips 55 - 35 mm ahead
+    assert hi[2, 2] == pytest.approx(-0.035) and lo[2, 2] == pytest.approx(-0.065)   # the palm behind its face
 
 
-def test_clearance_of_a_box_grasp_is_the_palm_gap(box):
+def test_branch_and_bound_matches_the_dense_reference(bunny):
+    grasps = sample_antipodal(bunny, AntipodalConfig(n_grasps=40), seed=8)
+    rng = np.random.default_rng(1)
+    approaches = grasps.approaches.copy()      # the sampler's (clear) approaches, and
+    for i in range(0, 40, 2):                  # random ones, many of them in collision
+        a = rng.normal(size=3)
+        approaches[i] = a - (a @ grasps.axes[i]) * grasps.axes[i]
+    ref = np.array([clearance_reference(bunny, c, v, a, grasps.width, JAWS)
+                    for c, v, a in zip(grasps.centers, grasps.axes, approaches)])
+    assert (ref < 0).sum() >= 5 and (ref > 0.002).sum() >= 5
+    for margin in (-0.001, 0.0, 0.003):
+        fast = clear_of(bunny, grasps.centers, grasps.axes, approaches, grasps.width, JAWS, margin)
+        # They may differ only where the dense grid (1 mm) and the bound (0.5 mm) resolve the
+        # same surface differently: within 1.2 mm of the margin.
+        differ = fast != (ref >= margin)
+        assert (np.abs(ref[differ] - margin) < 1.2e-3).all()
+        assert differ.mean() <= 0.1
+
+
+def test_box_clearance_levels(box):
     # Box fixture: 40 (x) x 50 (y) x 80 (z) mm. Grasp across x 10 mm below the top
     # face, approaching from above (-z): the palm's face is 35 mm behind the grasp
     # line, so it clears the top face by 25 mm; the pads, 30 mm off the 40 mm sides,
-    # clear them by 30 mm.
+    # clear them by 30 mm. From below, the palm is 20 mm deep in the box.
     centre = np.array([[0.0, 0.0, 0.03]])
     axis = np.array([[1.0, 0, 0]])
     down = np.array([[0.0, 0, -1.0]])
-    gap = clearance(box, centre, axis, down, 0.10, JAWS)[0]
-    assert gap == pytest.approx(0.025, abs=1.5e-3)
-    up = np.array([[0.0, 0, 1.0]])                        # from below: the palm is deep inside
-    assert clearance(box, centre, axis, up, 0.10, JAWS)[0] < -0.015       # (no point is deeper than 20 mm)
+    up = np.array([[0.0, 0, 1.0]])
+    assert clear_of(box, centre, axis, down, 0.10, JAWS, 0.024)[0]
+    assert not clear_of(box, centre, axis, down, 0.10, JAWS, 0.026)[0]
+    assert not clear_of(box, centre, axis, up, 0.10, JAWS, -0.015)[0]
+    assert clear_of(box, centre, axis, up, 0.10, JAWS, -0.021)[0]
 
 
-def test_choose_approaches_finds_the_only_free_side(box):
-    centre = np.array([[0.0, 0.0, 0.03]])
+def test_choose_approaches_avoids_the_long_side(box):
+    # Across the box's middle along x: from -+z the palm, 35 mm behind the grasp line,
+    # would sit inside the 80 mm length; from -+y it clears the 50 mm width by 10 mm.
+    centre = np.zeros((1, 3))
     axis = np.array([[1.0, 0, 0]])
-    preferred = np.array([[0.0, 1.0, 0.0]])               # sideways: the palm would hit the box
-    a, gap = choose_approaches(box, centre, axis, preferred, 0.10, JAWS)
-    assert np.allclose(a[0], [0, 0, -1], atol=1e-9) and gap[0] > 0.02
+    preferred = np.array([[0.0, 0.0, 1.0]])
+    a, level = choose_approaches(box, centre, axis, preferred, 0.10, JAWS)
+    assert level[0] == 0.010
+    assert abs(a[0, 1]) > np.cos(np.deg2rad(25)) and abs(a[0, 0]) < 1e-9
+    assert not clear_of(box, centre, axis, preferred, 0.10, JAWS, 0.0)[0]
 
 
 def test_sampled_grasps_can_be_approached(bunny):
     grasps = sample_antipodal(bunny, AntipodalConfig(n_grasps=40), seed=4)
-    gaps = clearance(bunny, grasps.centers, grasps.axes, grasps.approaches, grasps.width, JAWS)
-    assert (gaps > 0).all()
+    assert clear_of(bunny, grasps.centers, grasps.axes, grasps.approaches, grasps.width, JAWS, 0.0).all()
     assert np.allclose(np.einsum("ki,ki->k", grasps.approaches, grasps.axes), 0, atol=1e-9)
 
 
