@@ -20,7 +20,9 @@ finishes an interrupted run; a changed config is refused.
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -36,7 +38,7 @@ from experiments.label import LabelConfig, draw_table, grasp_table, label_object
 from experiments.objects import ObjectSource, load_manifest, sources_from_paths
 from experiments.sim_stage import (simulation_tables, simulation_tasks, sim_settings_record, store_simulation,
                                    variant_configs)
-from experiments.store import RunStore
+from experiments.store import RunStore, atomic_write_json
 from planning.approach import JawGeometry
 from planning.grasp import GraspSet
 from planning.mesh import MeshError, load_prepared, save_prepared
@@ -257,17 +259,24 @@ def bandit_selection(store: RunStore, name: str, config: SweepConfig) -> np.ndar
 
 def run_sweep(config: SweepConfig, sources: list[ObjectSource], out: str | Path,
               progress: bool = True) -> RunStore:
-    """Run (or finish) a sweep into the folder ``out``; returns its store."""
+    """Run (or finish) a sweep into the folder ``out``; returns its store.
+
+    Each invocation appends the stages' wall time and summed task time to
+    ``timing.json`` (not part of the results: it varies from run to run).
+    """
     resolved = to_dict(config) | {"sources": [[s.name, str(s.path), s.scale, s.category] for s in sources],
                                   "sim_conditions": sim_settings_record(config)}
     store = RunStore(out, "sweep", resolved)
     by_name = {s.name: s for s in sources}
+    timing = {"executor": config.executor.kind, "workers": config.executor.n_workers}
 
     todo = [Task(s.name, label_task, (s, config.label)) for s in sources
             if not store.has_chunk("label_objects", s.name)]
-    with tqdm(total=len(todo), desc="label", unit="obj", disable=not progress) as bar:
+    with tqdm(total=len(todo), desc="label", unit="obj", disable=not progress) as bar, \
+            _StageClock(timing, "label", len(todo)) as clock:
         def on_label(result: TaskResult) -> None:
             _store_label(store, result, by_name[result.task.id])
+            clock.add(result.seconds)
             bar.update()
         run_tasks(todo, config.executor, on_label, ray_temp_dir=store.folder / "ray")
 
@@ -275,13 +284,36 @@ def run_sweep(config: SweepConfig, sources: list[ObjectSource], out: str | Path,
     cache_dir = Path(config.simulation.cache_dir).resolve()
     tasks = [t for t in simulation_tasks(store, config, selection, cache_dir) if not store.has_chunk("sim", t.id)]
     trials = sum(len(t.args[0].grasp_ids) * len(t.args[0].draw_ids) for t in tasks)
-    with tqdm(total=trials, desc="simulate", unit="trial", disable=not progress) as bar:
+    with tqdm(total=trials, desc="simulate", unit="trial", disable=not progress) as bar, \
+            _StageClock(timing, "simulate", len(tasks), trials=trials) as clock:
         def on_sim(result: TaskResult) -> None:
             store_simulation(store, result)
+            clock.add(result.seconds)
             bar.update(len(result.task.args[0].grasp_ids) * len(result.task.args[0].draw_ids))
         run_tasks(tasks, config.executor, on_sim, ray_temp_dir=store.folder / "ray")
     write_tables(store, selection, config)
+    log = store.folder / "timing.json"
+    runs = json.loads(log.read_text()) if log.exists() else []
+    atomic_write_json(log, runs + [timing])
     return store
+
+
+class _StageClock:
+    """Wall time of a stage and the summed time its tasks spent working, into ``timing[stage]``."""
+
+    def __init__(self, timing: dict, stage: str, tasks: int, **extra):
+        self.entry = {"tasks": tasks, "task_seconds": 0.0, **extra}
+        timing[stage] = self.entry
+
+    def add(self, seconds: float) -> None:
+        self.entry["task_seconds"] += seconds
+
+    def __enter__(self) -> "_StageClock":
+        self.start = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.entry["wall_seconds"] = time.perf_counter() - self.start
 
 
 def write_tables(store: RunStore, selection: dict[str, np.ndarray], config: SweepConfig) -> None:
