@@ -9,6 +9,7 @@ from pathlib import Path
 from experiments.config import ConfigError, apply_overrides, build, load_toml
 from experiments.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
 from experiments.store import RunMismatchError
+from sim.gripper import GripperError
 
 EXIT_OK, EXIT_FAILURES, EXIT_USAGE = 0, 1, 2
 
@@ -27,10 +28,18 @@ def _label_config(args):
         explicit.append(f"n_draws={args.draws}")
     if args.seed is not None:
         explicit.append(f"seed={args.seed}")
-    if args.width is not None:
-        explicit.append(f"prepare.gripper_width={args.width}")
     mapping = apply_overrides(mapping, explicit + list(args.set))
-    return build(LabelConfig, mapping)
+    config = build(LabelConfig, mapping)
+    if args.gripper:
+        # The jaw opening and the pad and palm boxes come from the gripper's profile.
+        import dataclasses
+
+        from sim.gripper import load_gripper
+        spec = load_gripper(args.gripper)
+        config = dataclasses.replace(
+            config, prepare=dataclasses.replace(config.prepare, gripper_width=spec.max_opening),
+            sampler=dataclasses.replace(config.sampler, jaws=spec.jaw_geometry()))
+    return config
 
 
 def _print_label_summary(run, out) -> None:
@@ -91,7 +100,8 @@ def _add_label_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grasps", type=int, help="antipodal candidates per object (default 250)")
     p.add_argument("--draws", type=int, help="Monte Carlo draws per grasp for P_F (default 100)")
     p.add_argument("--seed", type=int, help="run seed (default 0)")
-    p.add_argument("--width", type=float, help="gripper maximum opening in metres (default 0.10)")
+    p.add_argument("--gripper", help="plan for this gripper profile (assets/grippers: pr2 (default), franka, "
+                                     "robotiq_2f85, or a TOML path): its opening and pad and palm boxes")
     p.add_argument("--config", type=Path, help="TOML file with label settings")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set noise.object_rotation=0.2 (repeatable)")
@@ -148,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return args.func(args)
-    except (ConfigError, RunMismatchError) as exc:
+    except (ConfigError, RunMismatchError, GripperError) as exc:
         _error(str(exc))
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -39,7 +39,6 @@ from experiments.objects import ObjectSource, load_manifest, sources_from_paths
 from experiments.sim_stage import (simulation_tables, simulation_tasks, sim_settings_record, store_simulation,
                                    variant_configs)
 from experiments.store import RunStore, atomic_write_json
-from planning.approach import JawGeometry
 from planning.grasp import GraspSet
 from planning.mesh import MeshError, load_prepared, save_prepared
 from planning.noise import stream_seed
@@ -144,11 +143,9 @@ def load_sweep_config(path: str | Path | None, overrides: list[str]) -> tuple[Sw
     if planned.get("prepare", {}).get("gripper_width") is not None or planned.get("sampler", {}).get("jaws"):
         raise ConfigError("label.prepare.gripper_width and label.sampler.jaws come from the gripper profile "
                           f"({spec.name}) in a sweep; set simulation.settings.gripper instead")
-    jaws = JawGeometry(pad_thickness=spec.pad_size[0], pad_width=spec.pad_size[1], pad_length=spec.pad_size[2],
-                       palm_clearance=spec.palm_clearance, palm_thickness=spec.palm_thickness)
     label = dataclasses.replace(
         config.label, prepare=dataclasses.replace(config.label.prepare, gripper_width=spec.max_opening),
-        sampler=dataclasses.replace(config.label.sampler, jaws=jaws),
+        sampler=dataclasses.replace(config.label.sampler, jaws=spec.jaw_geometry()),
         gripper_collisions=planned.get("gripper_collisions", True))
     config = dataclasses.replace(config, label=label)
     variant_configs(config)              # every simulation variant must build, before any work starts

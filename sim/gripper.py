@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from planning.approach import JawGeometry
+
 GRIPPER_DIR = Path(__file__).resolve().parent.parent / "assets" / "grippers"
 DEFAULT_GRIPPER = "pr2"
 # Openings that differ by less than this (m) are the same gripper.
@@ -70,6 +72,12 @@ class GripperSpec:
         if self.palm_clearance >= self.pad_size[2]:
             raise GripperError(f"gripper {self.name!r}: palm_clearance {self.palm_clearance} must be shorter "
                                f"than the pads ({self.pad_size[2]})")
+
+    def jaw_geometry(self) -> JawGeometry:
+        """The boxes as the planner sees them (collision-free approaches, gripper-body checks)."""
+        return JawGeometry(pad_thickness=self.pad_size[0], pad_width=self.pad_size[1],
+                           pad_length=self.pad_size[2], palm_clearance=self.palm_clearance,
+                           palm_thickness=self.palm_thickness)
 
     @property
     def half_travel(self) -> float:

@@ -103,3 +103,14 @@ def test_console_script_help():
     listing = subprocess.run([sys.executable, "-m", "experiments.cli", "objects"], capture_output=True,
                              text=True, check=True).stdout
     assert "bunny" in listing and "mug" in listing
+
+
+def test_gripper_profile_sets_the_planned_opening(meshes, tmp_path, capsys):
+    out = tmp_path / "franka"
+    assert main(["label", str(meshes / "box.stl"), "--out", str(out), *FAST, "--gripper", "franka"]) == 0
+    assert (pd.read_parquet(out / "grasps.parquet").width == 0.08).all()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["prepare"]["gripper_width"] == 0.08
+    assert manifest["config"]["sampler"]["jaws"]["pad_length"] > 0
+    assert main(["label", str(meshes / "box.stl"), "--out", str(tmp_path / "x"), *FAST, "--gripper", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
