@@ -160,3 +160,13 @@ def test_broken_meshes_are_reported_and_the_rest_labelled(tmp_path, cache, capsy
         assert f"object {name} " in out
     draws = pd.read_parquet(tmp_path / "run" / "draws.parquet")
     assert set(draws.object) == {"good", "open"}
+
+
+@pytest.mark.parametrize("name", ["demo", "correlation", "contact_settings"])
+def test_bundled_sweep_configs_load(name):
+    from experiments.sim_stage import variant_configs
+    from experiments.sweep import CONFIG_DIR, load_sweep_config, resolve_sources
+    config, base = load_sweep_config(CONFIG_DIR / f"{name}.toml", [])
+    assert len(resolve_sources(config.objects, base)) >= 6
+    assert config.label.gripper_collisions and config.label.prepare.gripper_width == 0.10
+    assert len(variant_configs(config)) >= 2
