@@ -36,8 +36,9 @@ def render_draws(run: Path, config, picks: pd.DataFrame, out: Path, cache_dir: P
             videos[pos] = (path, row.outcome)
             continue
         g = grasps[(grasps.object == row.object) & (grasps.grasp_id == row.grasp_id)]
-        xyz = lambda p: g[[f"{p}_x", f"{p}_y", f"{p}_z"]].to_numpy(float)  # noqa: E731
-        grasp = GraspSet(xyz("center"), xyz("axis"), xyz("approach"), float(g.width.iloc[0]))[0]
+        center, axis, approach = (g[[f"{p}_x", f"{p}_y", f"{p}_z"]].to_numpy(float)
+                                  for p in ("center", "axis", "approach"))
+        grasp = GraspSet(center, axis, approach, float(g.width.iloc[0]))[0]
         draws = draws_for_grasps(config.label.noise, config.label.seed, row.object, [row.grasp_id], [row.draw])
         sim_config = conditions[(row.engine, row.variant, row.protocol)]
         obj = load_prepared(run / "objects" / row.object / "prepared")

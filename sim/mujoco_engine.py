@@ -169,7 +169,7 @@ class MujocoEngine(Engine):
         mujoco.mj_step(self.model, self.data, nstep=n)
 
     def state(self) -> EngineState:
-        m, d = self.model, self.data
+        d = self.data
         q = d.qpos
         # Body poses from the last step's kinematics: the same instant as its contacts.
         obj_pose = _pose(d.xpos[self._object_body], d.xmat[self._object_body])

@@ -16,7 +16,7 @@ def square_plus_pid(x: int) -> tuple[int, int]:
 
 def fail_on_three(x: int) -> int:
     if x == 3:
-        raise ValueError(f"three is bad\nsecond line")
+        raise ValueError("three is bad\nsecond line")
     return x
 
 
