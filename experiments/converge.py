@@ -28,6 +28,7 @@ Stages 2 and 3 run in a process pool (``executor``).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import re
@@ -44,12 +45,13 @@ from experiments.config import ConfigError, apply_overrides, build, load_toml, t
 from experiments.executors import ExecutorConfig, Task, TaskResult, run_tasks
 from experiments.store import RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
+from planning.grasp import AntipodalConfig
 from planning.noise import stream_seed
-from planning.priors import KernelWeights, PriorObject, ValidationObject, WeightGrid, ccbp_prior, kernel_matrix, \
-    select_weights
+from planning.priors import (DEFAULT_SCALES, KernelWeights, PriorObject, ValidationObject, WeightGrid,
+                             fit_prior_scale, kernel_matrix, prior_sums, select_weights)
 
 BASELINES = ("uniform", "thompson", "bayes_ucb")
-_DEXNET = re.compile(r"^dexnet_(\d+)$")
+_DEXNET = re.compile(r"^dexnet_(\d+)(_fitted)?$")
 LEVELS = (0.90, 0.95)
 RULES = ("lcb", "mean")
 
@@ -73,9 +75,11 @@ class ConvergeConfig:
     """database: the folder or file of ``dexsim db build``. methods: "uniform", "thompson",
     "bayes_ucb" (independent arms) and "dexnet_<n>" (correlated Thompson sampling, prior
     from the n_neighbours nearest of n prior objects; n = 0: no prior, correlated updates
-    only). truth_draws: brute-force draws per grasp (at least n_iterations, so no arm runs
-    out). prior_trials: 0 uses each prior grasp's stored trials N (the paper); > 0 counts
-    every prior grasp as that many trials with its P_F. weights: used as given when
+    only); "dexnet_<n>_fitted" is the same with the prior's kernel sums scaled by the
+    factor fitted on the validation objects (planning.priors.fit_prior_scale, an extension:
+    the paper's prior can hold thousands of pseudo-observations per grasp). truth_draws:
+    brute-force draws per grasp (at least n_iterations, so no arm runs out). prior_scale:
+    the factor for "dexnet_<n>" (1: the paper); scales: the candidates of the fit. weights: used as given when
     search_weights is false. validation_objects: database objects (across categories) the
     weights are scored on; search_grasps: grasps sampled from each. figure_categories:
     categories whose test objects get their own panels (the paper's figures)."""
@@ -87,7 +91,8 @@ class ConvergeConfig:
     methods: tuple[str, ...] = ("uniform", "thompson", "dexnet_0", "dexnet_15", "dexnet_150", "dexnet_1500")
     n_neighbours: int = 10
     truth_draws: int = 2000
-    prior_trials: float = 0.0
+    prior_scale: float = 1.0
+    scales: tuple[float, ...] = DEFAULT_SCALES
     confidence: float = 0.75
     test: SplitConfig = field(default_factory=SplitConfig)
     search_weights: bool = True
@@ -101,7 +106,7 @@ class ConvergeConfig:
     def __post_init__(self) -> None:
         for m in self.methods:
             if m not in BASELINES and not _DEXNET.match(m):
-                raise ValueError(f"unknown method {m!r} (use {', '.join(BASELINES)} or dexnet_<n>)")
+                raise ValueError(f"unknown method {m!r} (use {', '.join(BASELINES)}, dexnet_<n> or dexnet_<n>_fitted)")
         if len(set(self.methods)) != len(self.methods) or not self.methods:
             raise ValueError("methods must be a non-empty list without repeats")
         if self.n_trials < 1 or self.n_iterations < 1:
@@ -110,10 +115,16 @@ class ConvergeConfig:
             raise ValueError(f"truth_draws ({self.truth_draws}) must be at least n_iterations ({self.n_iterations})")
         if self.n_neighbours < 1:
             raise ValueError("n_neighbours must be at least 1")
+        if not self.prior_scale >= 0 or not self.scales or min(self.scales) < 0:
+            raise ValueError("prior_scale and every candidate in scales must be non-negative")
 
     @property
     def prior_sizes(self) -> list[int]:
         return sorted({int(_DEXNET.match(m).group(1)) for m in self.methods if _DEXNET.match(m)})
+
+    @property
+    def fits_scale(self) -> bool:
+        return any(m.endswith("_fitted") for m in self.methods)
 
 
 @dataclass(frozen=True)
@@ -129,7 +140,7 @@ class HeldOutObject:
 def method_label(method: str) -> str:
     m = _DEXNET.match(method)
     if m:
-        return f"Dex-Net 1.0, {m.group(1)} prior objects"
+        return f"Dex-Net 1.0, {m.group(1)} prior objects" + (" (fitted strength)" if m.group(2) else "")
     return {"uniform": "uniform allocation", "thompson": "Thompson sampling", "bayes_ucb": "Bayes-UCB"}[method]
 
 
@@ -163,12 +174,10 @@ def prior_subsets(db, sizes: list[int], seed: int) -> tuple[dict[int, list[str]]
     return {n: order[:min(n, len(order))] for n in sizes}, notes
 
 
-def _prior_object(db, name: str, prior_trials: float) -> PriorObject:
+def _prior_object(db, name: str) -> PriorObject:
     r = db.grasp_record(name)
-    s, n = np.asarray(r.successes, dtype=float), np.asarray(r.trials, dtype=float)
-    if prior_trials > 0:
-        s, n = r.pf * prior_trials, np.full(len(n), float(prior_trials))
-    return PriorObject(name, r.features, db.psi(name), s, n)
+    return PriorObject(name, r.features, db.psi(name), np.asarray(r.successes, dtype=float),
+                       np.asarray(r.trials, dtype=float))
 
 
 def validation_names(db, count: int, seed: int) -> list[str]:
@@ -186,27 +195,40 @@ def validation_names(db, count: int, seed: int) -> list[str]:
     return out
 
 
-def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWeights, dict]:
-    """The kernel weights: the configured ones, or the grid search on validation objects
-    (priors from the n_neighbours nearest among the largest prior subset, itself excluded)."""
-    if not config.search_weights:
-        return config.weights, {"searched": False}
-    subsets, _ = prior_subsets(db, config.prior_sizes or [len(db.names)], config.seed)
-    among = subsets[max(subsets)] if subsets else db.names
+def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWeights, float | None, dict]:
+    """The kernel weights (the configured ones, or the grid search on validation objects)
+    and, for "_fitted" methods, the fitted prior scale. A validation object's prior comes
+    from its n_neighbours nearest among the largest prior subset, itself excluded."""
+    info: dict = {"searched": config.search_weights}
     items = []
-    for name in validation_names(db, config.validation_objects, config.seed):
-        neighbours = [_prior_object(db, n, config.prior_trials)
-                      for n, _ in db.nearest(db.psi(name), config.n_neighbours, exclude=(name,), among=among)]
-        r = db.grasp_record(name)
-        items.append(ValidationObject(name, r.features, db.psi(name), r.pf, neighbours))
-    search = select_weights(items, config.grid, max_grasps=config.search_grasps, seed=config.seed,
-                            progress=lambda it: tqdm(it, desc="weight search", unit="combo", disable=not progress))
-    ranked = sorted(search.tried, key=lambda x: -x[1])
-    return search.best, {"searched": True, "score": search.score, "validation": [i.name for i in items],
-                         "top": [{"weights": w.as_dict(), "log_likelihood": s} for w, s in ranked[:10]]}
+    if config.search_weights or config.fits_scale:
+        subsets, _ = prior_subsets(db, config.prior_sizes or [len(db.names)], config.seed)
+        among = subsets[max(subsets)] if subsets else db.names
+        for name in validation_names(db, config.validation_objects, config.seed):
+            neighbours = [_prior_object(db, n) for n, _ in
+                          db.nearest(db.psi(name), config.n_neighbours, exclude=(name,), among=among)]
+            r = db.grasp_record(name)
+            items.append(ValidationObject(name, r.features, db.psi(name), r.pf, neighbours, r.trials))
+        info["validation"] = [i.name for i in items]
+    weights = config.weights
+    if config.search_weights:
+        search = select_weights(items, config.grid, max_grasps=config.search_grasps, seed=config.seed,
+                                progress=lambda it: tqdm(it, desc="weight search", unit="combo", disable=not progress))
+        ranked = sorted(search.tried, key=lambda x: -x[1])
+        weights = search.best
+        info |= {"score": search.score,
+                 "top": [{"weights": w.as_dict(), "log_likelihood": s} for w, s in ranked[:10]]}
+    scale = None
+    if config.fits_scale:
+        fit = fit_prior_scale(items, weights, config.scales, max_grasps=config.search_grasps, seed=config.seed)
+        scale = fit.best
+        info["scale_fit"] = {"best": fit.best, "beta_binomial_log_likelihood": fit.score,
+                             "tried": [{"scale": c, "log_likelihood": v} for c, v in fit.tried]}
+    return weights, scale, info
 
 
-def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_json: str, out_path: str) -> dict:
+def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_json: str,
+                 fitted_scale: float | None, out_path: str) -> dict:
     """Stage 2 for one test object (a pool task): generate, prepare, sample, label by brute
     force, embed, build the priors and the kernel; writes out_path (npz) atomically."""
     from planning.corpus import generate
@@ -225,7 +247,7 @@ def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_js
         mesh = generate(test.category, test.index, seed=config.test.corpus_seed)
         source = f"corpus:{test.category}/{test.index}?seed={config.test.corpus_seed}"
         obj = prepare_mesh(mesh, test.name, dbc.prepare, source=source)
-        grasps = sample_antipodal(obj, dbc.sampler, seed=stream_seed(dbc.seed, obj.name, "antipodal"))
+        grasps = sample_antipodal(obj, database_sampler(db), seed=stream_seed(dbc.seed, obj.name, "antipodal"))
         closure = np.concatenate([estimate_pf(obj, grasps, dbc.noise, dbc.seed, min(250, config.truth_draws - first),
                                               dbc.friction, first_draw=first)[1].closure
                                   for first in range(0, config.truth_draws, 250)], axis=1)
@@ -235,12 +257,15 @@ def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_js
         arrays = {"closure": np.packbits(closure, axis=1), "n_draws": np.array(closure.shape[1]),
                   "pf": closure.mean(axis=1), "psi": psi, "kernel": kernel_matrix(features, features, weights)}
         neighbours, quality = {}, {}
+        scales = {"": config.prior_scale} | ({"_fitted": fitted_scale} if fitted_scale is not None else {})
         for n, among in subsets.items():
             found = db.nearest(psi, config.n_neighbours, among=among) if among else []
-            prior = ccbp_prior(features, psi, [_prior_object(db, m, config.prior_trials) for m, _ in found], weights)
-            arrays[f"alpha_{n}"], arrays[f"beta_{n}"] = prior.alpha, prior.beta
+            succ, fail = prior_sums(features, psi, [_prior_object(db, m) for m, _ in found], weights)
             neighbours[n] = [(m, db.category(m), d) for m, d in found]
-            quality[n] = _prior_quality(prior, arrays["pf"], config.confidence)
+            for suffix, c in scales.items():
+                prior = Beliefs(1.0 + c * succ, 1.0 + c * fail)
+                arrays[f"alpha_{n}{suffix}"], arrays[f"beta_{n}{suffix}"] = prior.alpha, prior.beta
+                quality[f"{n}{suffix}"] = _prior_quality(prior, arrays["pf"], config.confidence)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(out_path, buf.getvalue())
@@ -262,6 +287,17 @@ def _prior_quality(prior: Beliefs, pf: np.ndarray, confidence: float) -> dict:
             "returned_npf": float(pf[best] / pf.max()) if pf.max() > 0 else float("nan")}
 
 
+def database_sampler(db) -> AntipodalConfig:
+    """The sampler the database's objects were drawn with, so test objects get candidates
+    of the same kind. ``db.config`` fills keys absent from the stored config with today's
+    defaults; the approach check is a sampler feature newer than some databases, and its
+    absence from the stored config means it was off when they were built."""
+    stored = json.loads(db.attrs["config"]).get("sampler", {})
+    if "require_clear_approach" not in stored:
+        return dataclasses.replace(db.config.sampler, require_clear_approach=False)
+    return db.config.sampler
+
+
 def _load_setup(path: str | Path) -> dict[str, np.ndarray]:
     with np.load(path) as z:
         data = {k: z[k] for k in z.files}
@@ -276,7 +312,8 @@ def run_method(setup_path: str, name: str, method: str, config_json: str) -> pa.
     k = len(data["pf"])
     m = _DEXNET.match(method)
     policy = "thompson" if m else method
-    prior = Beliefs(data[f"alpha_{m.group(1)}"], data[f"beta_{m.group(1)}"]) if m else None
+    key = f"{m.group(1)}{m.group(2) or ''}" if m else ""
+    prior = Beliefs(data[f"alpha_{key}"], data[f"beta_{key}"]) if m else None
     kernel = data["kernel"] if m else None
     cfg = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
     oracle = TableOracle(data["closure"])
@@ -405,10 +442,11 @@ def run_converge(config: ConvergeConfig, out: str | Path, progress: bool = True)
         _, notes = prior_subsets(db, config.prior_sizes, config.seed)
         weights_path = folder / "weights.json"
         if weights_path.exists():
-            weights = KernelWeights(**json.loads(weights_path.read_text())["weights"])
+            stored = json.loads(weights_path.read_text())
+            weights, fitted = KernelWeights(**stored["weights"]), stored["prior_scale_fitted"]
         else:
-            weights, info = choose_weights(db, config, progress)
-            atomic_write_json(weights_path, {"weights": weights.as_dict(), **info})
+            weights, fitted, info = choose_weights(db, config, progress)
+            atomic_write_json(weights_path, {"weights": weights.as_dict(), "prior_scale_fitted": fitted, **info})
     db_path = str(db.path)
     failures: list[dict] = []
     setups: dict[str, dict] = {}
@@ -422,8 +460,8 @@ def run_converge(config: ConvergeConfig, out: str | Path, progress: bool = True)
         if setup_path(t.name).exists() and info_path.exists():
             setups[t.name] = json.loads(info_path.read_text())
         else:
-            todo.append(Task(f"setup:{t.name}", setup_object, (db_path, t, config_json,
-                                                                 json.dumps(weights.as_dict()), str(setup_path(t.name)))))
+            todo.append(Task(f"setup:{t.name}", setup_object, (db_path, t, config_json, json.dumps(weights.as_dict()),
+                                                                 fitted, str(setup_path(t.name)))))
     bar = tqdm(total=len(tests), initial=len(tests) - len(todo), desc="converge setup", unit="obj", disable=not progress)
 
     def on_setup(result: TaskResult) -> None:
@@ -495,7 +533,9 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject],
         plot_curves(lcb_curves, panels, config.methods, folder / "curves.png", titles)
     targets = _targets(iter_rows, config)
     summary = {"targets": targets, "n_test_objects": len(tests), "n_usable": len(usable), "n_trials": config.n_trials,
-               "n_iterations": config.n_iterations, "weights": weights.as_dict(), "notes": notes,
+               "n_iterations": config.n_iterations, "weights": weights.as_dict(),
+               "prior_scale_fitted": json.loads((folder / "weights.json").read_text())["prior_scale_fitted"],
+               "notes": notes,
                "failures": failures, "seconds_this_run": seconds,
                "objects": {n: {k: v for k, v in s.items() if k != "neighbours"} for n, s in setups.items()},
                "neighbours": {n: s.get("neighbours") for n, s in setups.items()}}
@@ -504,36 +544,36 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject],
 
 
 def _targets(iter_rows: list[dict], config: ConvergeConfig) -> dict:
-    """The issue's targets, measured: Dex-Net with the most prior objects on known categories,
-    mean normalised P_F >= 0.90 from the first iteration, and >= 2x fewer iterations than
-    Thompson sampling to reach Thompson sampling's final value."""
+    """The issue's targets, measured for Dex-Net with the most prior objects (and its
+    fitted-strength variant) on known categories: mean normalised P_F >= 0.90 from the
+    first iteration, and >= 2x fewer iterations than Thompson sampling to reach Thompson
+    sampling's final value."""
     sizes = config.prior_sizes
-    if not sizes:
-        return {}
-    method = f"dexnet_{max(sizes)}"
-    row = next((r for r in iter_rows if r["rule"] == "lcb" and r["group"] == "known categories"
-                and r["method"] == method), None)
-    if row is None:
-        return {}
-    out = {"method": method, "first_iteration": row["first"], "first_iteration_at_least_0.90": row["first"] >= 0.90}
-    if "speedup_vs_thompson" in row:
-        out |= {"speedup_vs_thompson": row["speedup_vs_thompson"],
-                "speedup_at_least_2": bool(row["speedup_vs_thompson"] >= 2.0)}
+    out = {}
+    for method in ([f"dexnet_{max(sizes)}", f"dexnet_{max(sizes)}_fitted"] if sizes else []):
+        row = next((r for r in iter_rows if r["rule"] == "lcb" and r["group"] == "known categories"
+                    and r["method"] == method), None)
+        if row is None:
+            continue
+        t = {"first_iteration": row["first"], "first_iteration_at_least_0.90": bool(row["first"] >= 0.90)}
+        if "speedup_vs_thompson" in row:
+            t |= {"speedup_vs_thompson": row["speedup_vs_thompson"],
+                  "speedup_at_least_2": bool(row["speedup_vs_thompson"] >= 2.0)}
+        out[method] = t
     return out
 
 
 def _print_summary(result: ConvergeResult, methods: tuple[str, ...], out) -> None:
     rows = [r for r in result.iterations if r["rule"] == "lcb" and r["group"] in ("known categories", "novel categories")]
     if rows:
-        print(f"{'group':18s} {'method':34s} {'iter 1':>7s} {'final':>7s} {'to 90%':>7s} {'to 95%':>7s} "
+        print(f"{'group':18s} {'method':50s} {'iter 1':>7s} {'final':>7s} {'to 90%':>7s} {'to 95%':>7s} "
               f"{'to TS final':>11s} {'speed-up':>8s}", file=out)
         for r in sorted(rows, key=lambda r: (r["group"], methods.index(r["method"]))):
-            print(f"{r['group']:18s} {method_label(r['method']):34s} {r['first']:7.3f} {r['final']:7.3f} "
+            print(f"{r['group']:18s} {method_label(r['method']):50s} {r['first']:7.3f} {r['final']:7.3f} "
                   f"{r['iterations_to_90']:7d} {r['iterations_to_95']:7d} {r.get('iterations_to_thompson_final', -1):11d} "
                   f"{r.get('speedup_vs_thompson', float('nan')):8.2f}", file=out)
-    t = result.targets
-    if t:
-        print(f"targets ({method_label(t['method'])}, known categories): normalised P_F at iteration 1 "
+    for method, t in result.targets.items():
+        print(f"target, {method_label(method)}, known categories: normalised P_F at iteration 1 "
               f"{t['first_iteration']:.3f} (target 0.90), speed-up over Thompson sampling "
               f"{t.get('speedup_vs_thompson', float('nan')):.2f}x (target 2x)", file=out)
     for note in result.notes:

@@ -21,6 +21,13 @@ S successes out of N trials each. The weights are chosen by grid search maximisi
 mean log-likelihood of the true P_F mu under the prior means (Section IV-C's
 cross-entropy), (1/M) sum_i mu_i log m_i + (1 - mu_i) log(1 - m_i), m = alpha / (alpha + beta),
 over a validation split (:func:`select_weights`).
+
+That objective sees only the prior means, not how many pseudo-observations stand behind
+them: with 10 neighbours of 250 grasps labelled with 100 draws each, a grasp's prior can
+hold thousands, which no bandit run of 2,000 iterations can overturn. An optional
+extension (not in the paper) scales the kernel sums by a factor c, alpha = alpha0 + c
+sum k S, and :func:`fit_prior_scale` picks c by maximising the beta-binomial marginal
+likelihood of the validation grasps' own labels (empirical Bayes); c = 1 is the paper.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.spatial.distance import cdist
+from scipy.stats import betabinom
 
 from planning.bandits import Beliefs
 from planning.features import FEATURE_NAMES
@@ -42,14 +50,15 @@ class KernelWeights:
     """w_m per feature map, in inverse units of the feature (center, moment_arms and
     heightmaps are metres, so 1/m; axis and shape are unitless). The defaults are
     starting points of roughly one length scale each (2 cm centres, about 8 degrees
-    of axis, 2 cm moment arms, a few mm of heightmap difference); choose them for a
-    database with :func:`select_weights`."""
+    of axis, 2 cm moment arms, a few mm of heightmap difference, a squared psi distance
+    of a few hundred, typical of the nearest neighbours in the database's MV-CNN space);
+    choose them for a database with :func:`select_weights`."""
 
     center: float = 50.0
     axis: float = 5.0
     moment_arms: float = 50.0
     heightmaps: float = 20.0
-    shape: float = 1.0
+    shape: float = 0.05
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -139,20 +148,30 @@ def kernel_matrix_reference(features_a, features_b, weights: KernelWeights, shap
     return out
 
 
-def ccbp_prior(features: dict[str, np.ndarray], shape: np.ndarray, priors: list[PriorObject],
-               weights: KernelWeights, alpha0: float = 1.0, beta0: float = 1.0) -> Beliefs:
-    """Equations IV.1 / IV.2: Beta priors (K,) of a new object's K grasps (features:
-    dict of (K, d_m); shape: its psi (D,)) from the labelled grasps of prior objects.
-    With no prior objects this is Beta(alpha0, beta0) for every grasp."""
+def prior_sums(features: dict[str, np.ndarray], shape: np.ndarray, priors: list[PriorObject],
+               weights: KernelWeights) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel-weighted successes and failures (K,), (K,) of Equations IV.1 / IV.2:
+    sum_{j, l} k S_jl and sum_{j, l} k (N_jl - S_jl), for a new object's K grasps (features:
+    dict of (K, d_m); shape: its psi (D,)) against the labelled grasps of prior objects."""
     k = len(features[FEATURE_NAMES[0]])
-    alpha = np.full(k, float(alpha0))
-    beta = np.full(k, float(beta0))
+    succ, fail = np.zeros(k), np.zeros(k)
     for obj in priors:
         kern = kernel_matrix(features, obj.features, weights, shape, obj.shape)
         s = np.asarray(obj.successes, dtype=float)
-        alpha += kern @ s
-        beta += kern @ (np.asarray(obj.trials, dtype=float) - s)
-    return Beliefs(alpha, beta)
+        succ += kern @ s
+        fail += kern @ (np.asarray(obj.trials, dtype=float) - s)
+    return succ, fail
+
+
+def ccbp_prior(features: dict[str, np.ndarray], shape: np.ndarray, priors: list[PriorObject],
+               weights: KernelWeights, alpha0: float = 1.0, beta0: float = 1.0, scale: float = 1.0) -> Beliefs:
+    """Equations IV.1 / IV.2: Beta priors (K,) of a new object's K grasps from the labelled
+    grasps of prior objects (see :func:`prior_sums`), the sums multiplied by scale (1: the
+    paper). With no prior objects this is Beta(alpha0, beta0) for every grasp."""
+    if not scale >= 0:
+        raise ValueError(f"prior scale must be non-negative, got {scale}")
+    succ, fail = prior_sums(features, shape, priors, weights)
+    return Beliefs(alpha0 + scale * succ, beta0 + scale * fail)
 
 
 def ccbp_prior_reference(features, shape, priors: list[PriorObject], weights: KernelWeights,
@@ -180,14 +199,16 @@ def log_likelihood(pf: np.ndarray, prior: Beliefs) -> float:
 @dataclass(frozen=True)
 class ValidationObject:
     """One validation object for :func:`select_weights`: its grasps' features (dict of
-    (K, d_m)), psi (D,), true P_F (K,), and the prior objects its prior is built from
-    (its nearest neighbours in the training split)."""
+    (K, d_m)), psi (D,), true P_F (K,), the prior objects its prior is built from (its
+    nearest neighbours in the training split), and the trials (K,) behind pf (needed by
+    :func:`fit_prior_scale` only)."""
 
     name: str
     features: dict[str, np.ndarray]
     shape: np.ndarray
     pf: np.ndarray
     neighbours: list[PriorObject]
+    trials: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -198,7 +219,7 @@ class WeightGrid:
     axis: tuple[float, ...] = (0.0, 1.0, 2.0, 4.0, 8.0)
     moment_arms: tuple[float, ...] = (0.0, 25.0, 50.0, 100.0, 200.0)
     heightmaps: tuple[float, ...] = (0.0, 10.0, 20.0, 40.0, 80.0)
-    shape: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0)
+    shape: tuple[float, ...] = (0.0, 0.02, 0.05, 0.1, 0.2)
 
     def combinations(self) -> list[KernelWeights]:
         names = [f.name for f in fields(self)]
@@ -217,6 +238,9 @@ class WeightSearch:
 
 
 def _validation_terms(item: ValidationObject, max_grasps: int | None, rng: np.random.Generator):
+    """Squared distances per map (k, L) from the (subsampled) grasps to the neighbours' L
+    grasps, squared shape distances (1, L), the neighbours' successes and failures (L,),
+    and the indices (k,) of the grasps used."""
     k = len(item.pf)
     idx = np.arange(k) if max_grasps is None or k <= max_grasps else np.sort(rng.choice(k, max_grasps, replace=False))
     feats = {m: np.asarray(item.features[m])[idx] for m in FEATURE_NAMES}
@@ -226,7 +250,7 @@ def _validation_terms(item: ValidationObject, max_grasps: int | None, rng: np.ra
                                for n in item.neighbours])
     s = np.concatenate([np.asarray(n.successes, dtype=float) for n in item.neighbours])
     f = np.concatenate([np.asarray(n.trials, dtype=float) for n in item.neighbours]) - s
-    return d2, shape_d2[None, :], s, f, np.asarray(item.pf, dtype=float)[idx]
+    return d2, shape_d2[None, :], s, f, idx
 
 
 def select_weights(validation: list[ValidationObject], grid: WeightGrid = WeightGrid(),
@@ -243,7 +267,11 @@ def select_weights(validation: list[ValidationObject], grid: WeightGrid = Weight
     if not validation:
         raise ValueError("weight selection needs at least one validation object")
     rng = np.random.default_rng(seed)
-    terms = [_validation_terms(item, max_grasps, rng) for item in validation if item.neighbours]
+    terms = []
+    for item in validation:
+        if item.neighbours:
+            d2, shape_d2, s, f, idx = _validation_terms(item, max_grasps, rng)
+            terms.append((d2, shape_d2, s, f, np.asarray(item.pf, dtype=float)[idx]))
     if not terms:
         raise ValueError("no validation object has neighbours to build a prior from")
     combos = grid.combinations()
@@ -258,3 +286,44 @@ def select_weights(validation: list[ValidationObject], grid: WeightGrid = Weight
         tried.append((w, num / count))
     best_w, best_score = max(tried, key=lambda x: x[1])
     return WeightSearch(best_w, best_score, tried)
+
+
+@dataclass(frozen=True)
+class ScaleFit:
+    """Result of :func:`fit_prior_scale`: the best scale, its mean beta-binomial
+    log-likelihood per validation grasp, and every scale tried with its score."""
+
+    best: float
+    score: float
+    tried: list[tuple[float, float]]
+
+
+DEFAULT_SCALES = tuple(float(c) for c in np.geomspace(1e-4, 1.0, 17))
+
+
+def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
+                    scales: tuple[float, ...] = DEFAULT_SCALES, alpha0: float = 1.0, beta0: float = 1.0,
+                    max_grasps: int | None = 64, seed: int = 0) -> ScaleFit:
+    """The factor c on the kernel sums of IV.1 / IV.2 that maximises the mean beta-binomial
+    log-likelihood of the validation grasps' labels, S_i = pf_i N_i successes out of
+    N_i trials, under Beta(alpha0 + c sum k S, beta0 + c sum k (N - S)) (empirical Bayes;
+    an extension, the paper has c = 1). Grasps are subsampled as in :func:`select_weights`."""
+    if any(item.trials is None for item in validation):
+        raise ValueError("fitting the prior scale needs every validation object's trials")
+    rng = np.random.default_rng(seed)
+    terms = []
+    for item in validation:
+        if not item.neighbours:
+            continue
+        d2, shape_d2, s, f, idx = _validation_terms(item, max_grasps, rng)
+        kern = kernel_from_distances(d2, weights, shape_d2)
+        n = np.asarray(item.trials, dtype=float)[idx]
+        terms.append((kern @ s, kern @ f, np.rint(np.asarray(item.pf, dtype=float)[idx] * n), n))
+    if not terms:
+        raise ValueError("no validation object has neighbours to build a prior from")
+    tried = []
+    for c in scales:
+        total = sum(betabinom.logpmf(k, n, alpha0 + c * a, beta0 + c * b).sum() for a, b, k, n in terms)
+        tried.append((float(c), float(total / sum(len(t[3]) for t in terms))))
+    best, score = max(tried, key=lambda x: x[1])
+    return ScaleFit(best, score, tried)

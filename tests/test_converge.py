@@ -26,7 +26,7 @@ database = "{db}"
 n_trials = 3
 n_iterations = 60
 truth_draws = 60
-methods = ["uniform", "thompson", "dexnet_0", "dexnet_5"]
+methods = ["uniform", "thompson", "dexnet_0", "dexnet_5", "dexnet_5_fitted"]
 n_neighbours = 3
 validation_objects = 3
 search_grasps = 10
@@ -66,14 +66,14 @@ def test_end_to_end_writes_curves_and_iterations(tiny_db, tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["converge", str(_config(tmp_path, tiny_db)), "--out", str(out), "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "Dex-Net 1.0, 5 prior objects" in printed and "targets" in printed
+    assert "Dex-Net 1.0, 5 prior objects" in printed and "target, " in printed
     for name in ("curves.csv", "iterations.csv", "curves.png", "summary.json", "weights.json"):
         assert (out / name).stat().st_size > 0
     curves = pd.read_csv(out / "curves.csv")
     groups = set(curves["group"])
     assert {"known categories", "novel categories", "box_1000", "can_1000", "drill_1000"} <= groups
     known = curves[(curves.group == "known categories") & (curves.rule == "lcb")]
-    assert set(known["method"]) == {"uniform", "thompson", "dexnet_0", "dexnet_5"}
+    assert set(known["method"]) == {"uniform", "thompson", "dexnet_0", "dexnet_5", "dexnet_5_fitted"}
     assert (known.groupby("method")["iteration"].max() == 60).all()
     assert curves["mean"].between(0.0, 1.0).all()
     # Every independent method starts from the same flat prior: the same returned grasp.
@@ -88,6 +88,11 @@ def test_end_to_end_writes_curves_and_iterations(tiny_db, tmp_path, capsys):
     assert len(summary["neighbours"]["box_1000"]["5"]) == 3
     weights = json.loads((out / "weights.json").read_text())
     assert weights["searched"] and len(weights["top"]) == 10
+    # The fitted prior scale is one of the candidates, and it is what the fitted priors use.
+    fitted = weights["prior_scale_fitted"]
+    assert fitted in [t["scale"] for t in weights["scale_fit"]["tried"]]
+    setup = np.load(out / "objects" / "box_1000" / "setup.npz")
+    np.testing.assert_allclose(setup["alpha_5_fitted"] - 1.0, fitted * (setup["alpha_5"] - 1.0), rtol=1e-10)
 
 
 def test_rerun_resumes_and_is_deterministic(tiny_db, tmp_path):

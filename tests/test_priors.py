@@ -14,8 +14,8 @@ from planning.grasp import sample_antipodal
 from planning.noise import NoiseModel
 from planning.pf import estimate_pf
 from planning.priors import (KernelWeights, PriorObject, ValidationObject, WeightGrid, ccbp_prior,
-                             ccbp_prior_reference, kernel_matrix, kernel_matrix_reference, log_likelihood,
-                             select_weights)
+                             ccbp_prior_reference, fit_prior_scale, kernel_matrix, kernel_matrix_reference,
+                             log_likelihood, prior_sums, select_weights)
 
 ZERO = KernelWeights(0.0, 0.0, 0.0, 0.0, 0.0)
 INF = KernelWeights(*([np.inf] * 5))
@@ -167,3 +167,41 @@ def test_bad_weights_and_priors_are_rejected(rng):
 
 def test_feature_names_are_the_kernel_maps():
     assert set(FEATURE_NAMES) | {"shape"} == set(KernelWeights().as_dict())
+
+
+def _scale_problem(strength_right: bool):
+    """Validation objects whose neighbours are their exact copies (right means) or copies
+    with P_F mirrored (wrong means): a confident prior is right in the first case only."""
+    rng = np.random.default_rng(21)
+    items = []
+    for i in range(4):
+        f = _random_features(rng, 40)
+        pf = rng.uniform(0.05, 0.95, 40)
+        s = np.rint(pf * 100)
+        prior_s = s if strength_right else 100 - s
+        neighbour = PriorObject(f"n{i}", f, np.zeros(100), prior_s, np.full(40, 100.0))
+        items.append(ValidationObject(f"v{i}", f, np.zeros(100), s / 100, [neighbour], np.full(40, 100.0)))
+    return items
+
+
+def test_fitted_scale_trusts_a_right_prior_and_distrusts_a_wrong_one():
+    w = KernelWeights(*([np.inf] * 4), 0.0)
+    right = fit_prior_scale(_scale_problem(True), w, max_grasps=None)
+    wrong = fit_prior_scale(_scale_problem(False), w, max_grasps=None)
+    assert right.best == 1.0
+    assert wrong.best == min(c for c, _ in wrong.tried)
+    assert right.score > wrong.score
+    assert len(right.tried) == 17
+
+
+def test_prior_scale_multiplies_the_sums(labelled_box):
+    _, feats, _, out = labelled_box
+    s = out.closure.sum(axis=1).astype(float)
+    copy = PriorObject("copy", feats, np.zeros(100), s, np.full(len(s), 100.0))
+    succ, fail = prior_sums(feats, np.zeros(100), [copy], INF)
+    np.testing.assert_array_equal(succ, s)
+    half = ccbp_prior(feats, np.zeros(100), [copy], INF, scale=0.5)
+    np.testing.assert_allclose(half.alpha, 1 + 0.5 * s)
+    np.testing.assert_allclose(half.beta, 1 + 0.5 * (100 - s))
+    with pytest.raises(ValueError, match="scale"):
+        ccbp_prior(feats, np.zeros(100), [copy], INF, scale=-1.0)
