@@ -170,3 +170,23 @@ def test_bundled_sweep_configs_load(name):
     assert len(resolve_sources(config.objects, base)) >= 6
     assert config.label.gripper_collisions and config.label.prepare.gripper_width == 0.10
     assert len(variant_configs(config)) >= 2
+
+
+def test_a_failing_simulation_task_becomes_a_failure_row(meshes, cache, tmp_path, monkeypatch):
+    import experiments.sim_stage as sim_stage
+    real = sim_stage.run_task
+
+    def flaky_run_task(task):
+        if task.object_id == "capsule" and task.engine == "mujoco":
+            raise RuntimeError("simulated crash in MuJoCo")
+        return real(task)
+    monkeypatch.setattr(sim_stage, "run_task", flaky_run_task)
+    config = _config(tmp_path, meshes, cache)
+    assert main(["sweep", str(config), "--out", str(tmp_path / "run"), "--quiet", "--set", "executor.retries=1"]) == 0
+    failures = pd.read_parquet(tmp_path / "run" / "failures.parquet")
+    assert set(failures.object) == {"capsule"} and set(failures.engine) == {"mujoco"}
+    assert (failures.attempts == 2).all() and failures.error.str.contains("simulated crash").all()
+    draws = pd.read_parquet(tmp_path / "run" / "draws.parquet")
+    assert len(draws[(draws.object == "capsule") & (draws.engine == "mujoco")]) == 0
+    assert len(draws[draws.object == "block"]) == 3 * 3 * 2                 # the rest went on
+    assert "simulated crash" in (tmp_path / "run" / "report" / "index.html").read_text()
