@@ -205,3 +205,17 @@ def test_prior_scale_multiplies_the_sums(labelled_box):
     np.testing.assert_allclose(half.beta, 1 + 0.5 * (100 - s))
     with pytest.raises(ValueError, match="scale"):
         ccbp_prior(feats, np.zeros(100), [copy], INF, scale=-1.0)
+
+
+def test_weights_limits_drive_the_correlated_bandit(labelled_box):
+    grasps, feats, _, out = labelled_box
+    k = len(grasps)
+    cfg = BanditConfig(policy="thompson", n_iterations=80)
+    # Zero weights: one observation counts for every grasp, so all beliefs stay equal.
+    ones = run_bandit(TableOracle(out.closure), k, cfg, bandit_rng(1, "box", 0), kernel=kernel_matrix(feats, feats, ZERO))
+    assert np.all(ones.final.alpha == ones.final.alpha[0]) and np.all(ones.final.beta == ones.final.beta[0])
+    # Infinite weights: the kernel is the identity and the run is independent Thompson sampling.
+    sharp = run_bandit(TableOracle(out.closure), k, cfg, bandit_rng(1, "box", 0), kernel=kernel_matrix(feats, feats, INF))
+    plain = run_bandit(TableOracle(out.closure), k, cfg, bandit_rng(1, "box", 0))
+    np.testing.assert_array_equal(sharp.arms, plain.arms)
+    np.testing.assert_array_equal(sharp.best_lcb, plain.best_lcb)
