@@ -10,13 +10,13 @@ import json
 import sys
 from pathlib import Path
 
-from experiments.config import apply_overrides, build, load_toml
+from experiments.config import apply_overrides, load_toml
 
 
 def _config(args):
-    from experiments.db_build import BuildConfig
+    from experiments.db_build import build_config
     mapping = load_toml(args.config) if args.config else {}
-    return build(BuildConfig, apply_overrides(mapping, list(args.set)))
+    return build_config(apply_overrides(mapping, list(args.set)))
 
 
 def cmd_build(args) -> int:

@@ -31,10 +31,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from experiments.config import to_dict
+from experiments.config import build, to_dict
 from experiments.objects import ObjectSource, load_manifest, pybullet_data_path, unique_names
 from experiments.store import atomic_write_json, git_revision, open_run, package_versions
-from planning.corpus import CATEGORY_NAMES, generate, object_name
+from planning.corpus import CATEGORY_NAMES, generate, mesh_sha256, object_name
 from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomic_h5, build_entry,
                                read_part_summary, write_database, write_failure_part, write_part)
 from planning.mesh import MeshError, file_sha256, load_mesh, prepare_mesh
@@ -85,6 +85,24 @@ class BuildConfig:
                 "corpus_seed": self.objects.corpus_seed, "random_scale": self.objects.random_scale}
 
 
+def build_config(mapping: dict | None = None) -> BuildConfig:
+    """A BuildConfig from a (partial) nested mapping, over the full defaults.
+
+    ``experiments.config.build`` alone would rebuild a partly given table from
+    its class defaults (``[database.sampler] n_grasps = 30`` would reset the
+    database's sampler batch to AntipodalConfig's); merging over
+    ``to_dict(BuildConfig())`` keeps every default that is not overridden.
+    """
+    return build(BuildConfig, _merge(to_dict(BuildConfig()), mapping or {}))
+
+
+def _merge(base: dict, top: dict) -> dict:
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merge(base[key], value) if isinstance(value, dict) and isinstance(base.get(key), dict) else value
+    return out
+
+
 @dataclass(frozen=True)
 class ObjectSpec:
     """One object to build: a corpus object (category, index, seed) or a mesh file (path, scale)."""
@@ -115,22 +133,29 @@ def select_objects(selection: ObjectSelection) -> list[ObjectSpec]:
     return specs
 
 
-def _prepare(spec: ObjectSpec, config: DatabaseConfig):
+def input_digest(spec: ObjectSpec) -> str:
+    """sha256 of what an object is built from: the mesh file, or the generated corpus mesh
+    ("" for a missing file). A part built from other input is stale and rebuilt."""
+    if spec.path:
+        return file_sha256(spec.path) if Path(spec.path).is_file() else ""
+    return mesh_sha256(generate(spec.category, spec.index, spec.corpus_seed))
+
+
+def _prepare(spec: ObjectSpec, config: DatabaseConfig, digest: str):
     if spec.path:
         mesh = load_mesh(spec.path)
         prep = dataclasses.replace(config.prepare, scale=config.prepare.scale * spec.scale)
-        sha = file_sha256(spec.path)
     else:
         mesh = generate(spec.category, spec.index, spec.corpus_seed)
-        prep, sha = config.prepare, ""
-    return prepare_mesh(mesh, spec.name, prep, source=spec.source, source_sha256=sha)
+        prep = config.prepare
+    return prepare_mesh(mesh, spec.name, prep, source=spec.source, source_sha256=digest)
 
 
-def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str) -> tuple[str, str]:
+def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str, digest: str) -> tuple[str, str]:
     """Worker: build one object and write its part file. Returns (name, "" or the failure reason)."""
     start = time.perf_counter()
     try:
-        obj = _prepare(spec, config)
+        obj = _prepare(spec, config, digest)
         entry = build_entry(obj, spec.category, config, {"prepare": time.perf_counter() - start})
     except MeshError as exc:
         reason = exc.problem
@@ -141,7 +166,8 @@ def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str) -> tuple[s
     else:
         write_part(part, entry)
         return spec.name, ""
-    write_failure_part(part, spec.name, spec.category, spec.source, reason.splitlines()[0] if reason else "failed")
+    write_failure_part(part, spec.name, spec.category, spec.source,
+                       reason.splitlines()[0] if reason else "failed", digest)
     return spec.name, reason
 
 
@@ -203,8 +229,19 @@ def build_database(config: BuildConfig, out: str | Path, workers: int | None = N
     folder = open_run(out, "database", config.pinned())
     parts_dir = folder / "parts"
     parts_dir.mkdir(exist_ok=True)
+    for stale in parts_dir.glob(".*.tmp"):
+        # Left by a worker that was killed while writing; its object is rebuilt below.
+        stale.unlink(missing_ok=True)
     specs = select_objects(config.objects)
-    todo = [s for s in specs if not (parts_dir / f"{s.name}.h5").exists()]
+    digests = {s.name: input_digest(s) for s in specs}
+    todo = []
+    for s in specs:
+        part = parts_dir / f"{s.name}.h5"
+        if part.exists() and read_part_summary(part).source_sha256 == digests[s.name]:
+            continue
+        # Missing, or built from an older version of its mesh (a changed file or corpus generator).
+        part.unlink(missing_ok=True)
+        todo.append(s)
     workers = workers or os.cpu_count() or 1
     bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="db build", unit="obj", disable=not progress)
     if todo:
@@ -214,8 +251,8 @@ def build_database(config: BuildConfig, out: str | Path, workers: int | None = N
         try:
             with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
                                      initializer=_worker_init) as pool:
-                futures = [pool.submit(build_object, s, config.database, str(parts_dir / f"{s.name}.h5"))
-                           for s in todo]
+                futures = [pool.submit(build_object, s, config.database, str(parts_dir / f"{s.name}.h5"),
+                                       digests[s.name]) for s in todo]
                 for fut in as_completed(futures):
                     name, reason = fut.result()
                     bar.set_postfix_str(name if not reason else f"{name} failed")

@@ -17,6 +17,7 @@ mesh stays watertight and free of self-intersections even for thin walls.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from typing import Callable
 
@@ -175,8 +176,10 @@ def _mug(rng):
 
 
 def _bowl(rng):
-    radius, depth = rng.uniform(0.06, 0.09), rng.uniform(0.04, 0.07)
-    wall, foot = rng.uniform(0.004, 0.008), rng.uniform(0.5, 0.7) * radius
+    radius, depth = rng.uniform(0.045, 0.07), rng.uniform(0.035, 0.06)
+    # Walls of 7 mm and more: the rim is the grasp of a bowl wider than the gripper, and the
+    # sampler needs the jaws two SDF cells apart.
+    wall, foot = rng.uniform(0.007, 0.011), rng.uniform(0.5, 0.7) * radius
     s = np.linspace(0.0, 0.5 * np.pi, 10)
     outer = [[foot + (radius - foot) * np.sin(a), depth * (1.0 - np.cos(a))] for a in s]
     inner = [[(foot + (radius - foot) * np.sin(a)) - wall, wall + (depth - wall) * (1.0 - np.cos(a))]
@@ -292,7 +295,7 @@ CATEGORIES: dict[str, Category] = {c.name: c for c in (
     Category("bottle", _bottle, (0.155, 0.30), "lathed bottle with shoulder, neck and cap"),
     Category("spray_bottle", _spray_bottle, (0.18, 0.28), "lathed bottle with a trigger head"),
     Category("mug", _mug, (0.08, 0.14), "cylindrical cup with a torus handle"),
-    Category("bowl", _bowl, (0.12, 0.18), "lathed bowl on a foot"),
+    Category("bowl", _bowl, (0.09, 0.14), "lathed bowl on a foot"),
     Category("flower_pot", _flower_pot, (0.06, 0.13), "open frustum with a lip"),
     Category("cone", _cone, (0.06, 0.15), "solid cone"),
     Category("sphere", _sphere, (0.04, 0.09), "sphere"),
@@ -310,6 +313,13 @@ CATEGORIES: dict[str, Category] = {c.name: c for c in (
     Category("drill", _drill, (0.15, 0.25), "pistol-grip power drill"),
 )}
 CATEGORY_NAMES: tuple[str, ...] = tuple(CATEGORIES)
+
+
+def mesh_sha256(mesh: trimesh.Trimesh) -> str:
+    """A digest of a mesh's vertices (float64) and faces (int64): what identifies a generated object."""
+    h = hashlib.sha256(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()
 
 
 def object_name(category: str, index: int) -> str:

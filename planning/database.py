@@ -54,13 +54,18 @@ class DatabaseConfig:
     The SDF resolution defaults to 48 (not the 64 of ``dexsim label``): at 64
     mesh2sdf alone takes ~1 s of the ~2.4 core-seconds an object may cost in
     the 30-minute, 1,500-object build; 48 costs ~0.35 s and keeps cells
-    below 3 mm on a 120 mm object. d2_bins: bins of the D2 baseline.
+    below 3 mm on a 120 mm object. The sampler tries 8 approach rotations
+    (not 16) in rounds of 500 contact points (not 2,000; 80 rounds keep the
+    40,000-point limit): the collision-free approach search dominates
+    sampling, and smaller rounds stop sooner once 250 grasps are found
+    (0.15-0.4 s per object instead of 0.3-3 s). d2_bins: bins of the D2 baseline.
     """
 
     seed: int = 0
     n_draws: int = 100
     prepare: PrepareConfig = field(default_factory=lambda: PrepareConfig(sdf=SdfConfig(resolution=48)))
-    sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
+    sampler: AntipodalConfig = field(default_factory=lambda: AntipodalConfig(batch=500, max_rounds=80,
+                                                                             approach_angles=8))
     noise: NoiseModel = field(default_factory=NoiseModel)
     friction: FrictionModel = field(default_factory=FrictionModel)
     views: ViewConfig = field(default_factory=ViewConfig)
@@ -242,15 +247,18 @@ def write_part(path: str | Path, entry: ObjectEntry) -> None:
     atomic_h5(Path(path), lambda f: (f.attrs.update({"status": "ok"}), write_entry(f.create_group("entry"), entry)))
 
 
-def write_failure_part(path: str | Path, name: str, category: str, source: str, reason: str) -> None:
+def write_failure_part(path: str | Path, name: str, category: str, source: str, reason: str,
+                       source_sha256: str = "") -> None:
     """A build's per-object result file for an object that could not be labelled (atomic)."""
     atomic_h5(Path(path), lambda f: f.attrs.update({"status": "error", "name": name, "category": category,
-                                                     "source": source, "reason": reason}))
+                                                     "source": source, "reason": reason,
+                                                     "source_sha256": source_sha256}))
 
 
 @dataclass(frozen=True)
 class PartSummary:
-    """What a part file holds: status "ok" or "error", the object's name, category, source, reason."""
+    """What a part file holds: status "ok" or "error", the object's name, category, source, reason,
+    and the digest of the input it was built from."""
 
     path: Path
     status: str
@@ -258,13 +266,14 @@ class PartSummary:
     category: str
     source: str
     reason: str
+    source_sha256: str
 
 
 def read_part_summary(path: str | Path) -> PartSummary:
     with h5py.File(path, "r") as f:
         a = f.attrs if f.attrs["status"] == "error" else f["entry"].attrs
         return PartSummary(Path(path), str(f.attrs["status"]), str(a["name"]), str(a["category"]),
-                           str(a["source"]), str(a.get("reason", "")))
+                           str(a["source"]), str(a.get("reason", "")), str(a.get("source_sha256", "")))
 
 
 def _strings(group: h5py.Group, key: str, values) -> None:
