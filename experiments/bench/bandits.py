@@ -5,8 +5,9 @@ twice with the same bandit stream: first on the lazy oracle, which evaluates for
 closure on demand (the n-th pull of arm k is draw n of grasp k, 64 draws at a time),
 then on a table oracle over the closures the first run computed, which times the
 policy alone. Both runs must give the same trace. The per-arm reference loop is timed
-on a few iterations for the ratio. Published (Mahler et al. 2016): 16, 17 and 22 ms
-an iteration for uniform allocation, Thompson sampling and Dex-Net 1.0. Target: 0.2 ms.
+on a few iterations for the ratio. The kernel uses the default KernelWeights. Published
+(Mahler et al. 2016): 16, 17 and 22 ms an iteration for uniform allocation, Thompson
+sampling and Dex-Net 1.0. Target: 0.2 ms.
 
     .venv/bin/python experiments/bench/bandits.py
 """
