@@ -39,6 +39,7 @@ from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomi
                                read_part_summary, write_database, write_failure_part, write_part)
 from planning.mesh import MeshError, file_sha256, load_mesh, prepare_mesh
 from planning.noise import stream_seed
+from planning.shape.model import ShapeReport
 
 # The drill is left out of the default database: it is the paper's object with no near neighbour.
 DEFAULT_CATEGORIES = tuple(c for c in CATEGORY_NAMES if c != "drill")
@@ -184,7 +185,7 @@ def _train_shape(parts: list[PartSummary], config: BuildConfig, folder: Path, pr
     """Views, D2 and labels of the ok parts; the shape model (trained, or reused from the cache)."""
     import h5py
 
-    from planning.shape.model import ShapeModel, ShapeReport, fit_shape_model
+    from planning.shape.model import ShapeModel, fit_shape_model
 
     views, d2 = [], []
     for p in parts:
@@ -213,12 +214,25 @@ def _train_shape(parts: list[PartSummary], config: BuildConfig, folder: Path, pr
     return model, report, views, d2, train
 
 
+def _current(part: Path, digest: str) -> bool:
+    """Whether a part exists, is readable and was built from the current input (not from an older
+    version of its mesh file or of the corpus generator)."""
+    if not part.exists():
+        return False
+    try:
+        return read_part_summary(part).source_sha256 == digest
+    except (OSError, KeyError):
+        return False
+
+
 @dataclass
 class BuildResult:
+    """A finished build: its folder, objects stored, failed parts, shape report, stage seconds."""
+
     folder: Path
     n_objects: int
     failures: list[PartSummary]
-    report: object
+    report: ShapeReport
     seconds: dict[str, float]
 
 
@@ -237,9 +251,8 @@ def build_database(config: BuildConfig, out: str | Path, workers: int | None = N
     todo = []
     for s in specs:
         part = parts_dir / f"{s.name}.h5"
-        if part.exists() and read_part_summary(part).source_sha256 == digests[s.name]:
+        if _current(part, digests[s.name]):
             continue
-        # Missing, or built from an older version of its mesh (a changed file or corpus generator).
         part.unlink(missing_ok=True)
         todo.append(s)
     workers = workers or os.cpu_count() or 1

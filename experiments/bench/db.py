@@ -55,6 +55,8 @@ def bench(n_objects: int, resolutions: list[int]) -> None:
     specs = _sample(n_objects)
     base = DatabaseConfig()
     net = MVCNN(22, base.views.image_size, base.net).eval()
+    # torch initialises lazily on the first forward pass; keep that out of the timings.
+    pooled_features(net, np.zeros((1, base.views.n_views, base.views.image_size, base.views.image_size), np.float32))
     print(f"{len(specs)} objects ({sum(not s.path for s in specs)} corpus, {sum(bool(s.path) for s in specs)} "
           f"random_urdfs), 250 grasps, {base.n_draws} draws, {base.views.n_views} views of "
           f"{base.views.image_size} px; one core; cores here: {os.cpu_count()}")
