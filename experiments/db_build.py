@@ -243,8 +243,8 @@ def build_database(config: BuildConfig, out: str | Path, workers: int | None = N
     folder = open_run(out, "database", config.pinned())
     parts_dir = folder / "parts"
     parts_dir.mkdir(exist_ok=True)
-    for stale in parts_dir.glob(".*.tmp"):
-        # Left by a worker that was killed while writing; its object is rebuilt below.
+    for stale in [*parts_dir.glob(".*.tmp"), *folder.glob(".*.h5.*.tmp")]:
+        # Left by a process killed while writing; what it was writing is redone below.
         stale.unlink(missing_ok=True)
     specs = select_objects(config.objects)
     digests = {s.name: input_digest(s) for s in specs}

@@ -43,7 +43,8 @@ from planning.shape.views import ViewConfig
 SCHEMA_VERSION = 1
 KIND = "dexsim-grasp-database"
 DATABASE_FILE = "database.h5"
-# The per-draw tables compress ~10x (mostly zeros and ones); level 4 costs little time.
+# Per-draw tables compress ~10x (mostly zeros and ones), heightmaps and SDF grids 20-30 %;
+# level 4 costs little time.
 _GZIP = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 
 
@@ -161,7 +162,7 @@ def write_entry(group: h5py.Group, entry: ObjectEntry) -> None:
     group.create_dataset("contact_status", data=entry.contact_status, **_GZIP)
     f = group.create_group("features")
     for key, value in entry.features.items():
-        f.create_dataset(key, data=np.asarray(value))
+        f.create_dataset(key, data=np.asarray(value), **_GZIP)
     group.create_dataset("views", data=entry.views, **_GZIP)
     group.create_dataset("d2", data=entry.d2)
     p = group.create_group("prepared")

@@ -156,11 +156,13 @@ def test_a_build_killed_mid_way_resumes_to_the_same_database(built, db, tmp_path
     parts_at_kill = len(list((out / "parts").glob("*.h5")))
     assert 8 <= parts_at_kill < N_GOOD + 2
     assert not (out / "database.h5").exists()
+    # As a kill during the final assembly would leave it:
+    (out / ".database.h5.999.tmp").write_bytes(b"half a file")
 
     result = _dexsim("db", "build", "--config", config, "--out", out, "--quiet")
     assert result.returncode == 0, result.stderr
     assert json.loads((out / "build.json").read_text())["built_now"] == N_GOOD + 2 - parts_at_kill
-    assert not list((out / "parts").glob(".*.tmp"))
+    assert not list((out / "parts").glob(".*.tmp")) and not list(out.glob(".*.tmp"))
     with GraspDatabase.open(out) as resumed, h5py.File(root / "db" / "database.h5") as ref, \
             h5py.File(out / "database.h5") as new:
         assert resumed.names == db.names and resumed.categories == db.categories
