@@ -234,7 +234,7 @@ def _in_open_half_plane(vectors: np.ndarray) -> np.ndarray:
     return (max_gap > np.pi) & ~has_zero
 
 
-def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 80) -> np.ndarray:
+def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50) -> np.ndarray:
     """Whether all 3-D vectors (..., k, 3) have x . h > 0 for some x with x_2 > 0, x_3 > 0.
 
     Writes x = (s, r, 1 - r) with r in (0, 1): each vector gives one linear
