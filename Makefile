@@ -22,7 +22,7 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
 bench: $(STAMP)
-	for b in experiments/bench/*.py; do $(BIN)/python $$b || exit 1; done
+	for b in pf sim bandits scale db; do $(BIN)/python -m experiments.bench.$$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

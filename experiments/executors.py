@@ -106,65 +106,135 @@ def _limit_threads() -> None:
 Callback = Callable[[TaskResult], None]
 
 
-def run_tasks(tasks: Iterable[Task], config: ExecutorConfig, on_result: Callback,
-              ray_temp_dir: Path | None = None) -> None:
-    """Run every task with the configured executor, calling on_result (in this process) once per task."""
-    tasks = list(tasks)
-    if not tasks:
-        return
-    if config.kind == "serial":
-        _run_serial(tasks, config, on_result)
-    elif config.kind == "pool":
-        _run_pool(tasks, config, on_result)
-    else:
-        _run_ray(tasks, config, on_result, ray_temp_dir)
+class Executor:
+    """The configured executor, kept open across several batches of tasks so that worker
+    processes (and a Ray cluster) start once per sweep, not once per stage.
 
+        with Executor(config, ray_temp_dir=run / "ray") as ex:
+            ex.run(label_tasks, on_label)
+            ex.run(sim_tasks, on_sim)
+    """
 
-def _run_serial(tasks: list[Task], config: ExecutorConfig, on_result: Callback) -> None:
-    for task in tasks:
-        for attempt in range(1, config.retries + 2):
-            out = _call(task.fn, task.args)
-            if not out.error:
-                break
-        on_result(TaskResult(task, out.value, out.error, out.detail, attempt, out.seconds))
+    def __init__(self, config: ExecutorConfig, ray_temp_dir: Path | None = None):
+        self.config = config
+        self.ray_temp_dir = ray_temp_dir
+        self._pool: ProcessPoolExecutor | None = None
+        self._ray_started = False
 
+    def __enter__(self) -> "Executor":
+        if self.config.kind == "ray":
+            self._start_ray()
+        return self
 
-def _run_pool(tasks: list[Task], config: ExecutorConfig, on_result: Callback) -> None:
-    # "spawn": workers start clean, with no copy of the parent's simulator or GL state.
-    context = get_context("spawn")
-    attempts = {t.id: 0 for t in tasks}
-    queue = list(reversed(tasks))
-    while queue:
-        with ProcessPoolExecutor(max_workers=config.n_workers, mp_context=context,
-                                 initializer=_limit_threads) as pool:
-            running = {}
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        if self._ray_started:
+            import ray
+            ray.shutdown()
+            self._ray_started = False
+
+    def run(self, tasks: Iterable[Task], on_result: Callback) -> None:
+        """Run every task, calling on_result (in this process) once per task as it finishes.
+        Tasks are started in the order given: put the longest first."""
+        tasks = list(tasks)
+        if not tasks:
+            return
+        if self.config.kind == "serial":
+            self._run_serial(tasks, on_result)
+        elif self.config.kind == "pool":
+            self._run_pool(tasks, on_result)
+        else:
+            self._run_ray(tasks, on_result)
+
+    def _run_serial(self, tasks: list[Task], on_result: Callback) -> None:
+        for task in tasks:
+            for attempt in range(1, self.config.retries + 2):
+                out = _call(task.fn, task.args)
+                if not out.error:
+                    break
+            on_result(TaskResult(task, out.value, out.error, out.detail, attempt, out.seconds))
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        # "spawn": workers start clean, with no copy of the parent's simulator or GL state.
+        return ProcessPoolExecutor(max_workers=self.config.n_workers, mp_context=get_context("spawn"),
+                                   initializer=_limit_threads)
+
+    def _run_pool(self, tasks: list[Task], on_result: Callback) -> None:
+        attempts = {t.id: 0 for t in tasks}
+        queue = list(reversed(tasks))
+        running: dict = {}
+        while queue or running:
+            if self._pool is None:
+                self._pool = self._new_pool()
             broken = False
-            while (queue or running) and not broken:
-                while queue and len(running) < 2 * config.n_workers:
-                    task = queue.pop()
-                    attempts[task.id] += 1
-                    running[pool.submit(_call, task.fn, task.args)] = task
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for future in done:
-                    task = running.pop(future)
-                    try:
-                        out = future.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        out = _Outcome(error="worker process died (BrokenProcessPool)")
-                    if out.error and attempts[task.id] <= config.retries:
-                        queue.append(task)
-                    else:
-                        on_result(TaskResult(task, out.value, out.error, out.detail, attempts[task.id],
-                                             out.seconds))
+            while queue and len(running) < 2 * self.config.n_workers:
+                task = queue.pop()
+                attempts[task.id] += 1
+                running[self._pool.submit(_call, task.fn, task.args)] = task
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                task = running.pop(future)
+                try:
+                    out = future.result()
+                except BrokenProcessPool:
+                    broken = True
+                    out = _Outcome(error="worker process died (BrokenProcessPool)")
+                self._finish(task, out, attempts, queue, on_result)
             if broken:
                 # Every task still in flight died with the pool: they get another attempt.
                 for task in running.values():
-                    if attempts[task.id] <= config.retries:
-                        queue.append(task)
-                    else:
-                        on_result(TaskResult(task, error="worker process died", attempts=attempts[task.id]))
-                pool.shutdown(wait=False, cancel_futures=True)
+                    self._finish(task, _Outcome(error="worker process died"), attempts, queue, on_result)
+                running.clear()
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+
+    def _finish(self, task: Task, out: _Outcome, attempts: dict, queue: list, on_result: Callback) -> None:
+        if out.error and attempts[task.id] <= self.config.retries:
+            queue.append(task)
+        else:
+            on_result(TaskResult(task, out.value, out.error, out.detail, attempts[task.id], out.seconds))
+
+    def _start_ray(self) -> None:
+        import ray
+        if ray.is_initialized():
+            return
+        if self.config.address:
+            ray.init(address=self.config.address, log_to_driver=False)
+        else:
+            kwargs = {"_temp_dir": str(_short_ray_dir(Path(self.ray_temp_dir)))} if self.ray_temp_dir else {}
+            ray.init(num_cpus=self.config.n_workers, include_dashboard=False, log_to_driver=False,
+                     configure_logging=False, **kwargs)
+        self._ray_started = True
+
+    def _run_ray(self, tasks: list[Task], on_result: Callback) -> None:
+        import ray
+        self._start_ray()
+        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
+        attempts = {t.id: 0 for t in tasks}
+        queue = list(reversed(tasks))
+        running: dict[Any, Task] = {}
+        while queue or running:
+            while queue and len(running) < 2 * self.config.n_workers:
+                task = queue.pop()
+                attempts[task.id] += 1
+                running[remote.remote(task.fn, task.args)] = task
+            done, _ = ray.wait(list(running), num_returns=1)
+            for ref in done:
+                task = running.pop(ref)
+                try:
+                    out = ray.get(ref)
+                except ray.exceptions.RayError as exc:   # the worker died
+                    out = _Outcome(error=f"Ray worker failed: {type(exc).__name__}")
+                self._finish(task, out, attempts, queue, on_result)
+
+
+def run_tasks(tasks: Iterable[Task], config: ExecutorConfig, on_result: Callback,
+              ray_temp_dir: Path | None = None) -> None:
+    """Run one batch of tasks on a fresh executor (see Executor)."""
+    with Executor(config, ray_temp_dir) as ex:
+        ex.run(tasks, on_result)
 
 
 def _ray_call(fn: Callable, args: tuple) -> _Outcome:
@@ -186,40 +256,3 @@ def _short_ray_dir(folder: Path) -> Path:
     if not link.exists():
         link.symlink_to(folder, target_is_directory=True)
     return link
-
-
-def _run_ray(tasks: list[Task], config: ExecutorConfig, on_result: Callback, temp_dir: Path | None) -> None:
-    import ray
-
-    started_here = not ray.is_initialized()
-    if started_here:
-        if config.address:
-            ray.init(address=config.address, log_to_driver=False)
-        else:
-            kwargs = {"_temp_dir": str(_short_ray_dir(Path(temp_dir)))} if temp_dir else {}
-            ray.init(num_cpus=config.n_workers, include_dashboard=False, log_to_driver=False,
-                     configure_logging=False, **kwargs)
-    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
-    try:
-        attempts = {t.id: 0 for t in tasks}
-        queue = list(reversed(tasks))
-        running: dict[Any, Task] = {}
-        while queue or running:
-            while queue and len(running) < 2 * config.n_workers:
-                task = queue.pop()
-                attempts[task.id] += 1
-                running[remote.remote(task.fn, task.args)] = task
-            done, _ = ray.wait(list(running), num_returns=1)
-            for ref in done:
-                task = running.pop(ref)
-                try:
-                    out = ray.get(ref)
-                except ray.exceptions.RayError as exc:   # the worker died
-                    out = _Outcome(error=f"Ray worker failed: {type(exc).__name__}")
-                if out.error and attempts[task.id] <= config.retries:
-                    queue.append(task)
-                else:
-                    on_result(TaskResult(task, out.value, out.error, out.detail, attempts[task.id], out.seconds))
-    finally:
-        if started_here:
-            ray.shutdown()

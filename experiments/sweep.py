@@ -33,7 +33,7 @@ import pyarrow as pa
 from tqdm import tqdm
 
 from experiments.config import ConfigError, apply_overrides, build, load_toml, to_dict
-from experiments.executors import ExecutorConfig, Task, TaskResult, run_tasks
+from experiments.executors import Executor, ExecutorConfig, Task, TaskResult
 from experiments.label import LabelConfig, draw_table, grasp_table, label_object, object_row, objects_table
 from experiments.objects import ObjectSource, load_manifest, sources_from_paths
 from experiments.sim_stage import (simulation_tables, simulation_tasks, sim_settings_record, store_simulation,
@@ -267,27 +267,31 @@ def run_sweep(config: SweepConfig, sources: list[ObjectSource], out: str | Path,
     by_name = {s.name: s for s in sources}
     timing = {"executor": config.executor.kind, "workers": config.executor.n_workers}
 
-    todo = [Task(s.name, label_task, (s, config.label)) for s in sources
-            if not store.has_chunk("label_objects", s.name)]
-    with tqdm(total=len(todo), desc="label", unit="obj", disable=not progress) as bar, \
-            _StageClock(timing, "label", len(todo)) as clock:
-        def on_label(result: TaskResult) -> None:
-            _store_label(store, result, by_name[result.task.id])
-            clock.add(result.seconds)
-            bar.update()
-        run_tasks(todo, config.executor, on_label, ray_temp_dir=store.folder / "ray")
+    with Executor(config.executor, ray_temp_dir=store.folder / "ray") as executor:
+        todo = [Task(s.name, label_task, (s, config.label)) for s in sources
+                if not store.has_chunk("label_objects", s.name)]
+        with tqdm(total=len(todo), desc="label", unit="obj", disable=not progress) as bar, \
+                _StageClock(timing, "label", len(todo)) as clock:
+            def on_label(result: TaskResult) -> None:
+                _store_label(store, result, by_name[result.task.id])
+                clock.add(result.seconds)
+                bar.update()
+            executor.run(todo, on_label)
 
-    selection = _selection(store, config)
-    cache_dir = Path(config.simulation.cache_dir).resolve()
-    tasks = [t for t in simulation_tasks(store, config, selection, cache_dir) if not store.has_chunk("sim", t.id)]
-    trials = sum(len(t.args[0].grasp_ids) * len(t.args[0].draw_ids) for t in tasks)
-    with tqdm(total=trials, desc="simulate", unit="trial", disable=not progress) as bar, \
-            _StageClock(timing, "simulate", len(tasks), trials=trials) as clock:
-        def on_sim(result: TaskResult) -> None:
-            store_simulation(store, result)
-            clock.add(result.seconds)
-            bar.update(len(result.task.args[0].grasp_ids) * len(result.task.args[0].draw_ids))
-        run_tasks(tasks, config.executor, on_sim, ray_temp_dir=store.folder / "ray")
+        selection = _selection(store, config)
+        cache_dir = Path(config.simulation.cache_dir).resolve()
+        tasks = [t for t in simulation_tasks(store, config, selection, cache_dir)
+                 if not store.has_chunk("sim", t.id)]
+        # Largest blocks first, so that the last tasks to finish are short ones.
+        tasks.sort(key=lambda t: -len(t.args[0].grasp_ids))
+        trials = sum(len(t.args[0].grasp_ids) * len(t.args[0].draw_ids) for t in tasks)
+        with tqdm(total=trials, desc="simulate", unit="trial", disable=not progress) as bar, \
+                _StageClock(timing, "simulate", len(tasks), trials=trials) as clock:
+            def on_sim(result: TaskResult) -> None:
+                store_simulation(store, result)
+                clock.add(result.seconds)
+                bar.update(len(result.task.args[0].grasp_ids) * len(result.task.args[0].draw_ids))
+            executor.run(tasks, on_sim)
     write_tables(store, selection, config)
     log = store.folder / "timing.json"
     runs = json.loads(log.read_text()) if log.exists() else []

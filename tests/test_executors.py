@@ -85,3 +85,15 @@ def test_ray_local_cluster_matches_serial(tmp_path):
     serial = _collect(tasks, ExecutorConfig(kind="serial", retries=1))
     assert {k: (v.value, v.error) for k, v in ray_res.items()} == {k: (v.value, v.error) for k, v in serial.items()}
     assert temp.exists() and any(temp.iterdir())                    # Ray kept its files in the run folder
+
+
+def test_one_executor_keeps_its_workers_across_batches():
+    from experiments.executors import Executor
+    pids = []
+    with Executor(ExecutorConfig(kind="pool", workers=2)) as ex:
+        for batch in range(2):
+            got = {}
+            ex.run([Task(f"b{batch}t{i}", square_plus_pid, (i,)) for i in range(6)],
+                   lambda r: got.__setitem__(r.task.id, r.value))
+            pids.append({pid for _, pid in got.values()})
+    assert len(pids[0] | pids[1]) <= 2               # no new worker processes for the second batch

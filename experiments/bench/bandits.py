@@ -9,7 +9,7 @@ on a few iterations for the ratio. The kernel uses the default KernelWeights. Pu
 (Mahler et al. 2016): 16, 17 and 22 ms an iteration for uniform allocation, Thompson
 sampling and Dex-Net 1.0. Target: 0.2 ms.
 
-    .venv/bin/python experiments/bench/bandits.py
+    .venv/bin/python -m experiments.bench.bandits
 """
 
 from __future__ import annotations

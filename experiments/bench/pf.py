@@ -5,7 +5,7 @@ every draw) with the fast path, and a subset of the same draws with the exact
 path (dense ray marching and one HiGHS LP per draw), on one core, and prints
 draws per second for both and their ratio.
 
-    .venv/bin/python experiments/bench/pf.py
+    .venv/bin/python -m experiments.bench.pf
 """
 
 from __future__ import annotations

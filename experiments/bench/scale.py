@@ -1,13 +1,13 @@
 """Benchmark: the same sweep with 1 and 2 workers, on the local process pool and on Ray.
 
-A fixed small sweep (4 bundled objects, 16 grasps each, 10 draws per grasp in
-both engines: 1,280 trials) runs once to warm the CoACD cache, then once per
+A fixed small sweep (8 bundled objects, 16 grasps each, 10 draws per grasp in
+both engines: 2,560 trials) runs once to warm the CoACD cache, then once per
 (executor, workers) into a fresh folder. Prints each run's simulation
 throughput, the 2-worker / 1-worker speed-up per executor, and the task
 overhead: the share of worker time not spent inside tasks (dispatch, result
 transfer, idle workers at the end).
 
-    .venv/bin/python experiments/bench/scale.py [--objects 4] [--grasps 16]
+    .venv/bin/python -m experiments.bench.scale [--objects 8] [--grasps 16]
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ OBJECTS = ("bunny", "mug", "toy_cube", "duck", "torus", "random_001", "teddy", "
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--objects", type=int, default=4)
+    parser.add_argument("--objects", type=int, default=8)
     parser.add_argument("--grasps", type=int, default=16)
     parser.add_argument("--draws", type=int, default=10)
     args = parser.parse_args()

@@ -2,7 +2,7 @@
 built once and reset per trial, and the share of a sweep's time that goes into convex decomposition
 (cold: CoACD runs; cached: read from disk).
 
-    .venv/bin/python experiments/bench/sim.py [--trials 60] [--grasps 12]
+    .venv/bin/python -m experiments.bench.sim [--trials 60] [--grasps 12]
 
 Single process, single core. Targets (issue 3): 30 trials/s in MuJoCo, 15 in PyBullet.
 """
