@@ -206,7 +206,10 @@ def _roc_plot(draws: pd.DataFrame, path: Path) -> None:
         ax.plot(fpr, tpr, label=f"{' / '.join(map(str, key))} (AUC {roc_auc(d.pf.to_numpy(), held):.2f})")
     ax.plot([0, 1], [0, 1], "k--", lw=0.8)
     ax.set(xlabel="false positive rate", ylabel="true positive rate", title="P_F as a predictor of held, per draw")
-    ax.legend(fontsize=7)
+    if len(ax.lines) > 1:
+        ax.legend(fontsize=7)
+    else:
+        ax.text(0.5, 0.2, "every draw had the same outcome: no ROC curve", ha="center", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

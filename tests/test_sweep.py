@@ -190,3 +190,28 @@ def test_a_failing_simulation_task_becomes_a_failure_row(meshes, cache, tmp_path
     assert len(draws[(draws.object == "capsule") & (draws.engine == "mujoco")]) == 0
     assert len(draws[draws.object == "block"]) == 3 * 3 * 2                 # the rest went on
     assert "simulated crash" in (tmp_path / "run" / "report" / "index.html").read_text()
+
+
+def test_bandit_selection_executes_the_arms_with_the_best_lower_bound(meshes, cache, tmp_path):
+    from scipy.special import betaincinv
+
+    from planning.bandits import BanditConfig, LazyClosureOracle, bandit_rng, run_bandit
+    from planning.grasp import GraspSet
+    from planning.mesh import load_prepared
+    config = _config(tmp_path, meshes, cache)
+    run = tmp_path / "run"
+    assert main(["sweep", str(config), "--out", str(run), "--quiet", "--set", "selection.mode=bandit",
+                 "--set", "selection.iterations=60", "--set", "simulation.engines=[\"mujoco\"]"]) == 0
+    grasps = pd.read_parquet(run / "grasps.parquet")
+    g = grasps[grasps.object == "block"]
+    # the same bandit, rerun here, prefers exactly the executed arms
+    gs = GraspSet(*(g[[f"{p}_x", f"{p}_y", f"{p}_z"]].to_numpy() for p in ("center", "axis", "approach")),
+                  float(g.width.iloc[0]))
+    from experiments.sweep import load_sweep_config
+    cfg, _ = load_sweep_config(config, ["selection.mode=bandit", "selection.iterations=60"])
+    oracle = LazyClosureOracle(load_prepared(run / "objects" / "block" / "prepared"), gs, cfg.label.noise,
+                               cfg.label.seed, cfg.label.friction)
+    trace = run_bandit(oracle, len(gs), BanditConfig(n_iterations=60), bandit_rng(cfg.label.seed, "block", 0))
+    lcb = betaincinv(trace.final.alpha, trace.final.beta, 0.25)
+    assert set(g[g.selected].grasp_id) == set(np.argsort(-lcb, kind="stable")[:3])
+    assert len(pd.read_parquet(run / "draws.parquet")) == 2 * 3 * 3
