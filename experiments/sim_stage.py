@@ -17,9 +17,10 @@ import pyarrow as pa
 from experiments.config import ConfigError, apply_overrides, build, to_dict
 from experiments.executors import Task, TaskResult
 from experiments.store import RunStore
-from planning.noise import NoiseModel, draws_for_grasps
+from planning.grasp import GraspSet
+from planning.noise import draws_for_grasps
 from sim.config import SimConfig
-from sim.session import ENGINES, SimTask, run_task
+from sim.session import ENGINES, SimTask, cached_session
 from sim.trial import OUTCOMES
 
 DEFAULT_VARIANT = "default"
@@ -78,12 +79,19 @@ def simulation_tasks(store: RunStore, config, selection: dict[str, np.ndarray], 
     return tasks
 
 
+TWIST_COLUMNS = ("tx", "ty", "tz", "rx", "ry", "rz")
+
+
 def simulate_block(task: SimTask, name: str, variant: str, protocol: str) -> pa.Table:
-    """Worker: run one block and return its rows (one per grasp and draw)."""
-    batch = run_task(task)
+    """Worker: run one block and return its rows (one per grasp and draw), with the
+    parameters of each draw (its twists; friction comes with the analytic label)."""
+    session = cached_session(task.engine, task.prepared, task.cache_dir, task.config)
+    grasps = GraspSet(np.asarray(task.centers), np.asarray(task.axes), np.asarray(task.approaches), task.width)
+    draws = draws_for_grasps(task.noise, task.seed, task.object_id, task.grasp_ids, task.draw_ids)
+    batch = session.run_draws(grasps, draws)
     k, m = batch.outcome.shape
     outcome = [OUTCOMES[c] for c in batch.outcome.reshape(-1)]
-    return pa.table({
+    cols = {
         "object": [name] * (k * m),
         "grasp_id": np.repeat(np.asarray(task.grasp_ids, dtype=np.int64), m),
         "draw": np.tile(np.asarray(task.draw_ids, dtype=np.int64), k),
@@ -97,7 +105,11 @@ def simulate_block(task: SimTask, name: str, variant: str, protocol: str) -> pa.
         "time_of_loss": batch.time_of_loss.reshape(-1),
         "closed_gap": batch.closed_gap.reshape(-1),
         "end_phase": [str(p) for p in batch.phase.reshape(-1)],
-    })
+    }
+    for prefix, twist in (("object_twist", draws.object_twist), ("gripper_twist", draws.gripper_twist)):
+        for j, c in enumerate(TWIST_COLUMNS):
+            cols[f"{prefix}_{c}"] = twist[..., j].reshape(-1)
+    return pa.table(cols)
 
 
 def store_simulation(store: RunStore, result: TaskResult) -> None:
@@ -112,7 +124,7 @@ def store_simulation(store: RunStore, result: TaskResult) -> None:
         "attempts": [result.attempts], "error": [result.error]}))
 
 
-def simulation_tables(store: RunStore, noise: NoiseModel, seed: int) -> dict[str, pa.Table]:
+def simulation_tables(store: RunStore) -> dict[str, pa.Table]:
     """draws (simulated draws joined with their analytic labels), grasp_sim (per grasp and
     condition), failures."""
     out = {}
@@ -127,8 +139,6 @@ def simulation_tables(store: RunStore, noise: NoiseModel, seed: int) -> dict[str
     d = sim.to_pandas().merge(labels, on=["object", "grasp_id", "draw"], how="left", validate="many_to_one")
     d = d.merge(grasps[["object", "grasp_id", "pf", "pf_clear", "epsilon"]], on=["object", "grasp_id"], how="left")
     d = d.rename(columns={"contact": "analytic_contact"})
-    draw_params = _draw_parameters(d, noise, seed)
-    d = pd.concat([d, draw_params], axis=1)
     out["draws"] = pa.Table.from_pandas(d, preserve_index=False)
     g = d.groupby(["object", "grasp_id", "engine", "variant", "protocol"], sort=True)
     per = g.agg(trials=("held", "size"), held=("held", "sum"), success_rate=("held", "mean"),
@@ -139,19 +149,6 @@ def simulation_tables(store: RunStore, noise: NoiseModel, seed: int) -> dict[str
     counts = counts.reindex(columns=list(OUTCOMES), fill_value=0).add_prefix("n_").reset_index()
     out["grasp_sim"] = pa.Table.from_pandas(per.merge(counts), preserve_index=False)
     return out
-
-
-def _draw_parameters(d: pd.DataFrame, noise: NoiseModel, seed: int) -> pd.DataFrame:
-    """The noise draw behind each row (object and gripper twists), regenerated from the
-    run's seed: a pure function of (seed, object, grasp, draw)."""
-    cols = {f"{p}_{c}": np.zeros(len(d)) for p in ("object_twist", "gripper_twist") for c in
-            ("tx", "ty", "tz", "rx", "ry", "rz")}
-    for (name, grasp_id), idx in d.groupby(["object", "grasp_id"]).indices.items():
-        draws = draws_for_grasps(noise, seed, name, [grasp_id], d.draw.to_numpy()[idx])
-        for p, arr in (("object_twist", draws.object_twist[0]), ("gripper_twist", draws.gripper_twist[0])):
-            for j, c in enumerate(("tx", "ty", "tz", "rx", "ry", "rz")):
-                cols[f"{p}_{c}"][idx] = arr[:, j]
-    return pd.DataFrame(cols, index=d.index)
 
 
 def sim_settings_record(config) -> dict:

@@ -325,7 +325,7 @@ def write_tables(store: RunStore, selection: dict[str, np.ndarray], config: Swee
         chosen = {(n, int(i)) for n, sel in selection.items() for i in sel}
         flags = [(n, int(i)) in chosen for n, i in zip(grasps["object"].to_pylist(), grasps["grasp_id"].to_numpy())]
         store.write_table("grasps", grasps.append_column("selected", pa.array(flags)))
-    for name, table in simulation_tables(store, config.label.noise, config.label.seed).items():
+    for name, table in simulation_tables(store).items():
         store.write_table(name, table)
 
 
