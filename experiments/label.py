@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
@@ -110,6 +111,13 @@ def grasp_table(labels: ObjectLabels) -> pa.Table:
              "pf_clear": e.pf_clear if e.pf_clear is not None else np.full(k, np.nan),
              "n_collision": e.n_collision.astype(np.int64) if e.n_collision is not None else np.full(k, -1)}
     return pa.table(cols)
+
+
+def grasps_from_table(rows: pd.DataFrame) -> GraspSet:
+    """The grasps of one object's rows of a grasps table (see grasp_table), in row order."""
+    center, axis, approach = (rows[[f"{p}_x", f"{p}_y", f"{p}_z"]].to_numpy(dtype=float)
+                              for p in ("center", "axis", "approach"))
+    return GraspSet(center, axis, approach, float(rows["width"].iloc[0]))
 
 
 def draw_table(labels: ObjectLabels) -> pa.Table:

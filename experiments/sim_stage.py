@@ -16,11 +16,10 @@ import pyarrow as pa
 
 from experiments.config import ConfigError, apply_overrides, build, to_dict
 from experiments.executors import Task, TaskResult
+from experiments.label import grasps_from_table
 from experiments.store import RunStore
-from planning.grasp import GraspSet
-from planning.noise import draws_for_grasps
 from sim.config import SimConfig
-from sim.session import ENGINES, SimTask, cached_session
+from sim.session import ENGINES, SimTask, run_task
 from sim.trial import OUTCOMES
 
 DEFAULT_VARIANT = "default"
@@ -66,13 +65,12 @@ def simulation_tasks(store: RunStore, config, selection: dict[str, np.ndarray], 
             for block, start in enumerate(range(0, len(ids), per_task)):
                 chosen = ids[start:start + per_task]
                 rows = df.loc[name].loc[chosen]
+                grasp_set = grasps_from_table(rows)
                 sim_task = SimTask(
                     engine=engine, prepared=store.folder / "objects" / name / "prepared", cache_dir=cache_dir,
                     config=sim_config, object_id=name,
-                    centers=rows[["center_x", "center_y", "center_z"]].to_numpy(),
-                    axes=rows[["axis_x", "axis_y", "axis_z"]].to_numpy(),
-                    approaches=rows[["approach_x", "approach_y", "approach_z"]].to_numpy(),
-                    width=float(rows.width.iloc[0]), grasp_ids=chosen, draw_ids=draw_ids,
+                    centers=grasp_set.centers, axes=grasp_set.axes, approaches=grasp_set.approaches,
+                    width=grasp_set.width, grasp_ids=chosen, draw_ids=draw_ids,
                     noise=config.label.noise, seed=config.label.seed)
                 task_id = f"{name}__{engine}__{variant}__{protocol}__{block:04d}"
                 tasks.append(Task(task_id, simulate_block, (sim_task, name, variant, protocol)))
@@ -85,10 +83,8 @@ TWIST_COLUMNS = ("tx", "ty", "tz", "rx", "ry", "rz")
 def simulate_block(task: SimTask, name: str, variant: str, protocol: str) -> pa.Table:
     """Worker: run one block and return its rows (one per grasp and draw), with the
     parameters of each draw (its twists; friction comes with the analytic label)."""
-    session = cached_session(task.engine, task.prepared, task.cache_dir, task.config)
-    grasps = GraspSet(np.asarray(task.centers), np.asarray(task.axes), np.asarray(task.approaches), task.width)
-    draws = draws_for_grasps(task.noise, task.seed, task.object_id, task.grasp_ids, task.draw_ids)
-    batch = session.run_draws(grasps, draws)
+    batch = run_task(task)
+    draws = task.draws()              # microseconds, against seconds of simulation
     k, m = batch.outcome.shape
     outcome = [OUTCOMES[c] for c in batch.outcome.reshape(-1)]
     cols = {

@@ -31,9 +31,8 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from experiments.config import ConfigError, apply_overrides, build, load_toml, to_dict
-from experiments.label import LabelConfig
+from experiments.label import LabelConfig, grasps_from_table
 from experiments.store import atomic_write_json, atomic_write_table, open_run
-from planning.grasp import GraspSet
 from planning.mesh import load_prepared
 from planning.noise import Draws, draws_for_grasps, nominal_draws
 from sim.assets import DEFAULT_CACHE_DIR, collision_assets
@@ -72,12 +71,6 @@ def read_label_run(folder: Path) -> tuple[LabelConfig, pd.DataFrame, pd.DataFram
             raise LabelFolderError(f"{folder}: no {name}.parquet (did `dexsim label` finish?)")
         tables.append(pq.read_table(path).to_pandas())
     return config, *tables
-
-
-def grasp_set(rows: pd.DataFrame) -> GraspSet:
-    """The grasps of one object's rows of grasps.parquet, in row order."""
-    xyz = lambda p: rows[[f"{p}_x", f"{p}_y", f"{p}_z"]].to_numpy(dtype=float)  # noqa: E731
-    return GraspSet(xyz("center"), xyz("axis"), xyz("approach"), float(rows["width"].iloc[0]))
 
 
 def sim_config_from(path: Path | None, overrides: list[str]) -> SimConfig:
@@ -153,7 +146,7 @@ def simulate_run(label_dir: Path, out: Path, engines: list[str], n_draws: int, c
                         "assets_seconds": assets.seconds, "assets_cached": assets.cached,
                         "assets_wall_seconds": time.perf_counter() - start}
                 if todo:
-                    gs = grasp_set(g_rows)
+                    gs = grasps_from_table(g_rows)
                     with open_session(engine, obj, assets, config) as session:
                         for first, last in todo:
                             ids = grasp_ids[first:last]
@@ -250,7 +243,7 @@ def replay(label_dir: Path, name: str, grasp_id: int, draw: int | None, engine: 
     where = np.flatnonzero(rows["grasp_id"].to_numpy() == grasp_id)
     if not len(where):
         raise LabelFolderError(f"{label_dir}: object {name!r} has no grasp {grasp_id} (0..{len(rows) - 1})")
-    grasp = grasp_set(rows)[int(where[0])]
+    grasp = grasps_from_table(rows)[int(where[0])]
     if draw is None:
         d = nominal_draws(label_config.noise, (1, 1))
     else:

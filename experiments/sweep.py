@@ -34,12 +34,12 @@ from tqdm import tqdm
 
 from experiments.config import ConfigError, apply_overrides, build, load_toml, to_dict
 from experiments.executors import Executor, ExecutorConfig, Task, TaskResult
-from experiments.label import LabelConfig, draw_table, grasp_table, label_object, object_row, objects_table
+from experiments.label import (LabelConfig, draw_table, grasp_table, grasps_from_table, label_object, object_row,
+                               objects_table)
 from experiments.objects import ObjectSource, load_manifest, sources_from_paths
 from experiments.sim_stage import (simulation_tables, simulation_tasks, sim_settings_record, store_simulation,
                                    variant_configs)
 from experiments.store import RunStore, atomic_write_json
-from planning.grasp import GraspSet
 from planning.mesh import MeshError, load_prepared, save_prepared
 from planning.noise import stream_seed
 from sim.config import SimConfig
@@ -242,8 +242,7 @@ def bandit_selection(store: RunStore, name: str, config: SweepConfig) -> np.ndar
     grasps = store.read_stage("label_grasps", ["object", "grasp_id"]).to_pandas()
     g = grasps[grasps.object == name]
     obj = load_prepared(store.folder / "objects" / name / "prepared")
-    grasp_set = GraspSet(g[["center_x", "center_y", "center_z"]].to_numpy(), g[["axis_x", "axis_y", "axis_z"]].to_numpy(),
-                         g[["approach_x", "approach_y", "approach_z"]].to_numpy(), float(g.width.iloc[0]))
+    grasp_set = grasps_from_table(g)
     oracle = LazyClosureOracle(obj, grasp_set, config.label.noise, config.label.seed, config.label.friction)
     bandit = BanditConfig(policy=config.selection.policy, n_iterations=config.selection.iterations)
     trace = run_bandit(oracle, len(grasp_set), bandit, bandit_rng(config.label.seed, name, 0))

@@ -7,7 +7,7 @@ from pathlib import Path
 import pandas as pd
 
 from experiments.sim_stage import variant_configs
-from planning.grasp import GraspSet
+from experiments.label import grasps_from_table
 from planning.mesh import load_prepared
 from planning.noise import draws_for_grasps
 from sim.assets import collision_assets
@@ -36,9 +36,7 @@ def render_draws(run: Path, config, picks: pd.DataFrame, out: Path, cache_dir: P
             videos[pos] = (path, row.outcome)
             continue
         g = grasps[(grasps.object == row.object) & (grasps.grasp_id == row.grasp_id)]
-        center, axis, approach = (g[[f"{p}_x", f"{p}_y", f"{p}_z"]].to_numpy(float)
-                                  for p in ("center", "axis", "approach"))
-        grasp = GraspSet(center, axis, approach, float(g.width.iloc[0]))[0]
+        grasp = grasps_from_table(g)[0]
         draws = draws_for_grasps(config.label.noise, config.label.seed, row.object, [row.grasp_id], [row.draw])
         sim_config = conditions[(row.engine, row.variant, row.protocol)]
         obj = load_prepared(run / "objects" / row.object / "prepared")

@@ -143,6 +143,13 @@ class SimTask:
     noise: NoiseModel
     seed: int
 
+    def grasps(self) -> GraspSet:
+        return GraspSet(np.asarray(self.centers), np.asarray(self.axes), np.asarray(self.approaches), self.width)
+
+    def draws(self) -> Draws:
+        """The task's draws (K, M): the same as the label run's, by index."""
+        return draws_for_grasps(self.noise, self.seed, self.object_id, self.grasp_ids, self.draw_ids)
+
 
 _SESSIONS: "OrderedDict[tuple, Session]" = OrderedDict()
 # Sessions a worker keeps (each holds one compiled scene; a few MB to tens of MB).
@@ -167,6 +174,4 @@ def cached_session(engine: str, prepared: Path, cache_dir: Path, config: SimConf
 def run_task(task: SimTask) -> TrialBatch:
     """Run a SimTask in this process (reusing its cached session): a TrialBatch (K, M)."""
     session = cached_session(task.engine, task.prepared, task.cache_dir, task.config)
-    grasps = GraspSet(np.asarray(task.centers), np.asarray(task.axes), np.asarray(task.approaches), task.width)
-    draws = draws_for_grasps(task.noise, task.seed, task.object_id, task.grasp_ids, task.draw_ids)
-    return session.run_draws(grasps, draws)
+    return session.run_draws(task.grasps(), task.draws())

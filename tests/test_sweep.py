@@ -174,13 +174,13 @@ def test_bundled_sweep_configs_load(name):
 
 def test_a_failing_simulation_task_becomes_a_failure_row(meshes, cache, tmp_path, monkeypatch):
     import experiments.sim_stage as sim_stage
-    real = sim_stage.cached_session
+    real = sim_stage.run_task
 
-    def flaky_session(engine, prepared, cache_dir, config):
-        if Path(prepared).parent.name == "capsule" and engine == "mujoco":
+    def flaky_run_task(task):
+        if task.object_id == "capsule" and task.engine == "mujoco":
             raise RuntimeError("simulated crash in MuJoCo")
-        return real(engine, prepared, cache_dir, config)
-    monkeypatch.setattr(sim_stage, "cached_session", flaky_session)
+        return real(task)
+    monkeypatch.setattr(sim_stage, "run_task", flaky_run_task)
     config = _config(tmp_path, meshes, cache)
     assert main(["sweep", str(config), "--out", str(tmp_path / "run"), "--quiet", "--set", "executor.retries=1"]) == 0
     failures = pd.read_parquet(tmp_path / "run" / "failures.parquet")
