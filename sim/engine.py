@@ -14,8 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-GRAVITY = 9.81
-
 
 @dataclass(frozen=True)
 class EngineState:

@@ -26,7 +26,8 @@ import numpy as np  # noqa: E402
 from planning.mesh import PreparedObject  # noqa: E402
 from sim.assets import CollisionAssets, mjcf_object_parts  # noqa: E402
 from sim.config import MujocoSettings, SimConfig  # noqa: E402
-from sim.engine import GRAVITY, Engine, EngineState, quat_xyzw  # noqa: E402
+from planning.quality import GRAVITY  # noqa: E402
+from sim.engine import Engine, EngineState, quat_xyzw  # noqa: E402
 from sim.gripper import GripperSpec  # noqa: E402
 
 # Shadow maps larger than this fail in software EGL.

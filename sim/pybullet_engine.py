@@ -27,7 +27,8 @@ import pybullet as pb
 from planning.mesh import PreparedObject
 from sim.assets import CollisionAssets
 from sim.config import SimConfig
-from sim.engine import GRAVITY, Engine, EngineState, quat_xyzw
+from planning.quality import GRAVITY
+from sim.engine import Engine, EngineState, quat_xyzw
 from sim.gripper import GripperSpec
 
 # A contact point closer than this (m) counts as touching; Bullet also reports

@@ -40,7 +40,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.config import ProtocolConfig, SimConfig
-from sim.engine import GRAVITY, Engine, EngineState, invert
+from planning.quality import GRAVITY
+from sim.engine import Engine, EngineState, invert
 from sim.gripper import GripperSpec
 
 HELD = "held"
