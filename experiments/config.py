@@ -13,10 +13,12 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
+from experiments.errors import UsageError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(UsageError):
     """A configuration that cannot be used; the message names the key."""
 
 
@@ -64,7 +66,12 @@ def load_toml(path: str | Path) -> dict:
 
 
 def build(cls: type[T], mapping: dict | None, where: str = "") -> T:
-    """Instantiate dataclass ``cls`` from a nested mapping; missing keys keep their defaults."""
+    """Instantiate dataclass ``cls`` from a nested mapping; missing keys keep their defaults.
+
+    A nested table overrides the field's own default, key by key: a field whose default is
+    ``PrepareConfig(sdf=SdfConfig(resolution=48))`` keeps resolution 48 when the table
+    sets only another key (not the 64 of SdfConfig's class default).
+    """
     mapping = dict(mapping or {})
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
@@ -75,11 +82,30 @@ def build(cls: type[T], mapping: dict | None, where: str = "") -> T:
     for f in dataclasses.fields(cls):
         if f.name not in mapping:
             continue
-        kwargs[f.name] = _coerce(hints[f.name], mapping[f.name], where + f.name)
+        value = mapping[f.name]
+        default = _field_default(f)
+        if dataclasses.is_dataclass(default) and isinstance(value, dict):
+            value = _merged(to_dict(default), value)
+        kwargs[f.name] = _coerce(hints[f.name], value, where + f.name)
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where.rstrip('.') or cls.__name__}: {exc}") from None
+
+
+def _field_default(f: dataclasses.Field):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def _merged(base: dict, top: dict) -> dict:
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merged(base[key], value) if isinstance(value, dict) and isinstance(base.get(key), dict) else value
+    return out
 
 
 def _coerce(hint, value, key: str):
@@ -119,7 +145,11 @@ def _coerce(hint, value, key: str):
         if not isinstance(value, str):
             raise ConfigError(f"config key {key!r} must be a string, got {value!r}")
         return value
-    return value
+    if hint is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"config key {key!r} must be a table")
+        return value
+    raise ConfigError(f"config key {key!r}: values of type {hint!r} cannot be read from a config")
 
 
 def to_dict(obj) -> dict:

@@ -1,4 +1,4 @@
-"""`dexsim converge CONFIG`: the convergence experiments of the paper's Figs. 8 and 9.
+"""The convergence experiments of the paper's Figs. 8 and 9 (`dexsim converge CONFIG`).
 
 For held-out test objects it runs uniform allocation, Thompson sampling and Dex-Net 1.0
 (correlated Thompson sampling with CCBP priors from the N_n nearest of 0, 15, 150, 1,500
@@ -23,7 +23,8 @@ Stages, each resumable (a rerun redoes only what is missing):
 3. ``chunks/runs/<object>__<method>.parquet``: every trial's returned grasp per iteration.
 4. ``curves.csv``, ``iterations.csv``, ``curves.png``, ``summary.json`` rebuilt from 2-3.
 
-Stages 2 and 3 run in a process pool (``executor``).
+Stages 2 and 3 run through the stage runner (experiments.stages) on one executor for the
+whole run (``executor``); the folder is locked while the experiment writes it.
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import logging
 import re
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,9 +42,10 @@ import numpy as np
 import pyarrow as pa
 from tqdm import tqdm
 
-from experiments.config import ConfigError, apply_overrides, build, load_toml, to_dict
-from experiments.executors import ExecutorConfig, Task, TaskResult, run_tasks
-from experiments.store import RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
+from experiments.config import ConfigError, build, to_dict
+from experiments.executors import Executor, ExecutorConfig, Task
+from experiments.stages import SILENT, Reporter, TaskFailure, run_stage
+from experiments.store import RunFolderError, RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
 from planning.grasp import AntipodalConfig
 from planning.noise import stream_seed
@@ -51,6 +53,7 @@ from planning.priors import (DEFAULT_SCALES, KernelWeights, PriorObject, Validat
                              fit_prior_scale, kernel_matrix, prior_sums, select_weights)
 
 BASELINES = ("uniform", "thompson", "bayes_ucb")
+log = logging.getLogger(__name__)
 _DEXNET = re.compile(r"^dexnet_(\d+)(_fitted)?$")
 LEVELS = (0.90, 0.95)
 RULES = ("lcb", "mean")
@@ -378,13 +381,12 @@ def summarise_curves(npf: dict[tuple[str, str], np.ndarray], groups: dict[str, l
 
 def plot_curves(curves: list[dict], panels: list[str], methods: tuple[str, ...], path: Path, titles: dict) -> None:
     """One panel per group: mean normalised P_F against iteration (log axis), with +-1 s.e.m."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     panels = [p for p in panels if any(c["group"] == p for c in curves)]
     cols = min(2, len(panels))
     rows = -(-len(panels) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(6.5 * cols, 4.2 * rows), squeeze=False)
+    fig = Figure(figsize=(6.5 * cols, 4.2 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for ax, group in zip(axes.flat, panels):
         for method in methods:
             pts = [c for c in curves if c["group"] == group and c["method"] == method and c["iteration"] >= 1]
@@ -408,7 +410,6 @@ def plot_curves(curves: list[dict], panels: list[str], methods: tuple[str, ...],
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -422,80 +423,71 @@ class ConvergeResult:
     folder: Path
     iterations: list[dict]
     targets: dict
-    failures: list[dict]
+    failures: list[TaskFailure]
     notes: list[str]
     seconds: float
 
 
-def run_converge(config: ConvergeConfig, out: str | Path, progress: bool = True) -> ConvergeResult:
-    """Run (or resume) the experiment into folder out; see the module docstring."""
+def open_database(path: str | Path):
+    """The database a convergence experiment draws its priors from. Raises RunFolderError."""
     from planning.database import GraspDatabase
+    try:
+        return GraspDatabase.open(path)
+    except (FileNotFoundError, ValueError, OSError) as exc:
+        raise RunFolderError(str(exc)) from None
+
+
+def run_converge(config: ConvergeConfig, out: str | Path, reporter: Reporter = SILENT,
+                 progress: bool = False) -> ConvergeResult:
+    """Run (or resume) the experiment into folder out; see the module docstring."""
     start = time.perf_counter()
-    db = GraspDatabase.open(config.database)
+    db = open_database(config.database)
     # The executor decides where tasks run, never their numbers: a rerun may change it.
     pinned = {k: v for k, v in to_dict(config).items() if k != "executor"}
-    store = RunStore(out, "converge", pinned)
-    folder = store.folder
-    config_json = json.dumps(to_dict(config))
-    with db:
-        tests = select_test_objects(db, config.test)
-        _, notes = prior_subsets(db, config.prior_sizes, config.seed)
-        weights_path = folder / "weights.json"
-        if weights_path.exists():
-            stored = json.loads(weights_path.read_text())
-            weights, fitted = KernelWeights(**stored["weights"]), stored["prior_scale_fitted"]
-        else:
-            weights, fitted, info = choose_weights(db, config, progress)
-            atomic_write_json(weights_path, {"weights": weights.as_dict(), "prior_scale_fitted": fitted, **info})
-    db_path = str(db.path)
-    failures: list[dict] = []
-    setups: dict[str, dict] = {}
+    with RunStore(out, "converge", {"converge": pinned}) as store, \
+            Executor(config.executor, ray_temp_dir=store.folder / "ray") as executor:
+        folder = store.folder
+        config_json = json.dumps(to_dict(config))
+        with db:
+            tests = select_test_objects(db, config.test)
+            _, notes = prior_subsets(db, config.prior_sizes, config.seed)
+            weights_path = folder / "weights.json"
+            if weights_path.exists():
+                stored = json.loads(weights_path.read_text())
+                weights, fitted = KernelWeights(**stored["weights"]), stored["prior_scale_fitted"]
+            else:
+                weights, fitted, info = choose_weights(db, config, progress)
+                atomic_write_json(weights_path, {"weights": weights.as_dict(), "prior_scale_fitted": fitted, **info})
+        db_path = str(db.path)
 
-    def setup_path(name: str) -> Path:
-        return folder / "objects" / name / "setup.npz"
+        def setup_path(name: str) -> Path:
+            return folder / "objects" / name / "setup.npz"
 
-    todo = []
-    for t in tests:
-        info_path = folder / "objects" / t.name / "setup.json"
-        if setup_path(t.name).exists() and info_path.exists():
-            setups[t.name] = json.loads(info_path.read_text())
-        else:
-            todo.append(Task(f"setup:{t.name}", setup_object, (db_path, t, config_json, json.dumps(weights.as_dict()),
-                                                                 fitted, str(setup_path(t.name)))))
-    bar = tqdm(total=len(tests), initial=len(tests) - len(todo), desc="converge setup", unit="obj", disable=not progress)
+        def info_path(name: str) -> Path:
+            return folder / "objects" / name / "setup.json"
 
-    def on_setup(result: TaskResult) -> None:
-        name = result.task.args[1].name
-        bar.update(1)
-        if result.ok:
-            atomic_write_json(folder / "objects" / name / "setup.json", result.value)
-            setups[name] = result.value
-        else:
-            failures.append({"stage": "setup", "object": name, "method": "", "reason": result.error})
-    run_tasks(todo, config.executor, on_setup)
-    bar.close()
-
-    runs = [Task(f"{name}__{m}", run_method, (str(setup_path(name)), name, m, config_json))
-            for name in [t.name for t in tests if t.name in setups] for m in config.methods]
-    todo = [t for t in runs if not store.has_chunk("runs", t.id)]
-    bar = tqdm(total=len(runs), initial=len(runs) - len(todo), desc="converge runs", unit="run", disable=not progress)
-
-    def on_run(result: TaskResult) -> None:
-        bar.update(1)
-        if result.ok:
-            store.write_chunk("runs", result.task.id, result.value)
-        else:
-            failures.append({"stage": "runs", "object": result.task.args[1], "method": result.task.args[2],
-                             "reason": result.error})
-    run_tasks(todo, config.executor, on_run)
-    bar.close()
-
-    iterations, targets = _report(store, config, tests, setups, weights, notes, failures, time.perf_counter() - start)
+        setup_tasks = [Task(f"setup:{t.name}", setup_object, (db_path, t, config_json, json.dumps(weights.as_dict()),
+                                                              fitted, str(setup_path(t.name))), labels={"object": t.name})
+                       for t in tests]
+        setup = run_stage(store, executor, "converge setup", setup_tasks,
+                          lambda r: atomic_write_json(info_path(r.task.args[1].name), r.value), reporter,
+                          unit="object",
+                          is_done=lambda t: setup_path(t.args[1].name).exists() and info_path(t.args[1].name).exists())
+        setups = {t.name: json.loads(info_path(t.name).read_text()) for t in tests if info_path(t.name).exists()}
+        runs = [Task(f"{name}__{m}", run_method, (str(setup_path(name)), name, m, config_json),
+                     labels={"object": name, "variant": m})
+                for name in [t.name for t in tests if t.name in setups] for m in config.methods]
+        trials = run_stage(store, executor, "converge runs", runs,
+                           lambda r: store.write_chunk("runs", r.task.id, r.value), reporter, unit="run",
+                           is_done=lambda t: store.has_chunk("runs", t.id))
+        failures = setup.failures + trials.failures
+        iterations, targets = _report(store, config, tests, setups, weights, notes, failures,
+                                      time.perf_counter() - start)
     return ConvergeResult(folder, iterations, targets, failures, notes, time.perf_counter() - start)
 
 
 def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject], setups: dict, weights: KernelWeights,
-            notes: list[str], failures: list[dict], seconds: float) -> tuple[list[dict], dict]:
+            notes: list[str], failures: list[TaskFailure], seconds: float) -> tuple[list[dict], dict]:
     folder = store.folder
     table = store.read_stage("runs", ["object", "method", "trial"])
     pf = {name: _load_setup(folder / "objects" / name / "setup.npz")["pf"] for name in setups}
@@ -523,7 +515,9 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject],
         iter_rows += [r | {"rule": rule} for r in i]
     atomic_write_text(folder / "curves.csv", _csv(curve_rows))
     atomic_write_text(folder / "iterations.csv", _csv(iter_rows))
-    atomic_write_text(folder / "failures.csv", _csv(failures) if failures else "stage,object,method,reason\n")
+    failure_rows = [{"stage": f.stage, "object": f.labels.get("object", ""), "method": f.labels.get("variant", ""),
+                     "reason": f.error} for f in failures]
+    atomic_write_text(folder / "failures.csv", _csv(failure_rows) if failure_rows else "stage,object,method,reason\n")
     lcb_curves = [r for r in curve_rows if r["rule"] == "lcb"]
     singles = {v[0] for g, v in groups.items() if g.endswith("categories") and len(v) == 1}
     panels = list(groups)[:2] + [t.name for t in usable if (t.category in config.figure_categories or t.novel)
@@ -536,7 +530,7 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject],
                "n_iterations": config.n_iterations, "weights": weights.as_dict(),
                "prior_scale_fitted": json.loads((folder / "weights.json").read_text())["prior_scale_fitted"],
                "notes": notes,
-               "failures": failures, "seconds_this_run": seconds,
+               "failures": failure_rows, "seconds_this_run": seconds,
                "objects": {n: {k: v for k, v in s.items() if k != "neighbours"} for n, s in setups.items()},
                "neighbours": {n: s.get("neighbours") for n, s in setups.items()}}
     atomic_write_json(folder / "summary.json", summary)
@@ -561,57 +555,3 @@ def _targets(iter_rows: list[dict], config: ConvergeConfig) -> dict:
                   "speedup_at_least_2": bool(row["speedup_vs_thompson"] >= 2.0)}
         out[method] = t
     return out
-
-
-def _print_summary(result: ConvergeResult, methods: tuple[str, ...], out) -> None:
-    rows = [r for r in result.iterations if r["rule"] == "lcb" and r["group"] in ("known categories", "novel categories")]
-    if rows:
-        print(f"{'group':18s} {'method':50s} {'iter 1':>7s} {'final':>7s} {'to 90%':>7s} {'to 95%':>7s} "
-              f"{'to TS final':>11s} {'speed-up':>8s}", file=out)
-        for r in sorted(rows, key=lambda r: (r["group"], methods.index(r["method"]))):
-            print(f"{r['group']:18s} {method_label(r['method']):50s} {r['first']:7.3f} {r['final']:7.3f} "
-                  f"{r['iterations_to_90']:7d} {r['iterations_to_95']:7d} {r.get('iterations_to_thompson_final', -1):11d} "
-                  f"{r.get('speedup_vs_thompson', float('nan')):8.2f}", file=out)
-    for method, t in result.targets.items():
-        print(f"target, {method_label(method)}, known categories: normalised P_F at iteration 1 "
-              f"{t['first_iteration']:.3f} (target 0.90), speed-up over Thompson sampling "
-              f"{t.get('speedup_vs_thompson', float('nan')):.2f}x (target 2x)", file=out)
-    for note in result.notes:
-        print(f"note: {note}", file=out)
-    for f in result.failures:
-        print(f"failed: {f['object']} {f['method']} ({f['stage']}): {f['reason']}", file=out)
-    print(f"results written to {result.folder} ({result.seconds:.0f} s); -1 means never reached", file=out)
-
-
-def cmd_converge(args) -> int:
-    mapping = apply_overrides(load_toml(args.config), list(args.set))
-    if args.workers is not None:
-        mapping = apply_overrides(mapping, [f"executor.workers={args.workers}"])
-    config = build(ConvergeConfig, mapping)
-    out = args.out or Path("results") / "converge" / Path(args.config).stem
-    from planning.database import GraspDatabase
-    try:
-        GraspDatabase.open(config.database).close()
-    except (FileNotFoundError, ValueError, OSError) as exc:
-        print(f"dexsim: error: {exc}", file=sys.stderr)
-        return 2
-    result = run_converge(config, out, progress=not args.quiet)
-    _print_summary(result, config.methods, sys.stdout)
-    return 1 if result.failures else 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "converge", help="bandit convergence experiments (the paper's Figs. 8 and 9)",
-        description="Run uniform allocation, Thompson sampling and Dex-Net 1.0 (correlated Thompson sampling "
-                    "with priors from a grasp database) on held-out test objects and write the normalised P_F "
-                    "of the returned grasp against iteration (curves.csv, curves.png) and the iterations each "
-                    "method needs to reach 90 %% and 95 %% of the best grasp (iterations.csv).")
-    p.add_argument("config", type=Path, help="TOML config, e.g. experiments/configs/paper_fig9.toml")
-    p.add_argument("--out", type=Path, help="output folder (default results/converge/<config name>)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set n_trials=5 (repeatable)")
-    p.add_argument("--workers", type=int, help="worker processes (default: the config's executor.workers)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=cmd_converge)
-

@@ -21,19 +21,19 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
+import logging
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from experiments.config import build, to_dict
+from experiments.executors import Executor, ExecutorConfig, Task
 from experiments.objects import ObjectSource, load_manifest, pybullet_data_path, unique_names
-from experiments.store import atomic_write_json, git_revision, open_run, package_versions
+from experiments.stages import SILENT, Reporter, TaskFailure, run_stage
+from experiments.store import RunStore, atomic_write_json, git_revision, package_versions
 from planning.corpus import CATEGORY_NAMES, generate, mesh_sha256, object_name
 from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomic_h5, build_entry,
                                read_part_summary, write_database, write_failure_part, write_part)
@@ -41,6 +41,7 @@ from planning.mesh import MeshError, file_sha256, load_mesh, prepare_mesh
 from planning.noise import stream_seed
 from planning.shape.model import ShapeReport
 
+log = logging.getLogger(__name__)
 # The drill is left out of the default database: it is the paper's object with no near neighbour.
 DEFAULT_CATEGORIES = tuple(c for c in CATEGORY_NAMES if c != "drill")
 RANDOM_CATEGORY = "random"
@@ -70,11 +71,13 @@ class ObjectSelection:
 @dataclass(frozen=True)
 class BuildConfig:
     """database: how each object is labelled; objects: which objects; held_out: the fraction of
-    objects (chosen by a hash of the name) kept out of MV-CNN training to measure 1-NN accuracy."""
+    objects (chosen by a hash of the name) kept out of MV-CNN training to measure 1-NN accuracy;
+    executor: where the objects are built (never part of the results)."""
 
     database: DatabaseConfig = field(default_factory=DatabaseConfig)
     objects: ObjectSelection = field(default_factory=ObjectSelection)
     held_out: float = 0.2
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
 
     def __post_init__(self) -> None:
         if not 0 <= self.held_out < 1:
@@ -87,21 +90,9 @@ class BuildConfig:
 
 
 def build_config(mapping: dict | None = None) -> BuildConfig:
-    """A BuildConfig from a (partial) nested mapping, over the full defaults.
-
-    ``experiments.config.build`` alone would rebuild a partly given table from
-    its class defaults (``[database.sampler] n_grasps = 30`` would reset the
-    database's sampler batch to AntipodalConfig's); merging over
-    ``to_dict(BuildConfig())`` keeps every default that is not overridden.
-    """
-    return build(BuildConfig, _merge(to_dict(BuildConfig()), mapping or {}))
-
-
-def _merge(base: dict, top: dict) -> dict:
-    out = dict(base)
-    for key, value in top.items():
-        out[key] = _merge(base[key], value) if isinstance(value, dict) and isinstance(base.get(key), dict) else value
-    return out
+    """A BuildConfig from a (partial) nested mapping; every key not given keeps its default
+    (experiments.config.build merges a partial table over the field's own default)."""
+    return build(BuildConfig, mapping or {})
 
 
 @dataclass(frozen=True)
@@ -152,8 +143,9 @@ def _prepare(spec: ObjectSpec, config: DatabaseConfig, digest: str):
     return prepare_mesh(mesh, spec.name, prep, source=spec.source, source_sha256=digest)
 
 
-def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str, digest: str) -> tuple[str, str]:
-    """Worker: build one object and write its part file. Returns (name, "" or the failure reason)."""
+def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str, digest: str) -> str:
+    """Worker: build one object and write its part file. Returns "" or the reason it failed
+    (a failed object gets a failure part: it is done, with its reason)."""
     start = time.perf_counter()
     try:
         obj = _prepare(spec, config, digest)
@@ -161,20 +153,15 @@ def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str, digest: st
     except MeshError as exc:
         reason = exc.problem
     except (ValueError, IndexError, RuntimeError, np.linalg.LinAlgError) as exc:
-        # Third-party meshes break trimesh / mesh2sdf in ways no validation foresees; a sweep
+        # Third-party meshes break trimesh / mesh2sdf in ways no validation foresees; a build
         # records them (with the exception type, so a bug of ours stays recognisable) and goes on.
         reason = f"{type(exc).__name__}: {exc}"
     else:
         write_part(part, entry)
-        return spec.name, ""
+        return ""
     write_failure_part(part, spec.name, spec.category, spec.source,
                        reason.splitlines()[0] if reason else "failed", digest)
-    return spec.name, reason
-
-
-def _worker_init() -> None:
-    import torch
-    torch.set_num_threads(1)
+    return reason
 
 
 def _held_out(name: str, seed: int, fraction: float) -> bool:
@@ -227,70 +214,54 @@ def _current(part: Path, digest: str) -> bool:
 
 @dataclass
 class BuildResult:
-    """A finished build: its folder, objects stored, failed parts, shape report, stage seconds."""
+    """A finished build: its folder, objects stored, failed parts, tasks that crashed every
+    attempt, shape report (None when no object could be built), stage seconds."""
 
     folder: Path
     n_objects: int
     failures: list[PartSummary]
-    report: ShapeReport
+    crashed: list[TaskFailure]
+    report: ShapeReport | None
     seconds: dict[str, float]
 
 
-def build_database(config: BuildConfig, out: str | Path, workers: int | None = None,
-                   progress: bool = True) -> BuildResult:
+def build_database(config: BuildConfig, out: str | Path, reporter: Reporter = SILENT,
+                   progress: bool = False) -> BuildResult:
     """Build (or resume, or grow) the database in folder ``out``; see the module docstring."""
     t0 = time.perf_counter()
-    folder = open_run(out, "database", config.pinned())
-    parts_dir = folder / "parts"
-    parts_dir.mkdir(exist_ok=True)
-    for stale in [*parts_dir.glob(".*.tmp"), *folder.glob(".*.h5.*.tmp")]:
-        # Left by a process killed while writing; what it was writing is redone below.
-        stale.unlink(missing_ok=True)
-    specs = select_objects(config.objects)
-    digests = {s.name: input_digest(s) for s in specs}
-    todo = []
-    for s in specs:
-        part = parts_dir / f"{s.name}.h5"
-        if _current(part, digests[s.name]):
-            continue
-        part.unlink(missing_ok=True)
-        todo.append(s)
-    workers = workers or os.cpu_count() or 1
-    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="db build", unit="obj", disable=not progress)
-    if todo:
-        # One BLAS / OpenMP thread per worker: the pool already uses every core.
-        saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-        os.environ.update({k: "1" for k in saved})
-        try:
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
-                                     initializer=_worker_init) as pool:
-                futures = [pool.submit(build_object, s, config.database, str(parts_dir / f"{s.name}.h5"),
-                                       digests[s.name]) for s in todo]
-                for fut in as_completed(futures):
-                    name, reason = fut.result()
-                    bar.set_postfix_str(name if not reason else f"{name} failed")
-                    bar.update(1)
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-    bar.close()
-    t1 = time.perf_counter()
-    summaries = [read_part_summary(parts_dir / f"{s.name}.h5") for s in specs]
-    ok = [p for p in summaries if p.status == "ok"]
-    failures = [p for p in summaries if p.status != "ok"]
-    if not ok:
-        raise MeshError(out, "no object could be labelled; nothing to build a database from")
-    model, report, views, d2, train = _train_shape(ok, config, folder, progress)
-    t2 = time.perf_counter()
-    psi = model.embed(views)
-    attrs = {"versions": package_versions(), "git_revision": git_revision(), "shape_report": dataclasses.asdict(report)}
-    write_database(folder / DATABASE_FILE, ok, failures, psi, d2, train, model, config.database, attrs)
-    t3 = time.perf_counter()
-    seconds = {"objects": t1 - t0, "shape": t2 - t1, "assemble": t3 - t2, "total": t3 - t0}
-    atomic_write_json(folder / "build.json", {"n_objects": len(ok), "n_failed": len(failures),
-                                              "built_now": len(todo), "seconds": seconds,
-                                              "shape_report": dataclasses.asdict(report)})
-    return BuildResult(folder, len(ok), failures, report, seconds)
+    with RunStore(out, "database", {"database": config.pinned()}) as store, \
+            Executor(config.executor, ray_temp_dir=store.folder / "ray") as executor:
+        folder = store.folder
+        parts_dir = folder / "parts"
+        parts_dir.mkdir(exist_ok=True)
+        specs = select_objects(config.objects)
+        digests = {s.name: input_digest(s) for s in specs}
+
+        def part(name: str) -> Path:
+            return parts_dir / f"{name}.h5"
+
+        tasks = [Task(s.name, build_object, (s, config.database, str(part(s.name)), digests[s.name]),
+                      labels={"object": s.name}) for s in specs]
+        for t in tasks:
+            if not _current(part(t.id), digests[t.id]):
+                part(t.id).unlink(missing_ok=True)
+        stage = run_stage(store, executor, "db build", tasks, lambda r: None, reporter, unit="object",
+                          is_done=lambda t: part(t.id).exists())
+        t1 = time.perf_counter()
+        summaries = [read_part_summary(part(s.name)) for s in specs if part(s.name).exists()]
+        ok = [p for p in summaries if p.status == "ok"]
+        failures = [p for p in summaries if p.status != "ok"]
+        if not ok:
+            return BuildResult(folder, 0, failures, stage.failures, None, {"objects": t1 - t0})
+        model, report, views, d2, train = _train_shape(ok, config, folder, progress)
+        t2 = time.perf_counter()
+        psi = model.embed(views)
+        attrs = {"versions": package_versions(), "git_revision": git_revision(),
+                 "shape_report": dataclasses.asdict(report)}
+        write_database(folder / DATABASE_FILE, ok, failures, psi, d2, train, model, config.database, attrs)
+        t3 = time.perf_counter()
+        seconds = {"objects": t1 - t0, "shape": t2 - t1, "assemble": t3 - t2, "total": t3 - t0}
+        atomic_write_json(folder / "build.json", {"n_objects": len(ok), "n_failed": len(failures),
+                                                  "built_now": stage.ran, "seconds": seconds,
+                                                  "shape_report": dataclasses.asdict(report)})
+    return BuildResult(folder, len(ok), failures, stage.failures, report, seconds)

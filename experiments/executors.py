@@ -11,17 +11,19 @@ rebuilt and the task retried), never the sweep.
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable, Literal
 
 ExecutorKind = Literal["serial", "pool", "ray"]
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -51,11 +53,15 @@ class ExecutorConfig:
 @dataclass(frozen=True)
 class Task:
     """A unit of work: ``fn(*args)`` with a unique, deterministic id. fn must be a
-    module-level function so that it can be sent to another process."""
+    module-level function so that it can be sent to another process. labels: what the task
+    is about (object, engine, ...), for failure rows and logs; size: its share of the
+    stage's progress (e.g. trials)."""
 
     id: str
     fn: Callable
     args: tuple = ()
+    labels: dict = field(default_factory=dict)
+    size: int = 1
 
 
 @dataclass(frozen=True)
@@ -154,6 +160,8 @@ class Executor:
                 out = _call(task.fn, task.args)
                 if not out.error:
                     break
+                if attempt <= self.config.retries:
+                    log.info("task %s failed (%s); retrying", task.id, out.error)
             on_result(TaskResult(task, out.value, out.error, out.detail, attempt, out.seconds))
 
     def _new_pool(self) -> ProcessPoolExecutor:
@@ -183,6 +191,7 @@ class Executor:
                     out = _Outcome(error="worker process died (BrokenProcessPool)")
                 self._finish(task, out, attempts, queue, on_result)
             if broken:
+                log.warning("a worker process died; restarting the pool")
                 # Every task still in flight died with the pool: they get another attempt.
                 for task in running.values():
                     self._finish(task, _Outcome(error="worker process died"), attempts, queue, on_result)
@@ -192,6 +201,7 @@ class Executor:
 
     def _finish(self, task: Task, out: _Outcome, attempts: dict, queue: list, on_result: Callback) -> None:
         if out.error and attempts[task.id] <= self.config.retries:
+            log.info("task %s failed (%s); retrying", task.id, out.error)
             queue.append(task)
         else:
             on_result(TaskResult(task, out.value, out.error, out.detail, attempts[task.id], out.seconds))
@@ -228,13 +238,6 @@ class Executor:
                 except ray.exceptions.RayError as exc:   # the worker died
                     out = _Outcome(error=f"Ray worker failed: {type(exc).__name__}")
                 self._finish(task, out, attempts, queue, on_result)
-
-
-def run_tasks(tasks: Iterable[Task], config: ExecutorConfig, on_result: Callback,
-              ray_temp_dir: Path | None = None) -> None:
-    """Run one batch of tasks on a fresh executor (see Executor)."""
-    with Executor(config, ray_temp_dir) as ex:
-        ex.run(tasks, on_result)
 
 
 def _ray_call(fn: Callable, args: tuple) -> _Outcome:

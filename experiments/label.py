@@ -1,21 +1,17 @@
-"""`dexsim label`: prepare meshes, sample antipodal candidates, label P_F and epsilon, write tables.
+"""The label stage: prepare each mesh, sample antipodal candidates, label P_F and epsilon.
 
-Output folder layout (docs/formats.md has every column):
-
-    manifest.json        kind "label", the resolved config, seed, package versions, git revision
-    objects.parquet      one row per input object, including failed ones (status, reason)
-    grasps.parquet       one row per candidate grasp: pose, nominal contacts, P_F with CI, epsilon
-    draws.parquet        one row per (grasp, draw): friction, contact status, force closure
-    objects/<name>/      the prepared object (mesh.ply, sdf.npy, object.json) and its own
-                         object.json / grasps / draws rows; DONE marks it complete
-
-An interrupted run resumes: objects whose folder has DONE are not redone.
+One task per object (``label_task``, run on the run's executor). Its result is stored as
+three chunks (``label_grasps``, ``label_draws`` and, last, ``label_objects``, whose
+presence marks the object done) and the prepared object under ``objects/<name>/prepared``.
+A mesh that cannot be used is a result too: an ``objects`` row with status "error" and a
+one-line reason. ``write_label_tables`` rebuilds objects.parquet, grasps.parquet and
+draws.parquet from the chunks (columns: experiments.schema).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
+import logging
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -24,17 +20,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
-from tqdm import tqdm
 
-from experiments.config import to_dict
+from experiments import schema
+from experiments.config import ConfigError
+from experiments.executors import Executor, Task, TaskResult
 from experiments.objects import ObjectSource
-from experiments.store import atomic_write_json, atomic_write_table, atomic_write_text, open_run
+from experiments.stages import SILENT, Reporter, StageResult, run_stage
+from experiments.store import RunStore
 from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, find_contacts, sample_antipodal
 from planning.mesh import MeshError, PrepareConfig, PreparedObject, prepare_file, save_prepared
 from planning.noise import NoiseModel, stream_seed
 from planning.pf import DrawOutcomes, PFEstimate, estimate_pf, nominal_epsilon
 from planning.quality import FrictionModel
+from sim.gripper import DEFAULT_GRIPPER, load_gripper
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -43,15 +43,18 @@ class LabelConfig:
 
     seed: run seed; the draws and the sampler are keyed by it and the object name.
     n_draws: Monte Carlo draws per grasp for P_F. confidence: CI level.
-    gripper_collisions: also check, per draw, whether the open gripper's pads and
-        palm (sampler.jaws) start clear of the object, giving pf_clear beside pf
-        (about 0.5 s per 25,000 draws; `dexsim sweep` turns it on).
+    gripper: the gripper profile the grasps are planned for (assets/grippers); its opening
+        and pad and palm boxes fill ``prepare.gripper_width`` and ``sampler.jaws``
+        (``for_gripper``), so they are never set by hand.
+    gripper_collisions: also check, per draw, whether the open gripper's pads and palm
+        start clear of the object, giving pf_clear beside pf (about 0.5 s per 25,000 draws).
     """
 
     seed: int = 0
     n_draws: int = 100
     confidence: float = 0.95
-    gripper_collisions: bool = False
+    gripper: str = DEFAULT_GRIPPER
+    gripper_collisions: bool = True
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
     noise: NoiseModel = field(default_factory=NoiseModel)
@@ -60,6 +63,28 @@ class LabelConfig:
     def __post_init__(self) -> None:
         if self.n_draws < 1:
             raise ValueError(f"n_draws must be at least 1, got {self.n_draws}")
+        if not 0 < self.confidence < 1:
+            raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
+
+    def for_gripper(self, gripper: str) -> "LabelConfig":
+        """This config planned for the gripper profile ``gripper`` (a bundled name or a file):
+        its opening and its pad and palm boxes. Raises GripperError for a bad profile."""
+        spec = load_gripper(gripper)
+        return dataclasses.replace(
+            self, gripper=gripper, prepare=dataclasses.replace(self.prepare, gripper_width=spec.max_opening),
+            sampler=dataclasses.replace(self.sampler, jaws=spec.jaw_geometry()))
+
+
+def resolve_label_config(mapping: dict | None) -> LabelConfig:
+    """A LabelConfig from a (TOML) mapping, planned for its gripper profile. Setting the jaw
+    opening or the jaw boxes by hand is an error: they come from the profile."""
+    from experiments.config import build
+    mapping = mapping or {}
+    if mapping.get("prepare", {}).get("gripper_width") is not None or mapping.get("sampler", {}).get("jaws"):
+        raise ConfigError("label.prepare.gripper_width and label.sampler.jaws come from the gripper profile; "
+                          "set the gripper instead (--gripper, or label.gripper)")
+    config = build(LabelConfig, mapping)
+    return config.for_gripper(config.gripper)
 
 
 @dataclass
@@ -83,13 +108,20 @@ def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
     prep = dataclasses.replace(config.prepare, scale=config.prepare.scale * source.scale)
     obj = prepare_file(source.path, source.name, prep)
     grasps = sample_antipodal(obj, config.sampler, seed=stream_seed(config.seed, source.name, "antipodal"))
+    return label_grasps(source, obj, grasps, config, start)
+
+
+def label_grasps(source: ObjectSource, obj: PreparedObject, grasps: GraspSet, config: LabelConfig,
+                 start: float | None = None) -> ObjectLabels:
+    """Label given grasps of a prepared object: nominal contacts, P_F over the config's draws
+    (and the gripper clearance, if on), nominal epsilon."""
+    start = time.perf_counter() if start is None else start
     contacts = find_contacts(obj, grasps.centers, grasps.axes, grasps.width)
     estimate, outcomes = estimate_pf(obj, grasps, config.noise, config.seed, config.n_draws,
                                      config.friction, confidence=config.confidence,
                                      jaws=config.sampler.jaws if config.gripper_collisions else None)
     epsilon = nominal_epsilon(obj, grasps, config.noise.friction_mean, config.friction)
-    return ObjectLabels(source, obj, grasps, contacts, estimate, outcomes, epsilon,
-                        time.perf_counter() - start)
+    return ObjectLabels(source, obj, grasps, contacts, estimate, outcomes, epsilon, time.perf_counter() - start)
 
 
 def _xyz(prefix: str, arr: np.ndarray) -> dict[str, np.ndarray]:
@@ -97,20 +129,22 @@ def _xyz(prefix: str, arr: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def grasp_table(labels: ObjectLabels) -> pa.Table:
+    """The object's rows of grasps.parquet (``selected`` false: the selection stage sets it)."""
     g, c, e = labels.grasps, labels.contacts, labels.estimate
     k = len(g)
-    cols = {"object": [labels.obj.name] * k, "grasp_id": np.arange(k, dtype=np.int64)}
+    cols = {"object": [labels.obj.name] * k, "grasp_id": np.arange(k)}
     cols |= _xyz("center", g.centers) | _xyz("axis", g.axes) | _xyz("approach", g.approaches)
     cols["width"] = np.full(k, g.width)
     cols["nominal_contact"] = [CONTACT_STATUS_NAMES[int(s)] for s in c.status]
     cols |= _xyz("contact1", c.points[:, 0]) | _xyz("contact2", c.points[:, 1])
     cols |= _xyz("normal1", c.normals[:, 0]) | _xyz("normal2", c.normals[:, 1])
     cols |= {"pf": e.pf, "pf_ci_low": e.ci_low, "pf_ci_high": e.ci_high,
-             "n_draws": np.full(k, e.n_draws, dtype=np.int64), "n_missed": e.n_missed.astype(np.int64),
-             "n_start_inside": e.n_start_inside.astype(np.int64), "epsilon": labels.epsilon,
+             "n_draws": np.full(k, e.n_draws), "n_missed": e.n_missed, "n_start_inside": e.n_start_inside,
+             "epsilon": labels.epsilon,
              "pf_clear": e.pf_clear if e.pf_clear is not None else np.full(k, np.nan),
-             "n_collision": e.n_collision.astype(np.int64) if e.n_collision is not None else np.full(k, -1)}
-    return pa.table(cols)
+             "n_collision": e.n_collision if e.n_collision is not None else np.full(k, -1),
+             "selected": np.zeros(k, dtype=bool)}
+    return schema.GRASPS.table(cols)
 
 
 def grasps_from_table(rows: pd.DataFrame) -> GraspSet:
@@ -123,21 +157,23 @@ def grasps_from_table(rows: pd.DataFrame) -> GraspSet:
 def draw_table(labels: ObjectLabels) -> pa.Table:
     out = labels.outcomes
     k, m = out.closure.shape
-    return pa.table({
+    clear = out.gripper_clear.reshape(-1) if out.gripper_clear is not None else [None] * (k * m)
+    return schema.DRAWS.table({
         "object": [labels.obj.name] * (k * m),
-        "grasp_id": np.repeat(np.arange(k, dtype=np.int64), m),
-        "draw": np.tile(np.arange(m, dtype=np.int64), k),
+        "grasp_id": np.repeat(np.arange(k), m),
+        "draw": np.tile(np.arange(m), k),
         "friction": out.friction.reshape(-1),
         "contact": [CONTACT_STATUS_NAMES[int(s)] for s in out.status.reshape(-1)],
         "closure": out.closure.reshape(-1),
-        "gripper_clear": pa.array(out.gripper_clear.reshape(-1) if out.gripper_clear is not None else [None] * (k * m),
-                                  type=pa.bool_()),
+        "gripper_clear": clear,
     })
 
 
 def object_row(source: ObjectSource, labels: ObjectLabels | None = None, error: str = "") -> dict:
-    row = {"object": source.name, "source": str(source.path), "category": source.category,
-           "status": "ok" if labels else "error", "reason": error}
+    """The object's row of objects.parquet (mass properties, P_F summary), or an error row."""
+    row = {k: None for k in schema.OBJECTS.names}
+    row |= {"object": source.name, "source": str(source.path), "category": source.category,
+            "status": "ok" if labels else "error", "reason": error, "notes": ""}
     if labels is None:
         return row
     o = labels.obj
@@ -150,68 +186,79 @@ def object_row(source: ObjectSource, labels: ObjectLabels | None = None, error: 
     return row
 
 
-_ROW_KEYS = ["object", "source", "category", "status", "reason", "source_sha256", "scale", "faces",
-             "watertight", "mass_method", "volume", "mass", "extent_x", "extent_y", "extent_z",
-             "com_x", "com_y", "com_z", "n_grasps", "pf_mean", "pf_max", "notes"]
-
-
 def objects_table(rows: list[dict]) -> pa.Table:
     """The per-object table (no timings, so that reruns are byte-identical)."""
-    return pa.table({k: [r.get(k) for r in rows] for k in _ROW_KEYS})
+    return schema.OBJECTS.table({k: [r.get(k) for r in rows] for k in schema.OBJECTS.names})
 
 
-@dataclass
-class LabelRun:
-    folder: Path
-    rows: list[dict]
-
-    @property
-    def failures(self) -> list[dict]:
-        return [r for r in self.rows if r["status"] != "ok"]
-
-
-def label_run(sources: list[ObjectSource], config: LabelConfig, out: str | Path,
-              progress: bool = True) -> LabelRun:
-    """Label every source into the run folder ``out`` (resuming if it holds the same run).
-
-    A source that cannot be prepared or has no antipodal grasp becomes an
-    error row with its reason; the others are labelled.
-    """
-    folder = open_run(out, "label", to_dict(config))
-    rows = []
-    bar = tqdm(sources, desc="label", unit="obj", disable=not progress)
-    for source in bar:
-        bar.set_postfix_str(source.name)
-        obj_dir = folder / "objects" / source.name
-        if (obj_dir / "DONE").exists():
-            rows.append(json.loads((obj_dir / "row.json").read_text()))
-            continue
-        try:
-            labels = label_object(source, config)
-        except MeshError as exc:
-            row = object_row(source, error=exc.problem)
-            if obj_dir.exists():
-                shutil.rmtree(obj_dir)
-            atomic_write_json(obj_dir / "row.json", row)
-            atomic_write_text(obj_dir / "DONE", "")
-            rows.append(row)
-            continue
-        save_prepared(labels.obj, obj_dir / "prepared")
-        atomic_write_table(obj_dir / "grasps.parquet", grasp_table(labels))
-        atomic_write_table(obj_dir / "draws.parquet", draw_table(labels))
-        row = object_row(source, labels)
-        atomic_write_json(obj_dir / "row.json", row)
-        atomic_write_text(obj_dir / "DONE", "")
-        rows.append(row | {"seconds": labels.seconds})
-    _merge_tables(folder, rows)
-    return LabelRun(folder, rows)
+def label_task(source: ObjectSource, config: LabelConfig) -> dict:
+    """Worker: label one object. Bad input is a result (an error row), not an exception."""
+    try:
+        labels = label_object(source, config)
+    except MeshError as exc:
+        return {"row": object_row(source, error=exc.problem)}
+    return {"row": object_row(source, labels), "grasps": grasp_table(labels), "draws": draw_table(labels),
+            "prepared": labels.obj, "seconds": labels.seconds}
 
 
-def _merge_tables(folder: Path, rows: list[dict]) -> None:
-    atomic_write_table(folder / "objects.parquet", objects_table(rows))
-    for name in ("grasps", "draws"):
-        parts = [pq.read_table(folder / "objects" / r["object"] / f"{name}.parquet")
-                 for r in rows if r["status"] == "ok"]
-        if parts:
-            table = pa.concat_tables(parts, promote_options="permissive")
-            atomic_write_table(folder / f"{name}.parquet", table.combine_chunks())
+def store_labels(store: RunStore, name: str, value: dict) -> None:
+    """Store one object's label result: prepared object, grasp and draw chunks, then its row
+    (written last: its presence marks the object done)."""
+    if "prepared" in value:
+        target = store.object_dir(name) / "prepared"
+        tmp = target.with_name(".prepared.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        save_prepared(value["prepared"], tmp)
+        shutil.rmtree(target, ignore_errors=True)
+        tmp.rename(target)
+        store.write_chunk("label_grasps", name, value["grasps"])
+        store.write_chunk("label_draws", name, value["draws"])
+    store.write_chunk("label_objects", name, objects_table([value["row"]]))
+
+
+def label_stage(store: RunStore, executor: Executor, sources: list[ObjectSource], config: LabelConfig,
+                reporter: Reporter = SILENT) -> StageResult:
+    """Label every source not yet labelled in the run (one task per object)."""
+    tasks = [Task(s.name, label_task, (s, config), labels={"object": s.name}) for s in sources]
+
+    def on_result(result: TaskResult) -> None:
+        value = result.value
+        if value["row"]["status"] != "ok":
+            log.info("%s not used: %s", value["row"]["source"], value["row"]["reason"])
+        store_labels(store, result.task.id, value)
+
+    return run_stage(store, executor, "label", tasks, on_result, reporter, unit="object",
+                     is_done=lambda t: store.has_chunk("label_objects", t.id))
+
+
+def write_label_tables(store: RunStore, sources: list[ObjectSource], selected: set[tuple[str, int]]) -> None:
+    """objects.parquet (every source: labelled, refused, or failed in every attempt), grasps.parquet
+    (``selected`` from the selection stage) and draws.parquet, rebuilt from the chunks."""
+    done = store.read_stage("label_objects", ["object"])
+    rows = done.to_pylist() if done is not None else []
+    known = {r["object"] for r in rows}
+    failures = {f["task"]: f for f in (store.read_stage("failures", ["task"]) or pa.table({"task": []})).to_pylist()
+                if f.get("stage") == "label"}
+    for s in sources:
+        if s.name not in known and s.name in failures:
+            rows.append(object_row(s, error=f"labelling failed after {failures[s.name]['attempts']} attempts: "
+                                            f"{failures[s.name]['error']}"))
+    rows.sort(key=lambda r: r["object"])
+    store.write_table("objects", objects_table(rows))
+    grasps = store.read_stage("label_grasps", ["object", "grasp_id"])
+    if grasps is not None:
+        flags = [(n, int(i)) in selected for n, i in zip(grasps["object"].to_pylist(), grasps["grasp_id"].to_pylist())]
+        grasps = grasps.set_column(grasps.schema.get_field_index("selected"), "selected", pa.array(flags))
+        store.write_table("grasps", grasps)
+        store.write_table("draws", store.read_stage("label_draws", ["object", "grasp_id", "draw"]))
+
+
+def labelled_objects(store_or_folder: RunStore | Path) -> list[str]:
+    """Names of the objects a run labelled successfully, sorted."""
+    folder = store_or_folder.folder if isinstance(store_or_folder, RunStore) else Path(store_or_folder)
+    from experiments.store import read_stage
+    table = read_stage(folder, "label_objects", ["object"])
+    if table is None:
+        return []
+    df = table.to_pandas()
+    return df.loc[df.status == "ok", "object"].tolist()

@@ -18,15 +18,14 @@ import html
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from experiments.metrics import (Estimate, calibration, cluster_bootstrap, cohen_kappa, confusion, kendall,  # noqa: E402
+from experiments import schema
+from experiments.metrics import (Estimate, calibration, cluster_bootstrap, cohen_kappa, confusion, kendall,
                                  roc_auc, spearman, top_k_success)
+from experiments.store import RunFolderError, atomic_write_text
 
 CONDITION = ["engine", "variant", "protocol"]
 TOP_K = (1, 5, 10)
@@ -41,13 +40,12 @@ class RunTables:
 
 
 def load_tables(run: Path) -> RunTables:
-    def read(name):
-        path = run / f"{name}.parquet"
-        return pd.read_parquet(path) if path.exists() else pd.DataFrame()
-    draws = read("draws")
+    """The tables the report reads. Raises RunFolderError when the run has no simulated trials."""
+    draws = schema.read(run, schema.TRIALS, required=False)
     if draws.empty:
-        raise FileNotFoundError(f"{run}: no draws.parquet; is this a finished sweep folder?")
-    return RunTables(read("objects"), read("grasps"), draws, read("failures"))
+        raise RunFolderError(f"{run}: no simulated trials to report on (run `dexsim simulate {run}` first)")
+    return RunTables(schema.read(run, schema.OBJECTS, required=False), schema.read(run, schema.GRASPS, required=False),
+                     draws, schema.read(run, schema.FAILURES, required=False))
 
 
 def grasp_outcomes(draws: pd.DataFrame) -> pd.DataFrame:
@@ -159,9 +157,16 @@ def surprising_draws(draws: pd.DataFrame, n: int) -> pd.DataFrame:
 
 # -- plots ------------------------------------------------------------------------------------------
 
+def _subplots(nrows: int = 1, ncols: int = 1, figsize=(5, 4), squeeze: bool = True):
+    """A figure and its axes without pyplot (no global state, no backend to choose)."""
+    fig = Figure(figsize=figsize)
+    axes = fig.subplots(nrows, ncols, squeeze=squeeze)
+    return fig, axes
+
+
 def _scatter(per_grasp: pd.DataFrame, path: Path) -> None:
     keys = list(per_grasp.groupby(CONDITION).groups)
-    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 4), squeeze=False)
+    fig, axes = _subplots(1, len(keys), figsize=(4.2 * len(keys), 4), squeeze=False)
     rng = np.random.default_rng(0)
     for ax, key in zip(axes[0], keys):
         g = per_grasp.set_index(CONDITION).loc[key]
@@ -177,11 +182,10 @@ def _scatter(per_grasp: pd.DataFrame, path: Path) -> None:
         ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _calibration_plot(tables: dict, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(5, 4.5))
+    fig, ax = _subplots(figsize=(5, 4.5))
     for label, t in tables.items():
         ok = t["count"] > 0
         ax.plot(t["mean_pf"][ok], t["mean_success"][ok], "o-", label=label)
@@ -191,11 +195,10 @@ def _calibration_plot(tables: dict, path: Path) -> None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _roc_plot(draws: pd.DataFrame, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(5, 4.5))
+    fig, ax = _subplots(figsize=(5, 4.5))
     for key, d in draws.groupby(CONDITION, sort=True):
         held = d.held.to_numpy(bool)
         if held.all() or not held.any():
@@ -212,27 +215,24 @@ def _roc_plot(draws: pd.DataFrame, path: Path) -> None:
         ax.text(0.5, 0.2, "every draw had the same outcome: no ROC curve", ha="center", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _outcome_plot(counts: pd.DataFrame, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, ax = _subplots(figsize=(6, 3.5))
     (counts.div(counts.sum(axis=1), axis=0)).plot.barh(stacked=True, ax=ax, width=0.7)
     ax.set(xlabel="fraction of draws", ylabel="")
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _epsilon_plot(grasps: pd.DataFrame, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(5, 4))
+    fig, ax = _subplots(figsize=(5, 4))
     ax.scatter(grasps.pf, grasps.epsilon, s=6, alpha=0.4)
     ax.set(xlabel="P_F", ylabel="Ferrari-Canny epsilon (nominal)",
            title=f"epsilon vs P_F (Spearman {spearman(grasps.pf.to_numpy(), grasps.epsilon.to_numpy()):.2f})")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # -- page -------------------------------------------------------------------------------------------
@@ -319,20 +319,5 @@ and P_F among the draws that started clear</h2>{_table_html(summary[clear_cols])
 <h2>Objects with preprocessing notes</h2>{_table_html(noted) if not noted.empty else "<p>none</p>"}
 <h2>Failed tasks</h2>{_table_html(failures)}
 </body></html>"""
-    (out / "index.html").write_text(page)
+    atomic_write_text(out / "index.html", page)
     return out / "index.html"
-
-
-def cmd_report(args) -> int:
-    page = build_report(args.run, reps=args.bootstrap)
-    print(f"report: {page}")
-    return 0
-
-
-def register(sub) -> None:
-    p = sub.add_parser("report", help="write the correlation report of a sweep run",
-                       description="Correlation of analytic P_F with simulated success for a finished "
-                                   "sweep folder: HTML page, PNG plots and CSV tables in RUN/report/.")
-    p.add_argument("run", type=Path, help="a sweep run folder (results/<name>)")
-    p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for intervals (default 1000)")
-    p.set_defaults(func=cmd_report)

@@ -1,33 +1,69 @@
-"""Run folders that survive crashes: atomic writes, a manifest that pins the config, Parquet tables.
+"""Run folders that survive crashes: atomic writes, a manifest that pins each stage's config,
+chunks written per finished task, and a lock against a second writer.
 
-Every file is written to a temporary name in the same folder and renamed
-into place, so a reader (or a resumed run) sees either the old file or the
-new one, never half of one.
+Every file is written to a temporary name in the same folder and renamed into place, so a
+reader (or a resumed run) sees either the old file or the new one, never half of one.
+
+The manifest pins the configuration *sections* the stored results depend on (for a run:
+``label``, ``selection``, ``simulation``; for a database build or a convergence
+experiment: one section). Reopening a folder with a section it already pins but with
+other values is refused, naming the first differing key; a section it does not pin yet
+is added, so a folder written by ``dexsim label`` can later be extended by ``dexsim
+simulate``. Settings that decide where tasks run (the executor) are never pinned.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import logging
 import os
+import shutil
 import subprocess
 import tempfile
+from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from experiments.objects import PROJECT_ROOT
+from experiments.errors import UsageError
 
+log = logging.getLogger(__name__)
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
 TRACKED_PACKAGES = ("dexsim", "numpy", "scipy", "trimesh", "mesh2sdf", "coacd", "pybullet", "mujoco",
                     "pandas", "pyarrow", "h5py", "torch", "ray")
+MANIFEST = "manifest.json"
+LOCK = ".lock"
+# Bumped when the folder layout changes meaning; older folders are refused with a message.
+FORMAT = 2
 
 
-class RunMismatchError(RuntimeError):
-    """A run folder holds a run with a different configuration."""
+class RunMismatchError(UsageError):
+    """A run folder holds a run of another kind, or with a different configuration."""
+
+
+class RunLockedError(UsageError):
+    """Another dexsim process is writing the run folder."""
+
+
+class RunFolderError(UsageError):
+    """A folder that is not (or not yet) the run folder a command needs."""
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically, readable as the umask allows (not mkstemp's 0600)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -36,6 +72,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -59,6 +96,7 @@ def atomic_write_table(path: str | Path, table: pa.Table) -> None:
     os.close(fd)
     try:
         pq.write_table(table, tmp, compression="zstd")
+        os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -88,31 +126,6 @@ def git_revision() -> str:
         return "unknown"
 
 
-def open_run(folder: str | Path, kind: str, config: dict) -> Path:
-    """Create a run folder, or reopen one that holds the same kind of run with the same config.
-
-    The manifest (manifest.json) records the kind, the resolved config, the
-    seed, package versions and git revision. Raises RunMismatchError when the
-    folder holds a different run, naming the first differing key.
-    """
-    folder = Path(folder)
-    manifest_path = folder / "manifest.json"
-    if manifest_path.exists():
-        old = json.loads(manifest_path.read_text())
-        if old.get("kind") != kind:
-            raise RunMismatchError(f"{folder} holds a {old.get('kind')!r} run, not a {kind!r} run; "
-                                   "choose another --out folder")
-        diff = first_difference(old.get("config"), json.loads(json.dumps(config)))
-        if diff is not None:
-            raise RunMismatchError(f"{folder} holds a run with a different config ({diff}); "
-                                   "choose another --out folder or delete it to start over")
-        return folder
-    folder.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(manifest_path, {"kind": kind, "config": config, "seed": config.get("seed"),
-                                      "versions": package_versions(), "git_revision": git_revision()})
-    return folder
-
-
 def first_difference(a, b, path: str = "") -> str | None:
     """Where two JSON-like values first differ, as "key: old -> new", or None if equal."""
     if isinstance(a, dict) and isinstance(b, dict):
@@ -127,27 +140,144 @@ def first_difference(a, b, path: str = "") -> str | None:
     return None if a == b else f"{path or 'value'}: {a!r} -> {b!r}"
 
 
-class RunStore:
-    """A run folder: manifest.json plus result chunks, one Parquet file per finished task.
+def _plain(obj):
+    """A JSON-round-tripped copy (tuples become lists), so comparisons see what the file holds."""
+    return json.loads(json.dumps(obj))
 
-    Layout: ``chunks/<stage>/<task id>.parquet``. A chunk is written atomically
-    once its task has finished, so after a crash at any moment each task is
-    either wholly present or absent; rerunning the same command runs only the
-    absent ones. The final tables are rebuilt from the chunks, sorted by their
-    keys, so they do not depend on the order in which tasks finished.
+
+def read_manifest(folder: str | Path, kind: str | None = None) -> dict:
+    """The manifest of a run folder. Raises RunFolderError when there is none, it is of another
+    kind, or it was written in an older layout."""
+    folder = Path(folder)
+    path = folder / MANIFEST
+    if not folder.exists():
+        raise RunFolderError(f"{folder}: no such folder")
+    if not path.is_file():
+        raise RunFolderError(f"{folder}: not a dexsim run folder (no {MANIFEST})")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RunFolderError(f"{path}: unreadable ({exc})") from None
+    if manifest.get("format") != FORMAT:
+        raise RunFolderError(f"{folder}: written by an older dexsim (layout {manifest.get('format', 1)}, "
+                             f"this one reads {FORMAT}); run the command again into a new folder")
+    if kind is not None and manifest.get("kind") != kind:
+        raise RunFolderError(f"{folder}: holds a {manifest.get('kind')!r} folder, not a {kind!r} one")
+    return manifest
+
+
+class RunStore:
+    """A run folder: manifest.json, result chunks (one file per finished task), final tables.
+
+    Layout: ``chunks/<stage>/<task id>.parquet``. A chunk is written atomically once its task
+    has finished, so after a crash at any moment each task is either wholly present or
+    absent; rerunning the same command runs only the absent ones. Final tables are rebuilt
+    from the chunks, sorted by their keys, so they do not depend on the order tasks finished.
+
+    Open it as a context manager: the folder is locked (``.lock``, an exclusive flock) until
+    it is closed, so a second command writing the same folder refuses with a message.
+
+        with RunStore(out, "run", {"label": label_config}) as store: ...
     """
 
-    def __init__(self, folder: str | Path, kind: str, config: dict):
-        self.folder = open_run(folder, kind, config)
-        self._drop_partial_writes()
+    def __init__(self, folder: str | Path, kind: str, pinned: dict[str, dict]):
+        self.folder = Path(folder)
+        self._lock_fh = None
+        self._prepare_folder()
+        self._lock()
+        try:
+            self.manifest, self.resumed = self._open_manifest(kind, _plain(pinned))
+            self._drop_partial_writes()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- opening -------------------------------------------------------------------------------
+
+    def _prepare_folder(self) -> None:
+        if self.folder.exists() and not self.folder.is_dir():
+            raise RunFolderError(f"{self.folder}: exists and is not a folder; choose another --out")
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunFolderError(f"{self.folder}: cannot create the folder ({exc.strerror})") from None
+        if not os.access(self.folder, os.W_OK | os.X_OK):
+            raise RunFolderError(f"{self.folder}: not writable; choose another --out")
+
+    def _lock(self) -> None:
+        path = self.folder / LOCK
+        fh = open(path, "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            fh.close()
+            raise RunLockedError(f"{self.folder} is being written by another dexsim command ({holder}); "
+                                 "wait for it to finish or choose another --out") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}, since {datetime.now(timezone.utc):%Y-%m-%d %H:%M:%S} UTC\n")
+        fh.flush()
+        self._lock_fh = fh
+
+    def _open_manifest(self, kind: str, pinned: dict) -> tuple[dict, bool]:
+        path = self.folder / MANIFEST
+        if not path.exists():
+            if any(p.name != LOCK for p in self.folder.iterdir()):
+                raise RunFolderError(f"{self.folder}: not empty and not a dexsim run folder; choose another --out")
+            manifest = {"kind": kind, "format": FORMAT, "pinned": pinned, "seed": _seed_of(pinned),
+                        "versions": package_versions(), "git_revision": git_revision(), "extended": []}
+            atomic_write_json(path, manifest)
+            return manifest, False
+        manifest = read_manifest(self.folder)
+        if manifest.get("kind") != kind:
+            raise RunMismatchError(f"{self.folder} holds a {manifest.get('kind')!r} folder, not a {kind!r} one; "
+                                   "choose another --out")
+        added = []
+        for section, value in pinned.items():
+            if section in manifest["pinned"]:
+                diff = first_difference(manifest["pinned"][section], value, section)
+                if diff is not None:
+                    raise RunMismatchError(f"{self.folder} holds a run with a different config ({diff}); "
+                                           "choose another --out folder or delete it to start over")
+            else:
+                added.append(section)
+        if added:
+            for section in added:
+                manifest["pinned"][section] = pinned[section]
+            manifest["extended"].append({"sections": added, "versions": package_versions(),
+                                         "git_revision": git_revision()})
+            atomic_write_json(path, manifest)
+        return manifest, True
 
     def _drop_partial_writes(self) -> None:
         for tmp in self.folder.rglob(".*.tmp"):
-            tmp.unlink()
+            if tmp.is_dir():
+                shutil.rmtree(tmp)
+            else:
+                tmp.unlink()
 
-    def chunk_path(self, stage: str, task_id: str) -> Path:
+    def close(self) -> None:
+        if self._lock_fh is not None:
+            fcntl.flock(self._lock_fh, fcntl.LOCK_UN)
+            self._lock_fh.close()
+            self._lock_fh = None
+
+    def __enter__(self) -> "RunStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- chunks and tables ---------------------------------------------------------------------
+
+    def pinned(self, section: str) -> dict | None:
+        return self.manifest["pinned"].get(section)
+
+    def chunk_path(self, stage: str, task_id: str, suffix: str = ".parquet") -> Path:
         safe = "".join(c if c.isalnum() or c in "-_.=" else "_" for c in task_id)
-        return self.folder / "chunks" / stage / f"{safe}.parquet"
+        return self.folder / "chunks" / stage / f"{safe}{suffix}"
 
     def has_chunk(self, stage: str, task_id: str) -> bool:
         return self.chunk_path(stage, task_id).exists()
@@ -155,15 +285,55 @@ class RunStore:
     def write_chunk(self, stage: str, task_id: str, table: pa.Table) -> None:
         atomic_write_table(self.chunk_path(stage, task_id), table)
 
+    def remove_chunk(self, stage: str, task_id: str) -> None:
+        self.chunk_path(stage, task_id).unlink(missing_ok=True)
+
+    def chunk_ids(self, stage: str) -> list[str]:
+        return sorted(p.stem for p in (self.folder / "chunks" / stage).glob("*.parquet"))
+
     def read_stage(self, stage: str, sort_by: list[str]) -> pa.Table | None:
         """All chunks of a stage as one table sorted by ``sort_by``, or None if there are none."""
-        paths = sorted((self.folder / "chunks" / stage).glob("*.parquet"))
-        if not paths:
-            return None
-        table = pa.concat_tables([pq.read_table(p) for p in paths], promote_options="permissive")
-        return table.sort_by([(k, "ascending") for k in sort_by]).combine_chunks()
+        return read_stage(self.folder, stage, sort_by)
 
     def write_table(self, name: str, table: pa.Table) -> Path:
         path = self.folder / f"{name}.parquet"
         atomic_write_table(path, table)
         return path
+
+    def object_dir(self, name: str) -> Path:
+        return self.folder / "objects" / name
+
+    def copy_stages_from(self, source: Path, stages: tuple[str, ...]) -> None:
+        """Hard-link (or copy) another run's chunks of ``stages`` and its prepared objects into
+        this folder, so that this run starts where that one ended without redoing its work."""
+        source = Path(source)
+        for stage in stages:
+            src = source / "chunks" / stage
+            if src.is_dir():
+                shutil.copytree(src, self.folder / "chunks" / stage, copy_function=_link_or_copy, dirs_exist_ok=True)
+        if (source / "objects").is_dir():
+            shutil.copytree(source / "objects", self.folder / "objects", copy_function=_link_or_copy,
+                            dirs_exist_ok=True)
+
+
+def read_stage(folder: Path, stage: str, sort_by: list[str]) -> pa.Table | None:
+    """All chunks of a stage of the run in ``folder``, sorted by ``sort_by``; None if none."""
+    paths = sorted((Path(folder) / "chunks" / stage).glob("*.parquet"))
+    if not paths:
+        return None
+    table = pa.concat_tables([pq.read_table(p) for p in paths], promote_options="permissive")
+    return table.sort_by([(k, "ascending") for k in sort_by]).combine_chunks()
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def _seed_of(pinned: dict):
+    for section in pinned.values():
+        if isinstance(section, dict) and "seed" in section:
+            return section["seed"]
+    return None

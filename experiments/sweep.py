@@ -1,53 +1,44 @@
-"""`dexsim sweep CONFIG`: plan, label, simulate and store, resumably, on any executor.
+"""The run pipeline behind `dexsim label`, `simulate` and `sweep`: one run folder, one executor,
+the stages in order, each resumable.
 
-Stages (each a set of tasks whose results are stored as chunks, see
-experiments.store.RunStore):
+1. label    - one task per object (experiments.label).
+2. select   - one task per object: which grasps to execute (experiments.selection).
+3. assets   - one task per object and decomposition setting: collision assets (CoACD, cached).
+4. simulate - one task per (object, engine, variant, protocol, block of grasps).
+5. tables   - objects, grasps, draws, selection, assets, trials, grasp_trials, failures
+              (experiments.schema), rebuilt from the chunks.
 
-1. label   - one task per object: prepare the mesh, sample K antipodal
-             candidates, P_F with N draws and epsilon (experiments.label).
-2. select  - in this process: which grasps to execute (all candidates, a
-             sample stratified over P_F, or the picks of a bandit policy).
-3. simulate - one task per (object, engine, contact-settings variant,
-             protocol, block of grasps): M of the same draws per grasp.
-4. tables  - draws.parquet (one row per simulated draw, with the analytic
-             closure of the same draw), grasps.parquet, objects.parquet,
-             failures.parquet; then the report (experiments.report).
-
-A run folder is keyed by its resolved config: rerunning the same command
-finishes an interrupted run; a changed config is refused.
+`dexsim label` runs stage 1; `dexsim simulate RUN` runs 2-4 on a labelled run (stage 1 is
+already done there: it is the same run); `dexsim sweep` runs them all, then the report. The
+manifest pins each stage's config (experiments.store), so a folder any command wrote can be
+reported on, resumed and extended.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
-import time
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
-import numpy as np
-import pandas as pd
-import pyarrow as pa
-from tqdm import tqdm
-
+from experiments import schema
 from experiments.config import ConfigError, apply_overrides, build, load_toml, to_dict
-from experiments.executors import Executor, ExecutorConfig, Task, TaskResult
-from experiments.label import (LabelConfig, draw_table, grasp_table, grasps_from_table, label_object, object_row,
-                               objects_table)
+from experiments.executors import Executor, ExecutorConfig
+from experiments.label import LabelConfig, label_stage, labelled_objects, write_label_tables
 from experiments.objects import ObjectSource, load_manifest, sources_from_paths
-from experiments.sim_stage import (simulation_tables, simulation_tasks, sim_settings_record, store_simulation,
-                                   variant_configs)
-from experiments.store import RunStore, atomic_write_json
-from planning.mesh import MeshError, load_prepared, save_prepared
-from planning.noise import stream_seed
-from sim.config import SimConfig
+from experiments.selection import SelectionConfig, selected_grasps, selection_stage
+from experiments.simulate import (SimulationConfig, assets_stage, default_settings, simulation_stage, simulation_tasks,
+                                  variant_configs, write_trial_tables)
+from experiments.stages import SILENT, Reporter, StageResult, TaskFailure, stored_failures
+from experiments.store import RunFolderError, RunStore, atomic_write_json, read_manifest
 from sim.gripper import load_gripper
 
-SelectionMode = Literal["all", "stratified", "bandit"]
+log = logging.getLogger(__name__)
+
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 DEMO_CONFIG = CONFIG_DIR / "demo.toml"
+RUN_KIND = "run"
 
 
 @dataclass(frozen=True)
@@ -60,49 +51,6 @@ class ObjectsConfig:
     scale: float = 1.0
     names: tuple[str, ...] = ()
     limit: int = 0
-
-
-@dataclass(frozen=True)
-class SelectionConfig:
-    """Which candidates to execute per object.
-
-    mode "all": every candidate; "stratified": ``grasps_per_object`` spread evenly
-    over ``bins`` equal P_F bins (so low, middle and high P_F are all tested;
-    a bin with too few grasps gives its share to the others); "bandit": the
-    ``grasps_per_object`` best arms of ``policy`` after ``iterations`` pulls.
-    """
-
-    mode: SelectionMode = "stratified"
-    grasps_per_object: int = 50
-    bins: int = 5
-    policy: str = "thompson"
-    iterations: int = 500
-
-
-@dataclass(frozen=True)
-class ContactVariant:
-    """A named set of overrides of the simulation settings (dotted keys), e.g.
-    {name = "condim6", engines = ["mujoco"], set = ["mujoco.condim=6"]}."""
-
-    name: str = "default"
-    engines: tuple[str, ...] = ()
-    set: tuple[str, ...] = ()
-
-
-@dataclass(frozen=True)
-class SimulationConfig:
-    """engines and protocols to run; draws: M per grasp (the first M label draws);
-    trials_per_task: grasps are grouped so that a task runs about this many trials;
-    settings: the simulator's own config table (sim.config.SimConfig);
-    variants: contact-settings variants beside the default."""
-
-    engines: tuple[str, ...] = ("pybullet", "mujoco")
-    protocols: tuple[str, ...] = ("lift",)
-    draws: int = 20
-    trials_per_task: int = 200
-    settings: dict = field(default_factory=dict)
-    variants: tuple[ContactVariant, ...] = ()
-    cache_dir: str = "results/cache/coacd"
 
 
 @dataclass(frozen=True)
@@ -131,24 +79,24 @@ class SweepConfig:
 def load_sweep_config(path: str | Path | None, overrides: list[str]) -> tuple[SweepConfig, Path]:
     """A sweep config from TOML plus overrides; relative object paths resolve against the file.
 
-    The jaw opening and the pad and palm boxes the grasps are planned for come
-    from the simulated gripper's profile; setting them in the label table is an error.
+    The gripper the grasps are planned for is the simulated one (simulation.settings.gripper):
+    the label config is planned for it (LabelConfig.for_gripper); naming another gripper
+    in the label table, or setting the jaw opening or boxes by hand, is an error.
     """
     path = Path(path) if path else None
     mapping = apply_overrides(load_toml(path) if path else {}, overrides)
     base = path.parent if path else Path.cwd()
-    config = build(SweepConfig, mapping)
-    spec = load_gripper(build(SimConfig, dict(config.simulation.settings)).gripper)
     planned = mapping.get("label", {})
     if planned.get("prepare", {}).get("gripper_width") is not None or planned.get("sampler", {}).get("jaws"):
         raise ConfigError("label.prepare.gripper_width and label.sampler.jaws come from the gripper profile "
-                          f"({spec.name}) in a sweep; set simulation.settings.gripper instead")
-    label = dataclasses.replace(
-        config.label, prepare=dataclasses.replace(config.label.prepare, gripper_width=spec.max_opening),
-        sampler=dataclasses.replace(config.label.sampler, jaws=spec.jaw_geometry()),
-        gripper_collisions=planned.get("gripper_collisions", True))
-    config = dataclasses.replace(config, label=label)
-    variant_configs(config)              # every simulation variant must build, before any work starts
+                          "in a sweep; set simulation.settings.gripper instead")
+    config = build(SweepConfig, mapping)
+    gripper = default_settings(config.simulation).gripper
+    if "gripper" in planned and planned["gripper"] != gripper:
+        raise ConfigError(f"label.gripper ({planned['gripper']!r}) differs from simulation.settings.gripper "
+                          f"({gripper!r}); a sweep plans for the gripper it simulates: set only the latter")
+    config = dataclasses.replace(config, label=config.label.for_gripper(gripper))
+    variant_configs(config.simulation)       # every simulation variant must build, before any work starts
     return config, base
 
 
@@ -164,249 +112,165 @@ def resolve_sources(config: ObjectsConfig, base: Path) -> list[ObjectSource]:
     return sources[: config.limit] if config.limit else sources
 
 
-# -- stage 1: label ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ObjectFailure:
+    """An input object that could not be used: its name, file and one-line reason."""
 
-def label_task(source: ObjectSource, config: LabelConfig) -> dict:
-    """Worker: label one object. Bad input is a result (an error row), not an exception."""
+    object: str
+    source: str
+    reason: str
+
+
+@dataclass
+class RunResult:
+    """What a run command did: the folder, whether it resumed an existing one, each stage's
+    result, the objects that could not be used and the tasks that failed every attempt."""
+
+    folder: Path
+    resumed: bool
+    stages: dict[str, StageResult]
+    object_failures: list[ObjectFailure]
+    task_failures: list[TaskFailure]
+
+    @property
+    def ok(self) -> bool:
+        return not self.object_failures and not self.task_failures
+
+
+def _label_section(config: LabelConfig, sources: list[ObjectSource]) -> dict:
+    return {"config": to_dict(config), "sources": [[s.name, str(s.path), s.scale, s.category] for s in sources]}
+
+
+def label_of_run(folder: str | Path) -> tuple[LabelConfig, list[ObjectSource]]:
+    """The label config and the sources a run folder was labelled with. Raises RunFolderError."""
+    manifest = read_manifest(folder, RUN_KIND)
+    section = manifest["pinned"].get("label")
+    if section is None:
+        raise RunFolderError(f"{folder}: holds no labels (run `dexsim label` first)")
     try:
-        labels = label_object(source, config)
-    except MeshError as exc:
-        return {"row": object_row(source, error=exc.problem)}
-    return {"row": object_row(source, labels), "grasps": grasp_table(labels),
-            "draws": draw_table(labels), "prepared": labels.obj}
+        config = build(LabelConfig, section["config"])
+    except ConfigError as exc:
+        raise RunFolderError(f"{folder}/manifest.json: {exc}") from None
+    return config, [ObjectSource(n, Path(p), s, c) for n, p, s, c in section["sources"]]
 
 
-def _store_label(store: RunStore, result: TaskResult, source: ObjectSource) -> None:
-    if not result.ok:
-        row = object_row(source, error=f"labelling failed after {result.attempts} attempts: {result.error}")
-        value = {"row": row}
-    else:
-        value = result.value
-    if "prepared" in value:
-        target = store.folder / "objects" / source.name / "prepared"
-        tmp = target.with_name(".prepared.tmp-dir")
-        shutil.rmtree(tmp, ignore_errors=True)
-        save_prepared(value["prepared"], tmp)
-        shutil.rmtree(target, ignore_errors=True)
-        tmp.rename(target)
-        store.write_chunk("label_grasps", source.name, value["grasps"])
-        store.write_chunk("label_draws", source.name, value["draws"])
-    # Written last: its presence marks the object done.
-    store.write_chunk("label_objects", source.name, objects_table([value["row"]]))
+def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
+            selection: SelectionConfig | None = None, simulation: SimulationConfig | None = None,
+            executor: ExecutorConfig = ExecutorConfig(), reporter: Reporter = SILENT,
+            only: set[str] | None = None, copy_from: Path | None = None) -> RunResult:
+    """Run (or resume, or extend) the stages the arguments ask for into folder ``out``.
 
-
-# -- stage 2: select --------------------------------------------------------------------------------
-
-def select_grasps(pf: np.ndarray, config: SelectionConfig, seed: int) -> np.ndarray:
-    """Indices (sorted) of the candidates to execute, given their P_F (K,)."""
-    k = len(pf)
-    n = min(config.grasps_per_object, k)
-    if config.mode == "all" or n == k:
-        return np.arange(k)
-    rng = np.random.default_rng(seed)
-    if config.mode == "stratified":
-        edges = np.linspace(0.0, 1.0, config.bins + 1)
-        which = np.clip(np.digitize(pf, edges[1:-1]), 0, config.bins - 1)
-        pools = [list(rng.permutation(np.flatnonzero(which == b))) for b in range(config.bins)]
-        chosen: list[int] = []
-        while len(chosen) < n:
-            for pool in pools:           # round robin: empty bins pass their turn on
-                if pool and len(chosen) < n:
-                    chosen.append(int(pool.pop()))
-        return np.sort(np.array(chosen))
-    raise ValueError(f"selection mode {config.mode!r} needs the bandit stage")
-
-
-def _selection(store: RunStore, config: SweepConfig) -> dict[str, np.ndarray]:
-    grasps = store.read_stage("label_grasps", ["object", "grasp_id"])
-    if grasps is None:
-        return {}
-    df = grasps.select(["object", "grasp_id", "pf"]).to_pandas()
-    out = {}
-    for name, g in df.groupby("object", sort=True):
-        pf = g.pf.to_numpy()
-        if config.selection.mode == "bandit":
-            idx = bandit_selection(store, name, config)
-        else:
-            idx = select_grasps(pf, config.selection, stream_seed(config.label.seed, name, "select"))
-        out[name] = g.grasp_id.to_numpy()[idx]
-    return out
-
-
-def bandit_selection(store: RunStore, name: str, config: SweepConfig) -> np.ndarray:
-    """The ``grasps_per_object`` arms with the highest lower confidence bound (the published
-    Dex-Net rule) after ``iterations`` pulls of ``policy``, evaluating the label draws lazily."""
-    from scipy.special import betaincinv
-
-    from planning.bandits import BanditConfig, LazyClosureOracle, bandit_rng, run_bandit
-    grasps = store.read_stage("label_grasps", ["object", "grasp_id"]).to_pandas()
-    g = grasps[grasps.object == name]
-    obj = load_prepared(store.folder / "objects" / name / "prepared")
-    grasp_set = grasps_from_table(g)
-    oracle = LazyClosureOracle(obj, grasp_set, config.label.noise, config.label.seed, config.label.friction)
-    bandit = BanditConfig(policy=config.selection.policy, n_iterations=config.selection.iterations)
-    trace = run_bandit(oracle, len(grasp_set), bandit, bandit_rng(config.label.seed, name, 0))
-    lcb = betaincinv(trace.final.alpha, trace.final.beta, 1.0 - bandit.confidence)
-    order = np.argsort(-lcb, kind="stable")[: config.selection.grasps_per_object]
-    return np.sort(order)
-
-
-# -- driver -----------------------------------------------------------------------------------------
-
-def run_sweep(config: SweepConfig, sources: list[ObjectSource], out: str | Path,
-              progress: bool = True) -> RunStore:
-    """Run (or finish) a sweep into the folder ``out``; returns its store.
-
-    Each invocation appends the stages' wall time and summed task time to
-    ``timing.json`` (not part of the results: it varies from run to run).
+    label and sources are always given (a simulation is of labelled objects); selection and
+    simulation add stages 2-4. only: restrict stages 2-4 to these objects. copy_from: a run
+    folder whose label stage (same config, same sources) is taken over instead of redone.
     """
-    resolved = to_dict(config) | {"sources": [[s.name, str(s.path), s.scale, s.category] for s in sources],
-                                  "sim_conditions": sim_settings_record(config)}
-    store = RunStore(out, "sweep", resolved)
-    by_name = {s.name: s for s in sources}
-    timing = {"executor": config.executor.kind, "workers": config.executor.n_workers}
-
-    with Executor(config.executor, ray_temp_dir=store.folder / "ray") as executor:
-        todo = [Task(s.name, label_task, (s, config.label)) for s in sources
-                if not store.has_chunk("label_objects", s.name)]
-        with tqdm(total=len(todo), desc="label", unit="obj", disable=not progress) as bar, \
-                _StageClock(timing, "label", len(todo)) as clock:
-            def on_label(result: TaskResult) -> None:
-                _store_label(store, result, by_name[result.task.id])
-                clock.add(result.seconds)
-                bar.update()
-            executor.run(todo, on_label)
-
-        selection = _selection(store, config)
-        cache_dir = Path(config.simulation.cache_dir).resolve()
-        tasks = [t for t in simulation_tasks(store, config, selection, cache_dir)
-                 if not store.has_chunk("sim", t.id)]
-        # Largest blocks first, so that the last tasks to finish are short ones.
-        tasks.sort(key=lambda t: -len(t.args[0].grasp_ids))
-        trials = sum(len(t.args[0].grasp_ids) * len(t.args[0].draw_ids) for t in tasks)
-        with tqdm(total=trials, desc="simulate", unit="trial", disable=not progress) as bar, \
-                _StageClock(timing, "simulate", len(tasks), trials=trials) as clock:
-            def on_sim(result: TaskResult) -> None:
-                store_simulation(store, result)
-                clock.add(result.seconds)
-                bar.update(len(result.task.args[0].grasp_ids) * len(result.task.args[0].draw_ids))
-            executor.run(tasks, on_sim)
-    write_tables(store, selection, config)
-    log = store.folder / "timing.json"
-    runs = json.loads(log.read_text()) if log.exists() else []
-    atomic_write_json(log, runs + [timing])
-    return store
+    if simulation is not None and simulation.draws > label.n_draws:
+        raise ConfigError(f"{simulation.draws} simulated draws per grasp, but the labels have {label.n_draws}: "
+                          "simulated draws are a subset of the labelled ones")
+    pinned = {"label": _label_section(label, sources)}
+    if selection is not None:
+        pinned["selection"] = to_dict(selection)
+    if simulation is not None:
+        if default_settings(simulation).gripper != label.gripper:
+            raise ConfigError(f"the labels were planned for gripper {label.gripper!r} but the simulation uses "
+                              f"{default_settings(simulation).gripper!r}; label again for that gripper")
+        load_gripper(label.gripper)
+        pinned["simulation"] = simulation.pinned()
+    stages: dict[str, StageResult] = {}
+    with RunStore(out, RUN_KIND, pinned) as store, \
+            Executor(executor, ray_temp_dir=store.folder / "ray") as ex:
+        if copy_from is not None and Path(copy_from).resolve() != store.folder.resolve():
+            store.copy_stages_from(copy_from, ("label_objects", "label_grasps", "label_draws"))
+        stages["label"] = label_stage(store, ex, sources, label, reporter)
+        names = [n for n in labelled_objects(store) if only is None or n in only]
+        if selection is not None:
+            stages["select"] = selection_stage(store, ex, names, selection, label, reporter)
+        if simulation is not None:
+            chosen = {n: ids for n, ids in selected_grasps(store).items() if n in set(names)}
+            stages["assets"], broken = assets_stage(store, ex, sorted(chosen), simulation, reporter)
+            tasks = simulation_tasks(store, label, simulation, chosen, skip=broken)
+            stages["simulate"] = simulation_stage(store, ex, tasks, reporter)
+        write_tables(store, sources)
+        _log_timing(store, executor, stages)
+        return RunResult(store.folder, store.resumed, stages, object_failures(store),
+                         [f for s in stages.values() for f in s.failures])
 
 
-class _StageClock:
-    """Wall time of a stage and the summed time its tasks spent working, into ``timing[stage]``."""
-
-    def __init__(self, timing: dict, stage: str, tasks: int, **extra):
-        self.entry = {"tasks": tasks, "task_seconds": 0.0, **extra}
-        timing[stage] = self.entry
-
-    def add(self, seconds: float) -> None:
-        self.entry["task_seconds"] += seconds
-
-    def __enter__(self) -> "_StageClock":
-        self.start = time.perf_counter()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.entry["wall_seconds"] = time.perf_counter() - self.start
+def write_tables(store: RunStore, sources: list[ObjectSource]) -> None:
+    """Every final table, rebuilt from the chunks (deterministic, whatever order tasks ran in)."""
+    selection = store.read_stage("selection", ["object", "selector", "rank"])
+    chosen = set()
+    if selection is not None:
+        store.write_table("selection", selection)
+        chosen = set(zip(selection["object"].to_pylist(), selection["grasp_id"].to_pylist()))
+    write_label_tables(store, sources, chosen)
+    write_trial_tables(store)
+    failures = stored_failures(store)
+    store.write_table("failures", failures if failures is not None else schema.FAILURES.empty())
 
 
-def write_tables(store: RunStore, selection: dict[str, np.ndarray], config: SweepConfig) -> None:
-    """The final tables, rebuilt from the chunks (deterministic, whatever order tasks ran in)."""
-    store.write_table("objects", store.read_stage("label_objects", ["object"]))
-    grasps = store.read_stage("label_grasps", ["object", "grasp_id"])
-    if grasps is not None:
-        chosen = {(n, int(i)) for n, sel in selection.items() for i in sel}
-        flags = [(n, int(i)) in chosen for n, i in zip(grasps["object"].to_pylist(), grasps["grasp_id"].to_numpy())]
-        store.write_table("grasps", grasps.append_column("selected", pa.array(flags)))
-    for name, table in simulation_tables(store).items():
-        store.write_table(name, table)
-
-
-def surprising_videos(store: RunStore, config: SweepConfig) -> list[tuple[str, Path]]:
-    """Render the report's most surprising draws (high P_F dropped, low P_F held); (caption, path) pairs."""
-    from experiments.report import surprising_draws
-    from experiments.videos import render_draws
-    if config.report.videos <= 0 or not (store.folder / "draws.parquet").exists():
-        return []
-    picks = surprising_draws(pd.read_parquet(store.folder / "draws.parquet"), config.report.videos)
-    rendered = render_draws(store.folder, config, picks, store.folder / "report" / "videos",
-                            Path(config.simulation.cache_dir).resolve())
-    return [(f"{r.object} grasp {r.grasp_id} draw {r.draw}, {r.engine}/{r.variant}/{r.protocol}: "
-             f"P_F {r.pf:.2f}, {r.outcome} in the sweep, {rendered[i][1]} on camera", rendered[i][0])
-            for i, r in enumerate(picks.itertuples(index=False))]
-
-
-def best_and_worst_videos(store: RunStore, config: SweepConfig, objects: tuple[str, ...] = ("mug", "bunny"),
-                          ) -> list[tuple[str, Path]]:
-    """Videos of the highest- and lowest-P_F executed grasp of a few objects in every engine (draw 0)."""
-    from experiments.videos import render_draws
-    d = pd.read_parquet(store.folder / "draws.parquet")
-    d = d[(d.draw == 0) & (d.variant == "default") & (d.protocol == config.simulation.protocols[0])]
-    names = [n for n in objects if n in set(d.object)] or sorted(set(d.object))[:2]
-    picks, captions = [], []
-    for name in names:
-        rows = d[d.object == name]
-        for which, pf in (("best", rows.pf.max()), ("worst", rows.pf.min())):
-            grasp_id = int(rows[rows.pf == pf].grasp_id.min())
-            for _, row in rows[rows.grasp_id == grasp_id].sort_values("engine").iterrows():
-                picks.append(row)
-                captions.append(f"{name}: {which} executed grasp {grasp_id} (P_F {pf:.2f}), {row.engine}, "
-                                f"draw 0: {row.outcome}")
-    if not picks:
-        return []
-    rendered = render_draws(store.folder, config, pd.DataFrame(picks), store.folder / "report" / "videos",
-                            Path(config.simulation.cache_dir).resolve())
-    return [(captions[i], rendered[i][0]) for i in range(len(picks))]
-
-
-def sweep_and_report(config_path: Path | None, overrides: list[str], out: Path | None, progress: bool,
-                     extra_videos=None) -> tuple[RunStore, Path]:
-    """The whole main job: sweep, videos of surprising draws (and extra_videos(store) if given), report."""
-    from experiments.report import build_report
-    config, base = load_sweep_config(config_path, overrides)
-    sources = resolve_sources(config.objects, base)
-    if not sources:
-        raise ConfigError("the config selects no objects (objects.manifest / objects.paths / objects.names)")
-    out = out or Path("results") / (Path(config_path).stem if config_path else "sweep")
-    store = run_sweep(config, sources, out, progress=progress)
-    videos = surprising_videos(store, config)
-    if extra_videos:
-        videos = extra_videos(store, config) + videos
-    return store, build_report(store.folder, reps=config.report.bootstrap, videos=videos)
-
-
-def cmd_sweep(args) -> int:
-    store, page = sweep_and_report(args.config, args.set, args.out, not args.quiet)
-    failed = _failed_objects(store)
-    for name, source, reason in failed:
-        print(f"dexsim: object {name} ({source}) not used: {reason}")
-    print(f"report: {page}")
-    return 0
-
-
-def _failed_objects(store: RunStore) -> list[tuple[str, str, str]]:
+def object_failures(store: RunStore) -> list[ObjectFailure]:
     table = store.read_stage("label_objects", ["object"])
     if table is None:
         return []
     df = table.to_pandas()
-    return [(r.object, r.source, r.reason) for r in df[df.status != "ok"].itertuples()]
+    return [ObjectFailure(r.object, r.source, r.reason) for r in df[df.status != "ok"].itertuples()]
 
 
-def register(sub) -> None:
-    p = sub.add_parser("sweep", help="plan, label, simulate in both engines, and report (the main job)",
-                       description="Run the sweep a TOML config describes (see experiments/configs/): "
-                                   "label candidates' P_F, execute the selected grasps in PyBullet and "
-                                   "MuJoCo under the same noise draws, store everything in a run folder "
-                                   "and write the correlation report. Interrupted runs resume.")
-    p.add_argument("config", type=Path, help="sweep config (TOML)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set executor.kind=ray (repeatable)")
-    p.add_argument("--out", type=Path, help="run folder (default results/<config name>)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=cmd_sweep)
+def _log_timing(store: RunStore, executor: ExecutorConfig, stages: dict[str, StageResult]) -> None:
+    """Append this command's stage timings to timing.json (not a result: it varies)."""
+    path = store.folder / "timing.json"
+    runs = json.loads(path.read_text()) if path.exists() else []
+    runs.append({"executor": executor.kind, "workers": executor.n_workers,
+                 **{name: s.as_dict() for name, s in stages.items()}})
+    atomic_write_json(path, runs)
+
+
+def run_sweep(config: SweepConfig, sources: list[ObjectSource], out: str | Path,
+              reporter: Reporter = SILENT) -> RunResult:
+    """Every stage of a sweep into ``out`` (resuming it if it holds the same sweep)."""
+    if not sources:
+        raise ConfigError("the config selects no objects (objects.manifest / objects.paths / objects.names)")
+    return execute(out, config.label, sources, config.selection, config.simulation, config.executor, reporter)
+
+
+def simulate_run(run: str | Path, simulation: SimulationConfig, selection: SelectionConfig | None = None,
+                 out: str | Path | None = None, only: set[str] | None = None,
+                 executor: ExecutorConfig = ExecutorConfig(), reporter: Reporter = SILENT) -> RunResult:
+    """Simulate the grasps of a labelled run: in the run's own folder (extending it), or in a new
+    folder ``out`` that takes the run's labels over. selection: default every candidate (or
+    the selection the run already pins)."""
+    label, sources = label_of_run(run)
+    if only:
+        unknown = sorted(set(only) - set(labelled_objects(Path(run))))
+        if unknown:
+            raise RunFolderError(f"{run}: no labelled object {unknown[0]!r} "
+                                 f"(have: {', '.join(labelled_objects(Path(run))) or 'none'})")
+    if selection is None:
+        pinned = read_manifest(run)["pinned"].get("selection")
+        selection = build(SelectionConfig, pinned) if pinned else SelectionConfig(mode="all")
+    target = Path(out) if out is not None else Path(run)
+    return execute(target, label, sources, selection, simulation, executor, reporter, only=only,
+                   copy_from=Path(run) if target.resolve() != Path(run).resolve() else None)
+
+
+def simulation_of_run(folder: str | Path) -> SimulationConfig | None:
+    """The simulation config a run folder pins (None if it has not been simulated)."""
+    section = read_manifest(folder, RUN_KIND)["pinned"].get("simulation")
+    if section is None:
+        return None
+    return build(SimulationConfig, {k: v for k, v in section.items() if k != "conditions"})
+
+
+def report_run(folder: str | Path, bootstrap: int = 1000, videos: int = 0, best_and_worst: bool = False,
+               cache_dir: str | Path | None = None) -> Path:
+    """Film the run's most surprising trials (and, if asked, the best and worst grasps of a few
+    objects), then write its report; the folder is locked meanwhile. Returns the page's path."""
+    from experiments.report import build_report
+    from experiments.videos import best_and_worst_videos, surprising_videos
+    simulation = simulation_of_run(folder)
+    cache = Path(cache_dir or (simulation.cache_dir if simulation else SimulationConfig().cache_dir)).resolve()
+    with RunStore(folder, RUN_KIND, {}) as store:
+        films = best_and_worst_videos(store.folder, cache_dir=cache) if best_and_worst and simulation else []
+        films += surprising_videos(store.folder, videos, cache) if simulation else []
+        return build_report(store.folder, reps=bootstrap, videos=films)

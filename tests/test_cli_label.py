@@ -37,7 +37,8 @@ def test_label_writes_documented_tables(meshes, tmp_path, capsys):
     mean = draws.groupby(["object", "grasp_id"]).closure.mean()
     assert np.allclose(grasps.set_index(["object", "grasp_id"]).pf.loc[mean.index], mean)
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["kind"] == "label" and manifest["config"]["n_draws"] == 20
+    assert manifest["kind"] == "run" and manifest["pinned"]["label"]["config"]["n_draws"] == 20
+    assert [s[0] for s in manifest["pinned"]["label"]["sources"]] == ["box", "capsule"]
     assert "numpy" in manifest["versions"]
     summary = capsys.readouterr().out
     assert "box" in summary and "capsule" in summary and str(out) in summary
@@ -47,7 +48,9 @@ def test_same_seed_same_bytes(meshes, tmp_path):
     outs = [tmp_path / "a", tmp_path / "b"]
     for out in outs:
         assert main(["label", str(meshes / "box.stl"), "--out", str(out), *FAST]) == 0
-    files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*") if p.is_file())
+    # timing.json (wall times) and .lock (who holds the folder) are not results.
+    files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*")
+                   if p.is_file() and p.name not in ("timing.json", ".lock"))
     assert len(files) > 8
     for rel in files:
         assert (outs[0] / rel).read_bytes() == (outs[1] / rel).read_bytes(), rel
@@ -58,7 +61,7 @@ def test_resume_and_changed_config(meshes, tmp_path, capsys):
     args = ["label", str(meshes / "box.stl"), "--out", str(out), *FAST]
     assert main(args) == 0
     before = (out / "grasps.parquet").read_bytes()
-    assert main(args) == 0                                    # everything DONE: nothing redone
+    assert main(args) == 0                                    # everything done: nothing redone
     assert (out / "grasps.parquet").read_bytes() == before
     capsys.readouterr()
     assert main(["label", str(meshes / "box.stl"), "--out", str(out), *FAST, "--seed", "3"]) == 2
@@ -108,8 +111,8 @@ def test_gripper_profile_sets_the_planned_opening(meshes, tmp_path, capsys):
     out = tmp_path / "franka"
     assert main(["label", str(meshes / "box.stl"), "--out", str(out), *FAST, "--gripper", "franka"]) == 0
     assert (pd.read_parquet(out / "grasps.parquet").width == 0.08).all()
-    manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["config"]["prepare"]["gripper_width"] == 0.08
-    assert manifest["config"]["sampler"]["jaws"]["pad_length"] > 0
+    config = json.loads((out / "manifest.json").read_text())["pinned"]["label"]["config"]
+    assert config["gripper"] == "franka" and config["prepare"]["gripper_width"] == 0.08
+    assert config["sampler"]["jaws"]["pad_length"] == 0.045
     assert main(["label", str(meshes / "box.stl"), "--out", str(tmp_path / "x"), *FAST, "--gripper", "nope"]) == 2
     assert "nope" in capsys.readouterr().err

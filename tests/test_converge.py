@@ -52,7 +52,7 @@ workers = 2
 def tiny_db(tmp_path_factory):
     """Nine corpus objects (3 boxes, cans, bottles) with 30 grasps and 20 draws each; no drills."""
     folder = tmp_path_factory.mktemp("db")
-    build_database(build(BuildConfig, TINY_DB), folder, workers=1, progress=False)
+    build_database(build(BuildConfig, TINY_DB | {"executor": {"kind": "serial"}}), folder)
     return folder
 
 
@@ -129,7 +129,7 @@ def test_a_different_config_is_refused_in_the_same_folder(tiny_db, tmp_path, cap
     out = tmp_path / "run"
     assert main(["converge", str(cfg), "--out", str(out), "--quiet", "--set", "n_trials=1"]) == 0
     assert main(["converge", str(cfg), "--out", str(out), "--quiet", "--set", "n_trials=2"]) == 2
-    assert "different config (n_trials: 1 -> 2)" in capsys.readouterr().err
+    assert "different config (converge.n_trials: 1 -> 2)" in capsys.readouterr().err
 
 
 def test_missing_database_is_one_clear_line(tmp_path, capsys):

@@ -64,7 +64,11 @@ def built(tmp_path_factory):
     root = tmp_path_factory.mktemp("db")
     config = _write_inputs(root / "inputs")
     result = _dexsim("db", "build", "--config", config, "--out", root / "db", "--quiet")
-    assert result.returncode == 0, result.stderr
+    # Two inputs of the manifest are broken: exit 1, each named on a line; the rest is built.
+    assert result.returncode == 1, result.stderr
+    assert sorted(result.stderr.strip().splitlines()) == sorted([
+        f"dexsim: error: {root / 'inputs' / 'empty.obj'}: empty file",
+        f"dexsim: error: {root / 'inputs' / 'nan.obj'}: 1 vertices have NaN or infinite coordinates"])
     return root, config, result.stdout
 
 
@@ -160,7 +164,7 @@ def test_a_build_killed_mid_way_resumes_to_the_same_database(built, db, tmp_path
     (out / ".database.h5.999.tmp").write_bytes(b"half a file")
 
     result = _dexsim("db", "build", "--config", config, "--out", out, "--quiet")
-    assert result.returncode == 0, result.stderr
+    assert result.returncode == 1, result.stderr
     assert json.loads((out / "build.json").read_text())["built_now"] == N_GOOD + 2 - parts_at_kill
     assert not list((out / "parts").glob(".*.tmp")) and not list(out.glob(".*.tmp"))
     with GraspDatabase.open(out) as resumed, h5py.File(root / "db" / "database.h5") as ref, \
@@ -179,7 +183,7 @@ def test_growing_the_selection_builds_only_the_new_objects(built, db, tmp_path):
     out = tmp_path / "grown"
     shutil.copytree(root / "db", out)
     result = _dexsim("db", "build", "--config", config, "--out", out, "--quiet", "--set", f"objects.n_random={N_RANDOM + 1}")
-    assert result.returncode == 0, result.stderr
+    assert result.returncode == 1, result.stderr
     assert json.loads((out / "build.json").read_text())["built_now"] == 1
     with GraspDatabase.open(out) as grown:
         assert grown.names == db.names[:-N_RANDOM] + [f"random_{i:03d}" for i in range(N_RANDOM + 1)]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.executors import ExecutorConfig, Task, run_tasks
+from experiments.executors import Executor, ExecutorConfig, Task
 
 
 def square_plus_pid(x: int) -> tuple[int, int]:
@@ -38,9 +38,10 @@ def die_once(marker_dir: str, x: int) -> int:
     return x
 
 
-def _collect(tasks, config, **kw):
+def _collect(tasks, config, ray_temp_dir=None):
     results = {}
-    run_tasks(tasks, config, lambda r: results.__setitem__(r.task.id, r), **kw)
+    with Executor(config, ray_temp_dir) as ex:
+        ex.run(tasks, lambda r: results.__setitem__(r.task.id, r))
     return results
 
 
@@ -88,7 +89,6 @@ def test_ray_local_cluster_matches_serial(tmp_path):
 
 
 def test_one_executor_keeps_its_workers_across_batches():
-    from experiments.executors import Executor
     pids = []
     with Executor(ExecutorConfig(kind="pool", workers=2)) as ex:
         for batch in range(2):

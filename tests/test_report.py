@@ -29,7 +29,7 @@ def _tables(tmp_path, informative: bool, identical_engines: bool):
                                  "gripper_clear": True})
     run = tmp_path / "run"
     run.mkdir(parents=True)
-    pd.DataFrame(rows).to_parquet(run / "draws.parquet")
+    pd.DataFrame(rows).to_parquet(run / "trials.parquet")
     pd.DataFrame(grasps).to_parquet(run / "grasps.parquet")
     pd.DataFrame([{"object": "a", "source": "a.obj", "status": "ok", "reason": "", "notes": ""},
                   {"object": "bad", "source": "bad.obj", "status": "error", "reason": "empty file",
@@ -55,7 +55,7 @@ def test_an_informative_pf_scores_high_and_a_useless_one_near_chance(tmp_path):
 
 def test_engine_agreement_is_one_for_identical_engines(tmp_path):
     run = _tables(tmp_path, informative=True, identical_engines=True)
-    agree = engine_agreement(pd.read_parquet(run / "draws.parquet"))
+    agree = engine_agreement(pd.read_parquet(run / "trials.parquet"))
     assert agree.agreement.tolist() == [1.0] and agree.kappa.iloc[0] == pytest.approx(1.0)
 
 

@@ -1,8 +1,9 @@
 """The main job: `dexsim sweep` end to end, identical tables on every executor, kill -9 and
-resume, and a folder of broken meshes."""
+resume, a folder of broken meshes, and tables pinned to the ones the previous pipeline wrote."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import signal
 import subprocess
@@ -18,7 +19,7 @@ import trimesh
 
 from experiments.cli import main
 
-TABLES = ("objects", "grasps", "draws", "grasp_sim")
+TABLES = ("objects", "grasps", "draws", "selection", "trials", "grasp_trials")
 
 
 def _config(tmp: Path, meshes: Path, cache: Path, extra: str = "") -> Path:
@@ -80,10 +81,28 @@ def serial_run(tmp_path_factory, meshes, cache):
     return config, tmp / "run"
 
 
+def _digest(df: pd.DataFrame, cols: list[str], key: list[str], digits: dict[str, int]) -> str:
+    df = df[cols].sort_values(key).reset_index(drop=True).copy()
+    for col, d in digits.items():
+        df[col] = df[col].round(d)
+    return hashlib.sha256(df.to_csv(index=False).encode()).hexdigest()[:16]
+
+
+def test_sweep_tables_are_pinned(serial_run):
+    """The same config and seed give the same numbers as the pipeline before the stage runner
+    (digests of its draws and grasps tables, recorded from that version's output)."""
+    _, run = serial_run
+    t = _tables(run)
+    assert _digest(t["trials"], ["object", "grasp_id", "draw", "engine", "outcome", "slip", "closure"],
+                   ["object", "grasp_id", "draw", "engine"], {"slip": 6}) == "e6a749eeca6d62e8"
+    assert _digest(t["grasps"], ["object", "grasp_id", "pf", "pf_clear", "epsilon", "selected"],
+                   ["object", "grasp_id"], {"epsilon": 9}) == "5b7bfba340427ac6"
+
+
 def test_sweep_writes_joined_tables_and_a_report(serial_run):
     _, run = serial_run
     t = _tables(run)
-    d = t["draws"]
+    d = t["trials"]
     assert len(d) == 2 * 3 * 3 * 2                             # objects x grasps x draws x engines
     assert set(d.engine) == {"pybullet", "mujoco"}
     assert (d.held == (d.outcome == "held")).all()             # only "held" counts as success
@@ -144,7 +163,7 @@ def test_broken_meshes_are_reported_and_the_rest_labelled(tmp_path, cache, capsy
     trimesh.creation.box((40.0, 50.0, 60.0)).export(d / "millimetres.stl")
     trimesh.creation.icosphere(radius=0.2).export(d / "huge_ball.stl")                    # wider than the gripper
     config = _config(tmp_path, d, cache, extra="[label.prepare]\nrescale = false\nmax_faces = 10000\n")
-    assert main(["sweep", str(config), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    assert main(["sweep", str(config), "--out", str(tmp_path / "run"), "--quiet"]) == 1
     objects = pd.read_parquet(tmp_path / "run" / "objects.parquet").set_index("object")
     reasons = objects.reason.to_dict()
     assert objects.loc["good", "status"] == "ok" and objects.loc["open", "status"] == "ok"
@@ -155,63 +174,69 @@ def test_broken_meshes_are_reported_and_the_rest_labelled(tmp_path, cache, capsy
     assert "exceed the limit" in reasons["enormous"]
     assert "millimetres" in reasons["millimetres"]
     assert "no antipodal grasp fits" in reasons["huge_ball"]
-    out = capsys.readouterr().out
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 6                                       # one line per unusable object
     for name in ("empty", "words", "nan", "enormous", "millimetres", "huge_ball"):
-        assert f"object {name} " in out
-    draws = pd.read_parquet(tmp_path / "run" / "draws.parquet")
-    assert set(draws.object) == {"good", "open"}
+        assert any(line.startswith(f"dexsim: error: {d / name}.") for line in err), name
+    trials = pd.read_parquet(tmp_path / "run" / "trials.parquet")
+    assert set(trials.object) == {"good", "open"}
 
 
 @pytest.mark.parametrize("name", ["demo", "correlation", "contact_settings"])
 def test_bundled_sweep_configs_load(name):
-    from experiments.sim_stage import variant_configs
+    from experiments.simulate import variant_configs
     from experiments.sweep import CONFIG_DIR, load_sweep_config, resolve_sources
     config, base = load_sweep_config(CONFIG_DIR / f"{name}.toml", [])
     assert len(resolve_sources(config.objects, base)) >= 6
     assert config.label.gripper_collisions and config.label.prepare.gripper_width == 0.10
-    assert len(variant_configs(config)) >= 2
+    assert len(variant_configs(config.simulation)) >= 2
 
 
 def test_a_failing_simulation_task_becomes_a_failure_row(meshes, cache, tmp_path, monkeypatch):
-    import experiments.sim_stage as sim_stage
-    real = sim_stage.run_task
+    import experiments.simulate as simulate
+    real = simulate.run_task
 
     def flaky_run_task(task):
         if task.object_id == "capsule" and task.engine == "mujoco":
             raise RuntimeError("simulated crash in MuJoCo")
         return real(task)
-    monkeypatch.setattr(sim_stage, "run_task", flaky_run_task)
+    monkeypatch.setattr(simulate, "run_task", flaky_run_task)
     config = _config(tmp_path, meshes, cache)
-    assert main(["sweep", str(config), "--out", str(tmp_path / "run"), "--quiet", "--set", "executor.retries=1"]) == 0
-    failures = pd.read_parquet(tmp_path / "run" / "failures.parquet")
+    run = tmp_path / "run"
+    assert main(["sweep", str(config), "--out", str(run), "--quiet", "--set", "executor.retries=1"]) == 1
+    failures = pd.read_parquet(run / "failures.parquet")
     assert set(failures.object) == {"capsule"} and set(failures.engine) == {"mujoco"}
     assert (failures.attempts == 2).all() and failures.error.str.contains("simulated crash").all()
-    draws = pd.read_parquet(tmp_path / "run" / "draws.parquet")
-    assert len(draws[(draws.object == "capsule") & (draws.engine == "mujoco")]) == 0
-    assert len(draws[draws.object == "block"]) == 3 * 3 * 2                 # the rest went on
-    assert "simulated crash" in (tmp_path / "run" / "report" / "index.html").read_text()
+    trials = pd.read_parquet(run / "trials.parquet")
+    assert len(trials[(trials.object == "capsule") & (trials.engine == "mujoco")]) == 0
+    assert len(trials[trials.object == "block"]) == 3 * 3 * 2                 # the rest went on
+    assert "simulated crash" in (run / "report" / "index.html").read_text()
+    # A rerun retries the failed task; once it succeeds its failure row is gone.
+    monkeypatch.setattr(simulate, "run_task", real)
+    assert main(["sweep", str(config), "--out", str(run), "--quiet"]) == 0
+    assert pd.read_parquet(run / "failures.parquet").empty
+    assert len(pd.read_parquet(run / "trials.parquet")) == 2 * 3 * 3 * 2
 
 
-def test_bandit_selection_executes_the_arms_with_the_best_lower_bound(meshes, cache, tmp_path):
-    from scipy.special import betaincinv
-
-    from planning.bandits import BanditConfig, LazyClosureOracle, bandit_rng, run_bandit
-    from planning.grasp import GraspSet
+def test_bandit_selection_executes_the_bandits_picks(meshes, cache, tmp_path):
+    from experiments.label import grasps_from_table
+    from experiments.selection import bandit_picks
+    from experiments.sweep import load_sweep_config
     from planning.mesh import load_prepared
     config = _config(tmp_path, meshes, cache)
     run = tmp_path / "run"
-    assert main(["sweep", str(config), "--out", str(run), "--quiet", "--set", "selection.mode=bandit",
-                 "--set", "selection.iterations=60", "--set", "simulation.engines=[\"mujoco\"]"]) == 0
+    overrides = ["selection.mode=bandit", "selection.iterations=60", "simulation.engines=[\"mujoco\"]"]
+    assert main(["sweep", str(config), "--out", str(run), "--quiet", *[a for o in overrides for a in ("--set", o)]]) == 0
     grasps = pd.read_parquet(run / "grasps.parquet")
-    g = grasps[grasps.object == "block"]
-    # the same bandit, rerun here, prefers exactly the executed arms
-    gs = GraspSet(*(g[[f"{p}_x", f"{p}_y", f"{p}_z"]].to_numpy() for p in ("center", "axis", "approach")),
-                  float(g.width.iloc[0]))
-    from experiments.sweep import load_sweep_config
-    cfg, _ = load_sweep_config(config, ["selection.mode=bandit", "selection.iterations=60"])
-    oracle = LazyClosureOracle(load_prepared(run / "objects" / "block" / "prepared"), gs, cfg.label.noise,
-                               cfg.label.seed, cfg.label.friction)
-    trace = run_bandit(oracle, len(gs), BanditConfig(n_iterations=60), bandit_rng(cfg.label.seed, "block", 0))
-    lcb = betaincinv(trace.final.alpha, trace.final.beta, 0.25)
-    assert set(g[g.selected].grasp_id) == set(np.argsort(-lcb, kind="stable")[:3])
-    assert len(pd.read_parquet(run / "draws.parquet")) == 2 * 3 * 3
+    selection = pd.read_parquet(run / "selection.parquet")
+    cfg, _ = load_sweep_config(config, overrides)
+    for name, g in grasps.groupby("object"):
+        picks = bandit_picks(load_prepared(run / "objects" / name / "prepared"),
+                             grasps_from_table(g.sort_values("grasp_id")),
+                             cfg.label, "thompson", 60, 3)
+        rows = selection[selection.object == name].sort_values("rank")
+        assert list(rows.grasp_id) == list(picks) and set(rows.selector) == {"thompson"}
+        assert set(g[g.selected].grasp_id) == set(picks)
+    # After 60 pulls the arms with the best lower bound are better than a typical candidate.
+    assert grasps[grasps.selected].pf.mean() > grasps.pf.mean()
+    assert len(pd.read_parquet(run / "trials.parquet")) == 2 * 3 * 3

@@ -1,0 +1,280 @@
+"""The run commands: label, simulate, sweep, report, replay, demo, objects."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_executor_options, add_output_options,
+                                    add_set_option, error, executor_config, non_negative_int, positive_float,
+                                    positive_int, relative, reporter)
+from experiments.config import apply_overrides, build, load_toml
+from experiments.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
+
+
+def _print_failures(result) -> None:
+    for f in result.object_failures:
+        error(f"{f.source}: {f.reason}")
+    for f in result.task_failures:
+        what = " ".join(str(f.labels[k]) for k in ("object", "engine", "variant", "protocol") if f.labels.get(k))
+        error(f"{f.stage} of {what or f.task} failed after {f.attempts} attempts: {f.error}")
+
+
+def _exit_code(result) -> int:
+    return EXIT_OK if result.ok else EXIT_FAILURES
+
+
+# -- label --------------------------------------------------------------------------------------------
+
+def _label_config(args):
+    from experiments.label import resolve_label_config
+    mapping = load_toml(args.config) if args.config else {}
+    explicit = []
+    if args.grasps is not None:
+        explicit.append(f"sampler.n_grasps={args.grasps}")
+    if args.draws is not None:
+        explicit.append(f"n_draws={args.draws}")
+    if args.seed is not None:
+        explicit.append(f"seed={args.seed}")
+    if args.gripper is not None:
+        explicit.append(f"gripper={args.gripper!r}")
+    return resolve_label_config(apply_overrides(mapping, explicit + list(args.set)))
+
+
+def _print_label_summary(folder: Path) -> None:
+    from experiments import schema
+    objects = schema.read(folder, schema.OBJECTS, required=False)
+    ok = objects[objects.status == "ok"].copy()
+    if len(ok):
+        ok["size_mm"] = [f"{r.extent_x * 1e3:.0f}x{r.extent_y * 1e3:.0f}x{r.extent_z * 1e3:.0f}"
+                         for r in ok.itertuples()]
+        ok["mass_g"] = ok["mass"] * 1e3
+        cols = ["object", "size_mm", "faces", "watertight", "mass_g", "n_grasps", "pf_mean", "pf_max"]
+        print(ok[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+        for r in ok.itertuples():
+            if r.notes:
+                print(f"note: {r.object}: {r.notes}")
+
+
+def cmd_label(args) -> int:
+    from experiments.sweep import execute
+    if not args.meshes and not args.manifest:
+        error(f"give mesh files or folders, or --manifest FILE (the bundled one is {BUNDLED_MANIFEST})")
+        return EXIT_USAGE
+    config = _label_config(args)
+    sources = load_manifest(args.manifest) if args.manifest else []
+    sources += sources_from_paths(args.meshes, scale=args.scale)
+    result = execute(args.out, config, sources, executor=executor_config(args), reporter=reporter(args))
+    _print_failures(result)
+    _print_label_summary(result.folder)
+    print(f"labels written to {relative(result.folder)}")
+    return _exit_code(result)
+
+
+# -- simulate -------------------------------------------------------------------------------------------
+
+def _sim_settings(args) -> dict:
+    mapping = load_toml(args.config) if args.config else {}
+    return apply_overrides(mapping, list(args.set))
+
+
+def cmd_simulate(args) -> int:
+    from experiments.simulate import SimulationConfig
+    from experiments.selection import SelectionConfig
+    from experiments.sweep import label_of_run, simulate_run
+    from sim.config import SimConfig
+    from sim.session import ENGINES
+    label, _ = label_of_run(args.run)
+    settings = _sim_settings(args)
+    settings.setdefault("gripper", label.gripper)
+    protocol = build(SimConfig, settings).protocol
+    simulation = build(SimulationConfig, {
+        "engines": list(ENGINES) if args.engine == "both" else [args.engine], "protocols": [protocol],
+        "draws": args.draws, "settings": settings, "cache_dir": str(args.cache)})
+    selection = SelectionConfig(mode=args.selection, grasps_per_object=args.grasps) if args.selection else None
+    only = set(args.objects) if args.objects else None
+    result = simulate_run(args.run, simulation, selection, args.out, only, executor_config(args), reporter(args))
+    _print_failures(result)
+    _print_trial_summary(result.folder)
+    if args.videos:
+        from experiments.videos import surprising_videos
+        for caption, path in surprising_videos(result.folder, args.videos, args.cache):
+            print(f"video: {relative(path)} ({caption})")
+    print(f"trials written to {relative(result.folder / 'trials.parquet')}")
+    return _exit_code(result)
+
+
+def _print_trial_summary(folder: Path) -> None:
+    from experiments import schema
+    trials = schema.read(folder, schema.TRIALS, required=False)
+    if trials.empty:
+        return
+    print(trials.groupby(["engine", "outcome"]).size().unstack(fill_value=0).to_string())
+    agree = (trials.closure.astype(bool) == trials.held).groupby(trials.engine).mean()
+    print("agreement of held with analytic closure, per engine: "
+          + ", ".join(f"{e} {v:.3f}" for e, v in agree.items()))
+
+
+# -- sweep, demo, report ----------------------------------------------------------------------------------
+
+def _sweep(config_path: Path | None, overrides: list[str], out: Path | None, args, best_and_worst: bool):
+    from experiments.sweep import load_sweep_config, report_run, resolve_sources, run_sweep
+    config, base = load_sweep_config(config_path, overrides)
+    sources = resolve_sources(config.objects, base)
+    out = out or Path("results") / (Path(config_path).stem if config_path else "sweep")
+    result = run_sweep(config, sources, out, reporter(args))
+    _print_failures(result)
+    page = None
+    if (result.folder / "trials.parquet").exists():
+        page = report_run(result.folder, config.report.bootstrap, config.report.videos, best_and_worst,
+                          config.simulation.cache_dir)
+    return result, page
+
+
+def cmd_sweep(args) -> int:
+    result, page = _sweep(args.config, args.set, args.out, args, best_and_worst=False)
+    print(f"report: {relative(page)}" if page else f"no trials were simulated; see {relative(result.folder)}")
+    return _exit_code(result)
+
+
+def cmd_demo(args) -> int:
+    """The main job on the bundled objects: a small sweep in both engines, videos, the report."""
+    import pandas as pd
+
+    from experiments.sweep import DEMO_CONFIG
+    result, page = _sweep(DEMO_CONFIG, [], args.out, args, best_and_worst=True)
+    if page is None:
+        error("the demo simulated no trials")
+        return EXIT_FAILURES
+    summary = pd.read_csv(page.parent / "summary.csv")
+    cols = ["engine", "grasps", "draws", "success_rate", "mean_pf", "spearman", "auc_pf", "kappa_closure"]
+    print(summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print(f"report: {relative(page)}")
+    return _exit_code(result)
+
+
+def cmd_report(args) -> int:
+    from experiments.sweep import report_run
+    page = report_run(args.run, bootstrap=args.bootstrap, videos=args.videos)
+    print(f"report: {relative(page)}")
+    return EXIT_OK
+
+
+# -- replay, objects -------------------------------------------------------------------------------------
+
+def cmd_replay(args) -> int:
+    from experiments.videos import replay
+    from sim.config import SimConfig
+    settings = build(SimConfig, _sim_settings(args)) if (args.config or args.set) else None
+    r = replay(args.run, args.object, args.grasp, args.draw, args.engine, args.out, settings, args.cache)
+    draw = f"draw {args.draw}" if args.draw is not None else "the nominal pose and mean friction"
+    o = r.outcome
+    print(f"{args.object} grasp {args.grasp}, {draw}, in {args.engine}: {o.outcome} "
+          f"(slip {o.slip * 1e3:.1f} mm, ended in {o.phase}); {r.frames} frames written to {relative(r.path)}")
+    return EXIT_OK
+
+
+def cmd_objects(args) -> int:
+    for s in load_manifest(args.manifest):
+        print(f"{s.name:14s} {s.category:10s} scale {s.scale:<6g} {s.path}")
+    return EXIT_OK
+
+
+# -- parsers -------------------------------------------------------------------------------------------
+
+def _add_sim_options(p: argparse.ArgumentParser) -> None:
+    from experiments.simulate import DEFAULT_CACHE_DIR
+    p.add_argument("--config", type=Path, help="TOML with simulation settings (sim.config.SimConfig)")
+    add_set_option(p, "protocol=shake --set mujoco.condim=6")
+    p.add_argument("--cache", type=Path, default=Path(DEFAULT_CACHE_DIR),
+                   help=f"collision-asset cache folder (default {DEFAULT_CACHE_DIR})")
+
+
+def register(sub) -> None:
+    from sim.session import ENGINES
+
+    p = sub.add_parser("label", help="sample antipodal grasps on meshes and label P_F and epsilon",
+                       description="Prepare each mesh (clean, principal frame, SDF), sample antipodal candidates "
+                                   "and label their probability of force closure under pose and friction noise. "
+                                   "Writes a run folder (docs/formats.md) that `dexsim simulate` can extend.")
+    p.add_argument("meshes", nargs="*", help="mesh files (OBJ, STL, PLY, OFF, GLB) or folders of them")
+    p.add_argument("--manifest", type=Path, help=f"TOML list of objects (bundled: {BUNDLED_MANIFEST})")
+    p.add_argument("--scale", type=positive_float, default=1.0,
+                   help="file units to metres for MESH arguments (default 1)")
+    p.add_argument("--out", type=Path, default=Path("results/label"), help="run folder (default results/label)")
+    p.add_argument("--grasps", type=positive_int, help="antipodal candidates per object (default 250)")
+    p.add_argument("--draws", type=positive_int, help="Monte Carlo draws per grasp for P_F (default 100)")
+    p.add_argument("--seed", type=int, help="run seed (default 0)")
+    p.add_argument("--gripper", help="plan for this gripper profile (assets/grippers: pr2 (default), franka, "
+                                     "robotiq_2f85, or a TOML path): its opening and pad and palm boxes")
+    p.add_argument("--config", type=Path, help="TOML file with label settings (experiments.label.LabelConfig)")
+    add_set_option(p, "noise.object_rotation=0.2")
+    add_executor_options(p)
+    add_output_options(p)
+    p.set_defaults(func=cmd_label)
+
+    p = sub.add_parser("simulate", help="run a run's labelled grasps in PyBullet and/or MuJoCo",
+                       description="Simulate the labelled grasps of a run folder under their own label draws "
+                                   "(0..M-1) and add the trials to it (or to a new folder with --out).")
+    p.add_argument("run", type=Path, help="a run folder written by `dexsim label` (or plan, sweep)")
+    p.add_argument("--engine", choices=[*ENGINES, "both"], default="both")
+    p.add_argument("--draws", type=positive_int, default=10, help="draws per grasp (default 10)")
+    p.add_argument("--out", type=Path, help="write into this new run folder instead of extending RUN")
+    p.add_argument("--objects", nargs="+", metavar="NAME", help="only these labelled objects")
+    p.add_argument("--selection", choices=("all", "stratified"),
+                   help="which grasps: every candidate (default) or a sample stratified over P_F")
+    p.add_argument("--grasps", type=positive_int, default=50, help="grasps per object for --selection stratified")
+    p.add_argument("--videos", type=non_negative_int, default=0, metavar="N",
+                   help="also film the N most surprising trials (RUN/report/videos/)")
+    _add_sim_options(p)
+    add_executor_options(p)
+    add_output_options(p)
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("sweep", help="label, select, simulate in both engines, and report (the main job)",
+                       description="Run the sweep a TOML config describes (see experiments/configs/): label "
+                                   "candidates' P_F, execute the selected grasps in PyBullet and MuJoCo under the "
+                                   "same noise draws, store everything in a run folder and write the correlation "
+                                   "report. Interrupted runs resume.")
+    p.add_argument("config", type=Path, help="sweep config (TOML)")
+    add_set_option(p, "executor.kind=ray")
+    p.add_argument("--out", type=Path, help="run folder (default results/<config name>)")
+    add_output_options(p)
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("demo", help="run the main job on the bundled objects",
+                       description="Sweep the bundled pybullet_data objects (experiments/configs/demo.toml): label "
+                                   "P_F, execute a stratified sample of grasps in PyBullet and MuJoCo under the same "
+                                   "draws, film the best and worst grasps, write the report.")
+    p.add_argument("--out", type=Path, default=Path("results/demo"), help="run folder (default results/demo)")
+    add_output_options(p)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("report", help="write the correlation report of a simulated run",
+                       description="Correlation of analytic P_F with simulated success for a run folder with "
+                                   "simulated trials: HTML page, PNG plots and CSV tables in RUN/report/.")
+    p.add_argument("run", type=Path, help="a run folder (from `dexsim simulate` or `dexsim sweep`)")
+    p.add_argument("--bootstrap", type=positive_int, default=1000,
+                   help="bootstrap resamples for intervals (default 1000)")
+    p.add_argument("--videos", type=non_negative_int, default=0, metavar="N",
+                   help="also film the N most surprising trials")
+    add_output_options(p)
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("replay", help="render one simulated trial to an mp4",
+                       description="Run one (object, grasp, draw) trial of a run folder with an off-screen camera.")
+    p.add_argument("run", type=Path, help="a run folder")
+    p.add_argument("--object", required=True)
+    p.add_argument("--grasp", type=int, required=True)
+    p.add_argument("--draw", type=int, help="label draw index (default: the nominal pose and the mean friction)")
+    p.add_argument("--engine", choices=list(ENGINES), default="mujoco", help="default mujoco")
+    p.add_argument("--out", type=Path, required=True, help="the mp4 to write")
+    _add_sim_options(p)
+    add_output_options(p)
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("objects", help="list the bundled objects")
+    p.add_argument("--manifest", type=Path, default=BUNDLED_MANIFEST)
+    add_output_options(p)
+    p.set_defaults(func=cmd_objects)
+

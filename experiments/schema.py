@@ -1,0 +1,283 @@
+"""Every table dexsim writes: its name, key, and each column's type, unit, frame and meaning.
+
+Writers build their tables through ``TableSpec.table(columns)``, which refuses a missing or
+unexpected column and casts each to its declared type, so a table on disk always has
+exactly the columns documented here. Readers use ``read(folder, spec)``. docs/formats.md is
+generated from this module (``python -m experiments.schema > docs/formats.md``) and a test
+checks that it is up to date.
+
+Units are SI; "principal" is the object's principal frame (planning.mesh): origin at the
+bounding-box centre, z along the first principal axis; "palm" is the gripper frame
+(x the closing axis, z the approach).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from experiments.store import RunFolderError
+
+_TYPES = {"string": pa.string(), "int64": pa.int64(), "int8": pa.int8(), "float64": pa.float64(),
+          "bool": pa.bool_()}
+
+
+@dataclass(frozen=True)
+class Column:
+    """One column: name, type (a key of _TYPES), unit ("" for none), frame ("" for none), meaning."""
+
+    name: str
+    type: str
+    unit: str = ""
+    frame: str = ""
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if self.type not in _TYPES:
+            raise ValueError(f"column {self.name}: unknown type {self.type!r}")
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """A table: its file name (without .parquet), what one row is, its key columns, its columns."""
+
+    name: str
+    row: str
+    key: tuple[str, ...]
+    columns: tuple[Column, ...]
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.columns]
+
+    @property
+    def arrow_schema(self) -> pa.Schema:
+        return pa.schema([pa.field(c.name, _TYPES[c.type]) for c in self.columns])
+
+    def table(self, data: dict) -> pa.Table:
+        """A pyarrow table of exactly this spec's columns (in its order) from ``data``
+        (name -> sequence or array); NaN/None become nulls only where the type needs it."""
+        missing = [n for n in self.names if n not in data]
+        extra = sorted(set(data) - set(self.names))
+        if missing or extra:
+            raise ValueError(f"table {self.name}: " + "; ".join(
+                ([f"missing columns {missing}"] if missing else []) + ([f"unexpected columns {extra}"] if extra else [])))
+        arrays = []
+        for c in self.columns:
+            values = data[c.name]
+            if isinstance(values, (pa.Array, pa.ChunkedArray)):
+                arrays.append(values.cast(_TYPES[c.type]))
+            else:
+                arrays.append(pa.array(_plain_values(values, c.type), type=_TYPES[c.type], from_pandas=True))
+        return pa.Table.from_arrays(arrays, schema=self.arrow_schema)
+
+    def from_frame(self, df: pd.DataFrame) -> pa.Table:
+        return self.table({n: df[n].to_numpy() for n in self.names})
+
+    def empty(self) -> pa.Table:
+        return self.arrow_schema.empty_table()
+
+
+def _plain_values(values, type_name: str):
+    if type_name == "string":
+        return [None if v is None or (isinstance(v, float) and v != v) else str(v) for v in values]
+    return values
+
+
+def read(folder: str | Path, spec: TableSpec, required: bool = True) -> pd.DataFrame:
+    """The table ``spec`` of a run folder as a DataFrame (an empty one with the right columns
+    when the file is absent and not required). Raises RunFolderError when a required table is
+    missing."""
+    path = Path(folder) / f"{spec.name}.parquet"
+    if not path.is_file():
+        if required:
+            raise RunFolderError(f"{folder}: no {spec.name}.parquet ({spec.row}); has the stage that writes it run?")
+        return spec.empty().to_pandas()
+    return pq.read_table(path).to_pandas()
+
+
+def _xyz(prefix: str, type_: str, unit: str, frame: str, doc: str) -> tuple[Column, ...]:
+    return tuple(Column(f"{prefix}_{c}", type_, unit, frame, f"{doc} ({c})") for c in "xyz")
+
+
+def _twist(prefix: str, doc: str) -> tuple[Column, ...]:
+    return (tuple(Column(f"{prefix}_t{c}", "float64", "m", "", f"{doc}: translation {c}") for c in "xyz")
+            + tuple(Column(f"{prefix}_r{c}", "float64", "rad", "", f"{doc}: rotation vector {c}") for c in "xyz"))
+
+
+OBJECT = Column("object", "string", doc="the object's unique name in the run")
+GRASP_ID = Column("grasp_id", "int64", doc="0..K-1; with the run seed and the object it keys the noise draws")
+DRAW = Column("draw", "int64", doc="draw index i: draw i of a grasp is a pure function of (seed, object, grasp_id, i)")
+CONDITION = (Column("engine", "string", doc='"mujoco" or "pybullet"'),
+             Column("variant", "string", doc='contact-settings variant ("default" or a configured name)'),
+             Column("protocol", "string", doc='"lift", "shake" or "pull"'))
+OUTCOME_COUNTS = tuple(Column(f"n_{o}", "int64", doc=f"trials with outcome {o}")
+                       for o in ("held", "dropped", "missed", "start_in_collision", "unstable"))
+
+OBJECTS = TableSpec("objects", "one per input object, unusable ones included", ("object",), (
+    OBJECT,
+    Column("source", "string", doc="the input file"),
+    Column("category", "string", doc="from the manifest, or empty"),
+    Column("status", "string", doc='"ok" or "error"'),
+    Column("reason", "string", doc="one line, why the object could not be used (empty when ok)"),
+    Column("source_sha256", "string", doc="sha256 of the input file"),
+    Column("scale", "float64", doc="factor from file units to metres, including any requested rescale"),
+    Column("faces", "int64", doc="triangles after cleaning"),
+    Column("watertight", "bool", doc="the cleaned mesh is closed"),
+    Column("mass_method", "string", doc='"mesh" (closed mesh, exact) or "sdf-grid" (integrated over the SDF grid)'),
+    Column("volume", "float64", "m^3"),
+    Column("mass", "float64", "kg", doc="uniform density (prepare.density)"),
+    *_xyz("extent", "float64", "m", "principal", "bounding-box side"),
+    *_xyz("com", "float64", "m", "principal", "centre of mass"),
+    Column("n_grasps", "int64", doc="candidate grasps"),
+    Column("pf_mean", "float64", doc="mean P_F over the candidates"),
+    Column("pf_max", "float64", doc="largest P_F among the candidates"),
+    Column("notes", "string", doc="what preprocessing did that a user should know, '; '-separated"),
+))
+
+GRASPS = TableSpec("grasps", "one per candidate grasp of every usable object", ("object", "grasp_id"), (
+    OBJECT, GRASP_ID,
+    *_xyz("center", "float64", "m", "principal", "grasp centre"),
+    *_xyz("axis", "float64", "", "principal", "unit closing axis; jaw 1 starts at centre - width/2 axis"),
+    *_xyz("approach", "float64", "", "principal", "unit approach, orthogonal to the axis; the fingers point along it"),
+    Column("width", "float64", "m", doc="the gripper's opening the grasp was planned for"),
+    Column("nominal_contact", "string", doc='jaw closing at the nominal pose: "ok", "missed", "start_inside"'),
+    *_xyz("contact1", "float64", "m", "principal", "jaw 1 contact at the nominal pose (NaN unless ok)"),
+    *_xyz("contact2", "float64", "m", "principal", "jaw 2 contact at the nominal pose"),
+    *_xyz("normal1", "float64", "", "principal", "unit inward surface normal at contact 1"),
+    *_xyz("normal2", "float64", "", "principal", "unit inward surface normal at contact 2"),
+    Column("pf", "float64", doc="P_F: fraction of the label draws in force closure"),
+    Column("pf_ci_low", "float64", doc="Wilson score interval of P_F at the label config's confidence"),
+    Column("pf_ci_high", "float64"),
+    Column("n_draws", "int64", doc="label draws per grasp (N)"),
+    Column("n_missed", "int64", doc="draws whose jaws closed on nothing"),
+    Column("n_start_inside", "int64", doc="draws where a jaw started inside the object"),
+    Column("epsilon", "float64", doc="Ferrari-Canny L1 at the nominal contacts and the mean friction, torques divided "
+                                     "by the object's largest com-to-surface distance"),
+    Column("pf_clear", "float64", doc="fraction of draws in force closure with the open gripper clear of the object "
+                                      "(NaN when the clearance check is off)"),
+    Column("n_collision", "int64", doc="draws where the open gripper started inside the object (-1: not checked)"),
+    Column("selected", "bool", doc="chosen for simulation by the selection stage (false when none ran)"),
+))
+
+DRAWS = TableSpec("draws", "one per (grasp, label draw): the analytic label of every draw", ("object", "grasp_id", "draw"), (
+    OBJECT, GRASP_ID, DRAW,
+    Column("friction", "float64", doc="the draw's friction coefficient"),
+    Column("contact", "string", doc='jaw closing under the draw: "ok", "missed", "start_inside"'),
+    Column("closure", "bool", doc="analytic force closure under the draw"),
+    Column("gripper_clear", "bool", doc="the open gripper starts clear of the perturbed object (null: not checked)"),
+))
+
+SELECTION = TableSpec("selection", "one per (object, selector, grasp) chosen for simulation",
+                      ("object", "selector", "grasp_id"), (
+    OBJECT,
+    Column("selector", "string", doc='which rule chose the grasp: "all", "stratified", or "<policy>" for a bandit'),
+    GRASP_ID,
+    Column("rank", "int64", doc="0 = the selector's first choice"),
+))
+
+ASSETS = TableSpec("assets", "one per (object, decomposition settings): the collision geometry both engines use",
+                   ("object", "assets_key"), (
+    OBJECT,
+    Column("assets_key", "string", doc="cache key: hash of the prepared mesh, mass properties and decomposition settings"),
+    Column("method", "string", doc='"coacd", or "convex-hull" when CoACD failed'),
+    Column("fell_back", "bool", doc="CoACD failed and the convex hull was used"),
+    Column("reason", "string", doc="why it fell back (empty otherwise)"),
+    Column("pieces", "int64", doc="convex pieces"),
+    Column("vertices", "int64", doc="vertices over all pieces"),
+    Column("seconds", "float64", "s", doc="decomposition wall time when it was made"),
+))
+
+TRIAL_COLUMNS = (
+    OBJECT, GRASP_ID, DRAW, *CONDITION,
+    Column("outcome", "string", doc='"held", "dropped", "missed", "start_in_collision" or "unstable" (docs/sim.md)'),
+    Column("held", "bool", doc='outcome == "held": the simulated success'),
+    Column("slip", "float64", "m", "palm", doc="object centre's motion in the palm frame, end of closing to end of trial"),
+    Column("slip_angle", "float64", "rad", "palm", doc="object's rotation in the palm frame over the same span"),
+    Column("time_of_loss", "float64", "s", doc="after the load phase began; NaN unless dropped"),
+    Column("closed_gap", "float64", "m", doc="pad gap after closing (NaN if closing never finished)"),
+    Column("end_phase", "string", doc='where the trial ended or the object was lost ("start", "close", "lift", "hold", ...)'),
+    Column("sim_time", "float64", "s", doc="simulated time"),
+    *_twist("object_twist", "the draw's object-pose twist"),
+    *_twist("gripper_twist", "the draw's gripper-pose twist"),
+    Column("friction", "float64", doc="the draw's friction coefficient (the analytic label's)"),
+    Column("analytic_contact", "string", doc="jaw closing of the same draw, analytically"),
+    Column("closure", "bool", doc="analytic force closure of the same draw"),
+    Column("gripper_clear", "bool", doc="the analytic clearance check of the same draw (null: not checked)"),
+    Column("pf", "float64", doc="the grasp's P_F"),
+    Column("pf_clear", "float64", doc="the grasp's P_F with the gripper's body checked"),
+    Column("epsilon", "float64", doc="the grasp's nominal Ferrari-Canny epsilon"),
+)
+# What a simulation worker returns per trial (the rest is joined from the analytic tables).
+SIM_COLUMNS = TRIAL_COLUMNS[:TRIAL_COLUMNS.index(next(c for c in TRIAL_COLUMNS if c.name == "friction"))]
+
+TRIALS = TableSpec("trials", "one per simulated trial (object, grasp, draw, engine, variant, protocol), "
+                             "with the analytic label of the same draw", ("object", "grasp_id", "draw", "engine",
+                                                                           "variant", "protocol"), TRIAL_COLUMNS)
+
+SIM_CHUNK = TableSpec("sim", "a simulation task's trials, before the analytic columns are joined",
+                      TRIALS.key, SIM_COLUMNS)
+
+GRASP_TRIALS = TableSpec("grasp_trials", "one per (grasp, condition) that was simulated",
+                         ("object", "grasp_id", "engine", "variant", "protocol"), (
+    OBJECT, GRASP_ID, *CONDITION,
+    Column("trials", "int64"),
+    Column("held", "int64", doc="trials held"),
+    Column("success_rate", "float64", doc="held / trials"),
+    Column("pf", "float64"), Column("pf_clear", "float64"), Column("epsilon", "float64"),
+    Column("analytic_rate", "float64", doc="fraction of the simulated draws in analytic force closure"),
+    Column("mean_slip", "float64", "m", "palm"),
+    *OUTCOME_COUNTS,
+))
+
+FAILURES = TableSpec("failures", "one per task that failed every attempt and has not succeeded since",
+                     ("stage", "task"), (
+    Column("stage", "string"), Column("task", "string", doc="the task id"),
+    Column("object", "string"), Column("engine", "string"), Column("variant", "string"), Column("protocol", "string"),
+    Column("attempts", "int64"),
+    Column("error", "string", doc="the last attempt's exception, one line"),
+))
+
+RUN_TABLES = (OBJECTS, GRASPS, DRAWS, SELECTION, ASSETS, TRIALS, GRASP_TRIALS, FAILURES)
+
+RUN_FOLDER = (
+    ("manifest.json", "kind, layout version, the pinned config of every stage that ran (label, selection, "
+                      "simulation), seed, package versions, git revision, and which command extended it"),
+    ("objects/<name>/prepared/", "the prepared object: vertices.npy, faces.npy (principal-frame mesh, m), sdf.npy "
+                                 "(float32 grid, m, negative inside), object.json (transform, mass properties, SDF "
+                                 "origin and spacing, notes); read it with planning.mesh.load_prepared"),
+    ("chunks/<stage>/<task>.parquet", "one file per finished task, written atomically: a rerun runs only the "
+                                      "missing ones; the tables below are rebuilt from them"),
+    ("<table>.parquet", "the tables below"),
+    ("timing.json", "per command: each stage's tasks, wall time and summed task time (varies; not a result)"),
+    ("report/", "dexsim report: index.html, PNG plots, the numbers as CSV, videos/"),
+    (".lock", "held while a command writes the folder; a second writer refuses"),
+)
+
+
+def markdown() -> str:
+    """docs/formats.md: the run folder and every table."""
+    lines = ["# Output formats", "",
+             "<!-- Generated by `python -m experiments.schema > docs/formats.md`; edit experiments/schema.py. -->", "",
+             "Every command that writes results (`dexsim label`, `simulate`, `plan`, `sweep`) writes a **run "
+             "folder**; later commands extend it (`dexsim simulate RUN` adds the simulation to a labelled run) and "
+             "`dexsim report RUN` reads any of them. Tables are Parquet (zstd), written atomically. Units are SI; "
+             "the frame \"principal\" is the object's principal frame (origin at the bounding-box centre, z the "
+             "first principal axis), \"palm\" the gripper frame (x the closing axis, z the approach).", "",
+             "## Run folder", "", "| path | content |", "| --- | --- |"]
+    lines += [f"| `{path}` | {doc} |" for path, doc in RUN_FOLDER]
+    for spec in RUN_TABLES:
+        lines += ["", f"## {spec.name}.parquet", "", f"Rows: {spec.row}. Key: "
+                  + ", ".join(f"`{k}`" for k in spec.key) + ".", "",
+                  "| column | type | unit | frame | meaning |", "| --- | --- | --- | --- | --- |"]
+        lines += [f"| `{c.name}` | {c.type} | {c.unit} | {c.frame} | {c.doc} |" for c in spec.columns]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.stdout.write(markdown())

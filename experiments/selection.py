@@ -1,0 +1,119 @@
+"""The selection stage: which labelled candidates of each object the simulators execute.
+
+mode "all": every candidate; "stratified": ``grasps_per_object`` spread evenly over ``bins``
+equal P_F bins (so low, middle and high P_F are all tested; a bin with too few grasps gives
+its share to the others); "bandit": the ``grasps_per_object`` arms with the highest lower
+confidence bound (the published Dex-Net rule) after ``iterations`` pulls of ``policy`` on
+the object's own label draws (evaluated lazily).
+
+One task per object; its chunk (``selection/<object>``) holds the selection table's rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pyarrow as pa
+
+from experiments import schema
+from experiments.executors import Executor, Task, TaskResult
+from experiments.label import LabelConfig, grasps_from_table
+from experiments.stages import SILENT, Reporter, StageResult, run_stage
+from experiments.store import RunStore
+from planning.noise import stream_seed
+
+SelectionMode = Literal["all", "stratified", "bandit"]
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """Which candidates to execute per object (see the module docstring)."""
+
+    mode: SelectionMode = "stratified"
+    grasps_per_object: int = 50
+    bins: int = 5
+    policy: str = "thompson"
+    iterations: int = 500
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("all", "stratified", "bandit"):
+            raise ValueError(f"selection mode must be all, stratified or bandit, got {self.mode!r}")
+        if self.grasps_per_object < 1 or self.bins < 1 or self.iterations < 0:
+            raise ValueError("grasps_per_object and bins must be at least 1, iterations non-negative")
+
+
+def stratified(pf: np.ndarray, count: int, bins: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices (sorted) of ``count`` candidates spread over ``bins`` equal bins of their P_F (K,)."""
+    k = len(pf)
+    n = min(count, k)
+    if n == k:
+        return np.arange(k)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.clip(np.digitize(pf, edges[1:-1]), 0, bins - 1)
+    pools = [list(rng.permutation(np.flatnonzero(which == b))) for b in range(bins)]
+    chosen: list[int] = []
+    while len(chosen) < n:
+        for pool in pools:           # round robin: empty bins pass their turn on
+            if pool and len(chosen) < n:
+                chosen.append(int(pool.pop()))
+    return np.sort(np.array(chosen))
+
+
+def bandit_picks(obj, grasps, label: LabelConfig, policy: str, iterations: int, count: int,
+                 trial: int = 0) -> np.ndarray:
+    """The ``count`` arms with the highest lower confidence bound, best first, after ``iterations``
+    pulls of ``policy``; the n-th pull of arm k is label draw n of grasp k."""
+    from scipy.special import betaincinv
+
+    from planning.bandits import BanditConfig, LazyClosureOracle, bandit_rng, run_bandit
+    oracle = LazyClosureOracle(obj, grasps, label.noise, label.seed, label.friction)
+    bandit = BanditConfig(policy=policy, n_iterations=iterations)
+    trace = run_bandit(oracle, len(grasps), bandit, bandit_rng(label.seed, obj.name, trial))
+    lcb = betaincinv(trace.final.alpha, trace.final.beta, 1.0 - bandit.confidence)
+    return np.argsort(-lcb, kind="stable")[:count]
+
+
+def select_object(run: Path, name: str, config: SelectionConfig, label: LabelConfig) -> pa.Table:
+    """Worker: the selection rows of one labelled object of the run in folder ``run``."""
+    import pyarrow.parquet as pq
+
+    from planning.mesh import load_prepared
+    rows = pq.read_table(Path(run) / "chunks" / "label_grasps" / f"{name}.parquet").to_pandas()
+    rows = rows.sort_values("grasp_id")
+    ids = rows.grasp_id.to_numpy()
+    if config.mode == "all":
+        picks, selector = np.arange(len(ids)), "all"
+    elif config.mode == "stratified":
+        rng = np.random.default_rng(stream_seed(label.seed, name, "select"))
+        picks, selector = stratified(rows.pf.to_numpy(), config.grasps_per_object, config.bins, rng), "stratified"
+    else:
+        obj = load_prepared(Path(run) / "objects" / name / "prepared")
+        picks = bandit_picks(obj, grasps_from_table(rows), label, config.policy, config.iterations,
+                             config.grasps_per_object)
+        selector = config.policy
+    return schema.SELECTION.table({"object": [name] * len(picks), "selector": [selector] * len(picks),
+                                   "grasp_id": ids[picks], "rank": np.arange(len(picks))})
+
+
+def selection_stage(store: RunStore, executor: Executor, names: list[str], config: SelectionConfig,
+                    label: LabelConfig, reporter: Reporter = SILENT) -> StageResult:
+    """Select the grasps of every labelled object not selected yet."""
+    tasks = [Task(n, select_object, (store.folder, n, config, label), labels={"object": n}) for n in names]
+
+    def on_result(result: TaskResult) -> None:
+        store.write_chunk("selection", result.task.id, result.value)
+
+    return run_stage(store, executor, "select", tasks, on_result, reporter, unit="object",
+                     is_done=lambda t: store.has_chunk("selection", t.id))
+
+
+def selected_grasps(store: RunStore) -> dict[str, np.ndarray]:
+    """{object: sorted distinct grasp ids} chosen by any selector."""
+    table = store.read_stage("selection", ["object", "selector", "rank"])
+    if table is None:
+        return {}
+    df = table.to_pandas()
+    return {name: np.unique(g.grasp_id.to_numpy()) for name, g in df.groupby("object", sort=True)}
