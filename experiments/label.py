@@ -1,11 +1,11 @@
 """The label stage: prepare each mesh, sample antipodal candidates, label P_F and epsilon.
 
 One task per object (``label_task``, run on the run's executor). Its result is stored as
-three chunks (``label_grasps``, ``label_draws`` and, last, ``label_objects``, whose
-presence marks the object done) and the prepared object under ``objects/<name>/prepared``.
+chunks (``label_grasps``, ``label_draws``, ``label_predictions`` and, last,
+``label_objects``, whose presence marks the object done) and the prepared object under ``objects/<name>/prepared``.
 A mesh that cannot be used is a result too: an ``objects`` row with status "error" and a
-one-line reason. ``write_label_tables`` rebuilds objects.parquet, grasps.parquet and
-draws.parquet from the chunks (columns: experiments.schema).
+one-line reason. ``write_label_tables`` rebuilds objects.parquet, grasps.parquet, draws.parquet and
+predictions.parquet from the chunks (columns: experiments.schema).
 """
 
 from __future__ import annotations
@@ -29,12 +29,14 @@ from experiments.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.store import RunStore
 from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, find_contacts, sample_antipodal
 from planning.mesh import MeshError, PrepareConfig, PreparedObject, prepare_file, save_prepared
-from planning.noise import NoiseModel, stream_seed
+from planning.noise import NOISE_CONDITIONS, NoiseModel, stream_seed
 from planning.pf import DrawOutcomes, PFEstimate, estimate_pf, nominal_epsilon
 from planning.quality import FrictionModel
 from sim.gripper import DEFAULT_GRIPPER, load_gripper
 
 log = logging.getLogger(__name__)
+# The chunk folders the label stage writes (label_objects last: it marks an object done).
+LABEL_STAGES = ("label_grasps", "label_draws", "label_predictions", "label_objects")
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,11 @@ class LabelConfig:
         (``for_gripper``), so they are never set by hand.
     gripper_collisions: also check, per draw, whether the open gripper's pads and palm
         start clear of the object, giving pf_clear beside pf (about 0.5 s per 25,000 draws).
+    noise_conditions: which perturbations the draws carry (planning.noise.NOISE_CONDITIONS):
+        "full" (the noise model as configured; always labelled, and the P_F of grasps.parquet)
+        and, to take the gap between analytic and simulated labels apart, "pose_only",
+        "friction_only", "none". Each condition labels (and a simulation simulates) its own
+        draws, all from the same random numbers.
     """
 
     seed: int = 0
@@ -55,6 +62,7 @@ class LabelConfig:
     confidence: float = 0.95
     gripper: str = DEFAULT_GRIPPER
     gripper_collisions: bool = True
+    noise_conditions: tuple[str, ...] = ("full",)
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
     noise: NoiseModel = field(default_factory=NoiseModel)
@@ -65,6 +73,14 @@ class LabelConfig:
             raise ValueError(f"n_draws must be at least 1, got {self.n_draws}")
         if not 0 < self.confidence < 1:
             raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
+        unknown = sorted(set(self.noise_conditions) - set(NOISE_CONDITIONS))
+        if unknown or "full" not in self.noise_conditions or len(set(self.noise_conditions)) < len(self.noise_conditions):
+            raise ValueError(f"noise_conditions must hold 'full' and others of {', '.join(NOISE_CONDITIONS)}, "
+                             f"each once; got {list(self.noise_conditions)}")
+
+    def noise_model(self, condition: str) -> NoiseModel:
+        """The noise model of one of the run's noise conditions."""
+        return self.noise.condition(condition)
 
     def for_gripper(self, gripper: str) -> "LabelConfig":
         """This config planned for the gripper profile ``gripper`` (a bundled name or a file):
@@ -87,19 +103,31 @@ def resolve_label_config(mapping: dict | None) -> LabelConfig:
     return config.for_gripper(config.gripper)
 
 
+@dataclass(frozen=True)
+class ConditionLabels:
+    """The labels of one noise condition: P_F estimates (K,) and per-draw outcomes (K, N)."""
+
+    estimate: PFEstimate
+    outcomes: DrawOutcomes
+
+
 @dataclass
 class ObjectLabels:
-    """One labelled object: its prepared form, K candidates, their nominal contacts,
-    P_F estimates, per-draw outcomes (K, M) and nominal epsilon (K,)."""
+    """One labelled object: its prepared form, K candidates, their nominal contacts and
+    nominal epsilon (K,), and the labels of each noise condition (``conditions["full"]`` is
+    the configured noise model's)."""
 
     source: ObjectSource
     obj: PreparedObject
     grasps: GraspSet
     contacts: Contacts
-    estimate: PFEstimate
-    outcomes: DrawOutcomes
+    conditions: dict[str, ConditionLabels]
     epsilon: np.ndarray
     seconds: float
+
+    @property
+    def estimate(self) -> PFEstimate:
+        return self.conditions["full"].estimate
 
 
 def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
@@ -113,15 +141,18 @@ def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
 
 def label_grasps(source: ObjectSource, obj: PreparedObject, grasps: GraspSet, config: LabelConfig,
                  start: float | None = None) -> ObjectLabels:
-    """Label given grasps of a prepared object: nominal contacts, P_F over the config's draws
-    (and the gripper clearance, if on), nominal epsilon."""
+    """Label given grasps of a prepared object: nominal contacts and epsilon, and for each noise
+    condition P_F over the config's draws (and the gripper clearance, if on)."""
     start = time.perf_counter() if start is None else start
     contacts = find_contacts(obj, grasps.centers, grasps.axes, grasps.width)
-    estimate, outcomes = estimate_pf(obj, grasps, config.noise, config.seed, config.n_draws,
-                                     config.friction, confidence=config.confidence,
-                                     jaws=config.sampler.jaws if config.gripper_collisions else None)
+    jaws = config.sampler.jaws if config.gripper_collisions else None
+    conditions = {}
+    for name in config.noise_conditions:
+        estimate, outcomes = estimate_pf(obj, grasps, config.noise_model(name), config.seed, config.n_draws,
+                                         config.friction, confidence=config.confidence, jaws=jaws)
+        conditions[name] = ConditionLabels(estimate, outcomes)
     epsilon = nominal_epsilon(obj, grasps, config.noise.friction_mean, config.friction)
-    return ObjectLabels(source, obj, grasps, contacts, estimate, outcomes, epsilon, time.perf_counter() - start)
+    return ObjectLabels(source, obj, grasps, contacts, conditions, epsilon, time.perf_counter() - start)
 
 
 def _xyz(prefix: str, arr: np.ndarray) -> dict[str, np.ndarray]:
@@ -155,18 +186,39 @@ def grasps_from_table(rows: pd.DataFrame) -> GraspSet:
 
 
 def draw_table(labels: ObjectLabels) -> pa.Table:
-    out = labels.outcomes
-    k, m = out.closure.shape
-    clear = out.gripper_clear.reshape(-1) if out.gripper_clear is not None else [None] * (k * m)
-    return schema.DRAWS.table({
-        "object": [labels.obj.name] * (k * m),
-        "grasp_id": np.repeat(np.arange(k), m),
-        "draw": np.tile(np.arange(m), k),
-        "friction": out.friction.reshape(-1),
-        "contact": [CONTACT_STATUS_NAMES[int(s)] for s in out.status.reshape(-1)],
-        "closure": out.closure.reshape(-1),
-        "gripper_clear": clear,
-    })
+    """The object's rows of draws.parquet: every draw of every noise condition."""
+    parts = []
+    for noise, c in labels.conditions.items():
+        out = c.outcomes
+        k, m = out.closure.shape
+        clear = out.gripper_clear.reshape(-1) if out.gripper_clear is not None else [None] * (k * m)
+        parts.append(schema.DRAWS.table({
+            "object": [labels.obj.name] * (k * m),
+            "grasp_id": np.repeat(np.arange(k), m),
+            "noise": [noise] * (k * m),
+            "draw": np.tile(np.arange(m), k),
+            "friction": out.friction.reshape(-1),
+            "contact": [CONTACT_STATUS_NAMES[int(s)] for s in out.status.reshape(-1)],
+            "closure": out.closure.reshape(-1),
+            "gripper_clear": clear,
+        }))
+    return pa.concat_tables(parts)
+
+
+def prediction_table(labels: ObjectLabels) -> pa.Table:
+    """The object's rows of predictions.parquet: every analytic predictor per grasp and noise condition."""
+    parts = []
+    k = len(labels.grasps)
+    for noise, c in labels.conditions.items():
+        e, out = c.estimate, c.outcomes
+        checked = out.gripper_clear is not None
+        parts.append(schema.PREDICTIONS.table({
+            "object": [labels.obj.name] * k, "grasp_id": np.arange(k), "noise": [noise] * k,
+            "n_draws": np.full(k, e.n_draws), "pf": e.pf, "pf_ci_low": e.ci_low, "pf_ci_high": e.ci_high,
+            "p_clear": out.gripper_clear.mean(axis=1) if checked else np.full(k, np.nan),
+            "pf_clear": e.pf_clear if checked else np.full(k, np.nan),
+        }))
+    return pa.concat_tables(parts)
 
 
 def object_row(source: ObjectSource, labels: ObjectLabels | None = None, error: str = "") -> dict:
@@ -198,7 +250,7 @@ def label_task(source: ObjectSource, config: LabelConfig) -> dict:
     except MeshError as exc:
         return {"row": object_row(source, error=exc.problem)}
     return {"row": object_row(source, labels), "grasps": grasp_table(labels), "draws": draw_table(labels),
-            "prepared": labels.obj, "seconds": labels.seconds}
+            "predictions": prediction_table(labels), "prepared": labels.obj, "seconds": labels.seconds}
 
 
 def store_labels(store: RunStore, name: str, value: dict) -> None:
@@ -213,6 +265,7 @@ def store_labels(store: RunStore, name: str, value: dict) -> None:
         tmp.rename(target)
         store.write_chunk("label_grasps", name, value["grasps"])
         store.write_chunk("label_draws", name, value["draws"])
+        store.write_chunk("label_predictions", name, value["predictions"])
     store.write_chunk("label_objects", name, objects_table([value["row"]]))
 
 
@@ -250,7 +303,8 @@ def write_label_tables(store: RunStore, sources: list[ObjectSource], selected: s
         flags = [(n, int(i)) in selected for n, i in zip(grasps["object"].to_pylist(), grasps["grasp_id"].to_pylist())]
         grasps = grasps.set_column(grasps.schema.get_field_index("selected"), "selected", pa.array(flags))
         store.write_table("grasps", grasps)
-        store.write_table("draws", store.read_stage("label_draws", ["object", "grasp_id", "draw"]))
+        store.write_table("draws", store.read_stage("label_draws", list(schema.DRAWS.key)))
+        store.write_table("predictions", store.read_stage("label_predictions", list(schema.PREDICTIONS.key)))
 
 
 def labelled_objects(store_or_folder: RunStore | Path) -> list[str]:

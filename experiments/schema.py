@@ -113,6 +113,8 @@ def _twist(prefix: str, doc: str) -> tuple[Column, ...]:
 OBJECT = Column("object", "string", doc="the object's unique name in the run")
 GRASP_ID = Column("grasp_id", "int64", doc="0..K-1; with the run seed and the object it keys the noise draws")
 DRAW = Column("draw", "int64", doc="draw index i: draw i of a grasp is a pure function of (seed, object, grasp_id, i)")
+NOISE = Column("noise", "string", doc='noise condition of the draws: "full" (the configured noise model), "pose_only", '
+                                      '"friction_only" or "none"; all from the same random numbers')
 CONDITION = (Column("engine", "string", doc='"mujoco" or "pybullet"'),
              Column("variant", "string", doc='contact-settings variant ("default" or a configured name)'),
              Column("protocol", "string", doc='"lift", "shake" or "pull"'))
@@ -165,12 +167,25 @@ GRASPS = TableSpec("grasps", "one per candidate grasp of every usable object", (
     Column("selected", "bool", doc="chosen for simulation by the selection stage (false when none ran)"),
 ))
 
-DRAWS = TableSpec("draws", "one per (grasp, label draw): the analytic label of every draw", ("object", "grasp_id", "draw"), (
-    OBJECT, GRASP_ID, DRAW,
+DRAWS = TableSpec("draws", "one per (grasp, noise condition, label draw): the analytic label of every draw",
+                  ("object", "grasp_id", "noise", "draw"), (
+    OBJECT, GRASP_ID, NOISE, DRAW,
     Column("friction", "float64", doc="the draw's friction coefficient"),
     Column("contact", "string", doc='jaw closing under the draw: "ok", "missed", "start_inside"'),
     Column("closure", "bool", doc="analytic force closure under the draw"),
     Column("gripper_clear", "bool", doc="the open gripper starts clear of the perturbed object (null: not checked)"),
+))
+
+PREDICTIONS = TableSpec("predictions", "one per (grasp, noise condition): every analytic predictor over the N label "
+                                       "draws", ("object", "grasp_id", "noise"), (
+    OBJECT, GRASP_ID, NOISE,
+    Column("n_draws", "int64", doc="label draws (N)"),
+    Column("pf", "float64", doc="P_F: fraction of the draws in force closure"),
+    Column("pf_ci_low", "float64", doc="Wilson score interval of P_F"),
+    Column("pf_ci_high", "float64"),
+    Column("p_clear", "float64", doc="fraction of the draws where the open gripper starts clear of the object "
+                                     "(clearance alone; NaN: not checked)"),
+    Column("pf_clear", "float64", doc="fraction of the draws in force closure with the gripper clear"),
 ))
 
 SELECTION = TableSpec("selection", "one per (object, selector, grasp) chosen for simulation",
@@ -194,7 +209,7 @@ ASSETS = TableSpec("assets", "one per (object, decomposition settings): the coll
 ))
 
 TRIAL_COLUMNS = (
-    OBJECT, GRASP_ID, DRAW, *CONDITION,
+    OBJECT, GRASP_ID, NOISE, DRAW, *CONDITION,
     Column("outcome", "string", doc='"held", "dropped", "missed", "start_in_collision" or "unstable" (docs/sim.md)'),
     Column("held", "bool", doc='outcome == "held": the simulated success'),
     Column("slip", "float64", "m", "palm", doc="object centre's motion in the palm frame, end of closing to end of trial"),
@@ -209,27 +224,28 @@ TRIAL_COLUMNS = (
     Column("analytic_contact", "string", doc="jaw closing of the same draw, analytically"),
     Column("closure", "bool", doc="analytic force closure of the same draw"),
     Column("gripper_clear", "bool", doc="the analytic clearance check of the same draw (null: not checked)"),
-    Column("pf", "float64", doc="the grasp's P_F"),
-    Column("pf_clear", "float64", doc="the grasp's P_F with the gripper's body checked"),
+    Column("pf", "float64", doc="the grasp's P_F under the same noise condition"),
+    Column("pf_clear", "float64", doc="the grasp's P_F with the gripper's body checked, same noise condition"),
     Column("epsilon", "float64", doc="the grasp's nominal Ferrari-Canny epsilon"),
 )
 # What a simulation worker returns per trial (the rest is joined from the analytic tables).
 SIM_COLUMNS = TRIAL_COLUMNS[:TRIAL_COLUMNS.index(next(c for c in TRIAL_COLUMNS if c.name == "friction"))]
 
-TRIALS = TableSpec("trials", "one per simulated trial (object, grasp, draw, engine, variant, protocol), "
-                             "with the analytic label of the same draw", ("object", "grasp_id", "draw", "engine",
-                                                                           "variant", "protocol"), TRIAL_COLUMNS)
+TRIALS = TableSpec("trials", "one per simulated trial (object, grasp, noise condition, draw, engine, variant, "
+                             "protocol), with the analytic label of the same draw",
+                   ("object", "grasp_id", "noise", "draw", "engine", "variant", "protocol"), TRIAL_COLUMNS)
 
 SIM_CHUNK = TableSpec("sim", "a simulation task's trials, before the analytic columns are joined",
                       TRIALS.key, SIM_COLUMNS)
 
-GRASP_TRIALS = TableSpec("grasp_trials", "one per (grasp, condition) that was simulated",
-                         ("object", "grasp_id", "engine", "variant", "protocol"), (
-    OBJECT, GRASP_ID, *CONDITION,
+GRASP_TRIALS = TableSpec("grasp_trials", "one per (grasp, noise condition, simulated condition) that was simulated",
+                         ("object", "grasp_id", "noise", "engine", "variant", "protocol"), (
+    OBJECT, GRASP_ID, NOISE, *CONDITION,
     Column("trials", "int64"),
     Column("held", "int64", doc="trials held"),
     Column("success_rate", "float64", doc="held / trials"),
-    Column("pf", "float64"), Column("pf_clear", "float64"), Column("epsilon", "float64"),
+    Column("pf", "float64", doc="P_F under the same noise condition (predictions.parquet)"),
+    Column("pf_clear", "float64"), Column("epsilon", "float64"),
     Column("analytic_rate", "float64", doc="fraction of the simulated draws in analytic force closure"),
     Column("mean_slip", "float64", "m", "palm"),
     *OUTCOME_COUNTS,
@@ -243,7 +259,7 @@ FAILURES = TableSpec("failures", "one per task that failed every attempt and has
     Column("error", "string", doc="the last attempt's exception, one line"),
 ))
 
-RUN_TABLES = (OBJECTS, GRASPS, DRAWS, SELECTION, ASSETS, TRIALS, GRASP_TRIALS, FAILURES)
+RUN_TABLES = (OBJECTS, GRASPS, DRAWS, PREDICTIONS, SELECTION, ASSETS, TRIALS, GRASP_TRIALS, FAILURES)
 
 RUN_FOLDER = (
     ("manifest.json", "kind, layout version, the pinned config of every stage that ran (label, selection, "

@@ -153,28 +153,32 @@ def simulation_tasks(store: RunStore, label: LabelConfig, config: SimulationConf
     tasks = []
     for (engine, variant, protocol), sim_config in variant_configs(config).items():
         key = _decomposition_key(sim_config.decomposition)
-        for name in sorted(selection):
-            if (name, key) in skip:
-                continue
-            ids = np.asarray(selection[name])
-            for block, start in enumerate(range(0, len(ids), per_task)):
-                chosen = ids[start:start + per_task]
-                grasp_set = grasps_from_table(df.loc[name].loc[chosen])
-                sim_task = SimTask(
-                    engine=engine, prepared=store.object_dir(name) / "prepared", cache_dir=cache,
-                    config=sim_config, object_id=name,
-                    centers=grasp_set.centers, axes=grasp_set.axes, approaches=grasp_set.approaches,
-                    width=grasp_set.width, grasp_ids=chosen, draw_ids=draw_ids, noise=label.noise, seed=label.seed)
-                tasks.append(Task(f"{name}__{engine}__{variant}__{protocol}__{block:04d}", simulate_block,
-                                  (sim_task, variant, protocol), size=len(chosen) * len(draw_ids),
-                                  labels={"object": name, "engine": engine, "variant": variant,
-                                          "protocol": protocol}))
+        for noise in label.noise_conditions:
+            for name in sorted(selection):
+                if (name, key) in skip:
+                    continue
+                ids = np.asarray(selection[name])
+                for block, start in enumerate(range(0, len(ids), per_task)):
+                    chosen = ids[start:start + per_task]
+                    grasp_set = grasps_from_table(df.loc[name].loc[chosen])
+                    sim_task = SimTask(
+                        engine=engine, prepared=store.object_dir(name) / "prepared", cache_dir=cache,
+                        config=sim_config, object_id=name,
+                        centers=grasp_set.centers, axes=grasp_set.axes, approaches=grasp_set.approaches,
+                        width=grasp_set.width, grasp_ids=chosen, draw_ids=draw_ids, noise=label.noise_model(noise),
+                        seed=label.seed)
+                    # The full-noise condition keeps the ids of runs that had one condition only.
+                    suffix = "" if noise == "full" else f"__{noise}"
+                    tasks.append(Task(f"{name}__{engine}__{variant}__{protocol}__{block:04d}{suffix}", simulate_block,
+                                      (sim_task, noise, variant, protocol), size=len(chosen) * len(draw_ids),
+                                      labels={"object": name, "engine": engine, "variant": variant,
+                                              "protocol": protocol}))
     # Largest blocks first, so that the last tasks to finish are short ones.
     tasks.sort(key=lambda t: -t.size)
     return tasks
 
 
-def simulate_block(task: SimTask, variant: str, protocol: str) -> pa.Table:
+def simulate_block(task: SimTask, noise: str, variant: str, protocol: str) -> pa.Table:
     """Worker: run one block and return its rows (one per grasp and draw), with the
     parameters of each draw (its twists; friction comes with the analytic label)."""
     batch = run_task(task)
@@ -184,6 +188,7 @@ def simulate_block(task: SimTask, variant: str, protocol: str) -> pa.Table:
     cols = {
         "object": [task.object_id] * (k * m),
         "grasp_id": np.repeat(np.asarray(task.grasp_ids), m),
+        "noise": [noise] * (k * m),
         "draw": np.tile(np.asarray(task.draw_ids), k),
         "engine": [task.engine] * (k * m), "variant": [variant] * (k * m), "protocol": [protocol] * (k * m),
         "outcome": outcome,
@@ -218,13 +223,16 @@ def write_trial_tables(store: RunStore) -> None:
     sim = store.read_stage("sim", list(schema.TRIALS.key))
     if sim is None:
         return
-    labels = store.read_stage("label_draws", ["object", "grasp_id", "draw"]).to_pandas()
+    labels = store.read_stage("label_draws", list(schema.DRAWS.key)).to_pandas()
+    predictions = store.read_stage("label_predictions", list(schema.PREDICTIONS.key)).to_pandas()
     grasps = store.read_stage("label_grasps", ["object", "grasp_id"]).to_pandas()
-    d = sim.to_pandas().merge(labels, on=["object", "grasp_id", "draw"], how="left", validate="many_to_one")
-    d = d.merge(grasps[["object", "grasp_id", "pf", "pf_clear", "epsilon"]], on=["object", "grasp_id"], how="left")
+    d = sim.to_pandas().merge(labels, on=list(schema.DRAWS.key), how="left", validate="many_to_one")
+    d = d.merge(predictions[["object", "grasp_id", "noise", "pf", "pf_clear"]], on=["object", "grasp_id", "noise"],
+                how="left", validate="many_to_one")
+    d = d.merge(grasps[["object", "grasp_id", "epsilon"]], on=["object", "grasp_id"], how="left")
     d = d.rename(columns={"contact": "analytic_contact"})
     store.write_table("trials", schema.TRIALS.from_frame(d))
-    keys = ["object", "grasp_id", "engine", "variant", "protocol"]
+    keys = ["object", "grasp_id", "noise", "engine", "variant", "protocol"]
     per = d.groupby(keys, sort=True).agg(
         trials=("held", "size"), held=("held", "sum"), success_rate=("held", "mean"), pf=("pf", "first"),
         pf_clear=("pf_clear", "first"), epsilon=("epsilon", "first"), analytic_rate=("closure", "mean"),

@@ -25,7 +25,7 @@ from pathlib import Path
 from experiments import schema
 from experiments.config import ConfigError, apply_overrides, build, load_toml, to_dict
 from experiments.executors import Executor, ExecutorConfig
-from experiments.label import LabelConfig, label_stage, labelled_objects, write_label_tables
+from experiments.label import LABEL_STAGES, LabelConfig, label_stage, labelled_objects, write_label_tables
 from experiments.objects import ObjectSource, load_manifest, sources_from_paths
 from experiments.selection import SelectionConfig, selected_grasps, selection_stage
 from experiments.simulate import (SimulationConfig, assets_stage, default_settings, simulation_stage, simulation_tasks,
@@ -180,7 +180,7 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
     with RunStore(out, RUN_KIND, pinned) as store, \
             Executor(executor, ray_temp_dir=store.folder / "ray") as ex:
         if copy_from is not None and Path(copy_from).resolve() != store.folder.resolve():
-            store.copy_stages_from(copy_from, ("label_objects", "label_grasps", "label_draws"))
+            store.copy_stages_from(copy_from, LABEL_STAGES)
         stages["label"] = label_stage(store, ex, sources, label, reporter)
         names = [n for n in labelled_objects(store) if only is None or n in only]
         if selection is not None:

@@ -20,6 +20,7 @@ numbers, so any draw can be produced on its own, in any order, on any machine.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from dataclasses import dataclass
 
@@ -27,6 +28,7 @@ import numpy as np
 from scipy.special import ndtri
 from scipy.spatial.transform import Rotation
 
+NOISE_CONDITIONS = ("full", "pose_only", "friction_only", "none")
 # Philox4x64 yields 4 words per counter step; a draw takes 4 steps (16 words, 13 used).
 _WORDS_PER_DRAW = 16
 _COUNTER_STEPS_PER_DRAW = 4
@@ -56,6 +58,22 @@ class NoiseModel:
         return NoiseModel(self.object_translation * factor, self.object_rotation * factor,
                           self.gripper_translation * factor, self.gripper_rotation * factor,
                           self.friction_mean, self.friction_std * factor)
+
+    def condition(self, name: str) -> "NoiseModel":
+        """The model with only some of its perturbations (NOISE_CONDITIONS): "full" (all of them),
+        "pose_only" (object and gripper pose, friction fixed at its mean), "friction_only"
+        (friction only, poses exact) or "none" (the nominal grasp at the mean friction). The
+        draws of every condition come from the same random numbers, so they pair up draw by draw."""
+        if name == "full":
+            return self
+        if name == "pose_only":
+            return dataclasses.replace(self, friction_std=0.0)
+        if name == "friction_only":
+            return dataclasses.replace(self, object_translation=0.0, object_rotation=0.0,
+                                       gripper_translation=0.0, gripper_rotation=0.0)
+        if name == "none":
+            return self.scaled(0.0)
+        raise ValueError(f"unknown noise condition {name!r} (expected one of {', '.join(NOISE_CONDITIONS)})")
 
 
 @dataclass(frozen=True)
