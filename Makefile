@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean
+.PHONY: demo test test-slow bench report-screenshot clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,14 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	for b in pf sim bandits scale db; do $(BIN)/python -m experiments.bench.$$b || exit 1; done
+
+# A screenshot of a run's report as a browser shows it (default: the demo's), with Debian's
+# Chromium, installed here if it is missing: RUN=results/NAME make report-screenshot
+RUN ?= results/demo
+report-screenshot: $(STAMP)
+	command -v chromium >/dev/null || { apt-get update -qq && apt-get install -y -qq chromium; } || \
+		{ echo "install Debian's chromium package (as root: apt-get install chromium)"; exit 1; }
+	$(BIN)/python -m experiments.browser $(RUN)
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

@@ -121,3 +121,122 @@ def top_k_success(groups: np.ndarray, scores: np.ndarray, success: np.ndarray, k
     if not means:
         return float("nan"), float("nan")
     return float(np.mean(means)), float(np.mean(precisions))
+
+
+# -- per-grasp statistics under bootstrap weights ------------------------------------------------------
+#
+# A run's numbers come in clusters: draws of one grasp share its geometry, and grasps of one
+# object share its shape. Resampling draws or grasps as if independent gives intervals that
+# are too narrow, so intervals resample objects, and grasps inside each resampled object
+# (a two-stage bootstrap), keeping each grasp's draws together. Every statistic below takes
+# per-grasp inputs and per-grasp multiplicities w (R, G), and is exact for w = 1 (the
+# unweighted statistic over all grasps and their draws), so all R replicates are computed at
+# once, vectorised: no per-replicate Python loop over grasps.
+
+class ObjectBootstrap:
+    """Multiplicities (R, G) of G grasps in R two-stage bootstrap replicates: objects drawn
+    with replacement, then, for every drawn object, its grasps drawn with replacement.
+
+    objects: (G,) the object of each grasp. reps: R. Seeded: the same inputs give the same
+    replicates, so every statistic of one report is resampled alike."""
+
+    def __init__(self, objects: np.ndarray, reps: int = 1000, seed: int = 0, level: float = 0.95):
+        objects = np.asarray(objects)
+        self.level = level
+        names, inverse = np.unique(objects, return_inverse=True)
+        self.n_objects = len(names)
+        rng = np.random.default_rng(seed)
+        weights = np.zeros((reps, len(objects)), dtype=np.int64)
+        members = [np.flatnonzero(inverse == o) for o in range(len(names))]
+        picks = rng.integers(0, len(names), size=(reps, len(names)))
+        for o, idx in enumerate(members):
+            copies = (picks == o).sum(axis=1)                             # (R,) times object o was drawn
+            for r in np.flatnonzero(copies):
+                weights[r, idx] = rng.multinomial(copies[r] * len(idx), np.full(len(idx), 1.0 / len(idx)))
+        self.weights = weights
+
+    def estimate(self, statistic, *arrays) -> Estimate:
+        """statistic(*arrays, weights) evaluated at weights 1 and at every replicate (weights (R, G)
+        -> (R,)); the percentile interval of the finite replicates. NaN interval with fewer than
+        three objects (no interval can be honest)."""
+        g = self.weights.shape[1]
+        value = float(statistic(*arrays, np.ones((1, g)))[0])
+        if self.n_objects < 3 or np.isnan(value):
+            return Estimate(value, float("nan"), float("nan"))
+        samples = np.asarray(statistic(*arrays, self.weights), dtype=float)
+        samples = samples[np.isfinite(samples)]
+        if not len(samples):
+            return Estimate(value, float("nan"), float("nan"))
+        lo, hi = np.percentile(samples, [50 * (1 - self.level), 50 * (1 + self.level)])
+        return Estimate(value, float(lo), float(hi))
+
+
+def _weighted_ranks(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Mid-ranks (R, G) of values x (G,) in samples where value g appears w[r, g] times."""
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
+    ws = w[:, order].astype(float)
+    # Ties share one rank: sum the weights over each run of equal values.
+    starts = np.r_[True, xs[1:] != xs[:-1]]
+    group = np.cumsum(starts) - 1
+    group_w = np.zeros((w.shape[0], group[-1] + 1))
+    np.add.at(group_w.T, group, ws.T)
+    below = np.cumsum(group_w, axis=1) - group_w
+    mid = below + (group_w + 1.0) / 2.0
+    ranks = np.empty_like(ws)
+    ranks[:, order] = mid[:, group]
+    return ranks
+
+
+def weighted_spearman(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Spearman's rho (R,) of per-grasp x, y (G,) in samples with multiplicities w (R, G); NaN
+    where either variable is constant in the sample."""
+    w = np.atleast_2d(w).astype(float)
+    rx, ry = _weighted_ranks(np.asarray(x, float), w), _weighted_ranks(np.asarray(y, float), w)
+    total = w.sum(axis=1, keepdims=True)
+    mx, my = (w * rx).sum(1, keepdims=True) / total, (w * ry).sum(1, keepdims=True) / total
+    cov = (w * (rx - mx) * (ry - my)).sum(1)
+    vx, vy = (w * (rx - mx) ** 2).sum(1), (w * (ry - my) ** 2).sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where((vx > 1e-12) & (vy > 1e-12), cov / np.sqrt(vx * vy), np.nan)
+
+
+def weighted_auc(score: np.ndarray, positives: np.ndarray, negatives: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """ROC-AUC (R,) of a per-grasp score (G,) for per-draw outcomes, each grasp contributing
+    positives[g] and negatives[g] draws, in samples with multiplicities w (R, G); ties count one
+    half (the Mann-Whitney statistic). NaN where a sample has no positive or no negative."""
+    w = np.atleast_2d(w).astype(float)
+    score = np.asarray(score, float)
+    order = np.argsort(score, kind="stable")
+    s = score[order]
+    pos = w[:, order] * np.asarray(positives, float)[order]
+    neg = w[:, order] * np.asarray(negatives, float)[order]
+    starts = np.r_[True, s[1:] != s[:-1]]
+    group = np.cumsum(starts) - 1
+    gp = np.zeros((w.shape[0], group[-1] + 1))
+    gn = np.zeros_like(gp)
+    np.add.at(gp.T, group, pos.T)
+    np.add.at(gn.T, group, neg.T)
+    below = np.cumsum(gn, axis=1) - gn
+    n_pos, n_neg = gp.sum(1), gn.sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where((n_pos > 0) & (n_neg > 0), (gp * (below + 0.5 * gn)).sum(1) / (n_pos * n_neg), np.nan)
+
+
+def weighted_kappa(tp: np.ndarray, fp: np.ndarray, fn: np.ndarray, tn: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Cohen's kappa (R,) of a per-draw binary prediction against per-draw outcomes, from each
+    grasp's counts of true/false positives/negatives (G,), in samples with multiplicities w (R, G)."""
+    w = np.atleast_2d(w).astype(float)
+    a, b, c, d = (w @ np.asarray(v, float) for v in (tp, fp, fn, tn))
+    n = a + b + c + d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        observed = (a + d) / n
+        chance = ((a + b) * (a + c) + (c + d) * (b + d)) / n ** 2
+        return np.where(chance < 1.0, (observed - chance) / (1.0 - chance), np.nan)
+
+
+def weighted_mean(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Mean (R,) of per-grasp values x (G,) in samples with multiplicities w (R, G)."""
+    w = np.atleast_2d(w).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (w @ np.asarray(x, float)) / w.sum(axis=1)

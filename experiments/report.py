@@ -1,96 +1,197 @@
-"""`dexsim report RUN`: how well does analytic P_F predict simulated success? An HTML page,
-PNG plots, and the same numbers as CSV.
+"""`dexsim report RUN`: why does analytic P_F predict a simulated hold as well (or as badly) as it
+does? An HTML page that states its conclusion first, PNG plots, and every number as CSV.
 
-A condition is one (engine, contact-settings variant, protocol). For each:
-per grasp, P_F against the simulated success rate (Spearman and Kendall with
-cluster-bootstrap 95 % intervals, a calibration table, precision of the
-top-k grasps by P_F); per draw, ROC-AUC of P_F for predicting success, and,
-thanks to the shared noise draws, the confusion matrix of analytic force
-closure against held / not held with Cohen's kappa. Across engines, the
-agreement of PyBullet and MuJoCo on the same draws; across variants, the
-spread of the simulated label. A draw counts as a success only when its
-outcome is "held": dropped, missed, start_in_collision and unstable all fail.
+A *simulated condition* is (noise condition, engine, contact/gripper variant, protocol); the
+*main* conditions use the full noise model, the default variant and the first protocol. Every
+analytic *predictor* (PREDICTORS: clearance alone, force closure under each soft-finger model,
+the same with clearance, load-aware, pad contacts, ...) is scored against the simulated
+outcome of the very same draws: ROC-AUC of its per-grasp probability for a per-trial hold,
+Spearman of its per-grasp probability with the per-grasp success rate, and Cohen's kappa of
+its per-draw verdict against held. Intervals are 95 % from a bootstrap over objects, and over
+grasps inside the resampled objects (experiments.metrics.ObjectBootstrap). Metrics condition
+only on what the planner knows, never on the simulator's outcome. A trial succeeds only when
+its outcome is "held".
 """
 
 from __future__ import annotations
 
 import html
+import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
-from experiments import schema
-from experiments.metrics import (Estimate, calibration, cluster_bootstrap, cohen_kappa, confusion, kendall,
-                                 roc_auc, spearman, top_k_success)
+from experiments import plots, schema
+from experiments.metrics import (Estimate, ObjectBootstrap, cohen_kappa, spearman, top_k_success, weighted_auc,
+                                 weighted_kappa, weighted_spearman)
 from experiments.store import RunFolderError, atomic_write_text
 
-CONDITION = ["engine", "variant", "protocol"]
+log = logging.getLogger(__name__)
+
+CONDITION = ["noise", "engine", "variant", "protocol"]
 TOP_K = (1, 5, 10)
+
+
+@dataclass(frozen=True)
+class Predictor:
+    """An analytic predictor of a simulated hold: its key and label, its per-grasp probability
+    (a column of predictions.parquet), its per-draw verdict (from the trials table), and, when it
+    is another predictor plus one modelling element, that predictor's key and the element."""
+
+    key: str
+    label: str
+    grasp_column: str
+    draw: Callable[[pd.DataFrame], pd.Series]
+    base: str = ""
+    element: str = ""
+
+
+def _col(name: str) -> Callable[[pd.DataFrame], pd.Series]:
+    return lambda d: d[name].astype("boolean")
+
+
+PREDICTORS = (
+    Predictor("clearance", "gripper clear (clearance alone)", "p_clear", _col("gripper_clear")),
+    Predictor("fc_paper", "force closure (paper soft finger)", "pf", _col("closure")),
+    Predictor("fc_paper_clear", "force closure + gripper clear", "pf_clear",
+              lambda d: d.closure.astype("boolean") & d.gripper_clear.astype("boolean"),
+              base="fc_paper", element="the gripper-body clearance check"),
+)
+BASELINE = "fc_paper"
 
 
 @dataclass
 class RunTables:
     objects: pd.DataFrame
     grasps: pd.DataFrame
-    draws: pd.DataFrame
+    predictions: pd.DataFrame
+    trials: pd.DataFrame
     failures: pd.DataFrame
+    assets: pd.DataFrame
 
 
 def load_tables(run: Path) -> RunTables:
     """The tables the report reads. Raises RunFolderError when the run has no simulated trials."""
-    draws = schema.read(run, schema.TRIALS, required=False)
-    if draws.empty:
+    trials = schema.read(run, schema.TRIALS, required=False)
+    if trials.empty:
         raise RunFolderError(f"{run}: no simulated trials to report on (run `dexsim simulate {run}` first)")
-    return RunTables(schema.read(run, schema.OBJECTS, required=False), schema.read(run, schema.GRASPS, required=False),
-                     draws, schema.read(run, schema.FAILURES, required=False))
+    return RunTables(*(schema.read(run, spec, required=False) for spec in
+                       (schema.OBJECTS, schema.GRASPS, schema.PREDICTIONS)), trials,
+                     schema.read(run, schema.FAILURES, required=False), schema.read(run, schema.ASSETS, required=False))
 
 
-def grasp_outcomes(draws: pd.DataFrame) -> pd.DataFrame:
-    """Per (condition, object, grasp): trials, success rate, P_F, epsilon."""
-    g = draws.groupby(CONDITION + ["object", "grasp_id"], sort=True)
-    return g.agg(trials=("held", "size"), success=("held", "mean"), pf=("pf", "first"),
-                 pf_clear=("pf_clear", "first"), epsilon=("epsilon", "first"),
-                 analytic=("closure", "mean")).reset_index()
+def available_predictors(t: RunTables) -> list[Predictor]:
+    """The predictors this run can score: their per-grasp column exists and is not all missing."""
+    out = []
+    for p in PREDICTORS:
+        if p.grasp_column in t.predictions and t.predictions[p.grasp_column].notna().any():
+            out.append(p)
+    return out
 
 
-def condition_summary(draws: pd.DataFrame, reps: int, seed: int = 0) -> pd.DataFrame:
-    """One row of metrics per condition."""
-    rows = []
-    per_grasp = grasp_outcomes(draws)
-    for key, d in draws.groupby(CONDITION, sort=True):
-        g = per_grasp.set_index(CONDITION).loc[key].reset_index() if len(per_grasp) else per_grasp
-        gkey = (g.object + "/" + g.grasp_id.astype(str)).to_numpy()
-        dkey = (d.object + "/" + d.grasp_id.astype(str)).to_numpy()
+def condition_label(key: tuple) -> str:
+    noise, engine, variant, protocol = key
+    parts = [engine, variant if variant != "default" else "", protocol if protocol != "lift" else "",
+             {"full": "", "pose_only": "pose noise only", "friction_only": "friction noise only",
+              "none": "no noise"}.get(noise, noise)]
+    return " / ".join(p for p in parts if p) or engine
+
+
+def main_conditions(trials: pd.DataFrame) -> list[tuple]:
+    """The headline conditions: full noise (or the first there is), default variant, first protocol."""
+    noise = "full" if "full" in set(trials.noise) else sorted(trials.noise.unique())[0]
+    variant = "default" if "default" in set(trials.variant) else sorted(trials.variant.unique())[0]
+    protocol = sorted(trials.protocol.unique())[0]
+    return [(noise, e, variant, protocol) for e in sorted(trials.engine.unique())]
+
+
+# -- per-grasp tables -------------------------------------------------------------------------------------
+
+def grasp_outcomes(t: RunTables, predictors: list[Predictor]) -> pd.DataFrame:
+    """Per (condition, object, grasp): trials, held, success rate, P_F, epsilon, each predictor's
+    per-grasp probability (score_<key>) and its per-draw counts against held (tp_/fp_/fn_/tn_<key>)."""
+    d = t.trials.copy()
+    cols = {}
+    for p in predictors:
+        verdict = p.draw(d).fillna(False).to_numpy(bool)
         held = d.held.to_numpy(bool)
-        closure = d.closure.to_numpy(bool)
-        pf_draw = d.pf.to_numpy(float)
-        est: dict[str, Estimate] = {
-            "spearman": cluster_bootstrap(spearman, gkey, (g.pf.to_numpy(), g.success.to_numpy()), reps, seed),
-            "kendall": cluster_bootstrap(kendall, gkey, (g.pf.to_numpy(), g.success.to_numpy()), reps, seed),
-            "auc_pf": cluster_bootstrap(roc_auc, dkey, (pf_draw, held), reps, seed),
-            "auc_epsilon": cluster_bootstrap(roc_auc, dkey, (d.epsilon.to_numpy(float), held), reps, seed),
-            "kappa_closure": cluster_bootstrap(cohen_kappa, dkey, (closure, held), reps, seed),
-        }
-        if d.pf_clear.notna().all():
-            # The same predictors with the gripper's body checked analytically (planning.approach).
-            clear = d.gripper_clear.to_numpy(bool)
-            est["spearman_clear"] = cluster_bootstrap(spearman, gkey, (g.pf_clear.to_numpy(), g.success.to_numpy()),
-                                                      reps, seed)
-            est["auc_pf_clear"] = cluster_bootstrap(roc_auc, dkey, (d.pf_clear.to_numpy(float), held), reps, seed)
-            est["kappa_closure_clear"] = cluster_bootstrap(cohen_kappa, dkey, (closure & clear, held), reps, seed)
-        clean = d.outcome.to_numpy() != "start_in_collision"
-        est["auc_pf_clean_start"] = cluster_bootstrap(roc_auc, dkey[clean], (pf_draw[clean], held[clean]), reps, seed)
-        row = dict(zip(CONDITION, key)) | {"grasps": len(g), "draws": len(d), "success_rate": held.mean(),
-                                           "success_rate_clean_start": held[clean].mean() if clean.any() else np.nan,
-                                           "mean_pf": g.pf.mean(), "brier": float(np.mean((pf_draw - held) ** 2)),
-                                           "closure_accuracy": float((closure == held).mean())}
-        for name, e in est.items():
-            row |= {name: e.value, f"{name}_low": e.low, f"{name}_high": e.high}
-        cm = confusion(closure, held)
-        row |= {"tn": cm[0, 0], "fp": cm[0, 1], "fn": cm[1, 0], "tp": cm[1, 1]}
+        cols |= {f"tp_{p.key}": verdict & held, f"fp_{p.key}": verdict & ~held,
+                 f"fn_{p.key}": ~verdict & held, f"tn_{p.key}": ~verdict & ~held}
+    d = pd.concat([d, pd.DataFrame(cols, index=d.index)], axis=1)
+    agg = {"trials": ("held", "size"), "held": ("held", "sum"), "epsilon": ("epsilon", "first")}
+    agg |= {c: (c, "sum") for c in cols}
+    g = d.groupby(CONDITION + ["object", "grasp_id"], sort=True).agg(**agg).reset_index()
+    g["success"] = g.held / g.trials
+    scores = t.predictions[["object", "grasp_id", "noise"] + [p.grasp_column for p in predictors]]
+    scores = scores.loc[:, ~scores.columns.duplicated()]
+    g = g.merge(scores, on=["object", "grasp_id", "noise"], how="left", validate="many_to_one")
+    for p in predictors:
+        g[f"score_{p.key}"] = g[p.grasp_column]
+    if "pf" not in g:
+        g = g.merge(t.predictions[["object", "grasp_id", "noise", "pf"]], on=["object", "grasp_id", "noise"])
+    return g
+
+
+class _Bootstraps:
+    """One ObjectBootstrap per set of grasps (conditions with the same grasps share replicates)."""
+
+    def __init__(self, reps: int, seed: int):
+        self.reps, self.seed, self._cache = reps, seed, {}
+
+    def __call__(self, g: pd.DataFrame) -> ObjectBootstrap:
+        key = tuple(zip(g.object, g.grasp_id))
+        if key not in self._cache:
+            self._cache[key] = ObjectBootstrap(g.object.to_numpy(), self.reps, self.seed)
+        return self._cache[key]
+
+
+def _estimates(boot: ObjectBootstrap, g: pd.DataFrame, p: Predictor) -> dict[str, Estimate]:
+    score = g[f"score_{p.key}"].to_numpy(float)
+    ok = np.isfinite(score)
+    if not ok.all():
+        g, score = g[ok], score[ok]
+        boot = ObjectBootstrap(g.object.to_numpy(), boot.weights.shape[0])
+    held, trials = g.held.to_numpy(float), g.trials.to_numpy(float)
+    counts = [g[f"{c}_{p.key}"].to_numpy(float) for c in ("tp", "fp", "fn", "tn")]
+    return {"auc": boot.estimate(weighted_auc, score, held, trials - held),
+            "spearman": boot.estimate(weighted_spearman, score, held / trials),
+            "kappa": boot.estimate(weighted_kappa, *counts)}
+
+
+def decomposition(per_grasp: pd.DataFrame, predictors: list[Predictor], reps: int = 1000,
+                  seed: int = 0) -> pd.DataFrame:
+    """One row per (predictor, simulated condition): ROC-AUC, Spearman and kappa with 95 % intervals
+    from the bootstrap over objects, and the counts behind them."""
+    boots = _Bootstraps(reps, seed)
+    rows = []
+    for key, g in per_grasp.groupby(CONDITION, sort=True):
+        boot = boots(g)
+        for p in predictors:
+            est = _estimates(boot, g, p)
+            row = dict(zip(CONDITION, key)) | {"condition": condition_label(key), "predictor": p.key,
+                                               "predictor_label": p.label, "objects": g.object.nunique(),
+                                               "grasps": len(g), "trials": int(g.trials.sum())}
+            for name, e in est.items():
+                row |= {name: e.value, f"{name}_low": e.low, f"{name}_high": e.high}
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def condition_summary(per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) -> pd.DataFrame:
+    """One row per simulated condition: trials, success rate, mean P_F (each with an interval over
+    objects), top-k precision of P_F per object."""
+    boots = _Bootstraps(reps, seed)
+    rows = []
+    for key, g in per_grasp.groupby(CONDITION, sort=True):
+        boot = boots(g)
+        success = boot.estimate(lambda h, n, w: (w @ h) / (w @ n), g.held.to_numpy(float), g.trials.to_numpy(float))
+        row = dict(zip(CONDITION, key)) | {"condition": condition_label(key), "objects": g.object.nunique(),
+                                           "grasps": len(g), "trials": int(g.trials.sum()),
+                                           "success_rate": success.value, "success_rate_low": success.low,
+                                           "success_rate_high": success.high, "mean_pf": float(g.pf.mean())}
         for k in TOP_K:
             mean, precision = top_k_success(g.object.to_numpy(), g.pf.to_numpy(), g.success.to_numpy(), k)
             row |= {f"top{k}_success": mean, f"top{k}_precision": precision}
@@ -98,226 +199,375 @@ def condition_summary(draws: pd.DataFrame, reps: int, seed: int = 0) -> pd.DataF
     return pd.DataFrame(rows)
 
 
-def engine_agreement(draws: pd.DataFrame) -> pd.DataFrame:
-    """PyBullet against MuJoCo on the same (object, grasp, draw) per variant and protocol."""
-    wide = draws.pivot_table(index=["variant", "protocol", "object", "grasp_id", "draw"], columns="engine",
-                             values="held", aggfunc="first")
-    engines = sorted(draws.engine.unique())
+def calibration_table(per_grasp: pd.DataFrame, column: str = "pf", bins: int = 10, reps: int = 1000,
+                      seed: int = 0) -> pd.DataFrame:
+    """Per condition and bin of a per-grasp probability: grasps, trials, mean probability, mean
+    simulated success with its 95 % interval (bootstrap over objects)."""
     rows = []
-    for i, a in enumerate(engines):
-        for b in engines[i + 1:]:
-            pair = wide[[a, b]].dropna()
-            for (variant, protocol), sub in pair.groupby(level=["variant", "protocol"]):
-                x, y = sub[a].to_numpy(bool), sub[b].to_numpy(bool)
-                rows.append({"engine_a": a, "engine_b": b, "variant": variant, "protocol": protocol,
-                             "draws": len(sub), "agreement": float((x == y).mean()), "kappa": cohen_kappa(x, y),
-                             "both_held": int((x & y).sum()), "only_a": int((x & ~y).sum()),
-                             "only_b": int((~x & y).sum()), "neither": int((~x & ~y).sum())})
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    for key, g in per_grasp.groupby(CONDITION, sort=True):
+        which = np.clip(np.digitize(g[column].to_numpy(float), edges[1:-1]), 0, bins - 1)
+        boot = ObjectBootstrap(g.object.to_numpy(), reps, seed)
+        for b in range(bins):
+            sel = which == b
+            row = dict(zip(CONDITION, key)) | {"bin_low": edges[b], "bin_high": edges[b + 1], "grasps": int(sel.sum()),
+                                               "trials": int(g.trials[sel].sum())}
+            if sel.any():
+                mask = sel.astype(float)
+                est = boot.estimate(lambda s, m, w: _masked_mean(s, m, w), g.success.to_numpy(float), mask)
+                row |= {"mean_predicted": float(g[column][sel].mean()), "success": est.value,
+                        "success_low": est.low, "success_high": est.high}
+            else:
+                row |= {"mean_predicted": np.nan, "success": np.nan, "success_low": np.nan, "success_high": np.nan}
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
-def variant_spread(draws: pd.DataFrame) -> pd.DataFrame:
-    """Per engine and protocol: success per variant, and how far each grasp's success rate
+def _masked_mean(x: np.ndarray, mask: np.ndarray, w: np.ndarray) -> np.ndarray:
+    ww = np.atleast_2d(w) * mask
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (ww @ x) / ww.sum(axis=1)
+
+
+def outcome_bins(trials: pd.DataFrame, bins: int = 5) -> pd.DataFrame:
+    """Fractions of each outcome per P_F bin, per condition (trials counted in each bin)."""
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    d = trials.assign(bin=pd.cut(trials.pf, edges, include_lowest=True).astype(str))
+    counts = d.groupby(CONDITION + ["bin"], observed=True).outcome.value_counts().unstack(fill_value=0)
+    total = counts.sum(axis=1)
+    out = counts.div(total, axis=0).reset_index()
+    out["trials"] = total.to_numpy()
+    return out
+
+
+def engine_agreement(trials: pd.DataFrame) -> pd.DataFrame:
+    """PyBullet against MuJoCo on the same (object, grasp, noise, draw) per variant and protocol:
+    on all draws, and on the draws that started clear of the object in both engines."""
+    index = ["noise", "variant", "protocol", "object", "grasp_id", "draw"]
+    held = trials.pivot_table(index=index, columns="engine", values="held", aggfunc="first")
+    clear = trials.assign(clear=trials.outcome != "start_in_collision").pivot_table(
+        index=index, columns="engine", values="clear", aggfunc="first")
+    engines = sorted(trials.engine.unique())
+    rows = []
+    for i, a in enumerate(engines):
+        for b in engines[i + 1:]:
+            pair = held[[a, b]].dropna()
+            both_clear = clear[[a, b]].reindex(pair.index).fillna(False).all(axis=1)
+            for (noise, variant, protocol), sub in pair.groupby(level=["noise", "variant", "protocol"]):
+                for subset, mask in (("all draws", np.ones(len(sub), bool)),
+                                     ("clear start in both", both_clear.loc[sub.index].to_numpy(bool))):
+                    x, y = sub[a].to_numpy(bool)[mask], sub[b].to_numpy(bool)[mask]
+                    rows.append({"noise": noise, "variant": variant, "protocol": protocol, "draws": subset,
+                                 "n": int(mask.sum()), "agreement": float((x == y).mean()) if len(x) else np.nan,
+                                 "kappa": cohen_kappa(x, y), f"held in {a} only": int((x & ~y).sum()),
+                                 f"held in {b} only": int((~x & y).sum()), "held in both": int((x & y).sum()),
+                                 "held in neither": int((~x & ~y).sum())})
+    return pd.DataFrame(rows)
+
+
+def variant_spread(per_grasp: pd.DataFrame) -> pd.DataFrame:
+    """Per engine, protocol and noise: success per variant, and how far each grasp's success rate
     moves across variants (mean over grasps of the per-grasp standard deviation)."""
     rows = []
-    for (engine, protocol), d in draws.groupby(["engine", "protocol"], sort=True):
+    for (noise, engine, protocol), d in per_grasp.groupby(["noise", "engine", "protocol"], sort=True):
         if d.variant.nunique() < 2:
             continue
-        per = d.groupby(["variant", "object", "grasp_id"]).held.mean().unstack("variant")
+        per = d.pivot_table(index=["object", "grasp_id"], columns="variant", values="success")
         spread = float(per.std(axis=1, ddof=0).mean())
         base = per["default"] if "default" in per else per.iloc[:, 0]
         for variant in per.columns:
-            rows.append({"engine": engine, "protocol": protocol, "variant": variant,
+            rows.append({"noise": noise, "engine": engine, "protocol": protocol, "variant": variant,
                          "success_rate": float(per[variant].mean()),
                          "spearman_vs_default": spearman(base.to_numpy(), per[variant].to_numpy()),
                          "mean_grasp_spread": spread})
     return pd.DataFrame(rows)
 
 
-def per_object(draws: pd.DataFrame) -> pd.DataFrame:
-    g = grasp_outcomes(draws)
+def per_object(per_grasp: pd.DataFrame) -> pd.DataFrame:
     rows = []
-    for (engine, variant, protocol, obj), sub in g.groupby(CONDITION + ["object"], sort=True):
-        rows.append({"engine": engine, "variant": variant, "protocol": protocol, "object": obj,
-                     "grasps": len(sub), "mean_pf": sub.pf.mean(), "success_rate": sub.success.mean(),
-                     "spearman": spearman(sub.pf.to_numpy(), sub.success.to_numpy())})
+    for key, sub in per_grasp.groupby(CONDITION + ["object"], sort=True):
+        rows.append(dict(zip(CONDITION + ["object"], key)) | {
+            "grasps": len(sub), "trials": int(sub.trials.sum()), "mean_pf": sub.pf.mean(),
+            "success_rate": sub.held.sum() / sub.trials.sum(),
+            "spearman": spearman(sub.pf.to_numpy(), sub.success.to_numpy())})
     return pd.DataFrame(rows)
 
 
-def surprising_draws(draws: pd.DataFrame, n: int) -> pd.DataFrame:
-    """The n draws where P_F was most wrong: held with the lowest P_F, dropped with the highest.
-    Only held and dropped outcomes qualify (a miss or a blow-up is not a surprise about P_F)."""
-    d = draws[draws.outcome.isin(["held", "dropped"])].copy()
+def surprising_draws(trials: pd.DataFrame, n: int) -> pd.DataFrame:
+    """Up to n trials where P_F was most wrong, at most one per grasp (distinct grasps): held with
+    the lowest P_F, dropped with the highest, in the main conditions. Only held and dropped
+    outcomes qualify (a miss or a blow-up is not a surprise about P_F)."""
+    main = {k[1]: k for k in main_conditions(trials)}
+    keep = np.array([main.get(e) == (nz, e, v, p) for nz, e, v, p in
+                     zip(trials.noise, trials.engine, trials.variant, trials.protocol)], dtype=bool)
+    d = trials[keep & trials.outcome.isin(["held", "dropped"]).to_numpy()].copy()
     d["surprise"] = np.where(d.held, 1.0 - d.pf, d.pf)
     d = d.sort_values(["surprise", "object", "grasp_id", "draw", "engine"], ascending=[False, True, True, True, True])
+    d = d.drop_duplicates(["object", "grasp_id"])
     high = d[~d.held].head((n + 1) // 2)
-    low = d[d.held].head(n // 2)
+    low = d[d.held].head(n - len(high))
     return pd.concat([high, low]).head(n)
 
 
-# -- plots ------------------------------------------------------------------------------------------
+# -- the conclusion, in words computed from the numbers ---------------------------------------------------
 
-def _subplots(nrows: int = 1, ncols: int = 1, figsize=(5, 4), squeeze: bool = True):
-    """A figure and its axes without pyplot (no global state, no backend to choose)."""
-    fig = Figure(figsize=figsize)
-    axes = fig.subplots(nrows, ncols, squeeze=squeeze)
-    return fig, axes
-
-
-def _scatter(per_grasp: pd.DataFrame, path: Path) -> None:
-    keys = list(per_grasp.groupby(CONDITION).groups)
-    fig, axes = _subplots(1, len(keys), figsize=(4.2 * len(keys), 4), squeeze=False)
-    rng = np.random.default_rng(0)
-    for ax, key in zip(axes[0], keys):
-        g = per_grasp.set_index(CONDITION).loc[key]
-        ax.scatter(g.pf + rng.uniform(-0.01, 0.01, len(g)), g.success + rng.uniform(-0.01, 0.01, len(g)),
-                   s=10, alpha=0.5)
-        order = np.argsort(g.pf.to_numpy())
-        window = max(5, len(g) // 10)
-        running = pd.Series(g.success.to_numpy()[order]).rolling(window, center=True, min_periods=1).mean()
-        ax.plot(g.pf.to_numpy()[order], running, color="C3", label=f"running mean ({window})")
-        ax.plot([0, 1], [0, 1], "k--", lw=0.8, label="y = x")
-        ax.set(xlim=(-0.03, 1.03), ylim=(-0.03, 1.03), xlabel="analytic P_F", ylabel="simulated success rate",
-               title=" / ".join(map(str, key)))
-        ax.legend(loc="upper left", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
+    v, lo, hi = e_row[metric], e_row[f"{metric}_low"], e_row[f"{metric}_high"]
+    if not np.isfinite(v):
+        return "n/a"
+    return f"{v:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(lo) else f"{v:.2f}"
 
 
-def _calibration_plot(tables: dict, path: Path) -> None:
-    fig, ax = _subplots(figsize=(5, 4.5))
-    for label, t in tables.items():
-        ok = t["count"] > 0
-        ax.plot(t["mean_pf"][ok], t["mean_success"][ok], "o-", label=label)
-    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
-    ax.set(xlabel="mean analytic P_F in bin", ylabel="mean simulated success", xlim=(0, 1), ylim=(0, 1),
-           title="calibration")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-
-
-def _roc_plot(draws: pd.DataFrame, path: Path) -> None:
-    fig, ax = _subplots(figsize=(5, 4.5))
-    for key, d in draws.groupby(CONDITION, sort=True):
-        held = d.held.to_numpy(bool)
-        if held.all() or not held.any():
+def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFrame) -> list[str]:
+    """Paragraphs stating what the numbers say: the best predictor per engine, what each modelling
+    element adds over the model it extends (and how much of the gap to a perfect predictor it
+    closes), how the noise conditions and variants move the baseline, and engine agreement.
+    Every number comes from the tables; nothing here is written by hand."""
+    if decomp.empty:
+        return ["No predictor could be scored: no simulated trial has an analytic label."]
+    labels = dict(zip(decomp.predictor, decomp.predictor_label))
+    mains = main_conditions(decomp)
+    paras = []
+    first = []
+    for key in mains:
+        sub = decomp.set_index(CONDITION).loc[[key]].reset_index()
+        sub = sub[np.isfinite(sub.auc)]
+        if sub.empty:
             continue
-        order = np.argsort(-d.pf.to_numpy(), kind="stable")
-        tpr = np.concatenate([[0], np.cumsum(held[order]) / held.sum()])
-        fpr = np.concatenate([[0], np.cumsum(~held[order]) / (~held).sum()])
-        ax.plot(fpr, tpr, label=f"{' / '.join(map(str, key))} (AUC {roc_auc(d.pf.to_numpy(), held):.2f})")
-    ax.plot([0, 1], [0, 1], "k--", lw=0.8)
-    ax.set(xlabel="false positive rate", ylabel="true positive rate", title="P_F as a predictor of held, per draw")
-    if len(ax.lines) > 1:
-        ax.legend(fontsize=7)
-    else:
-        ax.text(0.5, 0.2, "every draw had the same outcome: no ROC curve", ha="center", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+        best = sub.loc[sub.auc.idxmax()]
+        base = sub[sub.predictor == BASELINE]
+        s = summary.set_index(CONDITION).loc[key]
+        text = (f"In {key[1]} ({int(s.trials)} trials on {int(s.objects)} objects, simulated success "
+                f"{s.success_rate:.2f}), the best predictor of a hold is {best.predictor_label} "
+                f"(ROC-AUC {_fmt(best)}, per-grasp Spearman {_fmt(best, 'spearman')}, kappa {_fmt(best, 'kappa')})")
+        if len(base) and best.predictor != BASELINE:
+            b = base.iloc[0]
+            text += f"; {labels[BASELINE]} alone reaches {_fmt(b)}"
+            if np.isfinite(best.auc_low) and np.isfinite(b.auc_high):
+                text += (" (the intervals do not overlap)" if best.auc_low > b.auc_high else
+                         " (the intervals overlap: the difference is not resolved by these objects)")
+        first.append(text + ".")
+    if first:
+        paras.append(" ".join(first))
+    elements = []
+    for p in [p for p in PREDICTORS if p.base and p.key in labels and p.base in labels]:
+        deltas = []
+        for key in mains:
+            rows = decomp.set_index(CONDITION).loc[[key]].set_index("predictor")
+            if p.key in rows.index and p.base in rows.index:
+                a, b = rows.loc[p.key, "auc"], rows.loc[p.base, "auc"]
+                if np.isfinite(a) and np.isfinite(b):
+                    deltas.append((key[1], a - b, (a - b) / (1.0 - b) if b < 1 else np.nan))
+        if deltas:
+            parts = ", ".join(f"{d:+.2f} in {e} ({share:.0%} of the remaining gap)" if np.isfinite(share)
+                              else f"{d:+.2f} in {e}" for e, d, share in deltas)
+            elements.append((np.mean([d for _, d, _ in deltas]), f"{p.element} changes the AUC of "
+                             f"{labels[p.base]} by {parts}"))
+    if elements:
+        elements.sort(key=lambda x: -x[0])
+        paras.append("What each modelling element does: " + "; ".join(t for _, t in elements) +
+                     ". A positive change closes part of the gap between the analytic label and physics.")
+    noise_rows = decomp[(decomp.predictor == BASELINE) & (decomp.noise != mains[0][0])
+                        & (decomp.variant == mains[0][2]) & (decomp.protocol == mains[0][3])]
+    if len(noise_rows):
+        names = {"pose_only": "with pose noise only", "friction_only": "with friction noise only", "none": "without noise"}
+        parts = [f"{names.get(r.noise, r.noise)} {_fmt(r)} in {r.engine}" for _, r in noise_rows.iterrows()]
+        paras.append(f"The baseline {labels[BASELINE]} under other noise conditions (AUC): " + "; ".join(parts) + ".")
+    variant_rows = decomp[(decomp.predictor == BASELINE) & (decomp.variant != mains[0][2])
+                          & (decomp.noise == mains[0][0]) & (decomp.protocol == mains[0][3])]
+    if len(variant_rows):
+        parts = [f"{r.variant} {_fmt(r)} in {r.engine}" for _, r in variant_rows.iterrows()]
+        paras.append(f"With other simulated grippers or contact settings, {labels[BASELINE]} reaches (AUC): "
+                     + "; ".join(parts) + ".")
+    if not agreement.empty:
+        main = agreement[(agreement.noise == mains[0][0]) & (agreement.variant == mains[0][2])
+                         & (agreement.protocol == mains[0][3])].set_index("draws")
+        if {"all draws", "clear start in both"} <= set(main.index):
+            a, c = main.loc["all draws"], main.loc["clear start in both"]
+            paras.append(f"The engines agree on {a.agreement:.1%} of all draws (kappa {a.kappa:.2f}) and on "
+                         f"{c.agreement:.1%} of the {int(c.n)} draws that started clear of the object in both "
+                         f"(kappa {c.kappa:.2f}); the second number is the one that measures physics, the first "
+                         "also counts the shared geometry check.")
+    return paras
 
 
-def _outcome_plot(counts: pd.DataFrame, path: Path) -> None:
-    fig, ax = _subplots(figsize=(6, 3.5))
-    (counts.div(counts.sum(axis=1), axis=0)).plot.barh(stacked=True, ax=ax, width=0.7)
-    ax.set(xlabel="fraction of draws", ylabel="")
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+# -- the page -------------------------------------------------------------------------------------------
+
+LABELS = {"success_rate": "simulated success", "success_rate_low": "low", "success_rate_high": "high",
+          "mean_pf": "mean P_F", "pf": "P_F", "grasps": "grasps", "trials": "trials", "objects": "objects",
+          "spearman": "Spearman (P_F, success)", "agreement": "agreement", "kappa": "kappa",
+          "n": "draws", "draws": "which draws", "condition": "condition", "engine": "engine", "variant": "variant",
+          "protocol": "protocol", "noise": "noise", "object": "object", "grasp_id": "grasp", "draw": "draw",
+          "outcome": "outcome", "slip": "slip (m)", "end_phase": "ended in", "spearman_vs_default":
+          "Spearman vs default", "mean_grasp_spread": "mean per-grasp spread", "reason": "reason",
+          "source": "file", "notes": "notes", "top1_precision": "top-1", "top5_precision": "top-5",
+          "top10_precision": "top-10", "stage": "stage", "task": "task", "attempts": "attempts", "error": "error"}
 
 
-def _epsilon_plot(grasps: pd.DataFrame, path: Path) -> None:
-    fig, ax = _subplots(figsize=(5, 4))
-    ax.scatter(grasps.pf, grasps.epsilon, s=6, alpha=0.4)
-    ax.set(xlabel="P_F", ylabel="Ferrari-Canny epsilon (nominal)",
-           title=f"epsilon vs P_F (Spearman {spearman(grasps.pf.to_numpy(), grasps.epsilon.to_numpy()):.2f})")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+def _table_html(df: pd.DataFrame, labels: dict | None = None) -> str:
+    if df.empty:
+        return "<p>none</p>"
+    shown = df.rename(columns={c: (labels or LABELS).get(c, c.replace("_", " ")) for c in df.columns})
+    return shown.to_html(index=False, float_format=lambda v: f"{v:.3f}", na_rep="n/a", border=0, classes="t",
+                         escape=True)
 
 
-# -- page -------------------------------------------------------------------------------------------
+def _cell(row, metric: str) -> str:
+    v, lo, hi = row[metric], row[f"{metric}_low"], row[f"{metric}_high"]
+    if not np.isfinite(v):
+        return "n/a"
+    ci = f"<br><small>{lo:.2f} to {hi:.2f}</small>" if np.isfinite(lo) else ""
+    return f"{v:.2f}{ci}"
 
-def _table_html(df: pd.DataFrame) -> str:
-    return df.to_html(index=False, float_format=lambda v: f"{v:.3f}", na_rep="n/a", border=0, classes="t")
+
+def decomposition_html(decomp: pd.DataFrame, metric: str) -> str:
+    """One table per metric: rows = (noise condition, predictor), columns = engine x variant x protocol."""
+    if decomp.empty:
+        return "<p>none</p>"
+    cols = list(dict.fromkeys(zip(decomp.engine, decomp.variant, decomp.protocol)))
+    head = "".join(f"<th>{html.escape(' / '.join(x for x in (e, v if v != 'default' else '', p if p != 'lift' else '') if x))}</th>"
+                   for e, v, p in cols)
+    body = []
+    for noise, n_rows in decomp.groupby("noise", sort=False):
+        body.append(f'<tr class="group"><td colspan="{len(cols) + 1}">{html.escape(condition_label((noise, "", "default", "lift")) or "full noise")}'
+                    f"</td></tr>")
+        for label, p_rows in n_rows.groupby("predictor_label", sort=False):
+            cells = []
+            for e, v, p in cols:
+                m = p_rows[(p_rows.engine == e) & (p_rows.variant == v) & (p_rows.protocol == p)]
+                cells.append(f"<td>{_cell(m.iloc[0], metric) if len(m) else ''}</td>")
+            body.append(f"<tr><th class='row'>{html.escape(label)}</th>{''.join(cells)}</tr>")
+    return f'<table class="t d"><tr><th></th>{head}</tr>{"".join(body)}</table>'
 
 
-def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path]] | None = None) -> Path:
+CSS = """body{font-family:system-ui,sans-serif;max-width:1180px;margin:1.5em auto;padding:0 1em;color:#222;
+line-height:1.45}h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.8em;border-bottom:1px solid #ddd}
+p.lead{font-size:1.05em;background:#f4f7fb;border-left:4px solid #1d3557;padding:.6em 1em}
+table.t{border-collapse:collapse;font-size:12px;margin:.5em 0 1.2em;max-width:100%}
+table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #e5e5e5;text-align:right;vertical-align:top}
+table.t th{background:#fafafa}table.t th.row{text-align:left;font-weight:normal}
+table.d td small{color:#777}tr.group td{text-align:left;font-weight:bold;background:#eef2f7}
+img{max-width:100%;height:auto;display:block;margin:.5em 0}figure{margin:0}
+.videos{display:flex;flex-wrap:wrap;gap:12px}.videos figure{width:380px}video{width:380px}
+figcaption{font-size:12px;color:#444}"""
+
+
+def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path]] | None = None,
+                 slip_bound: float | None = None, rotation_bound: float | None = None,
+                 budgets: pd.DataFrame | None = None) -> Path:
     """Write ``<run>/report/`` (index.html, PNGs, CSVs) and return the page's path.
 
-    videos: replay videos to link, as (caption, mp4 path) pairs (the sweep renders the
-    most surprising draws; see experiments.videos).
+    videos: replay videos to show, as (caption, mp4 path) pairs. slip_bound (m), rotation_bound
+    (rad): the simulated success criterion, drawn on the slip plot. budgets: the Fig. 9-in-physics
+    table (policy, budget, engine, success with interval, npf), if the run has one.
     """
     run = Path(run)
     t = load_tables(run)
     out = run / "report"
     out.mkdir(exist_ok=True)
-    summary = condition_summary(t.draws, reps)
-    agreement = engine_agreement(t.draws)
-    spread = variant_spread(t.draws)
-    objects = per_object(t.draws)
-    outcomes = pd.crosstab([t.draws[c] for c in CONDITION], t.draws.outcome)
-    per_grasp = grasp_outcomes(t.draws)
-    calib = {" / ".join(map(str, key)): calibration(g.pf.to_numpy(), g.success.to_numpy())
-             for key, g in per_grasp.groupby(CONDITION, sort=True)}
-    calib_df = pd.concat([pd.DataFrame(v).assign(condition=k) for k, v in calib.items()], ignore_index=True)
-    surprising = surprising_draws(t.draws, 12)
+    predictors = available_predictors(t)
+    per_grasp = grasp_outcomes(t, predictors)
+    decomp = decomposition(per_grasp, predictors, reps)
+    summary = condition_summary(per_grasp, reps)
+    agreement = engine_agreement(t.trials)
+    spread = variant_spread(per_grasp)
+    objects = per_object(per_grasp)
+    mains = main_conditions(t.trials)
+    main_grasps = per_grasp.set_index(CONDITION).loc[mains].reset_index()
+    calib = calibration_table(main_grasps, reps=reps)
+    bins = outcome_bins(t.trials.set_index(CONDITION).loc[mains].reset_index())
+    surprising = surprising_draws(t.trials, 12)
+    paragraphs = conclusion(decomp, agreement, summary)
 
-    summary.to_csv(out / "summary.csv", index=False)
-    agreement.to_csv(out / "engine_agreement.csv", index=False)
-    spread.to_csv(out / "contact_variants.csv", index=False)
-    objects.to_csv(out / "per_object.csv", index=False)
-    outcomes.to_csv(out / "outcomes.csv")
-    calib_df.to_csv(out / "calibration.csv", index=False)
-    surprising.to_csv(out / "surprising.csv", index=False)
+    for name, df in (("decomposition", decomp), ("summary", summary), ("engine_agreement", agreement),
+                     ("contact_variants", spread), ("per_object", objects), ("calibration", calib),
+                     ("outcomes_by_pf", bins), ("surprising", surprising), ("per_grasp", per_grasp)):
+        atomic_write_text(out / f"{name}.csv", df.to_csv(index=False))
+    atomic_write_text(out / "conclusion.txt", "\n\n".join(paragraphs) + "\n")
 
-    _scatter(per_grasp, out / "pf_vs_success.png")
-    _calibration_plot(calib, out / "calibration.png")
-    _roc_plot(t.draws, out / "roc.png")
-    _outcome_plot(outcomes, out / "outcomes.png")
-    if not t.grasps.empty:
-        _epsilon_plot(t.grasps, out / "epsilon_vs_pf.png")
+    figures = [("Calibration of P_F in the main conditions", plots.calibration_plot(calib, out / "calibration.png")),
+               ("Outcomes by P_F bin", plots.outcome_bins_plot(bins, out / "outcomes_by_pf.png"))]
+    if not decomp.empty:
+        figures.insert(0, ("ROC-AUC of every predictor in every simulated condition",
+                           plots.predictor_auc_plot(decomp, out / "predictors.png")))
+    wide = main_grasps.pivot_table(index=["object", "grasp_id"], columns="engine", values="success")
+    if {"mujoco", "pybullet"} <= set(wide.columns):
+        wide = wide.join(main_grasps.groupby(["object", "grasp_id"]).pf.first())
+        engine_png = plots.engine_scatter(wide.dropna().reset_index(), out / "engines.png")
+    else:
+        engine_png = None
+    object_png = plots.per_object_plot(main_grasps, out / "per_object.png")
+    slip_png = plots.slip_plot(t.trials.set_index(CONDITION).loc[mains].reset_index(), out / "slip.png",
+                               slip_bound, rotation_bound)
+    variants_png = plots.variants_plot(spread, out / "contact_variants.png") if not spread.empty else None
+    budget_png = plots.budget_plot(budgets, out / "budgets.png") if budgets is not None and len(budgets) else None
 
-    key_cols = CONDITION + ["grasps", "draws", "success_rate", "mean_pf", "spearman", "spearman_low",
-                            "spearman_high", "kendall", "auc_pf", "auc_pf_low", "auc_pf_high", "auc_epsilon",
-                            "kappa_closure", "kappa_closure_low", "kappa_closure_high", "brier"]
-    clear_cols = CONDITION + [c for c in ("spearman_clear", "spearman_clear_low", "spearman_clear_high",
-                                          "auc_pf_clear", "auc_pf_clear_low", "auc_pf_clear_high",
-                                          "kappa_closure_clear", "success_rate_clean_start", "auc_pf_clean_start")
-                              if c in summary]
-    confusion_cols = CONDITION + ["tn", "fp", "fn", "tp", "closure_accuracy"]
-    topk_cols = CONDITION + [f"top{k}_{m}" for k in TOP_K for m in ("success", "precision")]
-    failures = t.failures if not t.failures.empty else pd.DataFrame({"note": ["no failed tasks"]})
-    bad_objects = (t.objects[t.objects.status != "ok"][["object", "source", "reason"]]
-                   if not t.objects.empty else pd.DataFrame())
-    noted = (t.objects[(t.objects.status == "ok") & (t.objects.notes.fillna("") != "")][["object", "notes"]]
-             if not t.objects.empty and "notes" in t.objects else pd.DataFrame())
+    headline = decomp.set_index(CONDITION).loc[[k for k in mains if k in set(decomp.set_index(CONDITION).index)]] \
+        .reset_index() if not decomp.empty else decomp
+    headline_rows = "".join(
+        f"<tr><th class='row'>{html.escape(r.predictor_label)}</th>"
+        + "".join(f"<td>{_cell(h.iloc[0], m) if len(h) else ''}</td>" for m in ("auc", "spearman", "kappa")
+                  for h in [headline[(headline.predictor == r.predictor) & (headline.engine == e)]
+                            for e in [k[1] for k in mains]])
+        + "</tr>" for r in headline.drop_duplicates("predictor").itertuples())
+    engines = [k[1] for k in mains]
+    headline_html = ("<table class='t d'><tr><th></th>" + "".join(f"<th colspan='{len(engines)}'>{m}</th>" for m in
+                     ("ROC-AUC", "Spearman", "kappa")) + "</tr><tr><th></th>"
+                     + "".join(f"<th>{e}</th>" for _ in range(3) for e in engines) + f"</tr>{headline_rows}</table>")
+    shown_summary = summary[["condition", "objects", "grasps", "trials", "success_rate", "success_rate_low",
+                             "success_rate_high", "mean_pf", "top1_precision", "top5_precision"]]
     video_items = "".join(
-        f'<li><a href="{html.escape(str(Path(p).relative_to(out)) if Path(p).is_relative_to(out) else str(p))}">'
-        f"{html.escape(caption)}</a></li>" for caption, p in (videos or []))
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>dexsim report: {html.escape(run.name)}</title>
-<style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}}
-table.t{{border-collapse:collapse;font-size:12px;margin:0.5em 0 1.5em}}table.t td,table.t th{{padding:2px 8px;
-border-bottom:1px solid #ddd;text-align:right}}img{{max-width:100%}}</style></head><body>
-<h1>Does analytic P_F predict simulated success? Run <code>{html.escape(run.name)}</code></h1>
-<p>{len(per_grasp)} grasp-conditions, {len(t.draws)} simulated draws, {t.draws.object.nunique()} objects.
-A draw succeeds only when held. Intervals are 95 % bootstraps over grasps. All numbers are also in the CSV
-files beside this page.</p>
-<h2>Per condition</h2>{_table_html(summary[key_cols])}
-<img src="pf_vs_success.png"><img src="calibration.png"><img src="roc.png">
-<h2>With the gripper's body: P_F counting draws where the open gripper starts in the object as failures,
-and P_F among the draws that started clear</h2>{_table_html(summary[clear_cols])}
-<h2>Analytic force closure against held, draw by draw</h2>{_table_html(summary[confusion_cols])}
-<h2>Precision of the top-k grasps by P_F (per object)</h2>{_table_html(summary[topk_cols])}
-<h2>PyBullet against MuJoCo on the same draws</h2>{_table_html(agreement) if not agreement.empty else "<p>one engine only</p>"}
-<h2>Contact settings</h2>{_table_html(spread) if not spread.empty else "<p>no contact-settings variants in this run</p>"}
-<h2>Outcomes</h2>{outcomes.to_html(border=0, classes="t")}<img src="outcomes.png">
-<h2>Per object</h2>{_table_html(objects)}
-<h2>Epsilon beside P_F</h2><img src="epsilon_vs_pf.png">
-<h2>Most surprising draws</h2>{_table_html(surprising[["object", "grasp_id", "draw", "engine", "variant", "protocol", "pf", "outcome", "slip"]])}
-<ul>{video_items or "<li>no videos rendered</li>"}</ul>
-<h2>Objects that could not be used</h2>{_table_html(bad_objects) if not bad_objects.empty else "<p>none</p>"}
-<h2>Objects with preprocessing notes</h2>{_table_html(noted) if not noted.empty else "<p>none</p>"}
-<h2>Failed tasks</h2>{_table_html(failures)}
+        f'<figure><video controls preload="none" src="{html.escape(_rel(p, out))}"></video>'
+        f"<figcaption>{html.escape(caption)}</figcaption></figure>" for caption, p in (videos or []))
+    bad_objects = t.objects[t.objects.status != "ok"][["object", "source", "reason"]] if len(t.objects) else t.objects
+    noted = t.objects[(t.objects.status == "ok") & (t.objects.notes.fillna("") != "")][["object", "notes"]] \
+        if len(t.objects) else t.objects
+    n_objects, n_trials = t.trials.object.nunique(), len(t.trials)
+
+    def img(title, path):
+        return f"<figure><img src='{html.escape(path.name)}' alt='{html.escape(title)}'></figure>" if path else ""
+
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><meta name="viewport" content="width=device-width">
+<title>dexsim report: {html.escape(run.name)}</title><style>{CSS}</style></head><body>
+<h1>Does analytic P_F predict a simulated hold? Run <code>{html.escape(run.name)}</code></h1>
+{''.join(f'<p class="lead">{html.escape(p)}</p>' for p in paragraphs)}
+<p>{n_objects} objects, {per_grasp.groupby(['object', 'grasp_id']).ngroups} grasps, {n_trials} simulated trials in
+{len(summary)} conditions. A trial succeeds only when the object is held (docs/sim.md gives the criterion).
+Intervals are 95 % bootstraps over objects (and grasps inside them). Every number is also in the CSV files beside
+this page.</p>
+<h2>Main conditions: every predictor</h2>{headline_html}
+<h2>The gap, decomposed: ROC-AUC of each predictor for a per-trial hold</h2>{decomposition_html(decomp, "auc")}
+{img("predictors", figures[0][1]) if not decomp.empty else ""}
+<h2>Per-grasp Spearman of each predictor with the simulated success rate</h2>{decomposition_html(decomp, "spearman")}
+<h2>Cohen's kappa of each predictor's per-draw verdict against held</h2>{decomposition_html(decomp, "kappa")}
+<h2>Simulated conditions</h2>{_table_html(shown_summary)}
+<h2>Calibration and outcomes by P_F</h2>{img("calibration", out / "calibration.png")}
+{img("outcomes", out / "outcomes_by_pf.png")}
+{"<h2>Fig. 9 in physics: the grasp each planner returns</h2>" + img("budgets", budget_png) if budget_png else ""}
+<h2>Per object</h2>{img("per object", object_png)}{_table_html(_objects_wide(objects, mains))}
+<h2>PyBullet against MuJoCo on the same draws</h2>{img("engines", engine_png)}{_table_html(agreement)}
+<h2>Slip and rotation in the grip</h2>{img("slip", slip_png)}
+<h2>Contact settings</h2>{img("variants", variants_png) if variants_png else ""}{_table_html(spread)}
+<h2>Most surprising trials (distinct grasps)</h2>{_table_html(surprising[["object", "grasp_id", "draw", "engine", "pf", "outcome", "slip", "end_phase"]])}
+<div class="videos">{video_items or "<p>no videos rendered</p>"}</div>
+<h2>Objects that could not be used</h2>{_table_html(bad_objects)}
+<h2>Objects with preprocessing notes</h2>{_table_html(noted)}
+<h2>Failed tasks</h2>{_table_html(t.failures)}
 </body></html>"""
     atomic_write_text(out / "index.html", page)
     return out / "index.html"
+
+
+def _objects_wide(objects: pd.DataFrame, mains: list[tuple]) -> pd.DataFrame:
+    """The per-object table of the main conditions, one row per object, a column group per engine."""
+    rows = objects.set_index(CONDITION).loc[[k for k in mains if k in set(objects.set_index(CONDITION).index)]]
+    rows = rows.reset_index()
+    wide = rows.pivot_table(index=["object", "grasps", "mean_pf"], columns="engine",
+                            values=["success_rate", "spearman"], sort=True)
+    wide.columns = [f"{'success' if m == 'success_rate' else 'Spearman'} ({e})" for m, e in wide.columns]
+    return wide.reset_index().rename(columns={"mean_pf": "mean P_F"})
+
+
+def _rel(path: Path, base: Path) -> str:
+    path = Path(path)
+    return str(path.relative_to(base)) if path.is_relative_to(base) else str(path)

@@ -1,35 +1,53 @@
-"""The correlation report on synthetic sweep tables with known structure."""
+"""The report on synthetic run tables with known structure: predictors scored right, intervals
+over objects, a conclusion computed from the numbers, distinct surprising grasps, and a page
+that fits a 1280 px window in a real browser."""
 
 from __future__ import annotations
+
+import shutil
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from experiments.report import build_report, engine_agreement, surprising_draws, variant_spread
+from experiments import schema
+from experiments.report import (build_report, conclusion, decomposition, engine_agreement, grasp_outcomes,
+                                load_tables, PREDICTORS, surprising_draws)
 
 
-def _tables(tmp_path, informative: bool, identical_engines: bool):
-    rng = np.random.default_rng(0)
-    rows, grasps = [], []
-    for obj in ("a", "b"):
-        for g in range(15):
-            pf = (g + 0.5) / 15
+def _write_run(run, informative: bool, identical_engines: bool, clearance_matters: bool = False, seed: int = 0,
+               objects: tuple[str, ...] = ("a", "b", "c", "d")):
+    """A run folder whose P_F predicts the simulated hold (informative) or does not, and whose
+    clearance check decides it (clearance_matters: held iff the gripper started clear)."""
+    rng = np.random.default_rng(seed)
+    trials, predictions, grasps = [], [], []
+    for obj in objects:
+        for g in range(12):
+            pf = (g + 0.5) / 12
+            p_clear = 1.0 - 0.5 * (g % 2)
             grasps.append({"object": obj, "grasp_id": g, "pf": pf, "epsilon": 0.1 * pf, "selected": True})
+            predictions.append({"object": obj, "grasp_id": g, "noise": "full", "n_draws": 8, "pf": pf,
+                                "pf_ci_low": pf, "pf_ci_high": pf, "p_clear": p_clear, "pf_clear": pf * p_clear})
             for i in range(8):
                 closure = bool(rng.random() < pf)
+                clear = bool(rng.random() < p_clear)
                 base = rng.random()
                 for engine in ("mujoco", "pybullet"):
                     u = base if identical_engines else rng.random()
-                    held = bool(u < pf) if informative else bool(u < 0.5)
-                    rows.append({"object": obj, "grasp_id": g, "draw": i, "engine": engine, "variant": "default",
-                                 "protocol": "lift", "outcome": "held" if held else "dropped", "held": held,
-                                 "slip": 0.0, "time_of_loss": np.nan, "friction": 0.5, "closure": closure,
-                                 "contact": "ok", "pf": pf, "epsilon": 0.1 * pf, "pf_clear": pf,
-                                 "gripper_clear": True})
-    run = tmp_path / "run"
+                    held = clear if clearance_matters else (bool(u < pf) if informative else bool(u < 0.5))
+                    trials.append({"object": obj, "grasp_id": g, "noise": "full", "draw": i, "engine": engine,
+                                   "variant": "default", "protocol": "lift",
+                                   "outcome": "held" if held else ("dropped" if clear else "start_in_collision"),
+                                   "held": held, "slip": 0.001 * i, "slip_angle": 0.01, "time_of_loss": np.nan,
+                                   "closed_gap": 0.03, "end_phase": "hold", "sim_time": 1.0, "friction": 0.5,
+                                   "analytic_contact": "ok", "closure": closure, "gripper_clear": clear, "pf": pf,
+                                   "pf_clear": pf * p_clear, "epsilon": 0.1 * pf,
+                                   **{f"{p}_t{c}": 0.0 for p in ("object_twist", "gripper_twist") for c in "xyz"},
+                                   **{f"{p}_r{c}": 0.0 for p in ("object_twist", "gripper_twist") for c in "xyz"}})
     run.mkdir(parents=True)
-    pd.DataFrame(rows).to_parquet(run / "trials.parquet")
+    schema.TRIALS.from_frame(pd.DataFrame(trials))
+    pd.DataFrame(trials).to_parquet(run / "trials.parquet")
+    pd.DataFrame(predictions).to_parquet(run / "predictions.parquet")
     pd.DataFrame(grasps).to_parquet(run / "grasps.parquet")
     pd.DataFrame([{"object": "a", "source": "a.obj", "status": "ok", "reason": "", "notes": ""},
                   {"object": "bad", "source": "bad.obj", "status": "error", "reason": "empty file",
@@ -37,44 +55,88 @@ def _tables(tmp_path, informative: bool, identical_engines: bool):
     return run
 
 
+def _decomp(run, reps=200):
+    t = load_tables(run)
+    return decomposition(grasp_outcomes(t, list(PREDICTORS)), list(PREDICTORS), reps)
+
+
 def test_an_informative_pf_scores_high_and_a_useless_one_near_chance(tmp_path):
-    good = build_report(_tables(tmp_path / "g", informative=True, identical_engines=False), reps=100)
-    bad = build_report(_tables(tmp_path / "b", informative=False, identical_engines=False), reps=100)
-    g = pd.read_csv(good.parent / "summary.csv")
-    b = pd.read_csv(bad.parent / "summary.csv")
-    assert (g.spearman > 0.6).all() and (g.auc_pf > 0.75).all()
-    assert (g.spearman_low < g.spearman).all() and (g.spearman < g.spearman_high).all()
-    assert (b.auc_pf.between(0.35, 0.65)).all() and (b.spearman.abs() < 0.5).all()
-    assert (g.tn + g.fp + g.fn + g.tp == g.draws).all()
-    page = good.read_text()
-    assert "empty file" in page and "pf_vs_success.png" in page
-    for name in ("summary.csv", "calibration.csv", "engine_agreement.csv", "per_object.csv", "outcomes.csv",
-                 "pf_vs_success.png", "calibration.png", "roc.png", "outcomes.png"):
-        assert (good.parent / name).stat().st_size > 0
+    good = _decomp(_write_run(tmp_path / "g", informative=True, identical_engines=False)).set_index(
+        ["engine", "predictor"])
+    bad = _decomp(_write_run(tmp_path / "b", informative=False, identical_engines=False)).set_index(
+        ["engine", "predictor"])
+    for engine in ("mujoco", "pybullet"):
+        g, b = good.loc[(engine, "fc_paper")], bad.loc[(engine, "fc_paper")]
+        assert g.auc > 0.7 and g.spearman > 0.6 and g.kappa > 0.2
+        assert abs(b.auc - 0.5) < 0.1 and abs(b.spearman) < 0.4
+        assert g.auc_low < g.auc < g.auc_high and g.objects == 4 and g.trials == 4 * 12 * 8
 
 
-def test_engine_agreement_is_one_for_identical_engines(tmp_path):
-    run = _tables(tmp_path, informative=True, identical_engines=True)
-    agree = engine_agreement(pd.read_parquet(run / "trials.parquet"))
-    assert agree.agreement.tolist() == [1.0] and agree.kappa.iloc[0] == pytest.approx(1.0)
+def test_the_clearance_predictor_wins_when_clearance_decides_the_outcome(tmp_path):
+    d = _decomp(_write_run(tmp_path / "c", informative=False, identical_engines=True, clearance_matters=True))
+    main = d[d.engine == "mujoco"].set_index("predictor")
+    assert main.loc["clearance", "kappa"] == pytest.approx(1.0)         # its verdict is the outcome
+    assert main.auc.idxmax() == "clearance" and main.loc["clearance", "auc"] > main.loc["fc_paper", "auc"] + 0.2
 
 
-def test_variant_spread_measures_how_far_the_label_moves():
-    rows = []
-    for g in range(10):
-        for i in range(4):
-            for variant, held in (("default", i < 2), ("soft", i < 2), ("stiff", True)):
-                rows.append({"engine": "mujoco", "protocol": "lift", "variant": variant, "object": "a",
-                             "grasp_id": g, "held": held})
-    spread = variant_spread(pd.DataFrame(rows)).set_index("variant")
-    assert spread.loc["default", "success_rate"] == 0.5 and spread.loc["stiff", "success_rate"] == 1.0
-    # per grasp: rates 0.5, 0.5, 1.0 -> population std 0.2357
-    assert spread.mean_grasp_spread.iloc[0] == pytest.approx(np.std([0.5, 0.5, 1.0]))
+def test_the_conclusion_is_computed_from_the_numbers(tmp_path):
+    runs = {name: _write_run(tmp_path / name, informative=name == "good", identical_engines=False,
+                             clearance_matters=name == "clear") for name in ("good", "clear")}
+    texts = {}
+    for name, run in runs.items():
+        t = load_tables(run)
+        per = grasp_outcomes(t, list(PREDICTORS))
+        from experiments.report import condition_summary
+        texts[name] = conclusion(decomposition(per, list(PREDICTORS), 100), engine_agreement(t.trials),
+                                 condition_summary(per, 100))
+    assert texts["good"] != texts["clear"]
+    assert "best predictor of a hold is force closure" in texts["good"][0]
+    assert "best predictor of a hold is gripper clear" in texts["clear"][0]
+    d = _decomp(runs["clear"], 100).set_index(["engine", "predictor"])
+    auc = d.loc[("mujoco", "clearance"), "auc"]
+    assert f"ROC-AUC {auc:.2f}" in texts["clear"][0]                    # the number in the text is the table's
+    assert any("gripper-body clearance check changes the AUC" in p for p in texts["clear"])
+    assert any("agree on" in p and "started clear" in p for p in texts["clear"])
 
 
-def test_surprising_draws_are_the_most_wrong_ones():
-    d = pd.DataFrame({"object": ["a"] * 4, "grasp_id": [0, 1, 2, 3], "draw": 0, "engine": "mujoco",
-                      "pf": [0.95, 0.1, 0.5, 0.9], "outcome": ["dropped", "held", "held", "missed"],
-                      "held": [False, True, True, False]})
-    s = surprising_draws(d, 2)
-    assert s.grasp_id.tolist() == [0, 1]           # the miss is not a surprise about P_F
+def test_engine_agreement_on_all_draws_and_on_clear_starts(tmp_path):
+    run = _write_run(tmp_path / "s", informative=True, identical_engines=True)
+    agree = engine_agreement(pd.read_parquet(run / "trials.parquet")).set_index("draws")
+    assert agree.loc["all draws", "agreement"] == 1.0 and agree.loc["all draws", "kappa"] == 1.0
+    assert agree.loc["clear start in both", "n"] < agree.loc["all draws", "n"]
+
+
+def test_surprising_draws_are_distinct_grasps_and_real_surprises(tmp_path):
+    run = _write_run(tmp_path / "s", informative=False, identical_engines=False)
+    picks = surprising_draws(pd.read_parquet(run / "trials.parquet"), 8)
+    assert len(picks) == 8 and not picks.duplicated(["object", "grasp_id"]).any()
+    assert (picks[picks.held].pf < 0.5).all() and (picks[~picks.held].pf > 0.5).all()
+
+
+def test_report_writes_page_plots_and_csvs(tmp_path):
+    run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
+    page = build_report(run, reps=100)
+    text = page.read_text()
+    assert "best predictor of a hold" in text and "empty file" in text
+    for name in ("decomposition.csv", "summary.csv", "calibration.csv", "engines.png", "per_object.png",
+                 "slip.png", "predictors.png", "outcomes_by_pf.png", "conclusion.txt"):
+        assert (page.parent / name).stat().st_size > 0, name
+    calib = pd.read_csv(page.parent / "calibration.csv")
+    assert calib.grasps.sum() == 2 * 4 * 12                               # every grasp in one bin per engine
+    filled = calib[calib.grasps > 0]
+    assert (filled.success_low <= filled.success).all() and (filled.success <= filled.success_high).all()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="needs Debian's chromium (make report-screenshot)")
+def test_the_page_fits_a_1280_px_window_in_chromium(tmp_path):
+    from experiments.browser import layout_width, screenshot
+    run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
+    page = build_report(run, reps=50)
+    assert layout_width(page, 1280) <= 1280
+    png = screenshot(page, tmp_path / "shot.png", 1280, 3000)
+    assert png.stat().st_size > 50_000
+    # The measurement can fail: a page with a table wider than the window is caught.
+    wide = page.with_name("wide.html")
+    wide.write_text(page.read_text().replace("<body>", "<body><table><tr>" + "<td>wide-cell</td>" * 300 + "</tr></table>"))
+    assert layout_width(wide, 1280) > 1280

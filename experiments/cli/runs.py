@@ -133,22 +133,34 @@ def _sweep(config_path: Path | None, overrides: list[str], out: Path | None, arg
 
 def cmd_sweep(args) -> int:
     result, page = _sweep(args.config, args.set, args.out, args, best_and_worst=False)
-    print(f"report: {relative(page)}" if page else f"no trials were simulated; see {relative(result.folder)}")
+    if page is None:
+        print(f"no trials were simulated; see {relative(result.folder)}")
+    else:
+        _print_headline(page)
+        print(f"report: {relative(page)}")
     return _exit_code(result)
+
+
+def _print_headline(page: Path) -> None:
+    """The report's conclusion and its main-condition numbers, as the page states them."""
+    import pandas as pd
+    decomp = pd.read_csv(page.parent / "decomposition.csv")
+    main = decomp[(decomp.noise == "full") & (decomp.variant == "default")]
+    if len(main):
+        table = main.pivot_table(index="predictor_label", columns="engine", values="auc", sort=False)
+        print("ROC-AUC for a simulated hold, main conditions:")
+        print(table.to_string(float_format=lambda v: f"{v:.3f}"))
+    print((page.parent / "conclusion.txt").read_text().strip())
 
 
 def cmd_demo(args) -> int:
     """The main job on the bundled objects: a small sweep in both engines, videos, the report."""
-    import pandas as pd
-
     from experiments.sweep import DEMO_CONFIG
     result, page = _sweep(DEMO_CONFIG, [], args.out, args, best_and_worst=True)
     if page is None:
         error("the demo simulated no trials")
         return EXIT_FAILURES
-    summary = pd.read_csv(page.parent / "summary.csv")
-    cols = ["engine", "grasps", "draws", "success_rate", "mean_pf", "spearman", "auc_pf", "kappa_closure"]
-    print(summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    _print_headline(page)
     print(f"report: {relative(page)}")
     return _exit_code(result)
 
