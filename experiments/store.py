@@ -90,18 +90,9 @@ def atomic_write_json(path: str | Path, obj) -> None:
 
 def atomic_write_table(path: str | Path, table: pa.Table) -> None:
     """Write a Parquet table atomically (no timestamps: same rows, same bytes)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        pq.write_table(table, tmp, compression="zstd")
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buf = pa.BufferOutputStream()
+    pq.write_table(table, buf, compression="zstd")
+    atomic_write_bytes(path, buf.getvalue().to_pybytes())
 
 
 def package_versions() -> dict[str, str]:
