@@ -240,3 +240,27 @@ def test_bandit_selection_executes_the_bandits_picks(meshes, cache, tmp_path):
     # After 60 pulls the arms with the best lower bound are better than a typical candidate.
     assert grasps[grasps.selected].pf.mean() > grasps.pf.mean()
     assert len(pd.read_parquet(run / "trials.parquet")) == 2 * 3 * 3
+
+
+def test_noise_conditions_pair_up_draw_by_draw(meshes, cache, tmp_path):
+    config = _config(tmp_path, meshes, cache)
+    run = tmp_path / "run"
+    assert main(["sweep", str(config), "--out", str(run), "--quiet", "--set", "simulation.engines=[\"mujoco\"]",
+                 "--set", 'label.noise_conditions=["full", "pose_only", "friction_only", "none"]',
+                 "--set", "report.bootstrap=20"]) == 0
+    trials = pd.read_parquet(run / "trials.parquet").set_index(["noise", "object", "grasp_id", "draw"]).sort_index()
+    assert set(trials.index.get_level_values("noise")) == {"full", "pose_only", "friction_only", "none"}
+    full, pose, fric, none = (trials.loc[n] for n in ("full", "pose_only", "friction_only", "none"))
+    twist = [c for c in trials.columns if c.startswith(("object_twist", "gripper_twist"))]
+    # The same random numbers: pose-only keeps the full draws' poses, friction-only their friction.
+    np.testing.assert_array_equal(pose[twist].to_numpy(), full[twist].to_numpy())
+    np.testing.assert_array_equal(fric.friction.to_numpy(), full.friction.to_numpy())
+    assert (pose.friction == 0.5).all() and (fric[twist].to_numpy() == 0).all()
+    assert (none[twist].to_numpy() == 0).all() and (none.friction == 0.5).all()
+    # Without noise every draw of a grasp is the same trial, analytically and in physics.
+    assert (none.groupby(level=["object", "grasp_id"]).outcome.nunique() == 1).all()
+    assert (none.groupby(level=["object", "grasp_id"]).closure.nunique() == 1).all()
+    predictions = pd.read_parquet(run / "predictions.parquet")
+    assert len(predictions) == 4 * len(pd.read_parquet(run / "grasps.parquet"))
+    decomp = pd.read_csv(run / "report" / "decomposition.csv")
+    assert set(decomp.noise) == {"full", "pose_only", "friction_only", "none"}
