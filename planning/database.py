@@ -64,7 +64,8 @@ class DatabaseConfig:
 
     seed: int = 0
     n_draws: int = 100
-    prepare: PrepareConfig = field(default_factory=lambda: PrepareConfig(sdf=SdfConfig(resolution=48)))
+    # The paper's database practice: objects shrunk to fit the gripper (noted on each object).
+    prepare: PrepareConfig = field(default_factory=lambda: PrepareConfig(rescale=True, sdf=SdfConfig(resolution=48)))
     sampler: AntipodalConfig = field(default_factory=lambda: AntipodalConfig(batch=500, max_rounds=80,
                                                                              approach_angles=8))
     noise: NoiseModel = field(default_factory=NoiseModel)

@@ -1,9 +1,20 @@
-"""Prepared objects: load, clean, align to the principal frame, rescale, mass properties.
+"""Prepared objects: load, clean, judge units and size, align to the principal frame, measure.
 
 Preprocessing follows Section VI of the paper: drop unreferenced vertices and
 illegal (degenerate, duplicate) triangles, rotate so the first principal axis
-is z and the second is y, put the origin at the bounding-box centre, and
-rescale when the smallest bounding-box side does not fit the gripper.
+is z and the second is y, put the origin at the bounding-box centre.
+
+Objects keep their true size. The unit of a file is detected from its size
+and applied only when unambiguous, or given by the caller (planning.units
+has the rule; docs/formats.md states it for users). Rescaling to fit the
+gripper, the paper's database practice, is an explicit option
+(``PrepareConfig.rescale``; the database build turns it on) and is noted
+on the object when applied. An object too small to grasp is refused with its
+size in the message; one wider than the opening keeps its size with a note
+naming both (the grasp sampler refuses it when nothing on it fits).
+
+Inputs: mesh files (OBJ, STL, PLY, OFF), glTF scenes (GLB/GLTF, flattened
+with their node transforms) and robot files (URDF, MJCF; planning.robot_files).
 
 Departures from the paper, on purpose:
 
@@ -15,70 +26,107 @@ Departures from the paper, on purpose:
   sign is that of the eigen-solver; such objects look the same either way.
 * The centre of mass is computed (uniform density) and kept beside the
   frame origin; grasp moment arms use the true centre of mass.
+* Zero-area triangles are removed without opening holes: a sliver whose
+  vertex lies on its longest edge is removed by splitting the triangle on
+  the other side of that edge at the vertex, so a watertight mesh stays
+  watertight (the paper's "remove illegal triangles" would open a slit).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from planning.errors import MeshError
 from planning.sdf import SdfConfig, SignedDistanceField, build_sdf, grid_mass_properties
+from planning.units import UNIT_CHOICES, UnitReport, check_extent, check_width, resolve_units
 
-SUPPORTED_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
+__all__ = ["MeshError", "PrepareConfig", "MassProperties", "PreparedObject", "LoadedObject", "CleanReport",
+           "load_object", "load_mesh", "read_mesh_file", "clean", "clean_mesh", "principal_frame",
+           "prepare_mesh", "prepare_file", "save_prepared", "load_prepared", "file_sha256",
+           "MESH_SUFFIXES", "ROBOT_SUFFIXES", "SUPPORTED_SUFFIXES"]
+
+log = logging.getLogger(__name__)
+
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
+ROBOT_SUFFIXES = (".urdf", ".xml", ".mjcf")
+SUPPORTED_SUFFIXES = MESH_SUFFIXES + ROBOT_SUFFIXES
+# Formats whose specification states the unit: glTF 2.0, URDF and MJCF are metres.
+DECLARED_UNITS = {".glb": "m", ".gltf": "m", ".urdf": "m", ".xml": "m", ".mjcf": "m"}
+GEOMETRY_KINDS = ("visual", "collision")
 
 # Skew below this fraction of the axis' spread (cubed) counts as symmetric.
 _SKEW_TOL = 1e-6
-
-
-class MeshError(ValueError):
-    """A mesh that cannot be prepared. ``str(err)`` is one line: "<file>: <problem>"."""
-
-    def __init__(self, source: str, problem: str):
-        self.source = str(source)
-        self.problem = problem
-        super().__init__(f"{self.source}: {problem}")
+# A soup of fragments: open pieces each under this fraction of the surface area ...
+_FRAGMENT_AREA = 0.01
+# ... that together make more than this fraction of it.
+_FRAGMENTED_SURFACE = 0.5
+# Passes of the sliver repair (each removes every sliver whose neighbour is free).
+_SLIVER_PASSES = 20
 
 
 @dataclass(frozen=True)
 class PrepareConfig:
     """How a mesh becomes a prepared object.
 
-    scale: factor applied to the file's coordinates first (e.g. 0.001 for mm).
+    scale: factor applied to the file's coordinates first (a manifest's or
+        ``--scale``; 1 unless given).
+    units: the unit of the (scaled) coordinates: "auto" (detect from the
+        size, convert only when unambiguous, else refuse naming the
+        plausible units), or "m", "cm", "mm", "inch" (as given).
     gripper_width: maximum jaw opening w (m); the default is the PR2 gripper's.
     rescale: shrink objects whose smallest bounding-box side exceeds
-        fit_fraction * gripper_width down to exactly that size.
+        fit_fraction * gripper_width down to exactly that size (the paper's
+        database practice; off by default, on in the database build). When
+        off, an object wider than the opening keeps its size, with a note.
     density: kg/m^3, for mass and inertia.
     min_faces: fewer triangles than this cannot enclose a volume.
     max_faces: more triangles than this are refused (decimate the mesh first).
-    max_extent: a longest side beyond this (m) is not a graspable object: most
-        likely the file is in millimetres. It is refused when rescale is off,
-        and rescaled with a warning note when it is on.
+    min_extent: a longest side under this (m) is too small to grasp: under
+        twice the planner's default 5 mm pose noise, the jaws miss it in most
+        draws. Also the smallest size unit detection considers plausible.
+    max_extent: a longest side beyond this (m) is not a graspable object.
+    guess_max_extent: the largest longest side (m) a guessed unit other than
+        metres may produce (a guess must land on a hand-held object).
+    geometry: for robot files, "visual" or "collision" geometry.
     """
 
     scale: float = 1.0
+    units: str = "auto"
     gripper_width: float = 0.10
-    rescale: bool = True
+    rescale: bool = False
     fit_fraction: float = 0.8
     density: float = 1000.0
     sdf: SdfConfig = field(default_factory=SdfConfig)
     min_faces: int = 4
     max_faces: int = 500_000
+    min_extent: float = 0.01
     max_extent: float = 2.0
+    guess_max_extent: float = 0.5
+    geometry: str = "visual"
 
     def __post_init__(self) -> None:
-        if not (self.scale > 0 and np.isfinite(self.scale)):
-            raise ValueError(f"scale must be positive, got {self.scale}")
-        if not self.gripper_width > 0:
+        if not (np.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"scale must be a positive number (file units to metres), got {self.scale}")
+        if self.units not in UNIT_CHOICES:
+            raise ValueError(f"units must be one of {', '.join(UNIT_CHOICES)}, got {self.units!r}")
+        if not (np.isfinite(self.gripper_width) and self.gripper_width > 0):
             raise ValueError(f"gripper_width must be positive, got {self.gripper_width}")
         if not 0 < self.fit_fraction <= 1:
             raise ValueError(f"fit_fraction must be in (0, 1], got {self.fit_fraction}")
         if not self.density > 0:
             raise ValueError(f"density must be positive, got {self.density}")
+        if not 0 < self.min_extent < self.guess_max_extent <= self.max_extent:
+            raise ValueError("need 0 < min_extent < guess_max_extent <= max_extent, got "
+                             f"{self.min_extent}, {self.guess_max_extent}, {self.max_extent}")
+        if self.geometry not in GEOMETRY_KINDS:
+            raise ValueError(f"geometry must be one of {', '.join(GEOMETRY_KINDS)}, got {self.geometry!r}")
 
 
 @dataclass(frozen=True)
@@ -101,9 +149,13 @@ class MassProperties:
 class PreparedObject:
     """An object ready for grasp planning, in its principal frame (metres).
 
-    transform: (4, 4) maps the file's coordinates (after ``config.scale``) to
-    the principal frame, including any rescale; scale: total factor from file
-    units to metres. notes: what preprocessing did that a user should know.
+    transform: (4, 4) maps the object file's frame in metres (the file's
+    coordinates times ``unit_scale``: after ``PrepareConfig.scale`` and the
+    unit) to the principal frame, including any rescale (then a uniform
+    scale inside it). scale: total factor from file units to metres
+    (unit_scale times rescale). notes: what preprocessing did that a user
+    should know. units: how the unit was decided (None for objects read
+    from stores that predate it).
     """
 
     name: str
@@ -117,6 +169,7 @@ class PreparedObject:
     sdf: SignedDistanceField
     gripper_width: float
     notes: tuple[str, ...] = ()
+    units: UnitReport | None = None
 
     @property
     def extents(self) -> np.ndarray:
@@ -128,6 +181,30 @@ class PreparedObject:
         """Largest distance from the centre of mass to the surface (m), the torque scale."""
         return float(np.linalg.norm(self.mesh.vertices - self.mass.com, axis=1).max())
 
+    @property
+    def rescale(self) -> float:
+        """The fit-to-gripper factor applied (1 when none): the transform's uniform scale
+        (a rotation's determinant is 1 to rounding; that rounding is not a rescale)."""
+        factor = float(np.cbrt(np.linalg.det(self.transform[:3, :3])))
+        return 1.0 if abs(factor - 1.0) < 1e-9 else factor
+
+    @property
+    def unit_scale(self) -> float:
+        """File units to metres at the object's true size (scale without the rescale)."""
+        return self.scale / self.rescale
+
+
+@dataclass(frozen=True)
+class LoadedObject:
+    """A file read as one triangle mesh, unprocessed: mesh (file coordinates),
+    declared_unit ("m" for formats that state it, else None), notes, and files
+    (every file read: the robot file and its meshes)."""
+
+    mesh: trimesh.Trimesh
+    declared_unit: str | None = None
+    notes: tuple[str, ...] = ()
+    files: tuple[Path, ...] = ()
+
 
 def file_sha256(path: str | Path) -> str:
     h = hashlib.sha256()
@@ -137,37 +214,220 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def load_mesh(path: str | Path) -> trimesh.Trimesh:
-    """Read a mesh file (OBJ, STL, PLY, OFF, GLB/GLTF) as one triangle mesh, unprocessed.
+def files_sha256(paths) -> str:
+    """sha256 of one file, or of the list of several files' sha256 (a robot file and its meshes)."""
+    paths = list(paths)
+    if len(paths) == 1:
+        return file_sha256(paths[0])
+    return hashlib.sha256("\n".join(file_sha256(p) for p in paths).encode()).hexdigest()
+
+
+def _check_file(path: Path) -> None:
+    if path.is_dir():
+        raise MeshError(path, _folder_problem(path))
+    if not path.exists():
+        raise MeshError(path, "no such file")
+    if not path.is_file():
+        raise MeshError(path, "not a regular file")
+    try:
+        with open(path, "rb") as fh:
+            empty = not fh.read(1)
+    except OSError as exc:
+        raise MeshError(path, f"cannot be read ({exc.strerror or type(exc).__name__})") from None
+    if empty:
+        raise MeshError(path, "empty file")
+
+
+def _folder_problem(path: Path) -> str:
+    files = [f for f in path.rglob("*") if f.is_file()]
+    meshes = [f for f in files if f.suffix.lower() in SUPPORTED_SUFFIXES]
+    if not files:
+        return "an empty folder, not a mesh file"
+    if not meshes:
+        return (f"a folder with no mesh or robot files in it ({len(files)} other file(s); "
+                f"looked for {', '.join(SUPPORTED_SUFFIXES)})")
+    return (f"a folder of {len(meshes)} mesh or robot file(s), not one mesh file; give it as a list of "
+            "objects (experiments.objects.sources_from_paths) or name a file in it")
+
+
+def read_mesh_file(path: str | Path) -> trimesh.Trimesh:
+    """Read a mesh file (OBJ, STL, PLY, OFF, GLB/GLTF) as one triangle mesh in the file's
+    coordinates, unprocessed. A glTF scene is flattened: every triangle mesh placed by its
+    node transforms; points and lines are dropped.
 
     Raises MeshError for a missing, empty or unreadable file, or one without triangles.
     """
     path = Path(path)
-    if not path.is_file():
-        raise MeshError(path, "no such file")
-    if path.stat().st_size == 0:
-        raise MeshError(path, "empty file")
+    _check_file(path)
     suffix = path.suffix.lower()
-    if suffix not in SUPPORTED_SUFFIXES:
+    if suffix not in MESH_SUFFIXES:
         raise MeshError(path, f"unsupported format {suffix!r} (expected one of {', '.join(SUPPORTED_SUFFIXES)})")
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=False)
-    except (ValueError, TypeError, KeyError, IndexError, OSError, UnicodeDecodeError, AttributeError) as exc:
-        raise MeshError(path, f"not a readable {suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})") from exc
+        if suffix in (".glb", ".gltf"):
+            scene = trimesh.load_scene(str(path), process=False)
+            parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+            loaded = (trimesh.Trimesh(np.vstack([p.vertices for p in parts]),
+                                      np.vstack([p.faces + off for p, off in
+                                                 zip(parts, np.cumsum([0] + [len(p.vertices) for p in parts])[:-1])]),
+                                      process=False) if parts else None)
+        else:
+            loaded = trimesh.load(str(path), force="mesh", process=False)
+    except (ValueError, TypeError, KeyError, IndexError, OSError, UnicodeDecodeError, AttributeError,
+            NotImplementedError, EOFError) as exc:
+        raise MeshError(path, f"not a readable {suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise MeshError(path, "not a mesh: no triangles found")
     return loaded
 
 
-def clean_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Merge coincident vertices (ignoring texture seams), drop degenerate and
-    duplicate triangles and unreferenced vertices. Returns a new mesh."""
+def load_object(path: str | Path, geometry: str = "visual") -> LoadedObject:
+    """Read a mesh, glTF scene, URDF or MJCF file as one triangle mesh, unprocessed.
+
+    geometry: for robot files, "visual" or "collision" (planning.robot_files).
+    Raises MeshError (one line naming the file) for folders, missing, empty,
+    unreadable or unsupported files, and robot files that reference missing
+    meshes or hold no geometry.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in (".urdf", ".xml", ".mjcf"):
+        _check_file(path)
+        # Imported here: robot_files builds on this module (read_mesh_file), and MuJoCo is
+        # only needed for MJCF.
+        from planning import robot_files
+        if suffix == ".urdf":
+            geom = robot_files.load_urdf(path, geometry)
+        elif suffix == ".mjcf" or robot_files.is_mjcf(path):
+            geom = robot_files.load_mjcf(path, geometry)
+        else:
+            raise MeshError(path, "an .xml file that is not MJCF (its root element is not <mujoco>)")
+        return LoadedObject(geom.mesh, "m", geom.notes, (path, *geom.files))
+    mesh = read_mesh_file(path)
+    return LoadedObject(mesh, DECLARED_UNITS.get(suffix), (), (path,))
+
+
+def load_mesh(path: str | Path, geometry: str = "visual") -> trimesh.Trimesh:
+    """The triangle mesh of any supported file (see :func:`load_object`), unprocessed."""
+    return load_object(path, geometry).mesh
+
+
+@dataclass(frozen=True)
+class CleanReport:
+    """What cleaning did: vertices merged, triangles dropped (repeated vertex or
+    duplicate), zero-area slivers removed by splitting their neighbour, and
+    zero-area triangles kept because removing them would have opened a hole."""
+
+    merged_vertices: int = 0
+    dropped_faces: int = 0
+    split_slivers: int = 0
+    kept_slivers: int = 0
+
+
+def _split_slivers(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
+    """Remove zero-area triangles without opening holes. Returns (faces (F', 3), slivers removed).
+
+    A zero-area triangle (a, b, m) with three distinct vertices has m on its
+    longest edge ab. The triangle (b, a, c) across ab is replaced by (b, m, c)
+    and (m, a, c) and the sliver dropped: the edges a-m and m-b that the sliver
+    closed are now closed by the split neighbour. A sliver whose m coincides
+    with a or b is a duplicated vertex: m is merged into it. A per-sliver
+    loop: slivers are few (a handful in the meshes that have any).
+    """
+    faces = np.asarray(faces, dtype=np.int64).copy()
+    removed = 0
+    n_vertices = len(vertices)
+    for _ in range(_SLIVER_PASSES):
+        tri = vertices[faces]
+        degenerate = ~trimesh.triangles.nondegenerate(tri, height=trimesh.tol.merge)
+        distinct = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+        slivers = np.flatnonzero(degenerate & distinct)
+        if len(slivers) == 0:
+            break
+        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        keys = edges[:, 0] * n_vertices + edges[:, 1]
+        order = np.argsort(keys, kind="stable")
+        sorted_keys = keys[order]
+        claimed = np.zeros(len(faces), dtype=bool)
+        claimed[slivers] = True
+        drop, new_faces, progress = [], [], False
+        for s in slivers:
+            f = faces[s]
+            lengths = np.linalg.norm(vertices[f[[1, 2, 0]]] - vertices[f], axis=1)   # edges (0,1), (1,2), (2,0)
+            k = int(np.argmax(lengths))
+            a, b, m = f[k], f[(k + 1) % 3], f[(k + 2) % 3]
+            span = max(lengths[k], 1e-300)
+            if min(np.linalg.norm(vertices[m] - vertices[a]), np.linalg.norm(vertices[m] - vertices[b]))                     <= trimesh.tol.merge * max(1.0, span):
+                near = a if np.linalg.norm(vertices[m] - vertices[a]) <= np.linalg.norm(vertices[m] - vertices[b]) else b
+                faces[faces == m] = near
+                progress = True
+                continue
+            key = min(a, b) * n_vertices + max(a, b)
+            lo, hi = np.searchsorted(sorted_keys, [key, key + 1])
+            others = [int(order[i]) // 3 for i in range(lo, hi) if int(order[i]) // 3 != s]
+            if len(others) != 1 or claimed[others[0]]:
+                continue
+            n = others[0]
+            nf = faces[n]
+            # Rotate the neighbour so that its first two vertices are the shared edge.
+            for r in range(3):
+                p, q, c = nf[r], nf[(r + 1) % 3], nf[(r + 2) % 3]
+                if {p, q} == {a, b}:
+                    break
+            faces[n] = (p, m, c)
+            new_faces.append((m, q, c))
+            claimed[n] = True
+            drop.append(s)
+            progress = True
+        keep = np.ones(len(faces), dtype=bool)
+        keep[drop] = False
+        faces = np.vstack([faces[keep], np.asarray(new_faces, dtype=np.int64).reshape(-1, 3)])
+        removed += len(drop)
+        faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+        if not progress:
+            break
+    return faces, removed
+
+
+def clean(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, CleanReport]:
+    """Merge coincident vertices (ignoring texture seams), drop triangles with a repeated
+    vertex and duplicate triangles, remove zero-area slivers without opening holes
+    (see :func:`_split_slivers`), and drop unreferenced vertices. A zero-area triangle
+    that cannot be removed without opening a watertight mesh is kept (it adds no area
+    or volume). Returns a new mesh and a CleanReport."""
     m = trimesh.Trimesh(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces), process=False)
+    n_vertices, n_faces = len(m.vertices), len(m.faces)
     m.merge_vertices(merge_tex=True, merge_norm=True)
-    m.update_faces(m.nondegenerate_faces())
+    faces = m.faces
+    m.update_faces((faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2]))
     m.update_faces(m.unique_faces())
-    m.remove_unreferenced_vertices()
-    return m
+    dropped = n_faces - len(m.faces)
+    was_watertight = m.is_watertight
+    faces, split = _split_slivers(np.asarray(m.vertices), np.asarray(m.faces))
+    repaired = trimesh.Trimesh(np.asarray(m.vertices), faces, process=False)
+    repaired.update_faces(repaired.unique_faces())
+    nondegenerate = repaired.nondegenerate_faces()
+    kept = 0
+    if not nondegenerate.all():
+        candidate = repaired.copy()
+        candidate.update_faces(nondegenerate)
+        if candidate.is_watertight or not repaired.is_watertight:
+            repaired = candidate
+        else:
+            kept = int((~nondegenerate).sum())
+            log.info("kept %d zero-area triangle(s): removing them would open the watertight mesh", kept)
+    if was_watertight and not repaired.is_watertight:
+        # The repair must never open a closed mesh; fall back to the merged mesh as it was.
+        log.warning("sliver repair opened the mesh; keeping its %d zero-area triangle(s)",
+                    int((~m.nondegenerate_faces()).sum()))
+        repaired, split, kept = m, 0, int((~m.nondegenerate_faces()).sum())
+    repaired.remove_unreferenced_vertices()
+    return repaired, CleanReport(merged_vertices=n_vertices - len(repaired.vertices), dropped_faces=dropped,
+                                 split_slivers=split, kept_slivers=kept)
+
+
+def clean_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The cleaned mesh of :func:`clean` (without its report). Returns a new mesh."""
+    return clean(mesh)[0]
 
 
 def _surface_moments(mesh: trimesh.Trimesh):
@@ -232,12 +492,35 @@ def _mass_properties(mesh: trimesh.Trimesh, density: float, method: str) -> Mass
                           method=method)
 
 
-def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = PrepareConfig(),
-                 source: str = "<memory>", source_sha256: str = "") -> PreparedObject:
-    """Clean, align, rescale and measure a mesh; build its SDF.
+def _fragments(mesh: trimesh.Trimesh) -> tuple[int, int, float]:
+    """(pieces, small open pieces, their share of the surface area): the connected pieces
+    of the surface, and those that are open (an edge not shared by exactly two triangles)
+    and each under 1 % of the area. A triangle soup is almost all small open pieces."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    area = np.bincount(labels, weights=mesh.area_faces)
+    counts = np.bincount(mesh.edges_unique_inverse, minlength=len(mesh.edges_unique))
+    bad_edges = counts[mesh.edges_unique_inverse] != 2
+    open_piece = np.zeros(len(area), dtype=bool)
+    open_piece[labels[mesh.edges_face[bad_edges]]] = True
+    small = open_piece & (area < _FRAGMENT_AREA * area.sum())
+    return len(area), int(small.sum()), float(area[small].sum() / area.sum())
 
-    Raises MeshError (naming ``source``) for meshes that cannot be grasp-planned:
-    non-finite vertices, too few triangles, or no enclosed volume.
+
+def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = PrepareConfig(),
+                 source: str = "<memory>", source_sha256: str = "", *,
+                 declared_unit: str | None = None, notes: tuple[str, ...] = ()) -> PreparedObject:
+    """Clean a mesh, decide its unit, check its size, align it, measure it; build its SDF.
+
+    mesh: the file's coordinates (multiplied by ``config.scale`` first).
+    declared_unit: the unit the file's format states ("m" for URDF, MJCF,
+    glTF; see planning.units). notes: the loader's notes, kept first.
+
+    Raises MeshError (naming ``source``, one line) for meshes that cannot be
+    grasp-planned: non-finite vertices, too few or too many triangles, a
+    flat mesh, a unit "auto" cannot decide, an object too small or too large,
+    a soup of disconnected fragments, or no enclosed volume. An object wider
+    than the gripper's opening is kept at its size with a note naming both
+    (the grasp sampler refuses it if nothing on it fits).
     """
     verts = np.asarray(mesh.vertices, dtype=float)
     if verts.size == 0 or len(mesh.faces) == 0:
@@ -250,31 +533,43 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
     if len(mesh.faces) > config.max_faces:
         raise MeshError(source, f"{len(mesh.faces)} triangles exceed the limit of {config.max_faces} "
                                 "(prepare.max_faces); decimate the mesh first")
-    m = clean_mesh(trimesh.Trimesh(verts * config.scale, mesh.faces, process=False))
+    m, cleaning = clean(trimesh.Trimesh(verts * config.scale, mesh.faces, process=False))
     if len(m.faces) < config.min_faces:
         raise MeshError(source, f"only {len(m.faces)} valid triangle(s) after removing degenerate and duplicate ones")
-    notes: list[str] = []
+    notes = list(notes)
+    if cleaning.kept_slivers:
+        notes.append(f"kept {cleaning.kept_slivers} zero-area triangle(s): removing them would open the mesh")
 
     transform = principal_frame(m)
     m.apply_transform(transform)
     ext = m.extents
     if ext.min() <= 1e-6 * ext.max():
         raise MeshError(source, f"zero volume: the mesh is flat (bounding box {_fmt_extents(ext)})")
-    scale = config.scale
-    if ext.max() > config.max_extent:
-        hint = (f"longest side {ext.max():.3g} m is not a graspable object; if the file is in millimetres "
-                "use scale 0.001")
-        if not config.rescale:
-            raise MeshError(source, hint)
-        notes.append(hint)
+    units = resolve_units(float(ext.max()), config.units, source, declared_unit,
+                          config.min_extent, config.max_extent, config.guess_max_extent)
+    if units.factor != 1.0:
+        m.apply_scale(units.factor)
+        transform[:3, 3] *= units.factor       # the transform takes metres in, so only its offset scales
+        if units.how == "detected":
+            notes.append(f"{units.describe()}; converted to metres")
+    if units.how == "given" and units.detected not in (None, units.unit):
+        notes.append(f"units: {units.unit} as given, though its size suggests {units.detected}")
+    ext = m.extents
+    check_extent(float(ext.max()), source, config.min_extent, config.max_extent, units.unit)
+    if not m.is_watertight:
+        pieces, small, share = _fragments(m)
+        if share > _FRAGMENTED_SURFACE:
+            raise MeshError(source, f"a soup of disconnected fragments, not a surface: {small} of its {pieces} "
+                                    f"pieces are open and each under {_FRAGMENT_AREA:.0%} of the area, together "
+                                    f"{share:.0%} of it; nothing encloses a volume to grasp")
+    scale = config.scale * units.factor
     if config.rescale and ext.min() > config.fit_fraction * config.gripper_width:
         factor = config.fit_fraction * config.gripper_width / ext.min()
         m.apply_scale(factor)
-        rescale = np.diag([factor, factor, factor, 1.0])
-        transform = rescale @ transform
+        transform = np.diag([factor, factor, factor, 1.0]) @ transform
         scale *= factor
-        notes.append(f"rescaled by {factor:.4g}: smallest side {ext.min() * 1e3:.1f} mm exceeded "
-                     f"{config.fit_fraction:.0%} of the {config.gripper_width * 1e3:.0f} mm opening")
+        notes.append(f"rescaled by {factor:.4g} (prepare.rescale): smallest side {ext.min() * 1e3:.1f} mm "
+                     f"exceeded {config.fit_fraction:.0%} of the {config.gripper_width * 1e3:.0f} mm opening")
 
     watertight = bool(m.is_watertight)
     if watertight:
@@ -291,17 +586,26 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
                      f"({sdf.spacing * 1e3:.1f} mm cells)")
     if not mass.volume > 0:
         raise MeshError(source, "zero volume: the surface encloses nothing")
+    size = check_width(m, config.gripper_width)
+    if size.note:
+        notes.append(size.note)
     return PreparedObject(name=name, source=source, source_sha256=source_sha256, mesh=m,
                           transform=transform, scale=scale, watertight=watertight, mass=mass,
-                          sdf=sdf, gripper_width=config.gripper_width, notes=tuple(notes))
+                          sdf=sdf, gripper_width=config.gripper_width, notes=tuple(notes), units=units)
 
 
 def prepare_file(path: str | Path, name: str | None = None,
                  config: PrepareConfig = PrepareConfig()) -> PreparedObject:
-    """Load a mesh file and prepare it (see :func:`prepare_mesh`). Raises MeshError."""
+    """Load a mesh, glTF or robot file and prepare it (see :func:`prepare_mesh`).
+
+    The source digest is the file's sha256, or for a robot file the sha256 of
+    its own and its meshes' digests. Raises MeshError.
+    """
     path = Path(path)
-    mesh = load_mesh(path)
-    return prepare_mesh(mesh, name or path.stem, config, source=str(path), source_sha256=file_sha256(path))
+    loaded = load_object(path, config.geometry)
+    return prepare_mesh(loaded.mesh, name or path.stem, config, source=str(path),
+                        source_sha256=files_sha256(loaded.files or (path,)),
+                        declared_unit=loaded.declared_unit, notes=loaded.notes)
 
 
 def _fmt_extents(ext: np.ndarray) -> str:
@@ -324,6 +628,7 @@ def save_prepared(obj: PreparedObject, folder: str | Path) -> None:
         "mass": {"volume": obj.mass.volume, "mass": obj.mass.mass, "com": obj.mass.com.tolist(),
                  "inertia": obj.mass.inertia.tolist(), "method": obj.mass.method},
         "sdf": {"origin": obj.sdf.origin.tolist(), "spacing": obj.sdf.spacing},
+        "units": obj.units.to_dict() if obj.units is not None else None,
     }
     (folder / "object.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
 
@@ -339,4 +644,5 @@ def load_prepared(folder: str | Path) -> PreparedObject:
     return PreparedObject(name=meta["name"], source=meta["source"], source_sha256=meta["source_sha256"],
                           mesh=mesh, transform=np.array(meta["transform"]), scale=meta["scale"],
                           watertight=meta["watertight"], mass=mass, sdf=sdf,
-                          gripper_width=meta["gripper_width"], notes=tuple(meta["notes"]))
+                          gripper_width=meta["gripper_width"], notes=tuple(meta["notes"]),
+                          units=UnitReport.from_dict(meta["units"]) if meta.get("units") else None)
