@@ -20,7 +20,7 @@ default) or "collision"; when a file has none of the chosen kind the other
 is used, with a note. Several pieces are concatenated in the object frame;
 planning.mesh then cleans them and unites overlapping closed pieces.
 Primitives are tessellated: spheres as level-4 icospheres (5,120 triangles,
-volume within 0.1 %), cylinders and capsules with 64 sides.
+volume 0.22 % under the sphere's), cylinders and capsules with 64 sides.
 """
 
 from __future__ import annotations
