@@ -1,25 +1,62 @@
-"""Where objects come from: mesh files on the command line, or a TOML manifest such as assets/objects.toml."""
+"""Where objects come from: files and folders on the command line, or TOML manifests such as assets/objects.toml.
+
+A source is a mesh file (OBJ, STL, PLY, OFF), a glTF scene (GLB, GLTF) or a
+robot file (URDF, MJCF .xml/.mjcf). A folder contributes every such file in
+it (sorted), except the meshes its robot files reference (a URDF and its
+meshes are one object); an empty folder, or one without any, is kept as a
+source of its own so that it fails with a clear reason in its row instead
+of vanishing. A ``.toml`` path is read as a manifest.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from experiments.config import ConfigError, load_toml
-from planning.mesh import SUPPORTED_SUFFIXES
+from planning.mesh import GEOMETRY_KINDS, MESH_SUFFIXES, PrepareConfig
+from planning.units import UNIT_CHOICES
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 BUNDLED_MANIFEST = PROJECT_ROOT / "assets" / "objects.toml"
+MANIFEST_KEYS = ("name", "path", "scale", "units", "geometry", "category")
 
 
 @dataclass(frozen=True)
 class ObjectSource:
-    """A mesh to prepare: a unique name, its file, the factor from file units to metres, a category."""
+    """An object to prepare: a unique name, its file, the factor from file units to metres
+    (scale), its unit ("" = the run's prepare.units), robot-file geometry ("" = the run's
+    prepare.geometry), and a category."""
 
     name: str
     path: Path
     scale: float = 1.0
     category: str = ""
+    units: str = ""
+    geometry: str = ""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.scale, (int, float)) and np.isfinite(self.scale) and self.scale > 0):
+            raise ConfigError(f"{self.path}: scale must be a positive number (file units to metres), "
+                              f"got {self.scale!r}")
+        if self.units and self.units not in UNIT_CHOICES:
+            raise ConfigError(f"{self.path}: units must be one of {', '.join(UNIT_CHOICES)}, got {self.units!r}")
+        if self.geometry and self.geometry not in GEOMETRY_KINDS:
+            raise ConfigError(f"{self.path}: geometry must be one of {', '.join(GEOMETRY_KINDS)}, "
+                              f"got {self.geometry!r}")
+
+
+def prepare_config_for(source: ObjectSource, base: PrepareConfig) -> PrepareConfig:
+    """The run's PrepareConfig with a source's own scale (multiplied in), units and geometry."""
+    changes: dict = {"scale": base.scale * source.scale}
+    if source.units:
+        changes["units"] = source.units
+    if source.geometry:
+        changes["geometry"] = source.geometry
+    return dataclasses.replace(base, **changes)
 
 
 def pybullet_data_path() -> Path:
@@ -36,7 +73,9 @@ def resolve_path(text: str, relative_to: Path) -> Path:
 
 
 def load_manifest(path: str | Path = BUNDLED_MANIFEST) -> list[ObjectSource]:
-    """Objects listed in a manifest ([[object]] tables with name, path, scale, category)."""
+    """Objects listed in a manifest: [[object]] tables with path and optionally name,
+    scale, units ("auto", "m", "cm", "mm", "inch"), geometry ("visual", "collision",
+    for robot files) and category. Raises ConfigError naming the manifest and entry."""
     path = Path(path)
     data = load_toml(path)
     entries = data.get("object", [])
@@ -44,27 +83,73 @@ def load_manifest(path: str | Path = BUNDLED_MANIFEST) -> list[ObjectSource]:
         raise ConfigError(f"{path}: no [[object]] entries")
     sources = []
     for i, entry in enumerate(entries):
-        unknown = set(entry) - {"name", "path", "scale", "category"}
+        unknown = set(entry) - set(MANIFEST_KEYS)
         if unknown or "path" not in entry:
-            raise ConfigError(f"{path}: object {i + 1} needs 'path' and allows name, scale, category "
+            raise ConfigError(f"{path}: object {i + 1} needs 'path' and allows {', '.join(MANIFEST_KEYS[2:])}, name "
                               f"(found {', '.join(sorted(entry))})")
         p = resolve_path(entry["path"], path.parent)
-        sources.append(ObjectSource(entry.get("name", p.stem), p, float(entry.get("scale", 1.0)),
-                                    entry.get("category", "")))
+        scale = entry.get("scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+            raise ConfigError(f"{path}: object {i + 1} ({p.name}): scale must be a number, got {scale!r}")
+        try:
+            sources.append(ObjectSource(entry.get("name", p.stem), p, float(scale), entry.get("category", ""),
+                                        entry.get("units", ""), entry.get("geometry", "")))
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: object {i + 1}: {exc}") from None
     return unique_names(sources)
 
 
-def sources_from_paths(paths: list[str | Path], scale: float = 1.0) -> list[ObjectSource]:
-    """One source per mesh file; a folder contributes every mesh file inside it (sorted)."""
+def _is_object_file(f: Path) -> bool:
+    suffix = f.suffix.lower()
+    if suffix in MESH_SUFFIXES or suffix in (".urdf", ".mjcf"):
+        return True
+    if suffix == ".xml":
+        from planning.robot_files import is_mjcf
+        return is_mjcf(f)
+    return False
+
+
+def folder_sources(folder: Path, scale: float = 1.0, units: str = "", geometry: str = "") -> list[ObjectSource]:
+    """Every object file in a folder (recursively, sorted), robot files' own meshes left out;
+    the folder itself when it holds none (it then fails with a clear reason)."""
+    files = sorted(f for f in folder.rglob("*") if f.is_file() and _is_object_file(f))
+    robots = [f for f in files if f.suffix.lower() not in MESH_SUFFIXES]
+    referenced = set()
+    if robots:
+        from planning.robot_files import referenced_files
+        referenced = set().union(*(referenced_files(r) for r in robots))
+    files = [f for f in files if f.resolve() not in referenced]
+    if not files:
+        return [ObjectSource(folder.name or str(folder), folder, scale, "", units, geometry)]
+    return [ObjectSource(f.stem, f, scale, "", units, geometry) for f in files]
+
+
+def sources_from_paths(paths: list[str | Path], scale: float = 1.0, units: str = "",
+                       geometry: str = "") -> list[ObjectSource]:
+    """One source per file; a folder contributes its object files (see folder_sources);
+    a .toml file is a manifest. scale, units and geometry apply to every file and folder
+    given here (a manifest's entries keep their own). Raises ConfigError for a
+    non-positive scale or an unknown unit."""
+    _check_options(scale, units, geometry)
     sources = []
     for raw in paths:
         p = Path(raw)
         if p.is_dir():
-            files = sorted(f for f in p.rglob("*") if f.suffix.lower() in SUPPORTED_SUFFIXES)
-            sources.extend(ObjectSource(f.stem, f, scale) for f in files)
+            sources.extend(folder_sources(p, scale, units, geometry))
+        elif p.suffix.lower() == ".toml":
+            sources.extend(load_manifest(p))
         else:
-            sources.append(ObjectSource(p.stem, p, scale))
+            sources.append(ObjectSource(p.stem, p, scale, "", units, geometry))
     return unique_names(sources)
+
+
+def _check_options(scale: float, units: str, geometry: str) -> None:
+    if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
+        raise ConfigError(f"--scale must be a positive number (file units to metres), got {scale!r}")
+    if units and units not in UNIT_CHOICES:
+        raise ConfigError(f"--units must be one of {', '.join(UNIT_CHOICES)}, got {units!r}")
+    if geometry and geometry not in GEOMETRY_KINDS:
+        raise ConfigError(f"--geometry must be one of {', '.join(GEOMETRY_KINDS)}, got {geometry!r}")
 
 
 def unique_names(sources: list[ObjectSource]) -> list[ObjectSource]:
@@ -74,5 +159,5 @@ def unique_names(sources: list[ObjectSource]) -> list[ObjectSource]:
     for s in sources:
         count = seen.get(s.name, 0) + 1
         seen[s.name] = count
-        out.append(s if count == 1 else ObjectSource(f"{s.name}-{count}", s.path, s.scale, s.category))
+        out.append(s if count == 1 else dataclasses.replace(s, name=f"{s.name}-{count}"))
     return out
