@@ -45,7 +45,7 @@ import trimesh
 
 from planning.errors import MeshError
 from planning.sdf import SdfConfig, SignedDistanceField, build_sdf, grid_mass_properties
-from planning.units import UNIT_CHOICES, UnitReport, check_extent, check_width, resolve_units
+from planning.units import UNIT_CHOICES, UnitReport, check_extent, resolve_units, width_note
 
 __all__ = ["MeshError", "PrepareConfig", "MassProperties", "PreparedObject", "LoadedObject", "CleanReport",
            "load_object", "load_mesh", "read_mesh_file", "clean", "clean_mesh", "principal_frame",
@@ -586,9 +586,9 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
                      f"({sdf.spacing * 1e3:.1f} mm cells)")
     if not mass.volume > 0:
         raise MeshError(source, "zero volume: the surface encloses nothing")
-    size = check_width(m, config.gripper_width)
-    if size.note:
-        notes.append(size.note)
+    wide = width_note(m, config.gripper_width)
+    if wide:
+        notes.append(wide)
     return PreparedObject(name=name, source=source, source_sha256=source_sha256, mesh=m,
                           transform=transform, scale=scale, watertight=watertight, mass=mass,
                           sdf=sdf, gripper_width=config.gripper_width, notes=tuple(notes), units=units)

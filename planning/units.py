@@ -26,7 +26,7 @@ docs/formats.md) is:
   another unit would not, the file is refused naming those units, not
   converted (else the size checks below refuse it).
 
-After the unit, the size (:func:`check_extent`, :func:`check_width`):
+After the unit, the size (:func:`check_extent`, :func:`width_note`):
 an object whose longest side is under ``min_extent`` is too small to grasp
 (smaller than twice the planner's default 5 mm pose noise: the jaws miss it
 in most draws), one beyond ``max_extent`` is not an object; both are
@@ -184,15 +184,6 @@ def _fibonacci_sphere(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-@dataclass(frozen=True)
-class SizeCheck:
-    """The object's size against the gripper: the narrowest width (m) of its convex hull,
-    and a note when it exceeds the opening (only narrower features can be grasped)."""
-
-    narrowest_width: float
-    note: str = ""
-
-
 def check_extent(longest_side: float, source: str, min_extent: float = 0.01, max_extent: float = 2.0,
                  unit: str = "m") -> None:
     """Refuse (MeshError) an object too small to grasp (longest side, m, under
@@ -206,9 +197,9 @@ def check_extent(longest_side: float, source: str, min_extent: float = 0.01, max
                                 f"beyond prepare.max_extent = {_fmt_length(max_extent)}; check --units / --scale")
 
 
-def check_width(mesh: trimesh.Trimesh, gripper_width: float) -> SizeCheck:
-    """The narrowest width (m) of an object (mesh in metres, any frame) against the jaws'
-    opening (m), with a note when it is wider.
+def width_note(mesh: trimesh.Trimesh, gripper_width: float) -> str:
+    """A note when an object (mesh in metres, any frame) is wider than the jaws' opening
+    (m) in every direction, naming both; "" when it fits.
 
     A note, not a refusal: even a convex body wider than the opening in every
     direction can have features the jaws close on in force closure (a wedge's
@@ -216,13 +207,14 @@ def check_width(mesh: trimesh.Trimesh, gripper_width: float) -> SizeCheck:
     small chord), and a non-convex one its rims and handles. Whether any fits
     is the grasp sampler's answer (planning.grasp raises NoGraspError).
     """
-    hull = trimesh.convex.convex_hull(np.asarray(mesh.vertices, dtype=float))
-    width = narrowest_width(hull)
+    if float(np.min(mesh.extents)) <= gripper_width:
+        return ""                          # a box side fits, so the narrowest width does too
+    width = narrowest_width(trimesh.convex.convex_hull(np.asarray(mesh.vertices, dtype=float)))
     if width <= gripper_width:
-        return SizeCheck(width)
-    return SizeCheck(width, note=f"narrowest width {_fmt_length(width)} exceeds the {_fmt_length(gripper_width)} "
-                                 "opening: only narrower features (edges, rims, handles) can be grasped at its "
-                                 "true size (prepare.rescale=true shrinks it to fit)")
+        return ""
+    return (f"narrowest width {_fmt_length(width)} exceeds the {_fmt_length(gripper_width)} opening: only "
+            "narrower features (edges, rims, handles) can be grasped at its true size (prepare.rescale=true "
+            "shrinks it to fit)")
 
 
 def _fmt_length(metres: float) -> str:

@@ -10,7 +10,7 @@ import trimesh
 from planning.database import DatabaseConfig
 from planning.mesh import MeshError, PrepareConfig, prepare_file, prepare_mesh
 from planning.sdf import SdfConfig
-from planning.units import UNITS, check_width, narrowest_width, plausible_units, resolve_units
+from planning.units import UNITS, narrowest_width, plausible_units, resolve_units, width_note
 
 SDF = SdfConfig(resolution=24)
 
@@ -177,10 +177,12 @@ def test_wide_objects_keep_their_size_with_a_note_naming_both_sizes():
     inner = trimesh.creation.box((0.15, 0.15, 0.05))
     inner.apply_translation([0, 0, 0.005])
     tray = trimesh.boolean.difference([outer, inner], engine="manifold")
-    check = check_width(tray, 0.10)
-    assert check.narrowest_width == pytest.approx(0.05, abs=1e-9)                 # its height
-    wide = check_width(tray, 0.04)
-    assert "narrowest width 50 mm exceeds the 40 mm opening" in wide.note
+    assert narrowest_width(tray.convex_hull) == pytest.approx(0.05, abs=1e-9)      # its height
+    assert width_note(tray, 0.10) == ""
+    assert "narrowest width 50 mm exceeds the 40 mm opening" in width_note(tray, 0.04)
+    # a 60 mm slab: the narrowest width decides, not the 200 mm sides
+    slab = trimesh.creation.box((0.06, 0.2, 0.2))
+    assert width_note(slab, 0.07) == "" and "narrowest width 60 mm" in width_note(slab, 0.05)
 
 
 def test_config_names_the_bad_key():
