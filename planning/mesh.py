@@ -67,6 +67,8 @@ _SKEW_TOL = 1e-6
 _FRAGMENT_AREA = 0.01
 # ... that together make more than this fraction of it.
 _FRAGMENTED_SURFACE = 0.5
+# Closed pieces overlapping by more than this fraction of their union's volume are united.
+_OVERLAP = 1e-3
 # Passes of the sliver repair (each removes every sliver whose neighbour is free).
 _SLIVER_PASSES = 20
 
@@ -492,6 +494,33 @@ def _mass_properties(mesh: trimesh.Trimesh, density: float, method: str) -> Mass
                           method=method)
 
 
+def _unite_overlapping(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, str]:
+    """A watertight mesh of several closed pieces that overlap (several meshes of a URDF
+    link, a decomposition into hulls) as their union, so that the overlap is not counted
+    twice in the volume; unchanged (and "") when the pieces overlap by less than 0.1 % of
+    the union's volume or the union fails. manifold3d does the boolean (float32: 1e-7
+    relative), so near-disjoint pieces are left exact."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    count = int(labels.max()) + 1 if len(labels) else 0
+    if count < 2:
+        return mesh, ""
+    pieces = [mesh.submesh([np.flatnonzero(labels == k)], append=True) for k in range(count)]
+    for piece in pieces:
+        if piece.volume < 0:
+            piece.invert()
+    total = float(sum(p.volume for p in pieces))
+    try:
+        union = trimesh.boolean.union(pieces, engine="manifold")
+    except (ValueError, RuntimeError) as exc:
+        log.info("union of %d closed pieces failed (%s); kept as they are", count, exc)
+        return mesh, ""
+    if not (union.is_watertight and union.volume > 0) or total - union.volume <= _OVERLAP * union.volume:
+        return mesh, ""
+    united = trimesh.Trimesh(np.asarray(union.vertices, dtype=float), np.asarray(union.faces), process=False)
+    return clean(united)[0], (f"united {count} overlapping closed pieces: their overlap, "
+                              f"{(total - union.volume) / union.volume:.1%} of the volume, would have counted twice")
+
+
 def _fragments(mesh: trimesh.Trimesh) -> tuple[int, int, float]:
     """(pieces, small open pieces, their share of the surface area): the connected pieces
     of the surface, and those that are open (an edge not shared by exactly two triangles)
@@ -539,6 +568,10 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
     notes = list(notes)
     if cleaning.kept_slivers:
         notes.append(f"kept {cleaning.kept_slivers} zero-area triangle(s): removing them would open the mesh")
+    if m.is_watertight:
+        m, united = _unite_overlapping(m)
+        if united:
+            notes.append(united)
 
     transform = principal_frame(m)
     m.apply_transform(transform)

@@ -329,3 +329,19 @@ def test_gltf_scenes_are_flattened_with_their_node_transforms(tmp_path):
     obj = prepare_file(path, config=COARSE)
     assert obj.units.how == "declared" and obj.extents.max() == pytest.approx(0.08)
     assert obj.mass.mass == pytest.approx((0.04 * 0.05 * 0.06 + 0.04 * 0.05 * 0.01) * 1000, rel=1e-6)   # float32 in GLB
+
+
+def test_overlapping_closed_pieces_are_united_not_counted_twice():
+    a = trimesh.creation.box((0.04, 0.05, 0.06))
+    b = trimesh.creation.box((0.04, 0.05, 0.06))
+    b.apply_translation([0.02, 0.0, 0.0])                      # half of each overlaps the other
+    obj = prepare_mesh(trimesh.util.concatenate([a, b]), "two", COARSE)
+    assert obj.watertight and obj.mass.volume == pytest.approx(0.06 * 0.05 * 0.06, rel=1e-6)
+    assert any(n.startswith("united 2 overlapping closed pieces: their overlap, 33.3% of the volume")
+               for n in obj.notes)
+    # pieces that do not overlap are left exactly as they are
+    c = trimesh.creation.box((0.04, 0.05, 0.06))
+    c.apply_translation([0.06, 0.0, 0.0])
+    apart = prepare_mesh(trimesh.util.concatenate([a, c]), "apart", COARSE)
+    assert apart.mass.volume == pytest.approx(2 * 0.04 * 0.05 * 0.06, rel=1e-12)
+    assert not any("united" in n for n in apart.notes)
