@@ -48,7 +48,7 @@ from planning.sdf import SdfConfig, SignedDistanceField, build_sdf, grid_mass_pr
 from planning.units import UNIT_CHOICES, UnitReport, check_extent, resolve_units, width_note
 
 __all__ = ["MeshError", "PrepareConfig", "MassProperties", "PreparedObject", "LoadedObject", "CleanReport",
-           "load_object", "load_mesh", "read_mesh_file", "clean", "clean_mesh", "principal_frame",
+           "load_object", "load_mesh", "read_mesh_file", "concatenate", "clean", "clean_mesh", "principal_frame",
            "prepare_mesh", "prepare_file", "save_prepared", "load_prepared", "file_sha256",
            "MESH_SUFFIXES", "ROBOT_SUFFIXES", "SUPPORTED_SUFFIXES"]
 
@@ -252,6 +252,15 @@ def _folder_problem(path: Path) -> str:
             "objects (experiments.objects.sources_from_paths) or name a file in it")
 
 
+def concatenate(pieces: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """Several meshes as one (float64 vertices, faces renumbered), unprocessed: nothing
+    merged or dropped here, cleaning does that."""
+    offsets = np.cumsum([0] + [len(p.vertices) for p in pieces])[:-1]
+    return trimesh.Trimesh(np.vstack([np.asarray(p.vertices, dtype=float) for p in pieces]),
+                           np.vstack([np.asarray(p.faces, dtype=np.int64) + o for p, o in zip(pieces, offsets)]),
+                           process=False)
+
+
 def read_mesh_file(path: str | Path) -> trimesh.Trimesh:
     """Read a mesh file (OBJ, STL, PLY, OFF, GLB/GLTF) as one triangle mesh in the file's
     coordinates, unprocessed. A glTF scene is flattened: every triangle mesh placed by its
@@ -268,10 +277,7 @@ def read_mesh_file(path: str | Path) -> trimesh.Trimesh:
         if suffix in (".glb", ".gltf"):
             scene = trimesh.load_scene(str(path), process=False)
             parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
-            loaded = (trimesh.Trimesh(np.vstack([p.vertices for p in parts]),
-                                      np.vstack([p.faces + off for p, off in
-                                                 zip(parts, np.cumsum([0] + [len(p.vertices) for p in parts])[:-1])]),
-                                      process=False) if parts else None)
+            loaded = concatenate(parts) if parts else None
         else:
             loaded = trimesh.load(str(path), force="mesh", process=False)
     except (ValueError, TypeError, KeyError, IndexError, OSError, UnicodeDecodeError, AttributeError,

@@ -35,7 +35,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from planning.errors import MeshError
-from planning.mesh import GEOMETRY_KINDS, read_mesh_file
+from planning.mesh import GEOMETRY_KINDS, concatenate, read_mesh_file
 
 log = logging.getLogger(__name__)
 
@@ -94,25 +94,23 @@ def _concatenate(path: Path, pieces: list[trimesh.Trimesh], what: str) -> trimes
     pieces = [p for p in pieces if len(p.faces)]
     if not pieces:
         raise MeshError(path, f"no geometry: {what}")
-    vertices, faces, offset = [], [], 0
-    for p in pieces:
-        vertices.append(np.asarray(p.vertices, dtype=float))
-        faces.append(np.asarray(p.faces, dtype=np.int64) + offset)
-        offset += len(p.vertices)
-    return trimesh.Trimesh(np.vstack(vertices), np.vstack(faces), process=False)
+    return concatenate(pieces)
 
 
 # ---------------------------------------------------------------- URDF
 
-def _floats(text: str | None, count: int, default: float, where: str, path: Path) -> np.ndarray:
+def _floats(text: str | None, count: int, default: float, where: str, path: Path,
+            broadcast: bool = False) -> np.ndarray:
+    """count numbers from an attribute (default when absent); broadcast: one number
+    stands for all (a uniform mesh scale)."""
     if text is None:
         return np.full(count, default, dtype=float)
     try:
         values = np.array([float(t) for t in text.split()], dtype=float)
     except ValueError:
         raise MeshError(path, f"{where}: {text!r} is not a list of numbers") from None
-    if len(values) == 1 and count == 3:
-        values = np.repeat(values, 3)
+    if broadcast and len(values) == 1:
+        values = np.repeat(values, count)
     if len(values) != count or not np.isfinite(values).all():
         raise MeshError(path, f"{where}: expected {count} finite numbers, got {text!r}")
     return values
@@ -171,7 +169,7 @@ def _urdf_piece(geom: ET.Element, where: str, path: Path, files: list[Path]) -> 
         except MeshError as exc:
             raise MeshError(path, f"{where}: mesh {filename!r}: {exc.problem}") from None
         files.append(file)
-        scale = _floats(shape.get("scale"), 3, 1.0, f"{where} mesh scale", path)
+        scale = _floats(shape.get("scale"), 3, 1.0, f"{where} mesh scale", path, broadcast=True)
         if not (scale > 0).all():
             raise MeshError(path, f"{where}: mesh scale must be positive, got {shape.get('scale')!r}")
         return trimesh.Trimesh(np.asarray(mesh.vertices, dtype=float) * scale, mesh.faces, process=False)

@@ -141,7 +141,7 @@ def test_broken_meshes_are_reported_and_the_rest_labelled(tmp_path, cache, capsy
     box = trimesh.creation.box((0.04, 0.05, 0.06))
     trimesh.Trimesh(box.vertices, box.faces[:-1]).export(d / "open.stl")                 # not watertight
     trimesh.creation.icosphere(subdivisions=5, radius=0.03).export(d / "enormous.ply")    # 20,480 triangles
-    trimesh.creation.box((40.0, 50.0, 60.0)).export(d / "millimetres.stl")
+    trimesh.creation.box((4.0, 5.0, 6.0)).export(d / "centimetres.stl")                   # cm or inch? refused
     trimesh.creation.icosphere(radius=0.2).export(d / "huge_ball.stl")                    # wider than the gripper
     config = _config(tmp_path, d, cache, extra="[label.prepare]\nrescale = false\nmax_faces = 10000\n")
     assert main(["sweep", str(config), "--out", str(tmp_path / "run"), "--quiet"]) == 0
@@ -153,10 +153,10 @@ def test_broken_meshes_are_reported_and_the_rest_labelled(tmp_path, cache, capsy
     assert "no triangles" in reasons["words"]
     assert "NaN" in reasons["nan"]
     assert "exceed the limit" in reasons["enormous"]
-    assert "millimetres" in reasons["millimetres"]
+    assert "unit unclear" in reasons["centimetres"] and "--units" in reasons["centimetres"]
     assert "no antipodal grasp fits" in reasons["huge_ball"]
     out = capsys.readouterr().out
-    for name in ("empty", "words", "nan", "enormous", "millimetres", "huge_ball"):
+    for name in ("empty", "words", "nan", "enormous", "centimetres", "huge_ball"):
         assert f"object {name} " in out
     draws = pd.read_parquet(tmp_path / "run" / "draws.parquet")
     assert set(draws.object) == {"good", "open"}
