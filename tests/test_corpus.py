@@ -68,7 +68,8 @@ def test_unknown_category_names_the_known_ones():
 
 
 def test_corpus_objects_prepare_watertight_without_rescaling_most():
-    coarse = PrepareConfig(sdf=SdfConfig(resolution=24, padding=2))
+    # rescale on, as the database build has it: these objects fit the gripper without it
+    coarse = PrepareConfig(rescale=True, sdf=SdfConfig(resolution=24, padding=2))
     rescaled = 0
     for category in ("mug", "spray_bottle", "drill", "bowl"):
         obj = prepare_mesh(generate(category, 0), object_name(category, 0), coarse)
