@@ -585,7 +585,7 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
     if ext.min() <= 1e-6 * ext.max():
         raise MeshError(source, f"zero volume: the mesh is flat (bounding box {_fmt_extents(ext)})")
     units = resolve_units(float(ext.max()), config.units, source, declared_unit,
-                          config.min_extent, config.max_extent, config.guess_max_extent)
+                          config.min_extent, config.max_extent, config.guess_max_extent, config.scale)
     if units.factor != 1.0:
         m.apply_scale(units.factor)
         transform[:3, 3] *= units.factor       # the transform takes metres in, so only its offset scales

@@ -85,6 +85,11 @@ class UnitReport:
         """The longest side in metres if the file were in ``unit``."""
         return self.longest_side * UNITS[unit]
 
+    @property
+    def sizes(self) -> dict[str, float]:
+        """The longest side in metres under each unit, {unit: m}."""
+        return {u: self.size(u) for u in UNITS}
+
     def describe(self) -> str:
         """One line for the terminal, e.g. "units: mm (detected): longest side 70 mm; as m 70 m, ..."."""
         others = ", ".join(f"{_fmt_length(self.size(u))} in {u}" for u in UNITS if u != self.unit)
@@ -125,12 +130,12 @@ def detect_unit(longest_side: float, declared: str | None = None, min_extent: fl
 
 def resolve_units(longest_side: float, units: str, source: str, declared: str | None = None,
                   min_extent: float = 0.01, max_extent: float = 2.0,
-                  guess_max_extent: float = 0.5) -> UnitReport:
+                  guess_max_extent: float = 0.5, scale: float = 1.0) -> UnitReport:
     """The unit to apply to a file whose longest side is ``longest_side`` file units.
 
     units: "auto" or one of UNITS (given by the caller). Raises MeshError
     (naming ``source``, the plausible units and ``--units``) when "auto"
-    cannot decide. The size checks against the gripper come after, in
+    cannot decide. scale: the factor already applied (only named in messages). The size checks against the gripper come after, in
     :func:`check_graspable_size`.
     """
     if units not in UNIT_CHOICES:
@@ -151,7 +156,8 @@ def resolve_units(longest_side: float, units: str, source: str, declared: str | 
         where = (f"the file states {declared}, which makes its longest side "
                  f"{_fmt_length(longest_side * UNITS[declared])}")
     else:
-        where = f"its longest side is {longest_side:.4g} file units ({sizes})"
+        scaled = f" after scale {scale:g}" if scale != 1.0 else ""
+        where = f"its longest side is {longest_side:.4g} file units{scaled} ({sizes})"
     if candidates:
         options = " or ".join(f"{u} ({_fmt_length(longest_side * UNITS[u])})" for u in candidates)
         raise MeshError(source, f"unit unclear: {where}; a plausible object in {options}; "

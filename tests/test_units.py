@@ -56,6 +56,8 @@ def test_detection_keeps_metres_and_guesses_only_one_other_unit():
     report = resolve_units(70.0, "auto", "f")
     assert (report.unit, report.how, report.factor) == ("mm", "detected", 0.001)
     assert "70 mm" in report.describe() and "in cm" in report.describe()
+    assert report.sizes == pytest.approx({"m": 70.0, "cm": 0.7, "mm": 0.07, "inch": 1.778})
+    assert report.plausible == ("mm",) and report.detected == "mm"
     given = resolve_units(3.0, "inch", "f")
     assert (given.unit, given.how, given.detected) == ("inch", "given", None)
 
