@@ -19,8 +19,10 @@ docs/formats.md) is:
   so it must land where graspable objects are. With several such units (a
   10.3-unit butter pack is 103 mm in cm, 10.3 mm in mm or 262 mm in inches)
   or none, the file is refused with a message that names the plausible units
-  and the flag ``--units``. Centimetre and inch files are therefore never
-  guessed (the two units are only 2.54 apart): say which.
+  and the flag ``--units``. Centimetres and inches are therefore never
+  guessed (wherever one is plausible, so is the other or mm): say which. A
+  centimetre file more than 50 units long reads as millimetres, and the
+  object's note says so.
 * Formats that state their unit (URDF, MJCF and glTF are metres by
   specification) are read as metres; if that gives an implausible size and
   another unit would not, the file is refused naming those units, not
