@@ -560,6 +560,13 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
     verts = np.asarray(mesh.vertices, dtype=float)
     if verts.size == 0 or len(mesh.faces) == 0:
         raise MeshError(source, "not a mesh: no triangles found")
+    faces = np.asarray(mesh.faces)
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise MeshError(source, f"triangles have shape {faces.shape}, expected (F, 3)")
+    outside = ((faces < 0) | (faces >= len(verts))).any(axis=1)
+    if outside.any():
+        raise MeshError(source, f"{int(outside.sum())} triangle(s) refer to vertices that do not exist "
+                                f"(the file has {len(verts)} vertices): a corrupt file")
     if not np.isfinite(verts).all():
         bad = int((~np.isfinite(verts)).any(axis=1).sum())
         raise MeshError(source, f"{bad} vertices have NaN or infinite coordinates")
@@ -568,7 +575,7 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
     if len(mesh.faces) > config.max_faces:
         raise MeshError(source, f"{len(mesh.faces)} triangles exceed the limit of {config.max_faces} "
                                 "(prepare.max_faces); decimate the mesh first")
-    m, cleaning = clean(trimesh.Trimesh(verts * config.scale, mesh.faces, process=False))
+    m, cleaning = clean(trimesh.Trimesh(verts * config.scale, faces, process=False))
     if len(m.faces) < config.min_faces:
         raise MeshError(source, f"only {len(m.faces)} valid triangle(s) after removing degenerate and duplicate ones")
     notes = list(notes)

@@ -111,6 +111,12 @@ BAD_INPUTS = {
                  + "".join(f"f {a} {a + 1} {a + 4}\nf {a} {a + 4} {a + 3}\n" for a in (1, 2, 4, 5)),
                  "zero volume"),
     "mesh.xyz": ("1 2 3\n", "unsupported format"),
+    "indices.off": ("OFF\n4 4 0\n0 0 0\n0.05 0 0\n0 0.05 0\n0 0 0.05\n3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 2 99\n",
+                    "face index outside the range of its vertices"),
+    "indices.ply": ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+                    "element face 4\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n0.05 0 0\n0 0.05 0\n"
+                    "0 0 0.05\n3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 2 99\n",
+                    "1 triangle(s) refer to vertices that do not exist (the file has 4 vertices)"),
     "not_mjcf.xml": ("<robot name='x'/>\n", "not MJCF"),
     "broken.urdf": ("<robot><link name='a'>\n", "not valid URDF XML"),
 }
