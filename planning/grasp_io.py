@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -391,7 +392,7 @@ def _read_npz(path: Path, frame: GripperFrame | None) -> GraspTable:
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except (ValueError, OSError, EOFError) as exc:
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise GraspFileError(path, f"not a readable NPZ file ({exc})") from None
     meta_keys = ("frame", "closing", "approach", "depth", "object_file", "object_scale")
     meta = {k: _scalar(arrays[k]) for k in meta_keys if k in arrays}
@@ -442,13 +443,17 @@ def _read_json(path: Path, frame: GripperFrame | None) -> GraspTable:
 
 
 def _read_hdf5(path: Path, frame: GripperFrame | None) -> GraspTable:
+    try:
+        return _read_hdf5_groups(path, frame)
+    except (OSError, KeyError, RuntimeError, TypeError) as exc:
+        # h5py reports damaged files as any of these, at open or at the first damaged object.
+        raise GraspFileError(path, f"not a readable HDF5 file ({exc})") from None
+
+
+def _read_hdf5_groups(path: Path, frame: GripperFrame | None) -> GraspTable:
     import h5py
 
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise GraspFileError(path, f"not a readable HDF5 file ({exc})") from None
-    with f:
+    with h5py.File(path, "r") as f:
         if "grasps/transforms" not in f:
             raise GraspFileError(path, "no dataset grasps/transforms (ACRONYM's layout)")
         ds = f["grasps/transforms"]

@@ -269,3 +269,18 @@ def test_written_files_are_readable_by_others(tmp_path, obj, grasps):
         os.umask(old)
     with pytest.raises(GraspFileError):
         write_grasps(tmp_path / "x.csv", GraspTable(np.zeros((2, 4, 4))))
+
+
+def test_damaged_npz_and_hdf5_files_are_one_line_errors(tmp_path, obj, grasps):
+    npz, h5 = tmp_path / "g.npz", tmp_path / "g.h5"
+    export_grasps(npz, grasps, obj)
+    export_grasps(h5, grasps, obj)
+    data = bytearray(npz.read_bytes())
+    start = data.index(b"poses.npy") + 200                 # inside the stored poses: the CRC no longer matches
+    data[start:start + 8] = b"\x00" * 8
+    npz.write_bytes(bytes(data))
+    with pytest.raises(GraspFileError, match=f"^{npz}: not a readable NPZ file .*CRC"):
+        import_grasps(npz, obj)
+    h5.write_bytes(h5.read_bytes()[:3000])                  # cut short
+    with pytest.raises(GraspFileError, match=f"^{h5}: not a readable HDF5 file"):
+        import_grasps(h5, obj)
