@@ -276,6 +276,80 @@ RUN_FOLDER = (
 )
 
 
+UNITS_AND_SIZE = """Units and size (planning.units). Objects keep their true size. The file's
+coordinates are multiplied by `scale` (a manifest's or `--scale`), then the
+unit is judged on the longest side of the principal-frame box: metres are
+kept whenever they give 10 mm to 2 m (`prepare.min_extent`,
+`prepare.max_extent`); otherwise cm, mm or inch is applied only when it is
+the one unit giving a hand-held 10 mm to 0.5 m object
+(`prepare.guess_max_extent`), and said in `notes`. Several such units (a
+10.3-unit butter pack is 103 mm in cm, 10.3 mm in mm, 262 mm in inches) or
+none: the object is refused naming them; say which with `--units`
+(`prepare.units` = auto, m, cm, mm, inch; a manifest entry's `units`).
+URDF, MJCF and glTF are metres by specification. A longest side under 10 mm
+(twice the default 5 mm pose noise) is refused as too small to grasp, one
+beyond 2 m as not an object. An object whose narrowest width exceeds the
+gripper's opening keeps its size with a note naming both; only narrower
+features (edges, rims, handles) can be grasped, and the sampler reports it
+when none fits. Rescaling to fit the gripper (the paper's database practice:
+the smallest side shrunk to `fit_fraction` of the opening) happens only with
+`prepare.rescale = true`, which the database build sets, and is noted.
+Robot files: `prepare.geometry` chooses visual (default) or collision
+geometry; a URDF's links are placed by their joints at zero in the root
+link's frame, an MJCF model's geoms in their body's frame.
+
+### grasps.parquet
+
+`object`, `grasp_id` (0..K-1, the id that keys the noise draws),
+`center_{x,y,z}`, `axis_{x,y,z}` (unit; jaw 1 starts at centre - width/2 axis),
+`approach_{x,y,z}` (unit, orthogonal to the axis; fingers point along it),
+`width` (m), `nominal_contact` ("ok", "missed", "start_inside"),
+`contact{1,2}_{x,y,z}`, `normal{1,2}_{x,y,z}` (unit, inward) at the nominal
+pose, `pf`, `pf_ci_low`, `pf_ci_high` (Wilson score interval at the config's
+`confidence`), `n_draws`, `n_missed` (draws where the jaws closed on nothing),
+`n_start_inside` (draws where a jaw started inside the object), `epsilon`
+(Ferrari-Canny L1 at the nominal contacts and the mean friction, torques
+divided by the object's largest com-to-surface distance), `pf_clear` (the
+fraction of draws in force closure with the open gripper's pads and palm
+clear of the object; NaN when `gripper_collisions` is off), `n_collision`
+(draws where the open gripper started more than 1 mm inside the object; -1
+when not checked).
+
+### draws.parquet
+
+`object`, `grasp_id`, `draw` (index i; the draw is a pure function of
+(seed, object, grasp_id, i), see planning.noise), `friction` (the draw's
+coefficient), `contact` ("ok", "missed", "start_inside"), `closure` (bool,
+analytic force closure under this draw), `gripper_clear` (bool or null: the
+open gripper starts clear of the object under this draw)."""
+
+GRASP_FILES = """## Grasps files (`planning.grasp_io`)
+
+Grasps from other planners, and dexsim's own exported, as gripper poses in
+the mesh file's frame: its axes and origin, in metres at the true size
+(file units times the object's `scale`; for URDF/MJCF the root link's or
+body's frame). Gripper frame `center` (dexsim): origin at the grasp centre,
+x the closing axis, z the approach (fingers along +z). Gripper frame
+`franka_hand` (ACRONYM, Contact-GraspNet, GraspGen): same axes, origin at
+the Franka hand's base, 0.1034 m behind the centre along z.
+
+| layout | contents |
+| --- | --- |
+| CSV | `x, y, z` (m) and `qw, qx, qy, qz` (scalar first) or `r00` ... `r22`; optional `width` (m); other columns are per-grasp values; leading `# key: value` lines: `frame`, `closing`, `approach`, `depth`, `object_file`, `object_scale` |
+| NPZ | `poses` (N, 4, 4) or `position` (N, 3) + `quaternion` (N, 4); optional `width`; the same keys as 0-d arrays; other (N,) arrays are per-grasp values |
+| JSON | `{"format": "dexsim-grasps", "version": 1, "frame", "closing", "approach", "depth", "object_file", "object_scale", "poses", "width", "columns": {name: [...]}}`; ACRONYM's JSON (`transforms`, `quality_flex_object_in_gripper`) is read too |
+| HDF5 (ACRONYM) | `grasps/transforms` (N, 4, 4) in the franka_hand frame, `grasps/qualities/<group>/<name>` (N,) (dexsim's under `dexsim/`), `object/file`, `object/scale`, `gripper/type`, `gripper/configuration` (half the opening); dexsim adds `grasps/width` and the frame as attributes of `grasps/transforms` |
+
+Importing refuses, in one line naming the file and rows: malformed poses
+(shape, NaN, rotations that are not orthonormal right-handed), quaternions
+not of unit length, an `object_scale` other than the prepared object's,
+widths other than the gripper's opening (unless evaluated from the full
+opening, as dexsim's jaws always start), and files whose grasp centres are
+mostly more than one opening from the object (a frame or unit mistake)."""
+
+NOTES = {"objects": UNITS_AND_SIZE}
+
+
 def markdown() -> str:
     """docs/formats.md: the run folder and every table."""
     lines = ["# Output formats", "",
@@ -292,6 +366,9 @@ def markdown() -> str:
                   + ", ".join(f"`{k}`" for k in spec.key) + ".", "",
                   "| column | type | unit | frame | meaning |", "| --- | --- | --- | --- | --- |"]
         lines += [f"| `{c.name}` | {c.type} | {c.unit} | {c.frame} | {c.doc} |" for c in spec.columns]
+        if spec.name in NOTES:
+            lines += ["", NOTES[spec.name]]
+    lines += ["", GRASP_FILES]
     return "\n".join(lines) + "\n"
 
 
