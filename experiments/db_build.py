@@ -31,13 +31,13 @@ from tqdm import tqdm
 
 from experiments.config import build, to_dict
 from experiments.executors import Executor, ExecutorConfig, Task
-from experiments.objects import ObjectSource, load_manifest, pybullet_data_path, unique_names
+from experiments.objects import ObjectSource, load_manifest, prepare_config_for, pybullet_data_path, unique_names
 from experiments.stages import SILENT, Reporter, TaskFailure, run_stage
 from experiments.store import RunStore, atomic_write_json, git_revision, package_versions
 from planning.corpus import CATEGORY_NAMES, generate, mesh_sha256, object_name
 from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomic_h5, build_entry,
                                read_part_summary, write_database, write_failure_part, write_part)
-from planning.mesh import MeshError, file_sha256, load_mesh, prepare_mesh
+from planning.mesh import MeshError, file_sha256, load_object, prepare_mesh
 from planning.noise import stream_seed
 from planning.shape.model import ShapeReport
 
@@ -97,7 +97,8 @@ def build_config(mapping: dict | None = None) -> BuildConfig:
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """One object to build: a corpus object (category, index, seed) or a mesh file (path, scale)."""
+    """One object to build: a corpus object (category, index, seed) or a file (path, scale, and
+    the units and robot-file geometry of its manifest entry; "" for the build's own)."""
 
     name: str
     category: str
@@ -105,6 +106,8 @@ class ObjectSpec:
     corpus_seed: int = 0
     path: str = ""
     scale: float = 1.0
+    units: str = ""
+    geometry: str = ""
 
     @property
     def source(self) -> str:
@@ -121,7 +124,8 @@ def select_objects(selection: ObjectSelection) -> list[ObjectSpec]:
     sources = [s for m in selection.manifests for s in load_manifest(m)]
     taken = [ObjectSource(s.name, Path(s.path or "."), s.scale, s.category) for s in specs]
     renamed = unique_names(taken + sources)[len(specs):]
-    specs += [ObjectSpec(s.name, s.category or "uncategorised", path=str(s.path), scale=s.scale) for s in renamed]
+    specs += [ObjectSpec(s.name, s.category or "uncategorised", path=str(s.path), scale=s.scale, units=s.units,
+                         geometry=s.geometry) for s in renamed]
     return specs
 
 
@@ -134,13 +138,14 @@ def input_digest(spec: ObjectSpec) -> str:
 
 
 def _prepare(spec: ObjectSpec, config: DatabaseConfig, digest: str):
-    if spec.path:
-        mesh = load_mesh(spec.path)
-        prep = dataclasses.replace(config.prepare, scale=config.prepare.scale * spec.scale)
-    else:
+    if not spec.path:
         mesh = generate(spec.category, spec.index, spec.corpus_seed)
-        prep = config.prepare
-    return prepare_mesh(mesh, spec.name, prep, source=spec.source, source_sha256=digest)
+        return prepare_mesh(mesh, spec.name, config.prepare, source=spec.source, source_sha256=digest)
+    source = ObjectSource(spec.name, Path(spec.path), spec.scale, spec.category, spec.units, spec.geometry)
+    prep = prepare_config_for(source, config.prepare)
+    loaded = load_object(spec.path, prep.geometry)
+    return prepare_mesh(loaded.mesh, spec.name, prep, source=spec.source, source_sha256=digest,
+                        declared_unit=loaded.declared_unit, notes=loaded.notes)
 
 
 def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str, digest: str) -> str:

@@ -24,11 +24,13 @@ import pyarrow as pa
 from experiments import schema
 from experiments.config import ConfigError
 from experiments.executors import Executor, Task, TaskResult
-from experiments.objects import ObjectSource
+from experiments.objects import ObjectSource, prepare_config_for
 from experiments.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.store import RunStore
 from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, find_contacts, sample_antipodal
-from planning.mesh import MeshError, PrepareConfig, PreparedObject, prepare_file, save_prepared
+from planning.errors import InputError
+from planning.grasp_io import FRAMES, WIDTH_POLICIES, import_grasps
+from planning.mesh import PrepareConfig, PreparedObject, prepare_file, save_prepared
 from planning.noise import NOISE_CONDITIONS, NoiseModel, stream_seed
 from planning.pf import DrawOutcomes, PFEstimate, estimate_pf, nominal_epsilon
 from planning.quality import FrictionModel
@@ -55,6 +57,10 @@ class LabelConfig:
         and, to take the gap between analytic and simulated labels apart, "pose_only",
         "friction_only", "none". Each condition labels (and a simulation simulates) its own
         draws, all from the same random numbers.
+    grasp_frame, grasp_width_policy: how a source's grasps file is read (planning.grasp_io):
+        the gripper frame convention ("center", "franka_hand"; "" = what the file says, or
+        its format's default) and what to do with widths other than the gripper's opening
+        ("exact": refuse; "opening": evaluate from the full opening).
     """
 
     seed: int = 0
@@ -63,6 +69,8 @@ class LabelConfig:
     gripper: str = DEFAULT_GRIPPER
     gripper_collisions: bool = True
     noise_conditions: tuple[str, ...] = ("full",)
+    grasp_frame: str = ""
+    grasp_width_policy: str = "exact"
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
     noise: NoiseModel = field(default_factory=NoiseModel)
@@ -74,6 +82,10 @@ class LabelConfig:
         if not 0 < self.confidence < 1:
             raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
         unknown = sorted(set(self.noise_conditions) - set(NOISE_CONDITIONS))
+        if self.grasp_frame and self.grasp_frame not in FRAMES:
+            raise ValueError(f"grasp_frame must be one of {', '.join(FRAMES)} (or empty), got {self.grasp_frame!r}")
+        if self.grasp_width_policy not in WIDTH_POLICIES:
+            raise ValueError(f"grasp_width_policy must be one of {', '.join(WIDTH_POLICIES)}")
         if unknown or "full" not in self.noise_conditions or len(set(self.noise_conditions)) < len(self.noise_conditions):
             raise ValueError(f"noise_conditions must hold 'full' and others of {', '.join(NOISE_CONDITIONS)}, "
                              f"each once; got {list(self.noise_conditions)}")
@@ -133,9 +145,15 @@ class ObjectLabels:
 def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
     """Prepare one mesh and label its candidates. Raises MeshError for unusable input."""
     start = time.perf_counter()
-    prep = dataclasses.replace(config.prepare, scale=config.prepare.scale * source.scale)
-    obj = prepare_file(source.path, source.name, prep)
-    grasps = sample_antipodal(obj, config.sampler, seed=stream_seed(config.seed, source.name, "antipodal"))
+    obj = prepare_file(source.path, source.name, prepare_config_for(source, config.prepare))
+    if source.grasps:
+        # Another planner's grasps, in the file's row order: grasp_id k is row k, and keys the draws.
+        imported = import_grasps(source.grasps, obj, config.grasp_frame or None, config.grasp_width_policy)
+        obj = dataclasses.replace(obj, notes=obj.notes + (f"{len(imported.grasps)} grasps from {source.grasps}",)
+                                  + imported.notes)
+        grasps = imported.grasps
+    else:
+        grasps = sample_antipodal(obj, config.sampler, seed=stream_seed(config.seed, source.name, "antipodal"))
     return label_grasps(source, obj, grasps, config, start)
 
 
@@ -229,7 +247,8 @@ def object_row(source: ObjectSource, labels: ObjectLabels | None = None, error: 
     if labels is None:
         return row
     o = labels.obj
-    row |= {"source_sha256": o.source_sha256, "scale": o.scale, "faces": len(o.mesh.faces),
+    row |= {"units": o.units.unit if o.units else "", "units_how": o.units.how if o.units else "",
+            "source_sha256": o.source_sha256, "scale": o.scale, "faces": len(o.mesh.faces),
             "watertight": o.watertight, "mass_method": o.mass.method, "volume": o.mass.volume,
             "mass": o.mass.mass, **{k: float(v) for k, v in _xyz("extent", o.extents).items()},
             **{k: float(v) for k, v in _xyz("com", o.mass.com).items()},
@@ -247,8 +266,9 @@ def label_task(source: ObjectSource, config: LabelConfig) -> dict:
     """Worker: label one object. Bad input is a result (an error row), not an exception."""
     try:
         labels = label_object(source, config)
-    except MeshError as exc:
-        return {"row": object_row(source, error=exc.problem)}
+    except InputError as exc:
+        # A problem with the mesh is said of the mesh; one with its grasps file names that file.
+        return {"row": object_row(source, error=exc.problem if exc.source == str(source.path) else str(exc))}
     return {"row": object_row(source, labels), "grasps": grasp_table(labels), "draws": draw_table(labels),
             "predictions": prediction_table(labels), "prepared": labels.obj, "seconds": labels.seconds}
 

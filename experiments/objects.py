@@ -22,14 +22,15 @@ from planning.units import UNIT_CHOICES
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 BUNDLED_MANIFEST = PROJECT_ROOT / "assets" / "objects.toml"
-MANIFEST_KEYS = ("name", "path", "scale", "units", "geometry", "category")
+MANIFEST_KEYS = ("name", "path", "scale", "units", "geometry", "category", "grasps")
 
 
 @dataclass(frozen=True)
 class ObjectSource:
     """An object to prepare: a unique name, its file, the factor from file units to metres
     (scale), its unit ("" = the run's prepare.units), robot-file geometry ("" = the run's
-    prepare.geometry), and a category."""
+    prepare.geometry), a category, and a grasps file (planning.grasp_io) whose grasps are
+    labelled instead of sampled ("" = sample antipodal candidates)."""
 
     name: str
     path: Path
@@ -37,6 +38,7 @@ class ObjectSource:
     category: str = ""
     units: str = ""
     geometry: str = ""
+    grasps: str = ""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.scale, (int, float)) and np.isfinite(self.scale) and self.scale > 0):
@@ -75,7 +77,8 @@ def resolve_path(text: str, relative_to: Path) -> Path:
 def load_manifest(path: str | Path = BUNDLED_MANIFEST) -> list[ObjectSource]:
     """Objects listed in a manifest: [[object]] tables with path and optionally name,
     scale, units ("auto", "m", "cm", "mm", "inch"), geometry ("visual", "collision",
-    for robot files) and category. Raises ConfigError naming the manifest and entry."""
+    for robot files), category and grasps (a grasps file to label instead of sampling;
+    relative to the manifest). Raises ConfigError naming the manifest and entry."""
     path = Path(path)
     data = load_toml(path)
     entries = data.get("object", [])
@@ -88,12 +91,13 @@ def load_manifest(path: str | Path = BUNDLED_MANIFEST) -> list[ObjectSource]:
             raise ConfigError(f"{path}: object {i + 1} needs 'path' and allows {', '.join(MANIFEST_KEYS[2:])}, name "
                               f"(found {', '.join(sorted(entry))})")
         p = resolve_path(entry["path"], path.parent)
+        grasps = str(resolve_path(entry["grasps"], path.parent)) if entry.get("grasps") else ""
         scale = entry.get("scale", 1.0)
         if isinstance(scale, bool) or not isinstance(scale, (int, float)):
             raise ConfigError(f"{path}: object {i + 1} ({p.name}): scale must be a number, got {scale!r}")
         try:
             sources.append(ObjectSource(entry.get("name", p.stem), p, float(scale), entry.get("category", ""),
-                                        entry.get("units", ""), entry.get("geometry", "")))
+                                        entry.get("units", ""), entry.get("geometry", ""), grasps))
         except ConfigError as exc:
             raise ConfigError(f"{path}: object {i + 1}: {exc}") from None
     return unique_names(sources)

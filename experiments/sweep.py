@@ -138,7 +138,9 @@ class RunResult:
 
 
 def _label_section(config: LabelConfig, sources: list[ObjectSource]) -> dict:
-    return {"config": to_dict(config), "sources": [[s.name, str(s.path), s.scale, s.category] for s in sources]}
+    return {"config": to_dict(config), "sources": [{"name": s.name, "path": str(s.path), "scale": s.scale,
+                                                    "category": s.category, "units": s.units,
+                                                    "geometry": s.geometry, "grasps": s.grasps} for s in sources]}
 
 
 def label_of_run(folder: str | Path) -> tuple[LabelConfig, list[ObjectSource]]:
@@ -151,7 +153,7 @@ def label_of_run(folder: str | Path) -> tuple[LabelConfig, list[ObjectSource]]:
         config = build(LabelConfig, section["config"])
     except ConfigError as exc:
         raise RunFolderError(f"{folder}/manifest.json: {exc}") from None
-    return config, [ObjectSource(n, Path(p), s, c) for n, p, s, c in section["sources"]]
+    return config, [ObjectSource(**(s | {"path": Path(s["path"])})) for s in section["sources"]]
 
 
 def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],

@@ -63,8 +63,10 @@ GEOMETRY_KINDS = ("visual", "collision")
 
 # Skew below this fraction of the axis' spread (cubed) counts as symmetric.
 _SKEW_TOL = 1e-6
-# A soup of fragments: open pieces each under this fraction of the surface area ...
+# A soup of fragments: open pieces each under this fraction of the surface area, or of at
+# most _FRAGMENT_FACES triangles (a few loose triangles are no surface whatever their size) ...
 _FRAGMENT_AREA = 0.01
+_FRAGMENT_FACES = 4
 # ... that together make more than this fraction of it.
 _FRAGMENTED_SURFACE = 0.5
 # Closed pieces overlapping by more than this fraction of their union's volume are united.
@@ -530,14 +532,16 @@ def _unite_overlapping(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, str]:
 def _fragments(mesh: trimesh.Trimesh) -> tuple[int, int, float]:
     """(pieces, small open pieces, their share of the surface area): the connected pieces
     of the surface, and those that are open (an edge not shared by exactly two triangles)
-    and each under 1 % of the area. A triangle soup is almost all small open pieces."""
+    and each under 1 % of the area or of at most four triangles. A triangle soup is almost all
+    small open pieces."""
     labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
     area = np.bincount(labels, weights=mesh.area_faces)
     counts = np.bincount(mesh.edges_unique_inverse, minlength=len(mesh.edges_unique))
     bad_edges = counts[mesh.edges_unique_inverse] != 2
     open_piece = np.zeros(len(area), dtype=bool)
     open_piece[labels[mesh.edges_face[bad_edges]]] = True
-    small = open_piece & (area < _FRAGMENT_AREA * area.sum())
+    faces = np.bincount(labels, minlength=len(area))
+    small = open_piece & ((area < _FRAGMENT_AREA * area.sum()) | (faces <= _FRAGMENT_FACES))
     return len(area), int(small.sum()), float(area[small].sum() / area.sum())
 
 
@@ -606,7 +610,8 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
         pieces, small, share = _fragments(m)
         if share > _FRAGMENTED_SURFACE:
             raise MeshError(source, f"a soup of disconnected fragments, not a surface: {small} of its {pieces} "
-                                    f"pieces are open and each under {_FRAGMENT_AREA:.0%} of the area, together "
+                                    f"pieces are open and tiny (under {_FRAGMENT_AREA:.0%} of the area or "
+                                    f"{_FRAGMENT_FACES} triangles), together "
                                     f"{share:.0%} of it; nothing encloses a volume to grasp")
     scale = config.scale * units.factor
     if config.rescale and ext.min() > config.fit_fraction * config.gripper_width:

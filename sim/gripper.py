@@ -147,4 +147,4 @@ def check_width(spec: GripperSpec, width: float, what: str) -> None:
     if abs(float(width) - spec.max_opening) > WIDTH_TOLERANCE:
         raise GripperError(f"{what} was planned for a {float(width) * 1e3:.1f} mm opening but gripper "
                            f"{spec.name!r} opens {spec.max_opening * 1e3:.1f} mm; label it again with "
-                           f"--width {spec.max_opening:g} or choose the matching gripper")
+                           f"--gripper {spec.name} or simulate the gripper it was planned for")

@@ -267,7 +267,7 @@ def test_a_triangle_soup_is_refused(tmp_path):
         prepare_file(path, config=COARSE)
     message = str(info.value)
     assert message.startswith(f"{path}: a soup of disconnected fragments")
-    assert re.search(r"39\d of its 400 pieces are open", message) and "\n" not in message
+    assert re.search(r"(39\d|400) of its 400 pieces are open", message) and "\n" not in message
 
 
 def test_scan_specks_beside_a_body_are_not_a_soup():

@@ -13,7 +13,7 @@ import argparse
 from experiments.cli import database, runs
 from experiments.cli.common import EXIT_CODES_HELP, EXIT_FAILURES, EXIT_INTERRUPTED, EXIT_USAGE, error, setup_logging
 from experiments.errors import UsageError
-from planning.mesh import MeshError
+from planning.errors import InputError
 from sim.gripper import GripperError
 
 
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, GripperError) as exc:
         error(str(exc))
         return EXIT_USAGE
-    except MeshError as exc:
+    except InputError as exc:
         error(str(exc))
         return EXIT_FAILURES
     except KeyboardInterrupt:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_executor_options, add_output_options,
@@ -10,6 +11,9 @@ from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_exec
                                     positive_int, relative, reporter)
 from experiments.config import apply_overrides, build, load_toml
 from experiments.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
+from planning.mesh import GEOMETRY_KINDS
+from planning.units import UNIT_CHOICES
+from sim.gripper import DEFAULT_GRIPPER
 
 
 def _print_failures(result) -> None:
@@ -38,6 +42,8 @@ def _label_config(args):
         explicit.append(f"seed={args.seed}")
     if args.gripper is not None:
         explicit.append(f"gripper={args.gripper!r}")
+    if args.rescale:
+        explicit.append("prepare.rescale=true")
     return resolve_label_config(apply_overrides(mapping, explicit + list(args.set)))
 
 
@@ -49,7 +55,8 @@ def _print_label_summary(folder: Path) -> None:
         ok["size_mm"] = [f"{r.extent_x * 1e3:.0f}x{r.extent_y * 1e3:.0f}x{r.extent_z * 1e3:.0f}"
                          for r in ok.itertuples()]
         ok["mass_g"] = ok["mass"] * 1e3
-        cols = ["object", "size_mm", "faces", "watertight", "mass_g", "n_grasps", "pf_mean", "pf_max"]
+        ok["units"] = ok["units"] + " (" + ok["units_how"] + ")"
+        cols = ["object", "units", "size_mm", "faces", "watertight", "mass_g", "n_grasps", "pf_mean", "pf_max"]
         print(ok[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
         for r in ok.itertuples():
             if r.notes:
@@ -63,7 +70,7 @@ def cmd_label(args) -> int:
         return EXIT_USAGE
     config = _label_config(args)
     sources = load_manifest(args.manifest) if args.manifest else []
-    sources += sources_from_paths(args.meshes, scale=args.scale)
+    sources += sources_from_paths(args.meshes, scale=args.scale, units=args.units or "", geometry=args.geometry or "")
     result = execute(args.out, config, sources, executor=executor_config(args), reporter=reporter(args))
     _print_failures(result)
     _print_label_summary(result.folder)
@@ -79,21 +86,41 @@ def _sim_settings(args) -> dict:
 
 
 def cmd_simulate(args) -> int:
-    from experiments.simulate import SimulationConfig
     from experiments.selection import SelectionConfig
-    from experiments.sweep import label_of_run, simulate_run
+    from experiments.simulate import SimulationConfig
+    from experiments.sweep import execute, label_of_run, simulate_run
     from sim.config import SimConfig
     from sim.session import ENGINES
-    label, _ = label_of_run(args.run)
     settings = _sim_settings(args)
+    if args.grasps:
+        # Another planner's grasps on a mesh: label them (the same draws and predictors as dexsim's
+        # own candidates), then simulate every one of them.
+        from experiments.label import LabelConfig
+        if args.out is None:
+            error("--grasps FILE needs --out RUN (the run folder to write)")
+            return EXIT_USAGE
+        sources = sources_from_paths([args.run], scale=args.scale, units=args.units or "")
+        if len(sources) != 1:
+            error(f"--grasps FILE goes with one mesh file, got {len(sources)} objects from {args.run}")
+            return EXIT_USAGE
+        sources = [dataclasses.replace(sources[0], grasps=str(args.grasps))]
+        label = LabelConfig(grasp_frame=args.grasp_frame or "", grasp_width_policy=args.width_policy,
+                            n_draws=max(100, args.draws)).for_gripper(settings.get("gripper", DEFAULT_GRIPPER))
+    else:
+        label, sources = label_of_run(args.run)
     settings.setdefault("gripper", label.gripper)
     protocol = build(SimConfig, settings).protocol
     simulation = build(SimulationConfig, {
         "engines": list(ENGINES) if args.engine == "both" else [args.engine], "protocols": [protocol],
         "draws": args.draws, "settings": settings, "cache_dir": str(args.cache)})
-    selection = SelectionConfig(mode=args.selection, grasps_per_object=args.grasps) if args.selection else None
+    selection = (SelectionConfig(mode=args.selection, grasps_per_object=args.per_object)
+                 if args.selection else None)
     only = set(args.objects) if args.objects else None
-    result = simulate_run(args.run, simulation, selection, args.out, only, executor_config(args), reporter(args))
+    if args.grasps:
+        result = execute(args.out, label, sources, selection or SelectionConfig(mode="all"), simulation,
+                         executor_config(args), reporter(args))
+    else:
+        result = simulate_run(args.run, simulation, selection, args.out, only, executor_config(args), reporter(args))
     _print_failures(result)
     _print_trial_summary(result.folder)
     if args.videos:
@@ -102,6 +129,13 @@ def cmd_simulate(args) -> int:
             print(f"video: {relative(path)} ({caption})")
     print(f"trials written to {relative(result.folder / 'trials.parquet')}")
     return _exit_code(result)
+
+
+def cmd_export(args) -> int:
+    from experiments.export import export_run
+    for path in export_run(args.run, args.out, args.format, args.frame, args.objects, args.selected):
+        print(f"grasps written to {relative(path)}")
+    return EXIT_OK
 
 
 def _print_trial_summary(folder: Path) -> None:
@@ -209,10 +243,18 @@ def register(sub) -> None:
                        description="Prepare each mesh (clean, principal frame, SDF), sample antipodal candidates "
                                    "and label their probability of force closure under pose and friction noise. "
                                    "Writes a run folder (docs/formats.md) that `dexsim simulate` can extend.")
-    p.add_argument("meshes", nargs="*", help="mesh files (OBJ, STL, PLY, OFF, GLB) or folders of them")
+    p.add_argument("meshes", nargs="*", help="mesh files (OBJ, STL, PLY, OFF), glTF scenes (GLB, GLTF), robot "
+                                             "files (URDF, MJCF), folders or TOML manifests of them")
     p.add_argument("--manifest", type=Path, help=f"TOML list of objects (bundled: {BUNDLED_MANIFEST})")
     p.add_argument("--scale", type=positive_float, default=1.0,
-                   help="file units to metres for MESH arguments (default 1)")
+                   help="multiply the MESH arguments' coordinates by this first (default 1)")
+    p.add_argument("--units", choices=UNIT_CHOICES,
+                   help="the unit of the MESH arguments' coordinates (default auto: detected from the size, "
+                        "converted only when unambiguous, refused otherwise)")
+    p.add_argument("--rescale", action="store_true",
+                   help="shrink objects whose smallest side exceeds 80 %% of the gripper's opening to fit it (the "
+                        "paper's database practice; objects otherwise keep their true size)")
+    p.add_argument("--geometry", choices=GEOMETRY_KINDS, help="robot files: visual (default) or collision geometry")
     p.add_argument("--out", type=Path, default=Path("results/label"), help="run folder (default results/label)")
     p.add_argument("--grasps", type=positive_int, help="antipodal candidates per object (default 250)")
     p.add_argument("--draws", type=positive_int, help="Monte Carlo draws per grasp for P_F (default 100)")
@@ -225,23 +267,52 @@ def register(sub) -> None:
     add_output_options(p)
     p.set_defaults(func=cmd_label)
 
-    p = sub.add_parser("simulate", help="run a run's labelled grasps in PyBullet and/or MuJoCo",
+    p = sub.add_parser("simulate", help="run a run's labelled grasps (or another planner's) in PyBullet and MuJoCo",
                        description="Simulate the labelled grasps of a run folder under their own label draws "
-                                   "(0..M-1) and add the trials to it (or to a new folder with --out).")
-    p.add_argument("run", type=Path, help="a run folder written by `dexsim label` (or plan, sweep)")
+                                   "(0..M-1) and add the trials to it (or to a new folder with --out). With "
+                                   "--grasps FILE, RUN is a mesh file instead: its grasps from FILE (any planner's; "
+                                   "docs/formats.md) are labelled like dexsim's own and simulated into --out.")
+    p.add_argument("run", type=Path, help="a run folder written by `dexsim label` (or plan, sweep); with --grasps, "
+                                          "the mesh file the grasps are for")
+    p.add_argument("--grasps", type=Path, metavar="FILE",
+                   help="grasps to evaluate (CSV, NPZ, JSON or ACRONYM HDF5; poses in the mesh file's frame)")
+    p.add_argument("--grasp-frame", choices=("center", "franka_hand"),
+                   help="the grasps' gripper frame (default: the file's own, else its format's: franka_hand for HDF5)")
+    p.add_argument("--width-policy", choices=("exact", "opening"), default="exact",
+                   help="grasps of another width than the gripper's opening: refuse (default) or evaluate them "
+                        "from the full opening")
+    p.add_argument("--scale", type=positive_float, default=1.0, help="with --grasps: the mesh's scale to metres")
+    p.add_argument("--units", choices=UNIT_CHOICES, help="with --grasps: the mesh's unit (default: detected)")
     p.add_argument("--engine", choices=[*ENGINES, "both"], default="both")
     p.add_argument("--draws", type=positive_int, default=10, help="draws per grasp (default 10)")
     p.add_argument("--out", type=Path, help="write into this new run folder instead of extending RUN")
     p.add_argument("--objects", nargs="+", metavar="NAME", help="only these labelled objects")
     p.add_argument("--selection", choices=("all", "stratified"),
                    help="which grasps: every candidate (default) or a sample stratified over P_F")
-    p.add_argument("--grasps", type=positive_int, default=50, help="grasps per object for --selection stratified")
+    p.add_argument("--per-object", type=positive_int, default=50,
+                   help="grasps per object for --selection stratified (default 50)")
     p.add_argument("--videos", type=non_negative_int, default=0, metavar="N",
                    help="also film the N most surprising trials (RUN/report/videos/)")
     _add_sim_options(p)
     add_executor_options(p)
     add_output_options(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("export", help="write a run's labelled grasps for other tools (CSV, NPZ, JSON, ACRONYM HDF5)",
+                       description="Write the grasps of a run with their labels (P_F, interval, clearance, epsilon, "
+                                   "simulated success per condition) in the mesh file's frame, in the layouts "
+                                   "`dexsim simulate --grasps` reads (docs/formats.md).")
+    p.add_argument("run", type=Path, help="a run folder")
+    p.add_argument("--out", type=Path, required=True,
+                   help="a file (one object) or a folder (one file per object)")
+    p.add_argument("--format", choices=("csv", "npz", "json", "hdf5"),
+                   help="default: from the file's suffix; hdf5 for a folder")
+    p.add_argument("--frame", choices=("center", "franka_hand"),
+                   help="gripper frame convention (default center; franka_hand for HDF5, as ACRONYM)")
+    p.add_argument("--objects", nargs="+", metavar="NAME", help="only these objects")
+    p.add_argument("--selected", action="store_true", help="only the grasps the selection stage chose")
+    add_output_options(p)
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("sweep", help="label, select, simulate in both engines, and report (the main job)",
                        description="Run the sweep a TOML config describes (see experiments/configs/): label "
