@@ -10,13 +10,21 @@ each with torque rho_i x f_ij about the reference point (rho_i = c_i - z).
 The paper writes the cone around "n_i"; only the inward normal makes the
 finger push, so n_i is inward throughout this module.
 
-Two soft-finger models are offered:
+Four soft-finger models are offered:
 
-* ``"paper"``: each contact adds the pure torque wrench [0, n_i]
-  (unbounded by the normal force, one-sided), as in the paper.
+* ``"paper"``: each contact adds the pure torque wrench [0, n_i] with the
+  inward normal (unbounded by the normal force, one-sided), as this project
+  has always read the paper.
+* ``"paper_literal"``: the pure torque [0, -n_i]. The paper writes [0, n_i]
+  with n_i the *outward* SDF gradient, forces along +n_i and torques f x rho;
+  negating the force half of wrench space (an invertible map, so force
+  closure is unchanged) turns that set into inward forces, torques rho x f and
+  the torsion [0, -n_i]. docs/force_closure.md measures how often the two
+  readings disagree.
+* ``"two_sided"``: both [0, n_i] and [0, -n_i] (unbounded torsion either way).
 * ``"coupled"``: torsion is bounded by the normal force, |tau_n| <= kappa f_n,
   through the wrenches [n_i, rho_i x n_i +- kappa n_i], as the 2017 Dex-Net
-  code does; kappa (metres) is ``torsion_arm``.
+  code does; kappa (metres) is ``torsion_arm``, or given per pair.
 
 F = 1 iff the origin lies in the interior of the convex hull of the wrench
 set, which for a finite set is the same as the wrenches positively spanning
@@ -47,7 +55,8 @@ import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, QhullError
 
-SoftFingerModel = Literal["paper", "coupled"]
+SoftFingerModel = Literal["paper", "paper_literal", "two_sided", "coupled"]
+SOFT_FINGER_MODELS = ("paper", "paper_literal", "two_sided", "coupled")
 
 # Below this length (m) two contacts coincide and no axis is defined.
 _MIN_CONTACT_SEPARATION = 1e-9
@@ -60,7 +69,8 @@ class FrictionModel:
     """How a contact's wrench set is built.
 
     cone_facets: l, the number of forces discretising each friction cone.
-    soft_finger: "paper" ([0, n_i]) or "coupled" (torsion <= kappa * f_n).
+    soft_finger: "paper" ([0, n_i]), "paper_literal" ([0, -n_i]), "two_sided"
+        ([0, +-n_i]) or "coupled" (torsion <= kappa * f_n); see the module docstring.
     torsion_arm: kappa in metres for the coupled model; the default is the
         (2/3) mu a of a uniformly pressed disc of radius a = 5 mm at mu = 0.5.
     """
@@ -72,8 +82,9 @@ class FrictionModel:
     def __post_init__(self) -> None:
         if self.cone_facets < 3:
             raise ValueError(f"cone_facets must be at least 3, got {self.cone_facets}")
-        if self.soft_finger not in ("paper", "coupled"):
-            raise ValueError(f"soft_finger must be 'paper' or 'coupled', got {self.soft_finger!r}")
+        if self.soft_finger not in SOFT_FINGER_MODELS:
+            raise ValueError(f"soft_finger must be one of {', '.join(SOFT_FINGER_MODELS)}, "
+                             f"got {self.soft_finger!r}")
         if self.torsion_arm <= 0:
             raise ValueError(f"torsion_arm must be positive, got {self.torsion_arm}")
 
@@ -125,13 +136,15 @@ def friction_cone_facet_normals(normals: np.ndarray, mu: np.ndarray, facets: int
 
 def wrench_set(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
                reference: np.ndarray, model: FrictionModel = FrictionModel(),
-               torque_scale: float = 1.0) -> np.ndarray:
+               torque_scale: float = 1.0, torsion_arm=None) -> np.ndarray:
     """The grasp's wrenches (..., m, 6): [force, torque * torque_scale].
 
     contacts: (..., 2, 3) contact points (m); normals: (..., 2, 3) unit inward
     normals; mu: (...) friction coefficients; reference: (3,) or (..., 3) point
-    the torques are taken about (m). With l cone facets, m = 2(l + 1) for the
-    paper model and 2(l + 2) for the coupled model.
+    the torques are taken about (m); torsion_arm: kappa (m), scalar or (...),
+    for the coupled model (default ``model.torsion_arm``). With l cone facets,
+    m = 2(l + 1) for "paper" and "paper_literal" and 2(l + 2) for "two_sided"
+    and "coupled".
     """
     c = np.asarray(contacts, dtype=float)
     n = np.asarray(normals, dtype=float)
@@ -143,8 +156,14 @@ def wrench_set(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     if model.soft_finger == "paper":
         extra_f = zero[..., None, :]                                       # (..., 2, 1, 3)
         extra_t = n[..., None, :]
+    elif model.soft_finger == "paper_literal":
+        extra_f = zero[..., None, :]
+        extra_t = -n[..., None, :]
+    elif model.soft_finger == "two_sided":
+        extra_f = np.stack([zero, zero], axis=-2)                          # (..., 2, 2, 3)
+        extra_t = np.stack([n, -n], axis=-2)
     else:
-        kappa = model.torsion_arm
+        kappa = _torsion_arms(model, torsion_arm, c.shape[:-2])[..., None, None]
         base_t = np.cross(rho, n)
         extra_f = np.stack([n, n], axis=-2)
         extra_t = np.stack([base_t + kappa * n, base_t - kappa * n], axis=-2)
@@ -152,6 +171,13 @@ def wrench_set(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     t_all = np.concatenate([torques, extra_t], axis=-2) * torque_scale
     w = np.concatenate([f_all, t_all], axis=-1)                            # (..., 2, k, 6)
     return w.reshape(*w.shape[:-3], -1, 6)
+
+
+def _torsion_arms(model: FrictionModel, torsion_arm, shape: tuple[int, ...]) -> np.ndarray:
+    """kappa (m) broadcast to ``shape``: the given per-pair arms, or the model's."""
+    if torsion_arm is None:
+        return np.full(shape, model.torsion_arm)
+    return np.broadcast_to(np.asarray(torsion_arm, dtype=float), shape)
 
 
 def origin_interior_lp(wrenches: np.ndarray) -> tuple[bool, float]:
@@ -185,10 +211,11 @@ def origin_interior_lp(wrenches: np.ndarray) -> tuple[bool, float]:
 
 
 def force_closure_lp(contacts: np.ndarray, normals: np.ndarray, mu: float,
-                     model: FrictionModel = FrictionModel()) -> bool:
+                     model: FrictionModel = FrictionModel(), torsion_arm: float | None = None) -> bool:
     """Exact reference: force closure of one grasp by linear programming.
 
-    contacts: (2, 3) m; normals: (2, 3) unit inward; mu: friction coefficient.
+    contacts: (2, 3) m; normals: (2, 3) unit inward; mu: friction coefficient;
+    torsion_arm: kappa (m) for the coupled model (default ``model.torsion_arm``).
     Torques are taken about the contacts' midpoint and divided by half the
     contact separation so that the LP is well conditioned (F is invariant to both).
     """
@@ -198,7 +225,7 @@ def force_closure_lp(contacts: np.ndarray, normals: np.ndarray, mu: float,
     half = 0.5 * np.linalg.norm(c[1] - c[0])
     if half < _MIN_CONTACT_SEPARATION:
         return False
-    w = wrench_set(c, normals, mu, c.mean(axis=0), model, torque_scale=1.0 / half)
+    w = wrench_set(c, normals, mu, c.mean(axis=0), model, torque_scale=1.0 / half, torsion_arm=torsion_arm)
     return origin_interior_lp(w)[0]
 
 
@@ -283,12 +310,14 @@ def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50) -> np.ndar
 
 
 def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
-                  model: FrictionModel = FrictionModel()) -> np.ndarray:
+                  model: FrictionModel = FrictionModel(), torsion_arm=None) -> np.ndarray:
     """Fast exact force closure, vectorised over grasps and draws.
 
     contacts: (..., 2, 3) contact points (m); normals: (..., 2, 3) unit inward
-    normals; mu: (...) friction coefficients. Returns a bool array (...).
-    Agrees with :func:`force_closure_lp` except within rounding of the boundary.
+    normals; mu: (...) friction coefficients; torsion_arm: kappa (m), scalar or
+    (...), for the coupled model (default ``model.torsion_arm``). Returns a bool
+    array (...). Agrees with :func:`force_closure_lp` except within rounding of
+    the boundary.
     """
     c = np.asarray(contacts, dtype=float)
     n = np.asarray(normals, dtype=float)
@@ -301,7 +330,7 @@ def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     p2 = friction_cone_facet_normals(n2, safe_mu, l)
     a_p1 = np.einsum("...ki,...i->...k", p1, a)
     a_p2 = np.einsum("...ki,...i->...k", p2, a)
-    if model.soft_finger == "paper":
+    if model.soft_finger in ("paper", "paper_literal"):
         ok &= t1 * t2 < 0
         s1 = np.where(t1 >= 0, 1.0, -1.0)
         safe_t1 = np.where(t1 == 0, 1.0, t1)
@@ -309,13 +338,24 @@ def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
         g = s1[..., None] * (q1 / safe_t1[..., None] - q2 / safe_t2[..., None])
         g_p1 = np.einsum("...ki,...i->...k", p1, g)
         g_p2 = np.einsum("...ki,...i->...k", p2, g)
+        # [0, -n_i] negates t_i and q_i in the torsion constraints, hence g; reflecting
+        # the plane's second axis back leaves the generators' images and flips the slack.
+        slack = 1.0 if model.soft_finger == "paper" else -1.0
         h = np.concatenate([
             np.stack([-a_p1, -g_p1], axis=-1),
             np.stack([a_p2, g_p2], axis=-1),
-            np.broadcast_to(np.array([0.0, 1.0]), (*a_p1.shape[:-1], 1, 2)),
+            np.broadcast_to(np.array([0.0, slack]), (*a_p1.shape[:-1], 1, 2)),
         ], axis=-2)
         return ok & _in_open_half_plane(h)
-    kappa = model.torsion_arm
+    if model.soft_finger == "two_sided":
+        # y_T . n_i = 0 for both contacts: u . (t2 q1 - t1 q2) = 0, an equality, so no slack.
+        ok &= ~((t1 == 0) & (t2 == 0))
+        g2 = t2[..., None] * q1 - t1[..., None] * q2
+        g_p1 = np.einsum("...ki,...i->...k", p1, g2)
+        g_p2 = np.einsum("...ki,...i->...k", p2, g2)
+        h = np.concatenate([np.stack([-a_p1, -g_p1], axis=-1), np.stack([a_p2, g_p2], axis=-1)], axis=-2)
+        return ok & _in_open_half_plane(h)
+    kappa = _torsion_arms(model, torsion_arm, mu.shape)[..., None]
     ok &= ~((t1 == 0) & (t2 == 0))
     abs1, abs2 = np.abs(t1), np.abs(t2)
     sg1 = np.where(t1 >= 0, 1.0, -1.0)
@@ -332,16 +372,18 @@ def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     return ok & _in_open_half_space_3d(h)
 
 
-def ferrari_canny_l1(wrenches: np.ndarray) -> float:
+def ferrari_canny_l1(wrenches: np.ndarray, joggle: bool = False) -> float:
     """Ferrari-Canny epsilon (L1): radius of the largest origin-centred ball in conv(wrenches (m, 6)).
 
     Zero when the origin is not strictly inside the hull (no force closure).
     Units are those of the wrenches; scale torques before calling to make
-    forces and torques comparable.
+    forces and torques comparable. joggle: qhull's "QJ" (jiggle the points
+    instead of merging facets): twice as fast on two-contact wrench sets and
+    within 1e-10 of the exact value on them (tests/test_quality.py checks it).
     """
     w = np.asarray(wrenches, dtype=float)
     try:
-        hull = ConvexHull(w)
+        hull = ConvexHull(w, qhull_options="QJ") if joggle else ConvexHull(w)
     except QhullError:
         return 0.0
     offsets = hull.equations[:, -1]        # normal . x + offset <= 0 inside, unit normals

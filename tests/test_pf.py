@@ -78,3 +78,113 @@ def test_same_seed_same_labels(bunny):
     # draws 25..49 alone reproduce the second half of the same labels
     tail = estimate_pf(bunny, grasps, NoiseModel(), 5, 25, first_draw=25)[1]
     assert np.array_equal(tail.closure, a.closure[:, 25:])
+
+
+# -- every predictor on the same draws -----------------------------------------------------------
+
+from planning.contacts import mesh_contacts  # noqa: E402
+from planning.load import load_cases, object_loads, resists_load_lp  # noqa: E402
+from planning.noise import nominal_draws, perturbed_grasp_in_object  # noqa: E402
+from planning.pads import cast_pads, pad_grid, pads_resist_load_lp, seat_pads  # noqa: E402
+from planning.pf import PredictorConfig, evaluate_predictors, summarise_predictors  # noqa: E402
+from planning.quality import GRAVITY, FrictionModel, force_closure_lp  # noqa: E402
+
+
+@pytest.mark.parametrize("key,value", [("contacts", "voxels"), ("soft_fingers", ("paper", "hard")),
+                                       ("soft_fingers", ("paper", "paper")), ("cone_facets", 2),
+                                       ("torsion_patch_radius", 0.0), ("grip_force", -1.0),
+                                       ("lift_acceleration", -0.5), ("disturbance_acceleration", float("nan")),
+                                       ("pad_grid", (1, 6)), ("pad_contact_depth", 0.0),
+                                       ("max_seating_angle", 2.0), ("epsilon_draws", -1)])
+def test_predictor_config_names_the_bad_key(key, value):
+    with pytest.raises(ValueError, match=f"predictors.{key}"):
+        PredictorConfig(**{key: value})
+
+
+def _box_grasp_across_x(box):
+    c = np.zeros((1, 3))
+    a = np.array([[1.0, 0.0, 0.0]])
+    return GraspSet(c, a, np.array([[0.0, -1.0, 0.0]]), 0.10)
+
+
+def test_the_central_box_grasp_under_nominal_draws(box):
+    grasp = _box_grasp_across_x(box)
+    draws = nominal_draws(NoiseModel(friction_mean=0.5), (1, 4))
+    threshold = box.mass.mass * GRAVITY / (2 * 0.5)
+    for factor, held in ((0.98, False), (1.02, True)):
+        config = PredictorConfig(grip_force=factor * threshold)
+        pred = evaluate_predictors(box, grasp, draws, config, nominal_friction=0.5)
+        cols = summarise_predictors(pred).columns
+        assert set(cols) == {"pf_paper", "pf_paper_literal", "pf_two_sided", "pf_coupled", "pf_load",
+                             "pf_pads_closure", "pf_pads", "epsilon_robust", "epsilon_coupled"}
+        for name in ("pf_paper", "pf_paper_literal", "pf_two_sided", "pf_coupled", "pf_pads_closure"):
+            assert cols[name][0] == 1.0
+        assert cols["pf_load"][0] == cols["pf_pads"][0] == float(held)
+        assert cols["epsilon_robust"][0] == pytest.approx(cols["epsilon_coupled"][0]) and cols["epsilon_coupled"][0] > 0
+    # The lift's acceleration raises the bar.
+    config = PredictorConfig(grip_force=1.02 * threshold, lift_acceleration=1.0)
+    assert not summarise_predictors(evaluate_predictors(box, grasp, draws, config)).columns["pf_load"][0]
+
+
+def test_predictors_match_their_references_draw_by_draw(bunny):
+    grasps = sample_antipodal(bunny, AntipodalConfig(n_grasps=8), seed=2)
+    draws = draws_for_grasps(NoiseModel(), 0, "bunny", np.arange(8), np.arange(12))
+    config = PredictorConfig(grip_force=6.0, lift_acceleration=1.0, epsilon_draws=3)
+    pred = evaluate_predictors(bunny, grasps, draws, config)
+    rel = perturbed_grasp_in_object(grasps.poses(), draws).reshape(-1, 4, 4)
+    mu = draws.friction.reshape(-1)
+    kappa = config.torsion_arm(mu)
+    ref = mesh_contacts(bunny, rel[:, :3, 3], rel[:, :3, 0], grasps.width, reference=True)
+    assert np.array_equal(pred.status.reshape(-1), ref.status)
+    ok = ref.status == 0
+    to_object = np.swapaxes(draws.object_pose[..., :3, :3], -1, -2).reshape(-1, 3, 3)
+    force, torque = object_loads(bunny.mass.mass, bunny.mass.com, to_object, load_cases(1.0, 0.0))
+    for i in np.flatnonzero(ok):
+        for name, closure in pred.closure.items():
+            expect = force_closure_lp(ref.points[i], ref.normals[i], mu[i], FrictionModel(8, name), kappa[i])
+            assert closure.reshape(-1)[i] == expect, (name, i)
+        expect = resists_load_lp(ref.points[i], ref.normals[i], mu[i], kappa[i], 6.0, force[i, 0], torque[i, 0])
+        assert pred.load_held.reshape(-1)[i] == expect
+    assert not pred.load_held.reshape(-1)[~ok].any()
+    grid = pad_grid(config.jaws, config.pad_grid)
+    seated = seat_pads(cast_pads(bunny, rel, grasps.width, grid), grid, config.pad_contact_depth,
+                       np.tan(config.max_seating_angle))
+    rot_t = np.swapaxes(rel[:, :3, :3], -1, -2)
+    com = np.einsum("nij,nj->ni", seated.rotation, np.einsum("nij,nj->ni", rot_t, bunny.mass.com - rel[:, :3, 3]))
+    pf, pt = object_loads(bunny.mass.mass, com, rot_t @ to_object, load_cases(1.0, 0.0))
+    pads = [pads_resist_load_lp(seated, grid, i, mu[i], kappa[i], 6.0, pf[i, 0], pt[i, 0]) for i in range(len(mu))]
+    assert np.array_equal(pred.pads_held.reshape(-1), pads)
+    assert 0.05 < np.mean(pads) < 0.95
+    assert np.isnan(pred.epsilon[:, 3:]).all() and np.isfinite(pred.epsilon[:, :3]).all()
+    assert ((pred.epsilon[:, :3] > 0) == pred.closure["coupled"][:, :3]).all()
+
+
+def test_summary_with_the_gripper_clearance(bunny):
+    grasps = sample_antipodal(bunny, AntipodalConfig(n_grasps=10), seed=3)
+    draws = draws_for_grasps(NoiseModel(), 0, "bunny", np.arange(10), np.arange(30))
+    pred = evaluate_predictors(bunny, grasps, draws, PredictorConfig(grip_force=8.0))
+    clear = evaluate_draws(bunny, grasps, draws, jaws=PredictorConfig().jaws).gripper_clear
+    assert 0 < clear.mean() < 1
+    cols = summarise_predictors(pred, clear).columns
+    for name, per_draw in pred.closure.items():
+        assert np.array_equal(cols[f"pf_{name}"], per_draw.mean(axis=1))
+        assert np.array_equal(cols[f"pf_{name}_clear"], (per_draw & clear).mean(axis=1))
+    assert (cols["pf_pads_clear"] <= cols["pf_pads"]).all() and (cols["pf_load_clear"] <= cols["pf_load"]).all()
+    evaluated = pred.epsilon[:, :10]
+    assert np.allclose(cols["epsilon_robust"], evaluated.mean(axis=1))
+    assert np.isnan(cols["epsilon_coupled"]).all()
+    with pytest.raises(ValueError, match="gripper_clear"):
+        summarise_predictors(pred, clear[:, :5])
+    # The draw-table columns, named.
+    assert set(pred.columns()) == {"closure_paper", "closure_paper_literal", "closure_two_sided",
+                                   "closure_coupled", "load_held", "pad_contact", "pad_seated", "pad_tilt",
+                                   "pads_held", "epsilon"}
+
+
+def test_only_the_asked_predictors_are_evaluated(box):
+    grasp = _box_grasp_across_x(box)
+    draws = nominal_draws(NoiseModel(), (1, 2))
+    pred = evaluate_predictors(box, grasp, draws, PredictorConfig(soft_fingers=("coupled",), load=False, pads=False,
+                                                                  epsilon_draws=0, contacts="sdf"))
+    assert set(summarise_predictors(pred).columns) == {"pf_coupled", "epsilon_robust", "epsilon_coupled"}
+    assert pred.contact_method == "sdf" and np.isnan(pred.epsilon).all()

@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 
 from planning.grasp import GraspSet, default_approaches, find_contacts
-from planning.quality import (FrictionModel, ferrari_canny_l1, force_closure, force_closure_lp,
-                              friction_cone, friction_cone_facet_normals, wrench_set)
+from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_l1, force_closure, force_closure_lp,
+                              friction_cone, friction_cone_facet_normals, origin_interior_lp, wrench_set)
 
 PAPER = FrictionModel()
+LITERAL = FrictionModel(soft_finger="paper_literal")
+TWO_SIDED = FrictionModel(soft_finger="two_sided")
 COUPLED = FrictionModel(soft_finger="coupled")
+ALL_MODELS = [FrictionModel(soft_finger=m) for m in SOFT_FINGER_MODELS]
 
 
 def _grasp(center, axis, width=0.10):
@@ -48,7 +51,7 @@ def _exact_closure(points, normals, mu, model):
     return fast
 
 
-@pytest.mark.parametrize("model", [PAPER, COUPLED], ids=["paper", "coupled"])
+@pytest.mark.parametrize("model", ALL_MODELS, ids=SOFT_FINGER_MODELS)
 def test_box_across_faces_known_answers(model):
     # Through the centres of the two 50 x 80 mm faces, the axis 5 degrees off the
     # face normal (a real gripper is never perfectly aligned): atan(0.5) = 26.6 deg
@@ -58,7 +61,7 @@ def test_box_across_faces_known_answers(model):
     assert not _exact_closure(points, normals, 0.05, model)
 
 
-@pytest.mark.parametrize("model", [PAPER, COUPLED], ids=["paper", "coupled"])
+@pytest.mark.parametrize("model", ALL_MODELS, ids=SOFT_FINGER_MODELS)
 @pytest.mark.parametrize("mu", [0.2, 0.5, 1.0])
 def test_axis_tilted_past_friction_angle_is_not_force_closure(model, mu):
     limit = np.rad2deg(np.arctan(mu))
@@ -161,7 +164,8 @@ def _boundary_margin(contacts, normals, mu, model, rel=1e-6):
     return lo != hi
 
 
-@pytest.mark.parametrize("model,count", [(PAPER, 10_000), (COUPLED, 3_000)], ids=["paper", "coupled"])
+@pytest.mark.parametrize("model,count", [(PAPER, 10_000), (LITERAL, 3_000), (TWO_SIDED, 3_000), (COUPLED, 3_000)],
+                         ids=SOFT_FINGER_MODELS)
 def test_fast_path_matches_lp_reference(model, count):
     rng = np.random.default_rng(2024)
     contacts, normals, mu = _random_pairs(rng, count, spread=2.0)
@@ -192,7 +196,6 @@ def test_line_test_is_sufficient_but_not_necessary_for_the_paper_model():
 def test_force_closure_ignores_torque_reference_and_units(rng):
     contacts, normals, mu = _random_pairs(rng, 200, spread=1.5)
     for c, n, m in zip(contacts[:40], normals[:40], mu[:40]):
-        from planning.quality import origin_interior_lp
         a = origin_interior_lp(wrench_set(c, n, m, np.zeros(3), PAPER, 1.0))[0]
         b = origin_interior_lp(wrench_set(c, n, m, np.array([0.3, -0.2, 0.1]), PAPER, 25.0))[0]
         assert a == b
@@ -205,3 +208,94 @@ def test_epsilon_is_zero_without_force_closure_and_positive_with_it(box):
         c = find_contacts(box, g.centers, g.axes, g.width)
         eps = ferrari_canny_l1(wrench_set(c.points[0], c.normals[0], mu, com, PAPER, scale))
         assert (eps > 0) == expect
+
+
+def test_coupled_fast_path_takes_a_torsion_arm_per_pair():
+    rng = np.random.default_rng(31)
+    contacts, normals, mu = _random_pairs(rng, 1500, spread=1.5)
+    kappa = 2.0 / 3.0 * mu * rng.uniform(0.001, 0.02, len(mu))
+    fast = force_closure(contacts, normals, mu, COUPLED, torsion_arm=kappa)
+    exact = np.array([force_closure_lp(c, n, m, COUPLED, torsion_arm=k) for c, n, m, k in
+                      zip(contacts, normals, mu, kappa)])
+    assert (fast == exact).mean() >= 0.999 and 0.1 < exact.mean() < 0.9
+    # A longer arm only ever helps.
+    assert (force_closure(contacts, normals, mu, COUPLED, torsion_arm=2 * kappa) >= fast).all()
+
+
+def test_the_literal_paper_set_is_the_paper_literal_model():
+    # Taken literally the paper uses the outward normal n = grad f / |grad f| for the cone
+    # (f = n + mu t), torques f x rho and the torsion [0, n]: the same closure as
+    # "paper_literal" (inward normals, rho x f, [0, -n_inward]).
+    rng = np.random.default_rng(8)
+    contacts, normals, mu = _random_pairs(rng, 600, spread=2.0)
+    agree = []
+    for c, n, m in zip(contacts, normals, mu):
+        outward = -n
+        forces = friction_cone(outward, np.full(2, m), 8)                              # (2, l, 3)
+        rho = c - c.mean(axis=0)
+        torques = np.cross(forces, rho[:, None, :])                                    # f x rho
+        literal = np.concatenate([np.concatenate([forces, torques], -1).reshape(-1, 6),
+                                  np.concatenate([np.zeros((2, 3)), outward], -1)])
+        scale = np.concatenate([np.ones(3), np.full(3, 2.0 / np.linalg.norm(c[1] - c[0]))])
+        agree.append(origin_interior_lp(literal * scale)[0] == force_closure_lp(c, n, m, LITERAL))
+    assert np.mean(agree) >= 0.995
+
+
+def test_one_sided_torsion_is_a_handedness_two_sided_and_coupled_are_not():
+    # Mirroring a grasp (a reflection of space) turns the paper's [0, n] into [0, -n]:
+    # the one-sided models give a grasp and its mirror image different answers.
+    rng = np.random.default_rng(9)
+    contacts, normals, mu = _random_pairs(rng, 6000, spread=2.0)
+    mirror = np.diag([-1.0, 1.0, 1.0])
+    mc, mn = contacts @ mirror, normals @ mirror
+    paper, literal = force_closure(contacts, normals, mu, PAPER), force_closure(contacts, normals, mu, LITERAL)
+    assert (force_closure(mc, mn, mu, PAPER) == literal).mean() > 0.999
+    assert (force_closure(mc, mn, mu, LITERAL) == paper).mean() > 0.999
+    assert 0.05 < (paper != literal).mean() < 0.6
+    for model in (TWO_SIDED, COUPLED):
+        assert (force_closure(mc, mn, mu, model) == force_closure(contacts, normals, mu, model)).mean() > 0.999
+
+
+def test_two_sided_torsion_admits_everything_the_others_do():
+    rng = np.random.default_rng(10)
+    contacts, normals, mu = _random_pairs(rng, 6000, spread=2.0)
+    two = force_closure(contacts, normals, mu, TWO_SIDED)
+    for model in (PAPER, LITERAL, COUPLED):
+        assert not (force_closure(contacts, normals, mu, model) & ~two).any()
+    assert (two & ~force_closure(contacts, normals, mu, PAPER)).mean() > 0.02
+
+
+def _epsilon_by_subsets(wrenches):
+    """Slow reference: the distance from the origin to the nearest hyperplane through six
+    affinely independent wrenches with every wrench on one side (a facet's hyperplane)."""
+    from itertools import combinations
+    idx = np.array(list(combinations(range(len(wrenches)), 6)))
+    pts = wrenches[idx]                                              # (S, 6, 6)
+    # Hyperplane y . x = 1 through the six points: solve P y = 1 (the origin is inside).
+    ok = np.abs(np.linalg.det(pts)) > 1e-14
+    y = np.linalg.solve(pts[ok], np.ones((ok.sum(), 6, 1)))[..., 0]
+    support = (wrenches @ y.T).max(axis=0)                           # max over all wrenches
+    facet = support <= 1.0 + 1e-9
+    return float((1.0 / np.linalg.norm(y[facet], axis=1)).min())
+
+
+@pytest.mark.parametrize("deg", [0.0, 8.0])
+def test_bounded_torsion_epsilon_matches_the_facet_reference_and_the_joggled_hull(deg):
+    points, normals = _box_face_contacts(deg)
+    w = wrench_set(points, normals, 0.5, np.zeros(3), FrictionModel(cone_facets=4, soft_finger="coupled"), 1 / 0.05,
+                   torsion_arm=0.004)
+    exact = ferrari_canny_l1(w)
+    assert exact > 0
+    assert exact == pytest.approx(_epsilon_by_subsets(w), rel=1e-9)
+    assert ferrari_canny_l1(w, joggle=True) == pytest.approx(exact, abs=1e-9)
+
+
+def test_bounded_torsion_epsilon_grows_with_the_arm_and_stays_below_the_papers():
+    # The paper's unit torsion wrench [0, n] is as big as a unit force at the torque scale:
+    # it sets epsilon's size; bounded torsion scales with kappa.
+    points, normals = _box_face_contacts(0.0)
+    scale = 1.0 / 0.05
+    paper = ferrari_canny_l1(wrench_set(points, normals, 0.5, np.zeros(3), PAPER, scale))
+    bounded = [ferrari_canny_l1(wrench_set(points, normals, 0.5, np.zeros(3), COUPLED, scale, torsion_arm=k))
+               for k in (0.001, 0.003, 0.01)]
+    assert 0 < bounded[0] < bounded[1] < bounded[2] < paper
