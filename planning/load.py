@@ -43,7 +43,7 @@ logger = logging.getLogger(__name__)
 _MIN_CONTACT_SEPARATION = 1e-9
 # Half-planes are relaxed by this fraction of the problem's force scale (N): a load exactly
 # at the limit counts as carried, and rounding never empties a polygon that is a point.
-_RELATIVE_SLACK = 1e-9
+FEASIBILITY_SLACK = 1e-9
 # Systems per Fourier-Motzkin chunk: the (chunk, m, m) pair arrays stay a few MB.
 _FM_CHUNK = 256
 
@@ -188,7 +188,7 @@ def resists_load(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, tors
     x0 = (perp(t_c) - tau_p1[:, None] * perp(n1) - tau_p2[:, None] * perp(n2)) / safe_len[:, None]
     f2_0 = np.cross(x0, a)                                   # f2 = f2_0 + s a + r f2_r, f1 = f_c - f2
     f2_r = np.cross(-(w1[:, None] * perp(n1) + w2[:, None] * perp(n2)), a)
-    k1, k2 = kappa / safe_len, kappa / safe_len
+    k = kappa / safe_len                                     # torsion rows are divided by L
     f1_0 = f_c - f2_0
 
     p1 = friction_cone_facet_normals(n1, mu, facets)        # (N, l, 3)
@@ -200,33 +200,35 @@ def resists_load(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, tors
         np.stack([np.einsum("nki,ni->nk", p2, a), np.einsum("nki,ni->nk", p2, f2_r)], axis=-1),
     ]
     rows_b = [-np.einsum("nki,ni->nk", p1, f1_0), -np.einsum("nki,ni->nk", p2, f2_0)]
-    one = np.stack
-    extra_a = one([
-        one([n1a, n1r], -1),                      # n1 . f1 >= 0
-        one([-n1a, -n1r], -1),                    # n1 . f1 <= F_g
-        one([-n2a, -n2r], -1),                    # n2 . f2 >= 0
-        one([n2a, n2r], -1),                      # n2 . f2 <= F_g
-        one([k1 * n1a, w1 + k1 * n1r], -1),       # +tau_1 <= kappa n1 . f1 (all over L)
-        one([k1 * n1a, -w1 + k1 * n1r], -1),      # -tau_1 <= kappa n1 . f1
-        one([-k2 * n2a, w2 - k2 * n2r], -1),      # +tau_2 <= kappa n2 . f2
-        one([-k2 * n2a, -w2 - k2 * n2r], -1),     # -tau_2 <= kappa n2 . f2
+    extra_a = np.stack([
+        np.stack([n1a, n1r], -1),                      # n1 . f1 >= 0
+        np.stack([-n1a, -n1r], -1),                    # n1 . f1 <= F_g
+        np.stack([-n2a, -n2r], -1),                    # n2 . f2 >= 0
+        np.stack([n2a, n2r], -1),                      # n2 . f2 <= F_g
+        np.stack([k * n1a, w1 + k * n1r], -1),         # +tau_1 <= kappa n1 . f1
+        np.stack([k * n1a, -w1 + k * n1r], -1),        # -tau_1 <= kappa n1 . f1
+        np.stack([-k * n2a, w2 - k * n2r], -1),        # +tau_2 <= kappa n2 . f2
+        np.stack([-k * n2a, -w2 - k * n2r], -1),       # -tau_2 <= kappa n2 . f2
     ], axis=1)
-    extra_b = one([
+    extra_b = np.stack([
         n1f, fg - n1f, n2f, fg - n2f,
-        -tau_p1 / safe_len + k1 * n1f, tau_p1 / safe_len + k1 * n1f,
-        -tau_p2 / safe_len + k2 * n2f, tau_p2 / safe_len + k2 * n2f,
+        -tau_p1 / safe_len + k * n1f, tau_p1 / safe_len + k * n1f,
+        -tau_p2 / safe_len + k * n2f, tau_p2 / safe_len + k * n2f,
     ], axis=1)
     rows = np.concatenate(rows_a + [extra_a], axis=1)
     rhs = np.concatenate(rows_b + [extra_b], axis=1)
     scale = fg + np.linalg.norm(force, axis=1) + 1e-300
-    rhs = rhs + (_RELATIVE_SLACK * scale)[:, None] * np.maximum(1.0, np.abs(rows).sum(axis=-1))
+    rhs = rhs + (FEASIBILITY_SLACK * scale)[:, None] * np.maximum(1.0, np.abs(rows).sum(axis=-1))
 
     out = np.zeros(flat, dtype=bool)
     regular = finite & separated & axial
     idx = np.flatnonzero(regular)
     if idx.size:
         out[idx] = feasible_2d(rows[idx], rhs[idx])
-    for i in np.flatnonzero(finite & separated & ~axial):
+    degenerate = np.flatnonzero(finite & separated & ~axial)
+    if degenerate.size:
+        logger.debug("%d contact pairs with both normals across the contact axis: solved by LP", degenerate.size)
+    for i in degenerate:
         out[i] = resists_load_lp(c[i], n[i], float(mu[i]), float(kappa[i]), float(fg[i]), force[i], torque[i],
                                  facets)
     return out.reshape(shape)

@@ -47,7 +47,6 @@ axis, which seating guarantees) every bound is a half-plane in T_1, and
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from math import gcd
 
@@ -57,11 +56,9 @@ from scipy.optimize import linprog
 from planning.approach import JawGeometry
 from planning.contacts import RAY_HIT, RAY_START_INSIDE, cast_rays
 from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE
-from planning.load import _RELATIVE_SLACK, feasible_2d
+from planning.load import FEASIBILITY_SLACK, feasible_2d
 from planning.mesh import PreparedObject
 from planning.quality import tangent_basis
-
-logger = logging.getLogger(__name__)
 
 # Ellipsoid-method steps for seating: the best value is within 0.877^steps of the gap's
 # spread over the slope disc (50 steps: < 1e-4 m on a 55 mm pad, below the contact depth).
@@ -213,6 +210,11 @@ class SeatedPads:
         """(N,) rad: how far seating turns the object (NaN where not seated)."""
         return np.where(self.seated, np.arctan(np.linalg.norm(self.slope, axis=1)), np.nan)
 
+    def take(self, idx) -> "SeatedPads":
+        """The draws idx of these."""
+        return SeatedPads(self.slope[idx], self.seated[idx], self.plane1[idx], self.plane2[idx],
+                          self.active1[idx], self.active2[idx])
+
     @property
     def rotation(self) -> np.ndarray:
         """(N, 3, 3): the seating turn about the gripper origin, in the gripper frame: it takes
@@ -349,8 +351,7 @@ def pads_resist_load(seated: SeatedPads, grid: PadGrid, mu: np.ndarray, point_to
     idx = np.flatnonzero(seated.seated & (mu > 0))
     if not idx.size:
         return out
-    sp = SeatedPads(*(np.asarray(getattr(seated, f))[idx] for f in
-                      ("slope", "seated", "plane1", "plane2", "active1", "active2")))
+    sp = seated.take(idx)
     dirs = lattice_directions(grid)
     h1_neg, h2, edge, (c1, spread1), (c2, spread2) = _patch_terms(sp, grid, dirs)
     mu_i, fg_i = mu[idx], fg[idx]
@@ -383,7 +384,7 @@ def pads_resist_load(seated: SeatedPads, grid: PadGrid, mu: np.ndarray, point_to
     rows = np.concatenate([a_f1, a_f2, a_m, a_t], axis=1)
     rhs = np.concatenate([b_f1, b_f2, b_m, b_t], axis=1)
     scale = fg_i + np.linalg.norm(f_c, axis=1)
-    rhs = rhs + (_RELATIVE_SLACK * scale)[:, None] * np.maximum(1.0, np.abs(rows).sum(axis=-1))
+    rhs = rhs + (FEASIBILITY_SLACK * scale)[:, None] * np.maximum(1.0, np.abs(rows).sum(axis=-1))
     out[idx] = possible & feasible_2d(rows, rhs)
     return out
 

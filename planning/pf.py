@@ -400,11 +400,11 @@ def _bounded_epsilon(obj: PreparedObject, points: np.ndarray, normals: np.ndarra
     if closed is None:
         closed = np.zeros(len(mu), dtype=bool)
         closed[ok] = force_closure(points[ok], normals[ok], mu[ok], model, torsion_arm=kappa[ok])
-    scale = 1.0 / obj.characteristic_length
+    rows = np.flatnonzero(ok & closed)
+    sets = wrench_set(points[rows], normals[rows], mu[rows], obj.mass.com, model, 1.0 / obj.characteristic_length,
+                      torsion_arm=kappa[rows])
     # One convex hull per draw (qhull in 6-D): the only per-draw loop, bounded by epsilon_draws.
-    for i in np.flatnonzero(ok & closed):
-        eps[i] = ferrari_canny_l1(wrench_set(points[i], normals[i], mu[i], obj.mass.com, model, scale,
-                                             torsion_arm=kappa[i]), joggle=True)
+    eps[rows] = [ferrari_canny_l1(w, joggle=True) for w in sets]
     return eps
 
 

@@ -268,45 +268,59 @@ def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50) -> np.ndar
     inequality in (s, r). For fixed r the feasible s form an interval
     (lo(r), hi(r)) with lo convex and hi concave in r, so feasibility is
     max_r hi(r) - lo(r) > 0, a concave maximisation solved by golden-section
-    search over r. Vectors with h_1 = 0 enter as constraints on r alone.
+    search over r. Vectors with h_1 = 0 enter as constraints on r alone. A row
+    is settled as soon as some r gives a positive margin (the search would only
+    raise it), so only the undecided rows keep being searched.
     """
-    h1, h2, h3 = vectors[..., 0], vectors[..., 1], vectors[..., 2]
-    scale = np.maximum(np.abs(vectors).max(axis=(-1, -2)), 1e-300)     # (...)
-    tiny = 1e-14 * scale[..., None]
+    shape = vectors.shape[:-2]
+    v = vectors.reshape(-1, *vectors.shape[-2:])
+    h1, h2, h3 = v[..., 0], v[..., 1], v[..., 2]
+    scale = np.maximum(np.abs(v).max(axis=(-1, -2)), 1e-300)           # (n,)
+    tiny = 1e-14 * scale[:, None]
     pos = h1 > tiny
     neg = h1 < -tiny
     flat = ~(pos | neg)
     safe_h1 = np.where(flat, 1.0, h1)
 
-    def margin(r: np.ndarray) -> np.ndarray:
-        rr = r[..., None]
-        rhs = -(rr * h2 + (1.0 - rr) * h3)          # need s * h1 > rhs
-        bound = rhs / safe_h1
-        lo = np.where(pos, bound, -np.inf).max(axis=-1)
-        hi = np.where(neg, bound, np.inf).min(axis=-1)
-        flat_margin = np.where(flat, -rhs, np.inf).min(axis=-1)   # need -rhs > 0
+    def margin(r: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        rr = r[:, None]
+        rhs = -(rr * h2[rows] + (1.0 - rr) * h3[rows])          # need s * h1 > rhs
+        bound = rhs / safe_h1[rows]
+        lo = np.where(pos[rows], bound, -np.inf).max(axis=-1)
+        hi = np.where(neg[rows], bound, np.inf).min(axis=-1)
+        flat_margin = np.where(flat[rows], -rhs, np.inf).min(axis=-1)   # need -rhs > 0
         width = hi - lo
         width = np.where(np.isfinite(width), width, np.where(hi > lo, 1.0, -1.0))
         # Both the interval width and the flat constraints must be positive;
         # the smaller of the two (in consistent units) is the margin.
-        return np.minimum(width, flat_margin / scale)
+        return np.minimum(width, flat_margin / scale[rows])
 
     golden = (np.sqrt(5.0) - 1.0) / 2.0
-    a = np.zeros(vectors.shape[:-2])
-    b = np.ones(vectors.shape[:-2])
+    n = len(v)
+    result = np.zeros(n, dtype=bool)
+    rows = np.arange(n)
+    a = np.zeros(n)
+    b = np.ones(n)
     c = b - golden * (b - a)
     d = a + golden * (b - a)
-    fc, fd = margin(c), margin(d)
-    for _ in range(iterations):
+    fc, fd = margin(c, rows), margin(d, rows)
+    for step in range(iterations):
+        if step % 5 == 0:
+            done = np.maximum(fc, fd) > 1e-12
+            result[rows[done]] = True
+            keep = ~done
+            rows, a, b, c, d, fc, fd = rows[keep], a[keep], b[keep], c[keep], d[keep], fc[keep], fd[keep]
+            if not rows.size:
+                break
         left = fc >= fd                     # the maximum lies in [a, d]
         a, b = np.where(left, a, c), np.where(left, d, b)
         c_new = np.where(left, b - golden * (b - a), d)
         d_new = np.where(left, c, a + golden * (b - a))
-        f_new = margin(np.where(left, c_new, d_new))
+        f_new = margin(np.where(left, c_new, d_new), rows)
         fc, fd = np.where(left, f_new, fd), np.where(left, fc, f_new)
         c, d = c_new, d_new
-    best = np.maximum(fc, fd)
-    return best > 1e-12
+    result[rows[np.maximum(fc, fd) > 1e-12]] = True
+    return result.reshape(shape)
 
 
 def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
