@@ -15,8 +15,8 @@ from planning.load import load_cases, object_loads, resists_load
 from planning.mesh import PreparedObject
 from planning.noise import Draws, NoiseModel, draws_for_grasps, perturbed_grasp_in_object
 from planning.pads import cast_pads, pad_grid, pads_resist_load, seat_pads
-from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_l1, force_closure, force_closure_lp,
-                              wrench_set)
+from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_coupled, ferrari_canny_l1,
+                              force_closure, force_closure_lp, wrench_set)
 
 # Grasp-draw pairs evaluated per vectorised chunk (bounds memory at a few hundred MB).
 _CHUNK = 20000
@@ -190,7 +190,7 @@ class PredictorConfig:
     max_seating_angle: rad; a draw whose seating would turn the object further
         fails the pad predictor (the first-order seating model stops there).
     epsilon_draws: the robust epsilon averages the bounded-torsion epsilon over
-        each grasp's first this-many draws (one convex hull each; 0: none).
+        each grasp's first this-many draws (all of the label's 100 by default; 0: none).
     """
 
     contacts: str = "mesh"
@@ -206,11 +206,25 @@ class PredictorConfig:
     pad_grid: tuple[int, int] = (3, 6)
     pad_contact_depth: float = 0.0005
     max_seating_angle: float = float(np.deg2rad(45.0))
-    epsilon_draws: int = 10
+    epsilon_draws: int = 100
 
     def __post_init__(self) -> None:
         if self.contacts not in CONTACT_METHODS:
             raise ValueError(f"predictors.contacts must be 'mesh' or 'sdf', got {self.contacts!r}")
+        # TOML gives lists; the config keeps tuples (frozen, hashable).
+        object.__setattr__(self, "soft_fingers", tuple(self.soft_fingers))
+        object.__setattr__(self, "pad_grid", tuple(self.pad_grid))
+        for key in ("cone_facets", "epsilon_draws", "pad_grid"):
+            values = getattr(self, key) if key == "pad_grid" else (getattr(self, key),)
+            if not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in values):
+                raise ValueError(f"predictors.{key} must be whole numbers, got {getattr(self, key)!r}")
+        for key in ("torsion_patch_radius", "grip_force", "pad_contact_depth", "lift_acceleration",
+                    "disturbance_acceleration", "max_seating_angle"):
+            if not isinstance(getattr(self, key), (int, float, np.floating, np.integer)):
+                raise ValueError(f"predictors.{key} must be a number, got {getattr(self, key)!r}")
+        for key in ("load", "pads"):
+            if not isinstance(getattr(self, key), (bool, np.bool_)):
+                raise ValueError(f"predictors.{key} must be true or false, got {getattr(self, key)!r}")
         unknown = [m for m in self.soft_fingers if m not in SOFT_FINGER_MODELS]
         if unknown or len(set(self.soft_fingers)) != len(self.soft_fingers):
             raise ValueError(f"predictors.soft_fingers must be distinct names from "
@@ -395,16 +409,10 @@ def _bounded_epsilon(obj: PreparedObject, points: np.ndarray, normals: np.ndarra
     centre of mass over the characteristic length; zero without contact or closure
     (closed: the coupled model's closure of these draws, if already known)."""
     eps = np.zeros(len(mu))
-    model = FrictionModel(config.cone_facets, "coupled")
-    kappa = config.torsion_arm(mu)
-    if closed is None:
-        closed = np.zeros(len(mu), dtype=bool)
-        closed[ok] = force_closure(points[ok], normals[ok], mu[ok], model, torsion_arm=kappa[ok])
-    rows = np.flatnonzero(ok & closed)
-    sets = wrench_set(points[rows], normals[rows], mu[rows], obj.mass.com, model, 1.0 / obj.characteristic_length,
-                      torsion_arm=kappa[rows])
-    # One convex hull per draw (qhull in 6-D): the only per-draw loop, bounded by epsilon_draws.
-    eps[rows] = [ferrari_canny_l1(w, joggle=True) for w in sets]
+    rows = np.flatnonzero(ok)
+    eps[rows] = ferrari_canny_coupled(points[rows], normals[rows], mu[rows], obj.mass.com,
+                                      1.0 / obj.characteristic_length, config.torsion_arm(mu[rows]),
+                                      config.cone_facets, None if closed is None else closed[rows])
     return eps
 
 

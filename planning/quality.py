@@ -62,6 +62,8 @@ SOFT_FINGER_MODELS = ("paper", "paper_literal", "two_sided", "coupled")
 _MIN_CONTACT_SEPARATION = 1e-9
 # Gordan vectors shorter than this (relative to their row's largest) are zero.
 _ZERO_VECTOR_TOL = 1e-12
+# Grasps per chunk of the vectorised epsilon: its (chunk, 4 l^2 + 6 l) arrays stay a few tens of MB.
+_EPSILON_CHUNK = 2048
 
 
 @dataclass(frozen=True)
@@ -170,7 +172,7 @@ def wrench_set(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     f_all = np.concatenate([forces, extra_f], axis=-2)
     t_all = np.concatenate([torques, extra_t], axis=-2) * torque_scale
     w = np.concatenate([f_all, t_all], axis=-1)                            # (..., 2, k, 6)
-    return w.reshape(*w.shape[:-3], -1, 6)
+    return w.reshape(*w.shape[:-3], w.shape[-3] * w.shape[-2], 6)
 
 
 def _torsion_arms(model: FrictionModel, torsion_arm, shape: tuple[int, ...]) -> np.ndarray:
@@ -261,7 +263,7 @@ def _in_open_half_plane(vectors: np.ndarray) -> np.ndarray:
     return (max_gap > np.pi) & ~has_zero
 
 
-def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50) -> np.ndarray:
+def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50, settle: bool = True) -> np.ndarray:
     """Whether all 3-D vectors (..., k, 3) have x . h > 0 for some x with x_2 > 0, x_3 > 0.
 
     Writes x = (s, r, 1 - r) with r in (0, 1): each vector gives one linear
@@ -270,7 +272,9 @@ def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50) -> np.ndar
     max_r hi(r) - lo(r) > 0, a concave maximisation solved by golden-section
     search over r. Vectors with h_1 = 0 enter as constraints on r alone. A row
     is settled as soon as some r gives a positive margin (the search would only
-    raise it), so only the undecided rows keep being searched.
+    raise it) or the concave margin's bound over the bracket falls below the
+    threshold (it never could), so only undecided rows keep being searched; the
+    answers are those of the full search (settle=False runs it, for tests).
     """
     shape = vectors.shape[:-2]
     v = vectors.reshape(-1, *vectors.shape[-2:])
@@ -303,16 +307,21 @@ def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50) -> np.ndar
     b = np.ones(n)
     c = b - golden * (b - a)
     d = a + golden * (b - a)
+    fa, fb = margin(a, rows), margin(b, rows)
     fc, fd = margin(c, rows), margin(d, rows)
     for step in range(iterations):
-        if step % 5 == 0:
-            done = np.maximum(fc, fd) > 1e-12
-            result[rows[done]] = True
-            keep = ~done
-            rows, a, b, c, d, fc, fd = rows[keep], a[keep], b[keep], c[keep], d[keep], fc[keep], fd[keep]
+        if settle and step % 5 == 0:
+            # Settle rows whose answer can no longer change: a positive margin found, or
+            # (concavity) no margin above the threshold anywhere in the bracket.
+            found = np.maximum(fc, fd) > 1e-12
+            result[rows[found]] = True
+            keep = ~found & (_concave_upper_bound(a, c, d, b, fa, fc, fd, fb) > 1e-12)
+            rows, a, b, c, d = rows[keep], a[keep], b[keep], c[keep], d[keep]
+            fa, fb, fc, fd = fa[keep], fb[keep], fc[keep], fd[keep]
             if not rows.size:
                 break
         left = fc >= fd                     # the maximum lies in [a, d]
+        fa, fb = np.where(left, fa, fc), np.where(left, fd, fb)
         a, b = np.where(left, a, c), np.where(left, d, b)
         c_new = np.where(left, b - golden * (b - a), d)
         d_new = np.where(left, c, a + golden * (b - a))
@@ -321,6 +330,21 @@ def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50) -> np.ndar
         c, d = c_new, d_new
     result[rows[np.maximum(fc, fd) > 1e-12]] = True
     return result.reshape(shape)
+
+
+def _concave_upper_bound(a, c, d, b, fa, fc, fd, fb):
+    """An upper bound on a concave function's maximum over [a, b] from its values at
+    a < c < d < b: outside each pair of known points the function stays below the line
+    through them."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mid = d - c
+        left = fc + np.maximum(fc - fd, 0.0) * (c - a) / mid
+        right = fd + np.maximum(fd - fc, 0.0) * (b - d) / mid
+        inner = np.minimum(fc + np.maximum(fc - fa, 0.0) * mid / (c - a),
+                           fd + np.maximum(fd - fb, 0.0) * mid / (b - d))
+        bound = np.maximum(np.maximum(left, right), inner)
+    # Degenerate brackets bound nothing: keep searching them.
+    return np.where(np.isfinite(bound), bound, np.inf)
 
 
 def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
@@ -386,24 +410,136 @@ def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     return ok & _in_open_half_space_3d(h)
 
 
-def ferrari_canny_l1(wrenches: np.ndarray, joggle: bool = False) -> float:
+def ferrari_canny_l1(wrenches: np.ndarray) -> float:
     """Ferrari-Canny epsilon (L1): radius of the largest origin-centred ball in conv(wrenches (m, 6)).
 
     Zero when the origin is not strictly inside the hull (no force closure).
     Units are those of the wrenches; scale torques before calling to make
-    forces and torques comparable. joggle: qhull's "QJ" (jiggle the points
-    instead of merging facets): twice as fast on two-contact wrench sets and
-    within 1e-10 of the exact value on them (tests/test_quality.py checks it).
+    forces and torques comparable.
     """
     w = np.asarray(wrenches, dtype=float)
     try:
-        hull = ConvexHull(w, qhull_options="QJ") if joggle else ConvexHull(w)
+        hull = ConvexHull(w)
     except QhullError:
         return 0.0
     offsets = hull.equations[:, -1]        # normal . x + offset <= 0 inside, unit normals
     if (offsets >= 0).any():
         return 0.0
     return float(-offsets.max())
+
+
+def ferrari_canny_coupled(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, reference: np.ndarray,
+                          torque_scale: float, torsion_arm, facets: int = 8,
+                          closed: np.ndarray | None = None) -> np.ndarray:
+    """Fast exact Ferrari-Canny L1 epsilon (N,) of two contacts under the coupled model,
+    vectorised: the same number as ``ferrari_canny_l1(wrench_set(..., coupled, torque_scale,
+    torsion_arm))``, without a convex hull per grasp.
+
+    contacts (N, 2, 3) m, normals (N, 2, 3) unit inward, mu (N,), reference (3,) the
+    torque reference (m), torsion_arm kappa (N,) or scalar (m); closed: the coupled
+    model's force closure of these pairs if known (computed otherwise). Zero where
+    not in force closure.
+
+    Structure: in local coordinates q = (tangential force, torsion) each contact's
+    wrenches are a bipyramid Q (the l-gon of radius mu with apexes at +-kappa) mapped
+    affinely into R^6, w = b_i + E_i q. A hyperplane y . w = 1 supports the hull and
+    touches face T of contact i's bipyramid iff E_i^T y = lambda N_T with lambda >= 0
+    (N_T = (kappa m_j, +-mu cos(pi/l)), offset kappa mu cos(pi/l)). A facet of the hull
+    touches two faces: one of each contact's (2l x 2l pairs), or two faces sharing an
+    edge of one contact's bipyramid, which it contains whole (3l edges each). For each
+    pair, G^T y = r(lambda) with G = [E_1 E_2 b_1 b_2] (6 x 8) is solvable iff
+    r(lambda) is orthogonal to the two-dimensional null space of G: a 2 x 2 system for
+    the two lambdas, then y = pinv(G^T) r. epsilon is the least 1 / |y| over pairs with
+    both lambdas >= 0 (every such y is a supporting hyperplane, and the facets are among
+    them). Checked against qhull in tests/test_quality.py.
+    """
+    c = np.asarray(contacts, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    count = len(c)
+    mu = np.broadcast_to(np.asarray(mu, dtype=float), (count,))
+    kappa = np.broadcast_to(np.asarray(torsion_arm, dtype=float), (count,))
+    out = np.zeros(count)
+    if closed is None:
+        closed = force_closure(c, n, mu, FrictionModel(facets, "coupled"), torsion_arm=kappa)
+    rows = np.flatnonzero(closed)
+    for start in range(0, len(rows), _EPSILON_CHUNK):
+        part = rows[start:start + _EPSILON_CHUNK]
+        out[part] = _coupled_epsilon_rows(c[part], n[part], mu[part], kappa[part], reference, torque_scale, facets)
+    return out
+
+
+def _coupled_epsilon_rows(c, n, mu, kappa, reference, torque_scale, facets):
+    """:func:`ferrari_canny_coupled` for pairs known to be in force closure, (k,)."""
+    k = len(c)
+    l = facets
+    rho = c - np.asarray(reference, dtype=float)
+    t1, t2 = tangent_basis(n)                                             # (k, 2, 3)
+
+    def wrench(force, torque):
+        return np.concatenate([force, torque_scale * torque], axis=-1)
+
+    columns = []
+    for i in range(2):
+        columns += [wrench(t1[:, i], np.cross(rho[:, i], t1[:, i])), wrench(t2[:, i], np.cross(rho[:, i], t2[:, i])),
+                    wrench(np.zeros((k, 3)), n[:, i])]
+    columns += [wrench(n[:, i], np.cross(rho[:, i], n[:, i])) for i in range(2)]
+    g = np.stack(columns, axis=-1)                                        # (k, 6, 8): E_1, E_2, b_1, b_2
+    u, sv, vt = np.linalg.svd(g)
+    null = np.swapaxes(vt[:, 6:8], 1, 2)                                  # (k, 8, 2)
+    pinv = u @ (vt[:, :6] / sv[..., None])                                # (k, 6, 8): y = pinv r
+    phi = 2.0 * np.pi * (np.arange(l) + 0.5) / l
+    r = mu * np.cos(np.pi / l)
+    offset = kappa * r
+    faces = np.empty((k, l, 2, 3))                                        # face (j, +-) -> index 2 j + (0 | 1)
+    faces[..., 0] = kappa[:, None, None] * np.cos(phi)[None, :, None]
+    faces[..., 1] = kappa[:, None, None] * np.sin(phi)[None, :, None]
+    faces[..., 2] = r[:, None, None] * np.array([1.0, -1.0])
+    faces = faces.reshape(k, 2 * l, 3)
+    coef, vec = [], []
+    for i in range(2):
+        block = slice(3 * i, 3 * i + 3)
+        coef.append(np.einsum("nfj,njq->nfq", faces, null[:, block]) - offset[:, None, None] * null[:, None, 6 + i])
+        vec.append(np.einsum("ndj,nfj->nfd", pinv[:, :, block], faces) - offset[:, None, None] * pinv[:, None, :, 6 + i])
+    coef = np.concatenate(coef, axis=1)                                   # (k, 4l, 2)
+    vec = np.concatenate(vec, axis=1)                                     # (k, 4l, 6)
+    gamma = null[:, 6] + null[:, 7]                                       # (k, 2)
+    base = pinv[:, :, 6] + pinv[:, :, 7]                                  # (k, 6)
+    first, second = _epsilon_face_pairs(l)
+    a_f, a_g = coef[:, first], coef[:, second]
+    det = a_f[..., 0] * a_g[..., 1] - a_f[..., 1] * a_g[..., 0]
+    scale = np.abs(coef).max(axis=(1, 2))[:, None]
+    solvable = np.abs(det) > 1e-12 * scale ** 2
+    det = np.where(solvable, det, 1.0)
+    lam_f = (-gamma[:, None, 0] * a_g[..., 1] + gamma[:, None, 1] * a_g[..., 0]) / det
+    lam_g = (-a_f[..., 0] * gamma[:, None, 1] + a_f[..., 1] * gamma[:, None, 0]) / det
+    gram = np.einsum("nfd,ngd->nfg", vec, vec)
+    cross = np.einsum("nd,nfd->nf", base, vec)
+    rows_k = np.arange(k)[:, None]
+    norm2 = (np.einsum("nd,nd->n", base, base)[:, None] + lam_f ** 2 * gram[rows_k, first, first]
+             + lam_g ** 2 * gram[rows_k, second, second] + 2.0 * lam_f * cross[:, first]
+             + 2.0 * lam_g * cross[:, second] + 2.0 * lam_f * lam_g * gram[rows_k, first, second])
+    valid = solvable & (lam_f >= -1e-12) & (lam_g >= -1e-12) & (norm2 > 0)
+    # The nearest supporting hyperplane y . w = 1 is the one with the longest y.
+    return 1.0 / np.sqrt(np.where(valid, norm2, -np.inf).max(axis=1))
+
+
+def _epsilon_face_pairs(facets: int) -> tuple[np.ndarray, np.ndarray]:
+    """Face pairs (P,) that a facet of two bipyramids' hull can touch: every face of
+    contact 1 (0 .. 2l-1) with every face of contact 2 (2l .. 4l-1), and each pair of
+    faces of one contact that share an edge (a polygon edge j: (j, +), (j, -); an apex
+    edge at vertex j: (j - 1, s), (j, s)). Face (j, s) is index 2 j + s."""
+    l = facets
+    count = 2 * l
+    first = [f for f in range(count) for _ in range(count)]
+    second = [count + g for _ in range(count) for g in range(count)]
+    for offset in (0, count):
+        for j in range(l):
+            first.append(offset + 2 * j)
+            second.append(offset + 2 * j + 1)
+            for sign in (0, 1):
+                first.append(offset + 2 * ((j - 1) % l) + sign)
+                second.append(offset + 2 * j + sign)
+    return np.array(first), np.array(second)
 
 
 # -- the load a grasp must carry (shared by the load-aware predictor and both simulators) -----------

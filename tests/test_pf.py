@@ -87,7 +87,7 @@ from planning.load import load_cases, object_loads, resists_load_lp  # noqa: E40
 from planning.noise import nominal_draws, perturbed_grasp_in_object  # noqa: E402
 from planning.pads import cast_pads, pad_grid, pads_resist_load_lp, seat_pads  # noqa: E402
 from planning.pf import PredictorConfig, evaluate_predictors, summarise_predictors  # noqa: E402
-from planning.quality import GRAVITY, FrictionModel, force_closure_lp  # noqa: E402
+from planning.quality import GRAVITY, FrictionModel, ferrari_canny_l1, force_closure_lp, wrench_set  # noqa: E402
 
 
 @pytest.mark.parametrize("key,value", [("contacts", "voxels"), ("soft_fingers", ("paper", "hard")),
@@ -95,10 +95,18 @@ from planning.quality import GRAVITY, FrictionModel, force_closure_lp  # noqa: E
                                        ("torsion_patch_radius", 0.0), ("grip_force", -1.0),
                                        ("lift_acceleration", -0.5), ("disturbance_acceleration", float("nan")),
                                        ("pad_grid", (1, 6)), ("pad_contact_depth", 0.0),
-                                       ("max_seating_angle", 2.0), ("epsilon_draws", -1)])
+                                       ("max_seating_angle", 2.0), ("epsilon_draws", -1),
+                                       ("epsilon_draws", 2.5), ("grip_force", "50"), ("load", "yes"),
+                                       ("pad_grid", (3.0, 6))])
 def test_predictor_config_names_the_bad_key(key, value):
     with pytest.raises(ValueError, match=f"predictors.{key}"):
         PredictorConfig(**{key: value})
+
+
+def test_predictor_config_from_toml_lists():
+    config = PredictorConfig(soft_fingers=["paper", "coupled"], pad_grid=[4, 8])
+    assert config.soft_fingers == ("paper", "coupled") and config.pad_grid == (4, 8)
+    assert hash(config) == hash(PredictorConfig(soft_fingers=("paper", "coupled"), pad_grid=(4, 8)))
 
 
 def _box_grasp_across_x(box):
@@ -157,6 +165,14 @@ def test_predictors_match_their_references_draw_by_draw(bunny):
     assert 0.05 < np.mean(pads) < 0.95
     assert np.isnan(pred.epsilon[:, 3:]).all() and np.isfinite(pred.epsilon[:, :3]).all()
     assert ((pred.epsilon[:, :3] > 0) == pred.closure["coupled"][:, :3]).all()
+    coupled = FrictionModel(8, "coupled")
+    for g in range(8):
+        for j in range(3):                                   # the evaluated draws, against one hull each
+            flat = g * 12 + j
+            hull = 0.0 if not ok[flat] else ferrari_canny_l1(wrench_set(
+                ref.points[flat], ref.normals[flat], mu[flat], bunny.mass.com, coupled,
+                1.0 / bunny.characteristic_length, torsion_arm=kappa[flat]))
+            assert pred.epsilon[g, j] == pytest.approx(hull, rel=1e-8, abs=1e-15)
 
 
 def test_summary_with_the_gripper_clearance(bunny):
@@ -170,8 +186,8 @@ def test_summary_with_the_gripper_clearance(bunny):
         assert np.array_equal(cols[f"pf_{name}"], per_draw.mean(axis=1))
         assert np.array_equal(cols[f"pf_{name}_clear"], (per_draw & clear).mean(axis=1))
     assert (cols["pf_pads_clear"] <= cols["pf_pads"]).all() and (cols["pf_load_clear"] <= cols["pf_load"]).all()
-    evaluated = pred.epsilon[:, :10]
-    assert np.allclose(cols["epsilon_robust"], evaluated.mean(axis=1))
+    assert np.isfinite(pred.epsilon).all()                       # every draw (epsilon_draws >= M)
+    assert np.allclose(cols["epsilon_robust"], pred.epsilon.mean(axis=1))
     assert np.isnan(cols["epsilon_coupled"]).all()
     with pytest.raises(ValueError, match="gripper_clear"):
         summarise_predictors(pred, clear[:, :5])
@@ -188,3 +204,15 @@ def test_only_the_asked_predictors_are_evaluated(box):
                                                                   epsilon_draws=0, contacts="sdf"))
     assert set(summarise_predictors(pred).columns) == {"pf_coupled", "epsilon_robust", "epsilon_coupled"}
     assert pred.contact_method == "sdf" and np.isnan(pred.epsilon).all()
+
+
+def test_a_grasp_that_closes_on_nothing_and_an_empty_grasp_set(box):
+    far = GraspSet(np.array([[0.0, 0.0, 0.5]]), np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, -1.0, 0.0]]), 0.10)
+    draws = draws_for_grasps(NoiseModel(), 0, "box", [0], np.arange(5))
+    pred = evaluate_predictors(box, far, draws, nominal_friction=0.5)
+    assert (pred.status == 1).all() and (pred.pad_status == 1).all()
+    cols = summarise_predictors(pred).columns
+    assert all(v[0] == 0.0 for v in cols.values())
+    empty = evaluate_predictors(box, far.take(np.arange(0)), draws_for_grasps(NoiseModel(), 0, "box", [], [0, 1]),
+                                nominal_friction=0.5)
+    assert all(v.shape == (0,) for v in summarise_predictors(empty).columns.values())

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from planning.grasp import GraspSet, default_approaches, find_contacts
-from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_l1, force_closure, force_closure_lp,
-                              friction_cone, friction_cone_facet_normals, origin_interior_lp, wrench_set)
+from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_coupled, ferrari_canny_l1, force_closure,
+                              force_closure_lp, friction_cone, friction_cone_facet_normals, origin_interior_lp,
+                              wrench_set)
 
 PAPER = FrictionModel()
 LITERAL = FrictionModel(soft_finger="paper_literal")
@@ -280,14 +281,35 @@ def _epsilon_by_subsets(wrenches):
 
 
 @pytest.mark.parametrize("deg", [0.0, 8.0])
-def test_bounded_torsion_epsilon_matches_the_facet_reference_and_the_joggled_hull(deg):
+def test_bounded_torsion_epsilon_matches_the_facet_reference(deg):
     points, normals = _box_face_contacts(deg)
-    w = wrench_set(points, normals, 0.5, np.zeros(3), FrictionModel(cone_facets=4, soft_finger="coupled"), 1 / 0.05,
-                   torsion_arm=0.004)
+    coupled4 = FrictionModel(cone_facets=4, soft_finger="coupled")
+    w = wrench_set(points, normals, 0.5, np.zeros(3), coupled4, 1 / 0.05, torsion_arm=0.004)
     exact = ferrari_canny_l1(w)
     assert exact > 0
     assert exact == pytest.approx(_epsilon_by_subsets(w), rel=1e-9)
-    assert ferrari_canny_l1(w, joggle=True) == pytest.approx(exact, abs=1e-9)
+    fast = ferrari_canny_coupled(points[None], normals[None], 0.5, np.zeros(3), 1 / 0.05, 0.004, facets=4)
+    assert fast[0] == pytest.approx(exact, rel=1e-9)
+
+
+@pytest.mark.parametrize("facets", [4, 8, 12])
+def test_vectorised_epsilon_matches_the_hull(facets):
+    rng = np.random.default_rng(20 + facets)
+    contacts, normals, mu = _random_pairs(rng, 1200, spread=1.5)
+    kappa = 2.0 / 3.0 * mu * rng.uniform(0.002, 0.01, len(mu))
+    reference, scale = np.array([0.01, -0.005, 0.02]), 1.0 / 0.06
+    model = FrictionModel(cone_facets=facets, soft_finger="coupled")
+    fast = ferrari_canny_coupled(contacts, normals, mu, reference, scale, kappa, facets)
+    hull = np.array([ferrari_canny_l1(wrench_set(c, n, m, reference, model, scale, torsion_arm=k))
+                     for c, n, m, k in zip(contacts, normals, mu, kappa)])
+    assert 0.1 < (hull > 0).mean() < 0.9
+    assert np.array_equal(fast > 0, hull > 0)
+    assert np.allclose(fast, hull, rtol=1e-8, atol=0)
+    # The exactly antipodal grasp (many facets at the same distance) too.
+    points, inward = _box_face_contacts(0.0)
+    w = wrench_set(points, inward, 0.5, np.zeros(3), model, scale, torsion_arm=0.002)
+    assert ferrari_canny_coupled(points[None], inward[None], 0.5, np.zeros(3), scale, 0.002, facets)[0] == \
+        pytest.approx(ferrari_canny_l1(w), rel=1e-9)
 
 
 def test_bounded_torsion_epsilon_grows_with_the_arm_and_stays_below_the_papers():
@@ -299,3 +321,12 @@ def test_bounded_torsion_epsilon_grows_with_the_arm_and_stays_below_the_papers()
     bounded = [ferrari_canny_l1(wrench_set(points, normals, 0.5, np.zeros(3), COUPLED, scale, torsion_arm=k))
                for k in (0.001, 0.003, 0.01)]
     assert 0 < bounded[0] < bounded[1] < bounded[2] < paper
+
+
+def test_settling_rows_early_gives_the_full_searchs_answers():
+    from planning.quality import _in_open_half_space_3d
+    rng = np.random.default_rng(12)
+    h = rng.normal(size=(20000, 16, 3)) + np.array([0.0, 0.9, 0.9])
+    full = _in_open_half_space_3d(h, settle=False)
+    assert 0.1 < full.mean() < 0.9
+    assert np.array_equal(_in_open_half_space_3d(h), full)

@@ -37,8 +37,8 @@ from planning.mesh import PrepareConfig, prepare_file  # noqa: E402
 from planning.noise import NoiseModel, draws_for_grasps, perturbed_grasp_in_object, stream_seed  # noqa: E402
 from planning.pads import cast_pads, pad_grid, pads_resist_load, pads_resist_load_lp, seat, seat_lp, seat_pads  # noqa: E402
 from planning.pf import PredictorConfig, evaluate_draws, evaluate_predictors, summarise_predictors  # noqa: E402
-from planning.quality import (FrictionModel, ferrari_canny_l1, force_closure, force_closure_lp,  # noqa: E402
-                              grip_force_for, wrench_set)
+from planning.quality import (FrictionModel, ferrari_canny_coupled, ferrari_canny_l1, force_closure,  # noqa: E402
+                              force_closure_lp, grip_force_for, wrench_set)
 from planning.sdf import SdfConfig  # noqa: E402
 
 GRASPS, DRAWS, REFERENCE_DRAWS, EXACT_GRASPS = 250, 100, 300, 10
@@ -80,6 +80,7 @@ def speed() -> None:
     for name in ("bunny", "mug"):
         source = _source(name)
         label_object(source, label_config)                                   # warm-up (imports, caches)
+        _, plain_seconds = _timed(label_object, source, LabelConfig())
         labels, old_seconds = _timed(label_object, source, label_config)
         obj, grasps = labels.obj, labels.grasps
         draws = draws_for_grasps(label_config.noise, label_config.seed, name, np.arange(len(grasps)),
@@ -97,7 +98,9 @@ def speed() -> None:
         print(f"  full predictor set (evaluate_predictors):    {new_seconds:6.2f} s/object, "
               f"{n / new_seconds:9,.0f} draws/s")
         print(f"  labelling with every predictor / without: {(old_seconds + new_seconds) / old_seconds:.2f}x "
-              f"(target <= 2x); draw evaluation old / new draws/s: {new_seconds / old_draw_seconds:.2f}x")
+              f"(target <= 2x; against dexsim label's default, clearance off, {plain_seconds:.2f} s: "
+              f"{(plain_seconds + new_seconds) / plain_seconds:.2f}x); draw evaluation old / new draws/s: "
+              f"{new_seconds / old_draw_seconds:.2f}x")
         sub = grasps.take(np.arange(EXACT_GRASPS))
         sub_draws = draws_for_grasps(label_config.noise, label_config.seed, name, np.arange(EXACT_GRASPS),
                                      np.arange(label_config.n_draws))
@@ -167,12 +170,14 @@ def _fast_against_reference(obj, grasps, draws, config) -> None:
     rows.append(("pads carry the load", fast_s, ref_s, (fast == ref).mean()))
 
     coupled = FrictionModel(config.cone_facets, "coupled")
-    closed = ok[force_closure(p, nrm, mu[sub][ok], coupled, torsion_arm=kappa[sub][ok])]
-    sets = [wrench_set(contacts.points[i], contacts.normals[i], mu[i], obj.mass.com, coupled,
-                       1.0 / obj.characteristic_length, torsion_arm=kappa[i]) for i in closed]
-    joggled, fast_s = _timed(lambda: np.array([ferrari_canny_l1(w, joggle=True) for w in sets]))
-    exact, ref_s = _timed(lambda: np.array([ferrari_canny_l1(w) for w in sets]))
-    rows.append(("epsilon (QJ hull vs exact hull, 1e-9)", fast_s, ref_s, (np.abs(joggled - exact) < 1e-9).mean()))
+    scale = 1.0 / obj.characteristic_length
+    fast, fast_s = _timed(ferrari_canny_coupled, p, nrm, mu[sub][ok], obj.mass.com, scale, kappa[sub][ok],
+                          config.cone_facets)
+    exact, ref_s = _timed(lambda: np.array([ferrari_canny_l1(wrench_set(a, b, m, obj.mass.com, coupled, scale,
+                                                                        torsion_arm=k))
+                                            for a, b, m, k in zip(p, nrm, mu[sub][ok], kappa[sub][ok])]))
+    rows.append(("epsilon (rel. 1e-8; reference: one qhull each)", fast_s, ref_s,
+                 np.isclose(fast, exact, rtol=1e-8, atol=1e-15).mean()))
 
     print(f"  fast path against its reference on {REFERENCE_DRAWS} draws:")
     for label, fast_s, ref_s, agree in rows:
