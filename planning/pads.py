@@ -61,8 +61,9 @@ from planning.mesh import PreparedObject
 from planning.quality import tangent_basis
 
 # Ellipsoid-method steps for seating: the best value is within 0.877^steps of the gap's
-# spread over the slope disc (50 steps: < 1e-4 m on a 55 mm pad, below the contact depth).
-_SEATING_STEPS = 50
+# spread over the slope disc; 40 steps leave at most 2e-5 m against the LP on 1,600 bunny
+# and duck draws, a twenty-fifth of the default contact depth.
+_SEATING_STEPS = 40
 
 
 @dataclass(frozen=True)

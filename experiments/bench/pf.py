@@ -3,7 +3,7 @@
     .venv/bin/python -m experiments.bench.pf            # speed (default)
     .venv/bin/python -m experiments.bench.pf accuracy   # sign convention, SDF against exact contacts
 
-speed: on the bundled bunny and mug, 250 antipodal grasps x 100 draws, one core:
+speed: on the bundled bunny and mug, 250 antipodal grasps x 100 draws, one core, best of 3:
   * the old label path (``dexsim label`` per object: prepare, sample, P_F with the
     gripper-clearance check, nominal epsilon) against the same plus the full
     predictor set (planning.pf.evaluate_predictors): seconds per object, draws/s
@@ -27,13 +27,14 @@ import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
 
 from experiments.label import LabelConfig, label_object  # noqa: E402
 from experiments.objects import load_manifest  # noqa: E402
 from planning.contacts import first_hits, first_hits_reference, jaw_contacts  # noqa: E402
 from planning.grasp import CONTACT_OK, AntipodalConfig, sample_antipodal  # noqa: E402
 from planning.load import load_cases, object_loads, resists_load, resists_load_lp  # noqa: E402
-from planning.mesh import PrepareConfig, prepare_file  # noqa: E402
+from planning.mesh import PrepareConfig, prepare_file, prepare_mesh  # noqa: E402
 from planning.noise import NoiseModel, draws_for_grasps, perturbed_grasp_in_object, stream_seed  # noqa: E402
 from planning.pads import cast_pads, pad_grid, pads_resist_load, pads_resist_load_lp, seat, seat_lp, seat_pads  # noqa: E402
 from planning.pf import PredictorConfig, evaluate_draws, evaluate_predictors, summarise_predictors  # noqa: E402
@@ -41,7 +42,7 @@ from planning.quality import (FrictionModel, ferrari_canny_coupled, ferrari_cann
                               force_closure_lp, grip_force_for, wrench_set)
 from planning.sdf import SdfConfig  # noqa: E402
 
-GRASPS, DRAWS, REFERENCE_DRAWS, EXACT_GRASPS = 250, 100, 300, 10
+GRASPS, DRAWS, REFERENCE_DRAWS, EXACT_GRASPS, REPEATS = 250, 100, 300, 10, 3
 # The simulators' grip rule (sim.config defaults): twice the holding force, capped at the PR2's 50 N.
 GRIP_MULTIPLE, MAX_GRIP = 2.0, 50.0
 # The default lift (0.10 m at 0.25 m/s peak, minimum jerk) peaks at 5.77 h / T^2, T = 1.875 h / v.
@@ -75,22 +76,28 @@ def _timed(fn, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
+def _best_of(repeats, fn, *args, **kwargs):
+    """The result and the least wall time of ``repeats`` runs (the machine is shared)."""
+    runs = [_timed(fn, *args, **kwargs) for _ in range(repeats)]
+    return runs[0][0], min(seconds for _, seconds in runs)
+
+
 def speed() -> None:
     label_config = LabelConfig(gripper_collisions=True)
     for name in ("bunny", "mug"):
         source = _source(name)
         label_object(source, label_config)                                   # warm-up (imports, caches)
-        _, plain_seconds = _timed(label_object, source, LabelConfig())
-        labels, old_seconds = _timed(label_object, source, label_config)
+        _, plain_seconds = _best_of(REPEATS, label_object, source, LabelConfig())
+        labels, old_seconds = _best_of(REPEATS, label_object, source, label_config)
         obj, grasps = labels.obj, labels.grasps
         draws = draws_for_grasps(label_config.noise, label_config.seed, name, np.arange(len(grasps)),
                                  np.arange(label_config.n_draws))
         n = draws.friction.size
         config = _config_for(obj, label_config.noise)
-        _, old_draw_seconds = _timed(evaluate_draws, obj, grasps, draws, label_config.friction,
-                                     jaws=label_config.sampler.jaws)
-        _, new_seconds = _timed(evaluate_predictors, obj, grasps, draws, config,
-                                   nominal_friction=label_config.noise.friction_mean)
+        _, old_draw_seconds = _best_of(REPEATS, evaluate_draws, obj, grasps, draws, label_config.friction,
+                                       jaws=label_config.sampler.jaws)
+        _, new_seconds = _best_of(REPEATS, evaluate_predictors, obj, grasps, draws, config,
+                                  nominal_friction=label_config.noise.friction_mean)
         print(f"{name}: {len(obj.mesh.faces)} faces, {len(grasps)} grasps x {label_config.n_draws} draws, "
               f"grip {config.grip_force:.1f} N, lift {config.lift_acceleration:.2f} m/s^2")
         print(f"  old label path (dexsim label, clearance on): {old_seconds:6.2f} s/object; its draw evaluation "
@@ -223,6 +230,14 @@ def accuracy() -> None:
     a, b = (force_closure(wide, wn, wmu, FrictionModel(soft_finger=m)) for m in ("paper", "paper_literal"))
     print(f"  uniformly random pairs (100,000): paper {a.mean():.3f}, paper_literal {b.mean():.3f}, "
           f"disagree {(a != b).mean():.1%}")
+
+    # A 4 cm antipodal grasp across a 40 x 50 x 80 mm box, torques over its characteristic length.
+    box = prepare_mesh(trimesh.creation.box((0.05, 0.04, 0.08)), "box")
+    points, inward = np.array([[-0.02, 0.0, 0.0], [0.02, 0.0, 0.0]]), np.array([[1.0, 0, 0], [-1.0, 0, 0]])
+    scale = 1.0 / box.characteristic_length
+    paper = ferrari_canny_l1(wrench_set(points, inward, 0.5, box.mass.com, FrictionModel(), scale))
+    bounded = ferrari_canny_coupled(points[None], inward[None], 0.5, box.mass.com, scale, 2.0 / 3.0 * 0.5 * 0.005)[0]
+    print(f"4 cm antipodal box grasp at mu 0.5: epsilon paper {paper:.3f}, bounded torsion (a = 5 mm) {bounded:.3f}")
 
     for name in ("bunny", "mug", "duck"):
         obj = _prepared(name)
