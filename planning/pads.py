@@ -61,8 +61,8 @@ from planning.mesh import PreparedObject
 from planning.quality import tangent_basis
 
 # Ellipsoid-method steps for seating: the best value is within 0.877^steps of the gap's
-# spread over the slope disc; 40 steps leave at most 2e-5 m against the LP on 1,600 bunny
-# and duck draws, a twenty-fifth of the default contact depth.
+# spread over the slope disc; 40 steps leave at most 2.1e-5 m against the LP on 1,600 bunny
+# and duck draws, a twenty-fourth of the default contact depth.
 _SEATING_STEPS = 40
 
 

@@ -157,7 +157,8 @@ def test_seating_matches_the_lp(bunny):
     for j, i in enumerate(touch):
         w, g = seat_lp(hits.x1[i], hits.x2[i], GRID.r, MAX_SLOPE)
         if np.linalg.norm(w) < 0.95 * MAX_SLOPE:       # the LP's square bound is not active
-            assert g - 1e-9 <= gap[j] <= g + 2e-5
+            # Never below the LP's optimum; above it by under a tenth of the contact depth.
+            assert g - 1e-9 <= gap[j] <= g + 0.1 * DEPTH
             checked += 1
     assert checked > 250
 

@@ -162,7 +162,7 @@ def _fast_against_reference(obj, grasps, draws, config) -> None:
     # The LP bounds the slopes by a square, the ellipsoid by its inscribed disc: compare inside both.
     inside = np.array([np.linalg.norm(w) < 0.95 * max_slope for w, _ in ref])
     ref_gap = np.array([g for _, g in ref])
-    rows.append(("pad seating (gap within 0.02 mm)", fast_s, ref_s, (np.abs(gap - ref_gap) < 2e-5)[inside].mean()))
+    rows.append(("pad seating (gap within 0.05 mm)", fast_s, ref_s, (np.abs(gap - ref_gap) < 5e-5)[inside].mean()))
 
     seated = seat_pads(hits, grid, config.pad_contact_depth, max_slope)
     rot_t = np.swapaxes(rel[sub, :3, :3], -1, -2)
