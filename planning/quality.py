@@ -10,13 +10,21 @@ each with torque rho_i x f_ij about the reference point (rho_i = c_i - z).
 The paper writes the cone around "n_i"; only the inward normal makes the
 finger push, so n_i is inward throughout this module.
 
-Two soft-finger models are offered:
+Four soft-finger models are offered:
 
-* ``"paper"``: each contact adds the pure torque wrench [0, n_i]
-  (unbounded by the normal force, one-sided), as in the paper.
+* ``"paper"``: each contact adds the pure torque wrench [0, n_i] with the
+  inward normal (unbounded by the normal force, one-sided), as this project
+  has always read the paper.
+* ``"paper_literal"``: the pure torque [0, -n_i]. The paper writes [0, n_i]
+  with n_i the *outward* SDF gradient, forces along +n_i and torques f x rho;
+  negating the force half of wrench space (an invertible map, so force
+  closure is unchanged) turns that set into inward forces, torques rho x f and
+  the torsion [0, -n_i]. docs/force_closure.md measures how often the two
+  readings disagree.
+* ``"two_sided"``: both [0, n_i] and [0, -n_i] (unbounded torsion either way).
 * ``"coupled"``: torsion is bounded by the normal force, |tau_n| <= kappa f_n,
   through the wrenches [n_i, rho_i x n_i +- kappa n_i], as the 2017 Dex-Net
-  code does; kappa (metres) is ``torsion_arm``.
+  code does; kappa (metres) is ``torsion_arm``, or given per pair.
 
 F = 1 iff the origin lies in the interior of the convex hull of the wrench
 set, which for a finite set is the same as the wrenches positively spanning
@@ -47,12 +55,15 @@ import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, QhullError
 
-SoftFingerModel = Literal["paper", "coupled"]
+SoftFingerModel = Literal["paper", "paper_literal", "two_sided", "coupled"]
+SOFT_FINGER_MODELS = ("paper", "paper_literal", "two_sided", "coupled")
 
 # Below this length (m) two contacts coincide and no axis is defined.
 _MIN_CONTACT_SEPARATION = 1e-9
 # Gordan vectors shorter than this (relative to their row's largest) are zero.
 _ZERO_VECTOR_TOL = 1e-12
+# Grasps per chunk of the vectorised epsilon: its (chunk, 4 l^2 + 6 l) arrays stay a few tens of MB.
+_EPSILON_CHUNK = 2048
 
 
 @dataclass(frozen=True)
@@ -60,7 +71,8 @@ class FrictionModel:
     """How a contact's wrench set is built.
 
     cone_facets: l, the number of forces discretising each friction cone.
-    soft_finger: "paper" ([0, n_i]) or "coupled" (torsion <= kappa * f_n).
+    soft_finger: "paper" ([0, n_i]), "paper_literal" ([0, -n_i]), "two_sided"
+        ([0, +-n_i]) or "coupled" (torsion <= kappa * f_n); see the module docstring.
     torsion_arm: kappa in metres for the coupled model; the default is the
         (2/3) mu a of a uniformly pressed disc of radius a = 5 mm at mu = 0.5.
     """
@@ -72,8 +84,9 @@ class FrictionModel:
     def __post_init__(self) -> None:
         if self.cone_facets < 3:
             raise ValueError(f"cone_facets must be at least 3, got {self.cone_facets}")
-        if self.soft_finger not in ("paper", "coupled"):
-            raise ValueError(f"soft_finger must be 'paper' or 'coupled', got {self.soft_finger!r}")
+        if self.soft_finger not in SOFT_FINGER_MODELS:
+            raise ValueError(f"soft_finger must be one of {', '.join(SOFT_FINGER_MODELS)}, "
+                             f"got {self.soft_finger!r}")
         if self.torsion_arm <= 0:
             raise ValueError(f"torsion_arm must be positive, got {self.torsion_arm}")
 
@@ -125,13 +138,15 @@ def friction_cone_facet_normals(normals: np.ndarray, mu: np.ndarray, facets: int
 
 def wrench_set(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
                reference: np.ndarray, model: FrictionModel = FrictionModel(),
-               torque_scale: float = 1.0) -> np.ndarray:
+               torque_scale: float = 1.0, torsion_arm=None) -> np.ndarray:
     """The grasp's wrenches (..., m, 6): [force, torque * torque_scale].
 
     contacts: (..., 2, 3) contact points (m); normals: (..., 2, 3) unit inward
     normals; mu: (...) friction coefficients; reference: (3,) or (..., 3) point
-    the torques are taken about (m). With l cone facets, m = 2(l + 1) for the
-    paper model and 2(l + 2) for the coupled model.
+    the torques are taken about (m); torsion_arm: kappa (m), scalar or (...),
+    for the coupled model (default ``model.torsion_arm``). With l cone facets,
+    m = 2(l + 1) for "paper" and "paper_literal" and 2(l + 2) for "two_sided"
+    and "coupled".
     """
     c = np.asarray(contacts, dtype=float)
     n = np.asarray(normals, dtype=float)
@@ -143,15 +158,28 @@ def wrench_set(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     if model.soft_finger == "paper":
         extra_f = zero[..., None, :]                                       # (..., 2, 1, 3)
         extra_t = n[..., None, :]
+    elif model.soft_finger == "paper_literal":
+        extra_f = zero[..., None, :]
+        extra_t = -n[..., None, :]
+    elif model.soft_finger == "two_sided":
+        extra_f = np.stack([zero, zero], axis=-2)                          # (..., 2, 2, 3)
+        extra_t = np.stack([n, -n], axis=-2)
     else:
-        kappa = model.torsion_arm
+        kappa = _torsion_arms(model, torsion_arm, c.shape[:-2])[..., None, None]
         base_t = np.cross(rho, n)
         extra_f = np.stack([n, n], axis=-2)
         extra_t = np.stack([base_t + kappa * n, base_t - kappa * n], axis=-2)
     f_all = np.concatenate([forces, extra_f], axis=-2)
     t_all = np.concatenate([torques, extra_t], axis=-2) * torque_scale
     w = np.concatenate([f_all, t_all], axis=-1)                            # (..., 2, k, 6)
-    return w.reshape(*w.shape[:-3], -1, 6)
+    return w.reshape(*w.shape[:-3], w.shape[-3] * w.shape[-2], 6)
+
+
+def _torsion_arms(model: FrictionModel, torsion_arm, shape: tuple[int, ...]) -> np.ndarray:
+    """kappa (m) broadcast to ``shape``: the given per-pair arms, or the model's."""
+    if torsion_arm is None:
+        return np.full(shape, model.torsion_arm)
+    return np.broadcast_to(np.asarray(torsion_arm, dtype=float), shape)
 
 
 def origin_interior_lp(wrenches: np.ndarray) -> tuple[bool, float]:
@@ -185,10 +213,11 @@ def origin_interior_lp(wrenches: np.ndarray) -> tuple[bool, float]:
 
 
 def force_closure_lp(contacts: np.ndarray, normals: np.ndarray, mu: float,
-                     model: FrictionModel = FrictionModel()) -> bool:
+                     model: FrictionModel = FrictionModel(), torsion_arm: float | None = None) -> bool:
     """Exact reference: force closure of one grasp by linear programming.
 
-    contacts: (2, 3) m; normals: (2, 3) unit inward; mu: friction coefficient.
+    contacts: (2, 3) m; normals: (2, 3) unit inward; mu: friction coefficient;
+    torsion_arm: kappa (m) for the coupled model (default ``model.torsion_arm``).
     Torques are taken about the contacts' midpoint and divided by half the
     contact separation so that the LP is well conditioned (F is invariant to both).
     """
@@ -198,7 +227,7 @@ def force_closure_lp(contacts: np.ndarray, normals: np.ndarray, mu: float,
     half = 0.5 * np.linalg.norm(c[1] - c[0])
     if half < _MIN_CONTACT_SEPARATION:
         return False
-    w = wrench_set(c, normals, mu, c.mean(axis=0), model, torque_scale=1.0 / half)
+    w = wrench_set(c, normals, mu, c.mean(axis=0), model, torque_scale=1.0 / half, torsion_arm=torsion_arm)
     return origin_interior_lp(w)[0]
 
 
@@ -234,61 +263,99 @@ def _in_open_half_plane(vectors: np.ndarray) -> np.ndarray:
     return (max_gap > np.pi) & ~has_zero
 
 
-def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50) -> np.ndarray:
+def _in_open_half_space_3d(vectors: np.ndarray, iterations: int = 50, settle: bool = True) -> np.ndarray:
     """Whether all 3-D vectors (..., k, 3) have x . h > 0 for some x with x_2 > 0, x_3 > 0.
 
     Writes x = (s, r, 1 - r) with r in (0, 1): each vector gives one linear
     inequality in (s, r). For fixed r the feasible s form an interval
     (lo(r), hi(r)) with lo convex and hi concave in r, so feasibility is
     max_r hi(r) - lo(r) > 0, a concave maximisation solved by golden-section
-    search over r. Vectors with h_1 = 0 enter as constraints on r alone.
+    search over r. Vectors with h_1 = 0 enter as constraints on r alone. A row
+    is settled as soon as some r gives a positive margin (the search would only
+    raise it) or the concave margin's bound over the bracket falls below the
+    threshold (it never could), so only undecided rows keep being searched; the
+    answers are those of the full search (settle=False runs it, for tests).
     """
-    h1, h2, h3 = vectors[..., 0], vectors[..., 1], vectors[..., 2]
-    scale = np.maximum(np.abs(vectors).max(axis=(-1, -2)), 1e-300)     # (...)
-    tiny = 1e-14 * scale[..., None]
+    shape = vectors.shape[:-2]
+    v = vectors.reshape(-1, *vectors.shape[-2:])
+    h1, h2, h3 = v[..., 0], v[..., 1], v[..., 2]
+    scale = np.maximum(np.abs(v).max(axis=(-1, -2)), 1e-300)           # (n,)
+    tiny = 1e-14 * scale[:, None]
     pos = h1 > tiny
     neg = h1 < -tiny
     flat = ~(pos | neg)
     safe_h1 = np.where(flat, 1.0, h1)
 
-    def margin(r: np.ndarray) -> np.ndarray:
-        rr = r[..., None]
-        rhs = -(rr * h2 + (1.0 - rr) * h3)          # need s * h1 > rhs
-        bound = rhs / safe_h1
-        lo = np.where(pos, bound, -np.inf).max(axis=-1)
-        hi = np.where(neg, bound, np.inf).min(axis=-1)
-        flat_margin = np.where(flat, -rhs, np.inf).min(axis=-1)   # need -rhs > 0
+    def margin(r: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        rr = r[:, None]
+        rhs = -(rr * h2[rows] + (1.0 - rr) * h3[rows])          # need s * h1 > rhs
+        bound = rhs / safe_h1[rows]
+        lo = np.where(pos[rows], bound, -np.inf).max(axis=-1)
+        hi = np.where(neg[rows], bound, np.inf).min(axis=-1)
+        flat_margin = np.where(flat[rows], -rhs, np.inf).min(axis=-1)   # need -rhs > 0
         width = hi - lo
         width = np.where(np.isfinite(width), width, np.where(hi > lo, 1.0, -1.0))
         # Both the interval width and the flat constraints must be positive;
         # the smaller of the two (in consistent units) is the margin.
-        return np.minimum(width, flat_margin / scale)
+        return np.minimum(width, flat_margin / scale[rows])
 
     golden = (np.sqrt(5.0) - 1.0) / 2.0
-    a = np.zeros(vectors.shape[:-2])
-    b = np.ones(vectors.shape[:-2])
+    n = len(v)
+    result = np.zeros(n, dtype=bool)
+    rows = np.arange(n)
+    a = np.zeros(n)
+    b = np.ones(n)
     c = b - golden * (b - a)
     d = a + golden * (b - a)
-    fc, fd = margin(c), margin(d)
-    for _ in range(iterations):
+    fa, fb = margin(a, rows), margin(b, rows)
+    fc, fd = margin(c, rows), margin(d, rows)
+    for step in range(iterations):
+        if settle and step % 5 == 0:
+            # Settle rows whose answer can no longer change: a positive margin found, or
+            # (concavity) no margin above the threshold anywhere in the bracket.
+            found = np.maximum(fc, fd) > 1e-12
+            result[rows[found]] = True
+            keep = ~found & (_concave_upper_bound(a, c, d, b, fa, fc, fd, fb) > 1e-12)
+            rows, a, b, c, d = rows[keep], a[keep], b[keep], c[keep], d[keep]
+            fa, fb, fc, fd = fa[keep], fb[keep], fc[keep], fd[keep]
+            if not rows.size:
+                break
         left = fc >= fd                     # the maximum lies in [a, d]
+        fa, fb = np.where(left, fa, fc), np.where(left, fd, fb)
         a, b = np.where(left, a, c), np.where(left, d, b)
         c_new = np.where(left, b - golden * (b - a), d)
         d_new = np.where(left, c, a + golden * (b - a))
-        f_new = margin(np.where(left, c_new, d_new))
+        f_new = margin(np.where(left, c_new, d_new), rows)
         fc, fd = np.where(left, f_new, fd), np.where(left, fc, f_new)
         c, d = c_new, d_new
-    best = np.maximum(fc, fd)
-    return best > 1e-12
+    result[rows[np.maximum(fc, fd) > 1e-12]] = True
+    return result.reshape(shape)
+
+
+def _concave_upper_bound(a, c, d, b, fa, fc, fd, fb):
+    """An upper bound on a concave function's maximum over [a, b] from its values at
+    a < c < d < b: outside each pair of known points the function stays below the line
+    through them."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mid = d - c
+        left = fc + np.maximum(fc - fd, 0.0) * (c - a) / mid
+        right = fd + np.maximum(fd - fc, 0.0) * (b - d) / mid
+        inner = np.minimum(fc + np.maximum(fc - fa, 0.0) * mid / (c - a),
+                           fd + np.maximum(fd - fb, 0.0) * mid / (b - d))
+        bound = np.maximum(np.maximum(left, right), inner)
+    # Degenerate brackets bound nothing: keep searching them.
+    return np.where(np.isfinite(bound), bound, np.inf)
 
 
 def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
-                  model: FrictionModel = FrictionModel()) -> np.ndarray:
+                  model: FrictionModel = FrictionModel(), torsion_arm=None) -> np.ndarray:
     """Fast exact force closure, vectorised over grasps and draws.
 
     contacts: (..., 2, 3) contact points (m); normals: (..., 2, 3) unit inward
-    normals; mu: (...) friction coefficients. Returns a bool array (...).
-    Agrees with :func:`force_closure_lp` except within rounding of the boundary.
+    normals; mu: (...) friction coefficients; torsion_arm: kappa (m), scalar or
+    (...), for the coupled model (default ``model.torsion_arm``). Returns a bool
+    array (...). Agrees with :func:`force_closure_lp` except within rounding of
+    the boundary.
     """
     c = np.asarray(contacts, dtype=float)
     n = np.asarray(normals, dtype=float)
@@ -301,7 +368,7 @@ def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     p2 = friction_cone_facet_normals(n2, safe_mu, l)
     a_p1 = np.einsum("...ki,...i->...k", p1, a)
     a_p2 = np.einsum("...ki,...i->...k", p2, a)
-    if model.soft_finger == "paper":
+    if model.soft_finger in ("paper", "paper_literal"):
         ok &= t1 * t2 < 0
         s1 = np.where(t1 >= 0, 1.0, -1.0)
         safe_t1 = np.where(t1 == 0, 1.0, t1)
@@ -309,13 +376,24 @@ def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
         g = s1[..., None] * (q1 / safe_t1[..., None] - q2 / safe_t2[..., None])
         g_p1 = np.einsum("...ki,...i->...k", p1, g)
         g_p2 = np.einsum("...ki,...i->...k", p2, g)
+        # [0, -n_i] negates t_i and q_i in the torsion constraints, hence g; reflecting
+        # the plane's second axis back leaves the generators' images and flips the slack.
+        slack = 1.0 if model.soft_finger == "paper" else -1.0
         h = np.concatenate([
             np.stack([-a_p1, -g_p1], axis=-1),
             np.stack([a_p2, g_p2], axis=-1),
-            np.broadcast_to(np.array([0.0, 1.0]), (*a_p1.shape[:-1], 1, 2)),
+            np.broadcast_to(np.array([0.0, slack]), (*a_p1.shape[:-1], 1, 2)),
         ], axis=-2)
         return ok & _in_open_half_plane(h)
-    kappa = model.torsion_arm
+    if model.soft_finger == "two_sided":
+        # y_T . n_i = 0 for both contacts: u . (t2 q1 - t1 q2) = 0, an equality, so no slack.
+        ok &= ~((t1 == 0) & (t2 == 0))
+        g2 = t2[..., None] * q1 - t1[..., None] * q2
+        g_p1 = np.einsum("...ki,...i->...k", p1, g2)
+        g_p2 = np.einsum("...ki,...i->...k", p2, g2)
+        h = np.concatenate([np.stack([-a_p1, -g_p1], axis=-1), np.stack([a_p2, g_p2], axis=-1)], axis=-2)
+        return ok & _in_open_half_plane(h)
+    kappa = _torsion_arms(model, torsion_arm, mu.shape)[..., None]
     ok &= ~((t1 == 0) & (t2 == 0))
     abs1, abs2 = np.abs(t1), np.abs(t2)
     sg1 = np.where(t1 >= 0, 1.0, -1.0)
@@ -348,6 +426,120 @@ def ferrari_canny_l1(wrenches: np.ndarray) -> float:
     if (offsets >= 0).any():
         return 0.0
     return float(-offsets.max())
+
+
+def ferrari_canny_coupled(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, reference: np.ndarray,
+                          torque_scale: float, torsion_arm, facets: int = 8,
+                          closed: np.ndarray | None = None) -> np.ndarray:
+    """Fast exact Ferrari-Canny L1 epsilon (N,) of two contacts under the coupled model,
+    vectorised: the same number as ``ferrari_canny_l1(wrench_set(..., coupled, torque_scale,
+    torsion_arm))``, without a convex hull per grasp.
+
+    contacts (N, 2, 3) m, normals (N, 2, 3) unit inward, mu (N,), reference (3,) the
+    torque reference (m), torsion_arm kappa (N,) or scalar (m); closed: the coupled
+    model's force closure of these pairs if known (computed otherwise). Zero where
+    not in force closure.
+
+    Structure: in local coordinates q = (tangential force, torsion) each contact's
+    wrenches are a bipyramid Q (the l-gon of radius mu with apexes at +-kappa) mapped
+    affinely into R^6, w = b_i + E_i q. A hyperplane y . w = 1 supports the hull and
+    touches face T of contact i's bipyramid iff E_i^T y = lambda N_T with lambda >= 0
+    (N_T = (kappa m_j, +-mu cos(pi/l)), offset kappa mu cos(pi/l)). A facet of the hull
+    touches two faces: one of each contact's (2l x 2l pairs), or two faces sharing an
+    edge of one contact's bipyramid, which it contains whole (3l edges each). For each
+    pair, G^T y = r(lambda) with G = [E_1 E_2 b_1 b_2] (6 x 8) is solvable iff
+    r(lambda) is orthogonal to the two-dimensional null space of G: a 2 x 2 system for
+    the two lambdas, then y = pinv(G^T) r. epsilon is the least 1 / |y| over pairs with
+    both lambdas >= 0 (every such y is a supporting hyperplane, and the facets are among
+    them). Checked against qhull in tests/test_quality.py.
+    """
+    c = np.asarray(contacts, dtype=float)
+    n = np.asarray(normals, dtype=float)
+    count = len(c)
+    mu = np.broadcast_to(np.asarray(mu, dtype=float), (count,))
+    kappa = np.broadcast_to(np.asarray(torsion_arm, dtype=float), (count,))
+    out = np.zeros(count)
+    if closed is None:
+        closed = force_closure(c, n, mu, FrictionModel(facets, "coupled"), torsion_arm=kappa)
+    rows = np.flatnonzero(closed)
+    for start in range(0, len(rows), _EPSILON_CHUNK):
+        part = rows[start:start + _EPSILON_CHUNK]
+        out[part] = _coupled_epsilon_rows(c[part], n[part], mu[part], kappa[part], reference, torque_scale, facets)
+    return out
+
+
+def _coupled_epsilon_rows(c, n, mu, kappa, reference, torque_scale, facets):
+    """:func:`ferrari_canny_coupled` for pairs known to be in force closure, (k,)."""
+    k = len(c)
+    l = facets
+    rho = c - np.asarray(reference, dtype=float)
+    t1, t2 = tangent_basis(n)                                             # (k, 2, 3)
+
+    def wrench(force, torque):
+        return np.concatenate([force, torque_scale * torque], axis=-1)
+
+    columns = []
+    for i in range(2):
+        columns += [wrench(t1[:, i], np.cross(rho[:, i], t1[:, i])), wrench(t2[:, i], np.cross(rho[:, i], t2[:, i])),
+                    wrench(np.zeros((k, 3)), n[:, i])]
+    columns += [wrench(n[:, i], np.cross(rho[:, i], n[:, i])) for i in range(2)]
+    g = np.stack(columns, axis=-1)                                        # (k, 6, 8): E_1, E_2, b_1, b_2
+    u, sv, vt = np.linalg.svd(g)
+    null = np.swapaxes(vt[:, 6:8], 1, 2)                                  # (k, 8, 2)
+    pinv = u @ (vt[:, :6] / sv[..., None])                                # (k, 6, 8): y = pinv r
+    phi = 2.0 * np.pi * (np.arange(l) + 0.5) / l
+    r = mu * np.cos(np.pi / l)
+    offset = kappa * r
+    faces = np.empty((k, l, 2, 3))                                        # face (j, +-) -> index 2 j + (0 | 1)
+    faces[..., 0] = kappa[:, None, None] * np.cos(phi)[None, :, None]
+    faces[..., 1] = kappa[:, None, None] * np.sin(phi)[None, :, None]
+    faces[..., 2] = r[:, None, None] * np.array([1.0, -1.0])
+    faces = faces.reshape(k, 2 * l, 3)
+    coef, vec = [], []
+    for i in range(2):
+        block = slice(3 * i, 3 * i + 3)
+        coef.append(np.einsum("nfj,njq->nfq", faces, null[:, block]) - offset[:, None, None] * null[:, None, 6 + i])
+        vec.append(np.einsum("ndj,nfj->nfd", pinv[:, :, block], faces) - offset[:, None, None] * pinv[:, None, :, 6 + i])
+    coef = np.concatenate(coef, axis=1)                                   # (k, 4l, 2)
+    vec = np.concatenate(vec, axis=1)                                     # (k, 4l, 6)
+    gamma = null[:, 6] + null[:, 7]                                       # (k, 2)
+    base = pinv[:, :, 6] + pinv[:, :, 7]                                  # (k, 6)
+    first, second = _epsilon_face_pairs(l)
+    a_f, a_g = coef[:, first], coef[:, second]
+    det = a_f[..., 0] * a_g[..., 1] - a_f[..., 1] * a_g[..., 0]
+    scale = np.abs(coef).max(axis=(1, 2))[:, None]
+    solvable = np.abs(det) > 1e-12 * scale ** 2
+    det = np.where(solvable, det, 1.0)
+    lam_f = (-gamma[:, None, 0] * a_g[..., 1] + gamma[:, None, 1] * a_g[..., 0]) / det
+    lam_g = (-a_f[..., 0] * gamma[:, None, 1] + a_f[..., 1] * gamma[:, None, 0]) / det
+    gram = np.einsum("nfd,ngd->nfg", vec, vec)
+    cross = np.einsum("nd,nfd->nf", base, vec)
+    rows_k = np.arange(k)[:, None]
+    norm2 = (np.einsum("nd,nd->n", base, base)[:, None] + lam_f ** 2 * gram[rows_k, first, first]
+             + lam_g ** 2 * gram[rows_k, second, second] + 2.0 * lam_f * cross[:, first]
+             + 2.0 * lam_g * cross[:, second] + 2.0 * lam_f * lam_g * gram[rows_k, first, second])
+    valid = solvable & (lam_f >= -1e-12) & (lam_g >= -1e-12) & (norm2 > 0)
+    # The nearest supporting hyperplane y . w = 1 is the one with the longest y.
+    return 1.0 / np.sqrt(np.where(valid, norm2, -np.inf).max(axis=1))
+
+
+def _epsilon_face_pairs(facets: int) -> tuple[np.ndarray, np.ndarray]:
+    """Face pairs (P,) that a facet of two bipyramids' hull can touch: every face of
+    contact 1 (0 .. 2l-1) with every face of contact 2 (2l .. 4l-1), and each pair of
+    faces of one contact that share an edge (a polygon edge j: (j, +), (j, -); an apex
+    edge at vertex j: (j - 1, s), (j, s)). Face (j, s) is index 2 j + s."""
+    l = facets
+    count = 2 * l
+    first = [f for f in range(count) for _ in range(count)]
+    second = [count + g for _ in range(count) for g in range(count)]
+    for offset in (0, count):
+        for j in range(l):
+            first.append(offset + 2 * j)
+            second.append(offset + 2 * j + 1)
+            for sign in (0, 1):
+                first.append(offset + 2 * ((j - 1) % l) + sign)
+                second.append(offset + 2 * j + sign)
+    return np.array(first), np.array(second)
 
 
 # -- the load a grasp must carry (shared by the load-aware predictor and both simulators) -----------
