@@ -27,13 +27,16 @@ from experiments.executors import Executor, Task, TaskResult
 from experiments.objects import ObjectSource, prepare_config_for
 from experiments.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.store import RunStore
-from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, find_contacts, sample_antipodal
+from planning.contacts import jaw_contacts
+from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, sample_antipodal
 from planning.errors import InputError
 from planning.grasp_io import FRAMES, WIDTH_POLICIES, import_grasps
 from planning.mesh import PrepareConfig, PreparedObject, prepare_file, save_prepared
-from planning.noise import NOISE_CONDITIONS, NoiseModel, stream_seed
-from planning.pf import DrawOutcomes, PFEstimate, estimate_pf, nominal_epsilon
-from planning.quality import FrictionModel
+from planning.noise import NOISE_CONDITIONS, NoiseModel, draws_for_grasps, stream_seed
+from planning.pf import (DrawOutcomes, DrawPredictions, PFEstimate, PredictorConfig, evaluate_predictors,
+                         gripper_clearance, summarise, summarise_predictors)
+from planning.quality import FrictionModel, grip_force_for
+from sim.config import ProtocolConfig
 from sim.gripper import DEFAULT_GRIPPER, load_gripper
 
 log = logging.getLogger(__name__)
@@ -61,6 +64,15 @@ class LabelConfig:
         the gripper frame convention ("center", "franka_hand"; "" = what the file says, or
         its format's default) and what to do with widths other than the gripper's opening
         ("exact": refuse; "opening": evaluate from the full opening).
+    grip_force_mode, grip_force_multiple, grip_force: the grip force the load-aware and pad
+        predictors assume, the simulators' rule (sim.config.SimConfig): "relative", the
+        multiple of m g / (2 mu_mean) capped at the gripper's maximum
+        (planning.quality.grip_force_for), or "absolute", grip_force N (None: the maximum).
+    predictors: every analytic predictor (planning.pf.PredictorConfig): the contact method
+        ("mesh", exact, by default; "sdf", the paper's marcher), the soft-finger models, the
+        load and pad predictors; its jaws, grip force cap and lift acceleration come from
+        the gripper and the protocol (for_gripper). P_F (``pf``) is the paper's soft-finger
+        model at these contacts.
     """
 
     seed: int = 0
@@ -71,16 +83,26 @@ class LabelConfig:
     noise_conditions: tuple[str, ...] = ("full",)
     grasp_frame: str = ""
     grasp_width_policy: str = "exact"
+    grip_force_mode: str = "relative"
+    grip_force_multiple: float = 1.5
+    grip_force: float | None = None
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
     noise: NoiseModel = field(default_factory=NoiseModel)
     friction: FrictionModel = field(default_factory=FrictionModel)
+    predictors: PredictorConfig = field(default_factory=PredictorConfig)
 
     def __post_init__(self) -> None:
         if self.n_draws < 1:
             raise ValueError(f"n_draws must be at least 1, got {self.n_draws}")
         if not 0 < self.confidence < 1:
             raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
+        if "paper" not in self.predictors.soft_fingers:
+            raise ValueError("predictors.soft_fingers must include 'paper': P_F is the paper's model")
+        if self.grip_force_mode not in ("relative", "absolute"):
+            raise ValueError(f"grip_force_mode must be 'relative' or 'absolute', got {self.grip_force_mode!r}")
+        if not self.grip_force_multiple > 0 or (self.grip_force is not None and not self.grip_force > 0):
+            raise ValueError("grip_force_multiple and grip_force must be positive")
         unknown = sorted(set(self.noise_conditions) - set(NOISE_CONDITIONS))
         if self.grasp_frame and self.grasp_frame not in FRAMES:
             raise ValueError(f"grasp_frame must be one of {', '.join(FRAMES)} (or empty), got {self.grasp_frame!r}")
@@ -90,17 +112,39 @@ class LabelConfig:
             raise ValueError(f"noise_conditions must hold 'full' and others of {', '.join(NOISE_CONDITIONS)}, "
                              f"each once; got {list(self.noise_conditions)}")
 
+    def for_gripper(self, gripper: str, protocol: ProtocolConfig = ProtocolConfig()) -> "LabelConfig":
+        """This config planned for the gripper profile ``gripper`` (a bundled name or a file):
+        its opening, its pad and palm boxes, its grip force as the predictors' cap, and the
+        lift acceleration of ``protocol``. Raises GripperError for a bad profile."""
+        spec = load_gripper(gripper)
+        jaws = spec.jaw_geometry()
+        return dataclasses.replace(
+            self, gripper=gripper, prepare=dataclasses.replace(self.prepare, gripper_width=spec.max_opening),
+            sampler=dataclasses.replace(self.sampler, jaws=jaws),
+            predictors=dataclasses.replace(self.predictors, jaws=jaws, grip_force=spec.grip_force,
+                                           lift_acceleration=lift_acceleration(protocol)))
+
     def noise_model(self, condition: str) -> NoiseModel:
         """The noise model of one of the run's noise conditions."""
         return self.noise.condition(condition)
 
-    def for_gripper(self, gripper: str) -> "LabelConfig":
-        """This config planned for the gripper profile ``gripper`` (a bundled name or a file):
-        its opening and its pad and palm boxes. Raises GripperError for a bad profile."""
-        spec = load_gripper(gripper)
-        return dataclasses.replace(
-            self, gripper=gripper, prepare=dataclasses.replace(self.prepare, gripper_width=spec.max_opening),
-            sampler=dataclasses.replace(self.sampler, jaws=spec.jaw_geometry()))
+    def predictor_config(self, obj: PreparedObject) -> PredictorConfig:
+        """The predictors' settings for one object: the grip force the simulators squeeze it with."""
+        cap = self.predictors.grip_force
+        if self.grip_force_mode == "relative":
+            force = grip_force_for(obj.mass.mass, self.noise.friction_mean, self.grip_force_multiple, cap)
+        else:
+            force = self.grip_force or cap
+        return dataclasses.replace(self.predictors, grip_force=force)
+
+
+def lift_acceleration(protocol: ProtocolConfig) -> float:
+    """The largest upward acceleration (m/s^2) of the protocol's minimum-jerk lift of height h
+    at peak speed v: 5.77 h / T^2 with T = 1.875 h / v (0 without a lift)."""
+    if protocol.lift_height <= 0:
+        return 0.0
+    duration = 1.875 * protocol.lift_height / protocol.lift_speed
+    return 10.0 / np.sqrt(3.0) * protocol.lift_height / duration ** 2
 
 
 def resolve_label_config(mapping: dict | None) -> LabelConfig:
@@ -117,10 +161,14 @@ def resolve_label_config(mapping: dict | None) -> LabelConfig:
 
 @dataclass(frozen=True)
 class ConditionLabels:
-    """The labels of one noise condition: P_F estimates (K,) and per-draw outcomes (K, N)."""
+    """The labels of one noise condition: P_F estimates (K,), per-draw outcomes (K, N) (the
+    paper's closure, contact status, friction, clearance), every predictor per draw, and their
+    per-grasp columns (planning.pf.summarise_predictors)."""
 
     estimate: PFEstimate
     outcomes: DrawOutcomes
+    predictions: DrawPredictions
+    summary: dict[str, np.ndarray]
 
 
 @dataclass
@@ -162,14 +210,20 @@ def label_grasps(source: ObjectSource, obj: PreparedObject, grasps: GraspSet, co
     """Label given grasps of a prepared object: nominal contacts and epsilon, and for each noise
     condition P_F over the config's draws (and the gripper clearance, if on)."""
     start = time.perf_counter() if start is None else start
-    contacts = find_contacts(obj, grasps.centers, grasps.axes, grasps.width)
+    method = config.predictors.contacts
+    contacts = jaw_contacts(obj, grasps.centers, grasps.axes, grasps.width, method)
     jaws = config.sampler.jaws if config.gripper_collisions else None
+    predictors = config.predictor_config(obj)
+    ids = np.arange(len(grasps))
     conditions = {}
     for name in config.noise_conditions:
-        estimate, outcomes = estimate_pf(obj, grasps, config.noise_model(name), config.seed, config.n_draws,
-                                         config.friction, confidence=config.confidence, jaws=jaws)
-        conditions[name] = ConditionLabels(estimate, outcomes)
-    epsilon = nominal_epsilon(obj, grasps, config.noise.friction_mean, config.friction)
+        draws = draws_for_grasps(config.noise_model(name), config.seed, obj.name, ids, np.arange(config.n_draws))
+        clear = gripper_clearance(obj, grasps, draws, jaws) if jaws is not None else None
+        pred = evaluate_predictors(obj, grasps, draws, predictors, nominal_friction=config.noise.friction_mean)
+        outcomes = DrawOutcomes(pred.closure["paper"], pred.status, draws.friction, clear)
+        conditions[name] = ConditionLabels(summarise(outcomes, config.confidence), outcomes, pred,
+                                           summarise_predictors(pred, clear).columns)
+    epsilon = conditions["full"].summary["epsilon_coupled"]
     return ObjectLabels(source, obj, grasps, contacts, conditions, epsilon, time.perf_counter() - start)
 
 
@@ -203,8 +257,23 @@ def grasps_from_table(rows: pd.DataFrame) -> GraspSet:
     return GraspSet(center, axis, approach, float(rows["width"].iloc[0]))
 
 
+def _draw_predictor_columns(pred: DrawPredictions, n: int) -> dict:
+    """The per-draw predictor columns of schema.DRAW_PREDICTORS, flattened (K * M,); null where off."""
+    cols = pred.columns()
+    out = {}
+    for c in schema.DRAW_PREDICTORS:
+        value = cols.get(c.name)
+        if value is None:
+            out[c.name] = [None] * n
+        elif c.name == "pad_contact":
+            out[c.name] = [CONTACT_STATUS_NAMES[int(v)] for v in value.reshape(-1)]
+        else:
+            out[c.name] = value.reshape(-1)
+    return out
+
+
 def draw_table(labels: ObjectLabels) -> pa.Table:
-    """The object's rows of draws.parquet: every draw of every noise condition."""
+    """The object's rows of draws.parquet: every draw of every noise condition, every predictor."""
     parts = []
     for noise, c in labels.conditions.items():
         out = c.outcomes
@@ -219,6 +288,7 @@ def draw_table(labels: ObjectLabels) -> pa.Table:
             "contact": [CONTACT_STATUS_NAMES[int(s)] for s in out.status.reshape(-1)],
             "closure": out.closure.reshape(-1),
             "gripper_clear": clear,
+            **_draw_predictor_columns(c.predictions, k * m),
         }))
     return pa.concat_tables(parts)
 
@@ -230,12 +300,13 @@ def prediction_table(labels: ObjectLabels) -> pa.Table:
     for noise, c in labels.conditions.items():
         e, out = c.estimate, c.outcomes
         checked = out.gripper_clear is not None
-        parts.append(schema.PREDICTIONS.table({
-            "object": [labels.obj.name] * k, "grasp_id": np.arange(k), "noise": [noise] * k,
-            "n_draws": np.full(k, e.n_draws), "pf": e.pf, "pf_ci_low": e.ci_low, "pf_ci_high": e.ci_high,
-            "p_clear": out.gripper_clear.mean(axis=1) if checked else np.full(k, np.nan),
-            "pf_clear": e.pf_clear if checked else np.full(k, np.nan),
-        }))
+        cols = {"object": [labels.obj.name] * k, "grasp_id": np.arange(k), "noise": [noise] * k,
+                "n_draws": np.full(k, e.n_draws), "pf": e.pf, "pf_ci_low": e.ci_low, "pf_ci_high": e.ci_high,
+                "p_clear": out.gripper_clear.mean(axis=1) if checked else np.full(k, np.nan),
+                "pf_clear": e.pf_clear if checked else np.full(k, np.nan)}
+        for col in schema.GRASP_PREDICTORS:
+            cols[col.name] = c.summary.get(col.name, np.full(k, np.nan))
+        parts.append(schema.PREDICTIONS.table(cols))
     return pa.concat_tables(parts)
 
 

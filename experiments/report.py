@@ -53,12 +53,33 @@ def _col(name: str) -> Callable[[pd.DataFrame], pd.Series]:
     return lambda d: d[name].astype("boolean")
 
 
+def _clear(p: "Predictor") -> "Predictor":
+    """``p`` with the gripper-clearance check added."""
+    return Predictor(f"{p.key}_clear", f"{p.label} + gripper clear", f"{p.grasp_column}_clear",
+                     lambda d, f=p.draw: f(d) & d.gripper_clear.astype("boolean"), base=p.key,
+                     element="the gripper-body clearance check")
+
+
+_FC_PAPER = Predictor("fc_paper", "force closure (paper soft finger)", "pf", _col("closure"))
+_FC_COUPLED = Predictor("fc_coupled", "force closure, bounded torsion", "pf_coupled", _col("closure_coupled"),
+                        base="fc_paper", element="torsion bounded by the normal force")
+_LOAD = Predictor("load", "load carried by the jaw-line contacts", "pf_load", _col("load_held"), base="fc_coupled",
+                  element="the load (weight, lift, grip-force limit)")
+_PADS_SEATED = Predictor("pads_seated", "object seats on the flat pads", "pf_pads_closure", _col("pad_seated"),
+                         base="fc_coupled", element="contacts over the flat pads")
+_PADS = Predictor("pads", "load carried by the seated pads", "pf_pads", _col("pads_held"), base="pads_seated",
+                  element="the load on the pads")
 PREDICTORS = (
     Predictor("clearance", "gripper clear (clearance alone)", "p_clear", _col("gripper_clear")),
-    Predictor("fc_paper", "force closure (paper soft finger)", "pf", _col("closure")),
-    Predictor("fc_paper_clear", "force closure + gripper clear", "pf_clear",
-              lambda d: d.closure.astype("boolean") & d.gripper_clear.astype("boolean"),
-              base="fc_paper", element="the gripper-body clearance check"),
+    _FC_PAPER,
+    Predictor("fc_literal", "force closure, literal torsion sign", "pf_paper_literal", _col("closure_paper_literal"),
+              base="fc_paper", element="the paper's literal torsion sign [0, -n]"),
+    Predictor("fc_two_sided", "force closure, two-sided torsion", "pf_two_sided", _col("closure_two_sided"),
+              base="fc_paper", element="torsion of either sign"),
+    _FC_COUPLED, _LOAD, _PADS_SEATED, _PADS,
+    Predictor("epsilon", "robust Ferrari-Canny epsilon", "epsilon_robust",
+              lambda d: (d.epsilon > 0).astype("boolean").where(d.epsilon.notna(), pd.NA)),
+    _clear(_FC_PAPER), _clear(_FC_COUPLED), _clear(_LOAD), _clear(_PADS),
 )
 BASELINE = "fc_paper"
 
@@ -121,7 +142,7 @@ def grasp_outcomes(t: RunTables, predictors: list[Predictor]) -> pd.DataFrame:
         cols |= {f"tp_{p.key}": verdict & held, f"fp_{p.key}": verdict & ~held,
                  f"fn_{p.key}": ~verdict & held, f"tn_{p.key}": ~verdict & ~held}
     d = pd.concat([d, pd.DataFrame(cols, index=d.index)], axis=1)
-    agg = {"trials": ("held", "size"), "held": ("held", "sum"), "epsilon": ("epsilon", "first")}
+    agg = {"trials": ("held", "size"), "held": ("held", "sum"), "epsilon": ("grasp_epsilon", "first")}
     agg |= {c: (c, "sum") for c in cols}
     g = d.groupby(CONDITION + ["object", "grasp_id"], sort=True).agg(**agg).reset_index()
     g["success"] = g.held / g.trials

@@ -151,7 +151,8 @@ GRASPS = TableSpec("grasps", "one per candidate grasp of every usable object", (
     *_xyz("approach", "float64", "", "principal", "unit approach, orthogonal to the axis; the fingers point along it"),
     Column("width", "float64", "m", doc="the gripper's opening the grasp was planned for"),
     Column("nominal_contact", "string", doc='jaw closing at the nominal pose: "ok", "missed", "start_inside"'),
-    *_xyz("contact1", "float64", "m", "principal", "jaw 1 contact at the nominal pose (NaN unless ok)"),
+    *_xyz("contact1", "float64", "m", "principal", "jaw 1 contact at the nominal pose (NaN unless ok; "
+                                                    "the label's contact method)"),
     *_xyz("contact2", "float64", "m", "principal", "jaw 2 contact at the nominal pose"),
     *_xyz("normal1", "float64", "", "principal", "unit inward surface normal at contact 1"),
     *_xyz("normal2", "float64", "", "principal", "unit inward surface normal at contact 2"),
@@ -161,33 +162,65 @@ GRASPS = TableSpec("grasps", "one per candidate grasp of every usable object", (
     Column("n_draws", "int64", doc="label draws per grasp (N)"),
     Column("n_missed", "int64", doc="draws whose jaws closed on nothing"),
     Column("n_start_inside", "int64", doc="draws where a jaw started inside the object"),
-    Column("epsilon", "float64", doc="Ferrari-Canny L1 at the nominal contacts and the mean friction, torques divided "
-                                     "by the object's largest com-to-surface distance"),
+    Column("epsilon", "float64", doc="Ferrari-Canny L1 with bounded torsion ((2/3) mu a) at the nominal contacts "
+                                     "and the mean friction, torques divided by the object's largest com-to-surface "
+                                     "distance"),
     Column("pf_clear", "float64", doc="fraction of draws in force closure with the open gripper clear of the object "
                                       "(NaN when the clearance check is off)"),
     Column("n_collision", "int64", doc="draws where the open gripper started inside the object (-1: not checked)"),
     Column("selected", "bool", doc="chosen for simulation by the selection stage (false when none ran)"),
 ))
 
+# Every analytic predictor's verdict on one draw (planning.pf.evaluate_predictors); null where
+# the predictor was switched off. The draws table holds them, and trials carry the same draw's.
+DRAW_PREDICTORS = (
+    Column("closure_paper_literal", "bool", doc="force closure, the paper's torsion term with its literal sign [0, -n]"),
+    Column("closure_two_sided", "bool", doc="force closure with torsion of either sign, unbounded"),
+    Column("closure_coupled", "bool", doc="force closure with torsion bounded by the normal force ((2/3) mu a)"),
+    Column("load_held", "bool", doc="the jaw-line contacts carry the load (weight and lift, in the draw's pose) "
+                                    "with the grip force"),
+    Column("pad_contact", "string", doc='both flat pads touch the object: "ok", "missed", "start_inside"'),
+    Column("pad_seated", "bool", doc="the free object seats on both pads (the pads' force closure)"),
+    Column("pad_tilt", "float64", "rad", doc="how far seating turns the object (NaN where not seated)"),
+    Column("pads_held", "bool", doc="the seated pads carry the load with the grip force"),
+    Column("epsilon", "float64", doc="Ferrari-Canny epsilon with bounded torsion at the draw's contacts "
+                                     "(unitless; NaN: not evaluated)"),
+)
+
 DRAWS = TableSpec("draws", "one per (grasp, noise condition, label draw): the analytic label of every draw",
                   ("object", "grasp_id", "noise", "draw"), (
     OBJECT, GRASP_ID, NOISE, DRAW,
     Column("friction", "float64", doc="the draw's friction coefficient"),
     Column("contact", "string", doc='jaw closing under the draw: "ok", "missed", "start_inside"'),
-    Column("closure", "bool", doc="analytic force closure under the draw"),
-    Column("gripper_clear", "bool", doc="the open gripper starts clear of the perturbed object (null: not checked)"),
+    Column("closure", "bool", doc="analytic force closure under the draw, the paper's soft finger (P_F's draws)"),
+    Column("gripper_clear", "bool", doc="the open gripper starts clear of the perturbed object and its approach "
+                                        "path is clear (null: not checked)"),
+    *DRAW_PREDICTORS,
 ))
+
+_PF_MODELS = (("paper_literal", "force closure, the paper's literal torsion sign"),
+              ("two_sided", "force closure, torsion of either sign"),
+              ("coupled", "force closure, torsion bounded by the normal force"),
+              ("load", "the jaw-line contacts carry the load with the grip force"),
+              ("pads_closure", "the object seats on both flat pads"),
+              ("pads", "the seated pads carry the load"))
+GRASP_PREDICTORS = tuple(Column(f"pf_{name}", "float64", doc=f"fraction of the draws where {doc}")
+                         for name, doc in _PF_MODELS) + tuple(
+    Column(f"pf_{name}_clear", "float64", doc="the same, with the gripper clear") for name, _ in _PF_MODELS) + (
+    Column("epsilon_robust", "float64", doc="mean bounded-torsion Ferrari-Canny epsilon over the draws (0 without "
+                                            "closure; unitless)"),)
 
 PREDICTIONS = TableSpec("predictions", "one per (grasp, noise condition): every analytic predictor over the N label "
                                        "draws", ("object", "grasp_id", "noise"), (
     OBJECT, GRASP_ID, NOISE,
     Column("n_draws", "int64", doc="label draws (N)"),
-    Column("pf", "float64", doc="P_F: fraction of the draws in force closure"),
+    Column("pf", "float64", doc="P_F: fraction of the draws in force closure (the paper's soft finger)"),
     Column("pf_ci_low", "float64", doc="Wilson score interval of P_F"),
     Column("pf_ci_high", "float64"),
     Column("p_clear", "float64", doc="fraction of the draws where the open gripper starts clear of the object "
                                      "(clearance alone; NaN: not checked)"),
     Column("pf_clear", "float64", doc="fraction of the draws in force closure with the gripper clear"),
+    *GRASP_PREDICTORS,
 ))
 
 SELECTION = TableSpec("selection", "one per (object, selector, grasp) chosen for simulation",
@@ -226,9 +259,10 @@ TRIAL_COLUMNS = (
     Column("analytic_contact", "string", doc="jaw closing of the same draw, analytically"),
     Column("closure", "bool", doc="analytic force closure of the same draw"),
     Column("gripper_clear", "bool", doc="the analytic clearance check of the same draw (null: not checked)"),
+    *DRAW_PREDICTORS,
     Column("pf", "float64", doc="the grasp's P_F under the same noise condition"),
     Column("pf_clear", "float64", doc="the grasp's P_F with the gripper's body checked, same noise condition"),
-    Column("epsilon", "float64", doc="the grasp's nominal Ferrari-Canny epsilon"),
+    Column("grasp_epsilon", "float64", doc="the grasp's nominal Ferrari-Canny epsilon (bounded torsion)"),
 )
 # What a simulation worker returns per trial (the rest is joined from the analytic tables).
 SIM_COLUMNS = TRIAL_COLUMNS[:TRIAL_COLUMNS.index(next(c for c in TRIAL_COLUMNS if c.name == "friction"))]

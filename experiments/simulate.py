@@ -229,13 +229,14 @@ def write_trial_tables(store: RunStore) -> None:
     d = sim.to_pandas().merge(labels, on=list(schema.DRAWS.key), how="left", validate="many_to_one")
     d = d.merge(predictions[["object", "grasp_id", "noise", "pf", "pf_clear"]], on=["object", "grasp_id", "noise"],
                 how="left", validate="many_to_one")
-    d = d.merge(grasps[["object", "grasp_id", "epsilon"]], on=["object", "grasp_id"], how="left")
+    d = d.merge(grasps[["object", "grasp_id", "epsilon"]].rename(columns={"epsilon": "grasp_epsilon"}),
+                on=["object", "grasp_id"], how="left")
     d = d.rename(columns={"contact": "analytic_contact"})
     store.write_table("trials", schema.TRIALS.from_frame(d))
     keys = ["object", "grasp_id", "noise", "engine", "variant", "protocol"]
     per = d.groupby(keys, sort=True).agg(
         trials=("held", "size"), held=("held", "sum"), success_rate=("held", "mean"), pf=("pf", "first"),
-        pf_clear=("pf_clear", "first"), epsilon=("epsilon", "first"), analytic_rate=("closure", "mean"),
+        pf_clear=("pf_clear", "first"), epsilon=("grasp_epsilon", "first"), analytic_rate=("closure", "mean"),
         mean_slip=("slip", "mean")).reset_index()
     counts = pd.crosstab([d[c] for c in keys], d.outcome)
     counts = counts.reindex(columns=list(OUTCOMES), fill_value=0).add_prefix("n_").reset_index()

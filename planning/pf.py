@@ -96,15 +96,22 @@ def evaluate_draws(obj: PreparedObject, grasps: GraspSet, draws: Draws,
         chunk = np.zeros(sl.stop - sl.start, dtype=bool)
         chunk[ok] = fc
         closure[sl] = chunk
-    clear = None
-    if jaws is not None:
-        clear = np.empty(k * m, dtype=bool)
-        approaches = rel[..., :3, 2].reshape(-1, 3)
-        for start in range(0, k * m, _CHUNK):
-            sl = slice(start, min(start + _CHUNK, k * m))
-            clear[sl] = clear_of(obj, centers[sl], axes[sl], approaches[sl], grasps.width, jaws, -penetration)
-        clear = clear.reshape(k, m)
+    clear = gripper_clearance(obj, grasps, draws, jaws, penetration) if jaws is not None else None
     return DrawOutcomes(closure.reshape(k, m), status.reshape(k, m), draws.friction, clear)
+
+
+def gripper_clearance(obj: PreparedObject, grasps: GraspSet, draws: Draws, jaws: JawGeometry,
+                      penetration: float = 0.001) -> np.ndarray:
+    """Whether the open gripper's pads and palm start no deeper than ``penetration`` (m) inside
+    the perturbed object, (K, M) bool, for K grasps under draws of shape (K, M)
+    (planning.approach.clear_of on each draw's gripper frame T_obj^-1 G exp(nu))."""
+    k, m = draws.shape
+    rel = perturbed_grasp_in_object(grasps.poses(), draws).reshape(-1, 4, 4)
+    clear = np.empty(k * m, dtype=bool)
+    for start in range(0, k * m, _CHUNK):
+        sl = slice(start, min(start + _CHUNK, k * m))
+        clear[sl] = clear_of(obj, rel[sl, :3, 3], rel[sl, :3, 0], rel[sl, :3, 2], grasps.width, jaws, -penetration)
+    return clear.reshape(k, m)
 
 
 def estimate_pf(obj: PreparedObject, grasps: GraspSet, noise: NoiseModel, seed: int,

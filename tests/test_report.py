@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 
 from experiments import schema
-from experiments.report import (build_report, conclusion, decomposition, engine_agreement, grasp_outcomes,
-                                load_tables, PREDICTORS, surprising_draws)
+from experiments.report import (available_predictors, build_report, condition_summary, conclusion, decomposition,
+                                engine_agreement, grasp_outcomes, load_tables, surprising_draws)
 
 
 def _write_run(run, informative: bool, identical_engines: bool, clearance_matters: bool = False, seed: int = 0,
@@ -41,12 +41,15 @@ def _write_run(run, informative: bool, identical_engines: bool, clearance_matter
                                    "held": held, "slip": 0.001 * i, "slip_angle": 0.01, "time_of_loss": np.nan,
                                    "closed_gap": 0.03, "end_phase": "hold", "sim_time": 1.0, "friction": 0.5,
                                    "analytic_contact": "ok", "closure": closure, "gripper_clear": clear, "pf": pf,
-                                   "pf_clear": pf * p_clear, "epsilon": 0.1 * pf,
+                                   "pf_clear": pf * p_clear, "grasp_epsilon": 0.1 * pf,
                                    **{f"{p}_t{c}": 0.0 for p in ("object_twist", "gripper_twist") for c in "xyz"},
                                    **{f"{p}_r{c}": 0.0 for p in ("object_twist", "gripper_twist") for c in "xyz"}})
     run.mkdir(parents=True)
-    schema.TRIALS.from_frame(pd.DataFrame(trials))
-    pd.DataFrame(trials).to_parquet(run / "trials.parquet")
+    # Written through the schema, the predictors this fixture does not model left null.
+    frame = pd.DataFrame(trials)
+    for c in schema.DRAW_PREDICTORS:
+        frame[c.name] = None
+    schema.TRIALS.from_frame(frame).to_pandas().to_parquet(run / "trials.parquet")
     pd.DataFrame(predictions).to_parquet(run / "predictions.parquet")
     pd.DataFrame(grasps).to_parquet(run / "grasps.parquet")
     pd.DataFrame([{"object": "a", "source": "a.obj", "status": "ok", "reason": "", "notes": ""},
@@ -57,7 +60,8 @@ def _write_run(run, informative: bool, identical_engines: bool, clearance_matter
 
 def _decomp(run, reps=200):
     t = load_tables(run)
-    return decomposition(grasp_outcomes(t, list(PREDICTORS)), list(PREDICTORS), reps)
+    predictors = available_predictors(t)
+    return decomposition(grasp_outcomes(t, predictors), predictors, reps)
 
 
 def test_an_informative_pf_scores_high_and_a_useless_one_near_chance(tmp_path):
@@ -85,9 +89,9 @@ def test_the_conclusion_is_computed_from_the_numbers(tmp_path):
     texts = {}
     for name, run in runs.items():
         t = load_tables(run)
-        per = grasp_outcomes(t, list(PREDICTORS))
-        from experiments.report import condition_summary
-        texts[name] = conclusion(decomposition(per, list(PREDICTORS), 100), engine_agreement(t.trials),
+        predictors = available_predictors(t)
+        per = grasp_outcomes(t, predictors)
+        texts[name] = conclusion(decomposition(per, predictors, 100), engine_agreement(t.trials),
                                  condition_summary(per, 100))
     assert texts["good"] != texts["clear"]
     assert "best predictor of a hold is force closure" in texts["good"][0]
