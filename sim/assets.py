@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+import mujoco
 import numpy as np
 import trimesh
 
@@ -33,6 +34,7 @@ from sim.decompose import decompose
 # Bump when the files written here change meaning, so old cache entries are not reused.
 ASSET_VERSION = 1
 DEFAULT_CACHE_DIR = Path("results") / "cache" / "collision"
+OBJECT_RGBA = (0.85, 0.55, 0.3, 1.0)
 
 
 @dataclass(frozen=True)
@@ -96,7 +98,7 @@ def collision_assets(obj: PreparedObject, cache_dir: str | Path = DEFAULT_CACHE_
             piece.export(tmp / name)
         obj.mesh.export(tmp / "visual.obj")
         (tmp / "object.urdf").write_text(object_urdf(obj, names, "visual.obj"))
-        (tmp / "object.xml").write_text(object_mjcf(obj, names, "visual.obj"))
+        (tmp / "object.xml").write_text(object_mjcf(obj, tmp, names, "visual.obj"))
         meta = {"key": key, "object": obj.name, "method": dec.method, "fell_back": dec.fell_back,
                 "reason": dec.reason, "seconds": dec.seconds, "coacd_params": dec.params,
                 "pieces": names, "piece_vertices": [len(p.vertices) for p in dec.pieces],
@@ -151,32 +153,42 @@ def object_urdf(obj: PreparedObject, piece_files: list[str], visual_file: str | 
     return "\n".join(lines)
 
 
-def mjcf_object_parts(obj: PreparedObject, piece_files: list[str], visual_file: str | None,
-                      geom_class: str = "object", prefix: str = "object") -> tuple[str, str]:
-    """The object's MJCF (<asset> children, <body>): a free body whose collision geoms are the pieces.
+def add_object_body(spec: "mujoco.MjSpec", obj: PreparedObject, piece_files: list[str], visual_file: str | None,
+                    default: "mujoco.MjsDefault | None" = None, prefix: str = "object") -> "mujoco.MjsBody":
+    """Add the object to an MjSpec: a free body ``prefix`` whose collision geoms (class ``default``) are the
+    convex pieces (meshes ``<prefix>_piece_<k>`` read from piece_files) and returns its handle.
 
-    The visual mesh gets inertia="shell" and no collisions; the body's inertial
-    is explicit (planning's mass properties), so no geom's volume is used.
+    The visual mesh, if given, gets shell inertia and no collisions; the body's
+    inertial is explicit (planning's mass properties), so no geom's volume is used.
     """
     m = obj.mass
     i = np.asarray(m.inertia)
-    assets = [f'<mesh name="{prefix}_piece_{k}" file={quoteattr(str(f))}/>' for k, f in enumerate(piece_files)]
-    geoms = [f'<geom name="{prefix}_piece_{k}" type="mesh" mesh="{prefix}_piece_{k}" class="{geom_class}"/>'
-             for k in range(len(piece_files))]
+    body = spec.worldbody.add_body(name=prefix)
+    body.add_freejoint(name=f"{prefix}_free")
+    body.explicitinertial = True
+    body.mass = float(m.mass)
+    body.ipos = np.asarray(m.com, dtype=float)
+    body.fullinertia = [i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]
+    for k, path in enumerate(piece_files):
+        spec.add_mesh(name=f"{prefix}_piece_{k}", file=str(path))
+        body.add_geom(default, name=f"{prefix}_piece_{k}", type=mujoco.mjtGeom.mjGEOM_MESH,
+                      meshname=f"{prefix}_piece_{k}")
     if visual_file:
-        assets.append(f'<mesh name="{prefix}_visual" file={quoteattr(str(visual_file))} inertia="shell"/>')
-        geoms.append(f'<geom name="{prefix}_visual" type="mesh" mesh="{prefix}_visual" contype="0" '
-                     'conaffinity="0" group="1" rgba="0.85 0.55 0.3 1"/>')
-    full = _vec([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]])
-    body = "\n".join([f'<body name="{prefix}">', f'  <freejoint name="{prefix}_free"/>',
-                      f'  <inertial pos="{_vec(m.com)}" mass="{m.mass:.9g}" fullinertia="{full}"/>',
-                      *("  " + g for g in geoms), "</body>"])
-    return "\n".join(assets), body
+        spec.add_mesh(name=f"{prefix}_visual", file=str(visual_file), inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+        body.add_geom(name=f"{prefix}_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{prefix}_visual",
+                      contype=0, conaffinity=0, group=1, rgba=OBJECT_RGBA)
+    return body
 
 
-def object_mjcf(obj: PreparedObject, piece_files: list[str], visual_file: str | None) -> str:
-    """A standalone MJCF model of the object (mesh paths relative to the file), for inspection."""
-    assets, body = mjcf_object_parts(obj, piece_files, visual_file)
-    return "\n".join([f"<mujoco model={quoteattr(obj.name)}>", '  <compiler meshdir="."/>',
-                      '  <default><default class="object"><geom rgba="0.4 0.6 0.9 0.5"/></default></default>',
-                      "  <asset>", assets, "  </asset>", "  <worldbody>", body, "  </worldbody>", "</mujoco>", ""])
+def object_mjcf(obj: PreparedObject, folder: Path, piece_files: list[str], visual_file: str | None) -> str:
+    """A standalone MJCF model of the object, for inspection: mesh paths relative to ``folder``, where the
+    mesh files already are (MjSpec compiles the model to write it)."""
+    spec = mujoco.MjSpec()
+    spec.modelname = obj.name
+    spec.modelfiledir = str(folder)
+    spec.compiler.degree = False
+    spec.meshdir = "."
+    default = spec.add_default("object", spec.default)
+    default.geom.rgba = [0.4, 0.6, 0.9, 0.5]
+    add_object_body(spec, obj, piece_files, visual_file, default)
+    return spec.to_xml()

@@ -12,26 +12,30 @@ higher priority, so MuJoCo takes their friction for every object contact:
 the object-finger coefficient is exactly the draw's (tested on a tilted
 pad). Torsional friction is (2/3) mu a (condim 4 or 6), rolling friction
 is off. Elliptic cones and impratio > 1 by default.
+
+The model is built through mujoco.MjSpec element handles (scene_spec), and
+compiled once per engine. MUJOCO_GL is chosen by the sim package (sim/__init__.py),
+which Python imports before this module.
 """
 
 from __future__ import annotations
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402  (MUJOCO_GL must be set before the import)
-import numpy as np  # noqa: E402
-
-from planning.mesh import PreparedObject  # noqa: E402
-from sim.assets import CollisionAssets, mjcf_object_parts  # noqa: E402
-from sim.config import MujocoSettings, SimConfig  # noqa: E402
-from planning.quality import GRAVITY  # noqa: E402
-from sim.engine import Engine, EngineState, quat_xyzw  # noqa: E402
-from sim.gripper import GripperSpec  # noqa: E402
+from planning.mesh import PreparedObject
+from planning.quality import GRAVITY
+from sim.assets import OBJECT_RGBA, CollisionAssets, add_object_body
+from sim.config import MujocoSettings, SimConfig
+from sim.engine import Engine, EngineState, quat_xyzw
+from sim.gripper import GripperSpec
 
 # Shadow maps larger than this fail in software EGL.
 _SHADOW_SIZE = 1024
+_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+_SOLVERS = {"Newton": mujoco.mjtSolver.mjSOL_NEWTON, "CG": mujoco.mjtSolver.mjSOL_CG, "PGS": mujoco.mjtSolver.mjSOL_PGS}
 
 
 def _quat_wxyz(rot: np.ndarray) -> np.ndarray:
@@ -46,72 +50,69 @@ def _pose(pos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
     return out
 
 
-def _v(values) -> str:
-    return " ".join(f"{float(v):.9g}" for v in values)
+def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, settings: MujocoSettings,
+               visual: bool) -> mujoco.MjSpec:
+    """The MjSpec of one object and the gripper (mesh paths absolute), built from element handles."""
+    s = mujoco.MjSpec()
+    s.modelname = f"dexsim-{obj.name}"
+    s.compiler.degree = False
+    s.compiler.autolimits = True
+    opt = s.option
+    opt.timestep = settings.timestep
+    opt.gravity = [0.0, 0.0, 0.0]
+    opt.cone = _CONES[settings.cone]
+    opt.impratio = settings.impratio
+    opt.solver = _SOLVERS[settings.solver]
+    opt.iterations = settings.iterations
+    opt.ls_iterations = settings.ls_iterations
+    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    opt.noslip_iterations = settings.noslip_iterations
+    s.visual.quality.shadowsize = _SHADOW_SIZE
+    s.visual.global_.offwidth, s.visual.global_.offheight = 1280, 960
 
+    object_class = s.add_default("object", s.default)
+    g = object_class.geom
+    g.contype, g.conaffinity, g.condim, g.priority = 0, 1, settings.condim, 1
+    g.friction = [0.5, 0.0, 0.0]
+    g.solref, g.rgba = list(settings.solref), list(OBJECT_RGBA)
+    g.solimp[:3] = settings.solimp            # dmin, dmax, width; midpoint and power keep MuJoCo's defaults
+    gripper_class = s.add_default("gripper", s.default)
+    g = gripper_class.geom
+    g.contype, g.conaffinity, g.condim = 1, 0, settings.condim
+    g.friction = [0.0, 0.0, 0.0]
 
-def scene_xml(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, settings: MujocoSettings,
-              visual: bool) -> str:
-    """The MJCF of one object and the gripper (mesh paths absolute)."""
-    obj_assets, obj_body = mjcf_object_parts(obj, [str(p) for p in assets.piece_paths],
-                                             str(assets.visual_path) if visual else None)
-    pad = np.asarray(spec.pad_size) / 2.0
-    palm_half = np.asarray(spec.palm_size) / 2.0
+    s.worldbody.add_light(pos=[0.0, 0.0, 1.5], dir=[0.0, 0.0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    s.worldbody.add_body(name="target", mocap=True)
+    palm = s.worldbody.add_body(name="palm", gravcomp=1.0)
+    palm.add_freejoint(name="palm_free")
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    palm.add_geom(gripper_class, name="palm", type=box, pos=spec.palm_center, size=np.asarray(spec.palm_size) / 2.0,
+                  mass=spec.palm_mass, rgba=[0.2, 0.2, 0.25, 1.0])
     travel = spec.half_travel
-    f = spec.grip_force
-    condim = settings.condim
     # Critical damping of the finger servo (implicit in implicitfast, so it never destabilises).
     damping = 2.0 * np.sqrt(settings.finger_kp * spec.finger_mass)
-    fingers = []
-    for k, axis in ((0, "1 0 0"), (1, "-1 0 0")):
-        fingers.append(
-            f'<body name="finger{k}" pos="{_v(spec.pad_center(k))}" gravcomp="1">'
-            f'<joint name="finger{k}" type="slide" axis="{axis}" range="0 {travel:.9g}" damping="{damping:.9g}"/>'
-            f'<geom name="pad{k}" type="box" size="{_v(pad)}" mass="{spec.finger_mass:.9g}" class="gripper" '
-            f'rgba="0.3 0.3 0.35 1"/></body>')
-    iso = "" if settings.noslip_iterations == 0 else f' noslip_iterations="{settings.noslip_iterations}"'
-    return f"""<mujoco model="dexsim-{obj.name}">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{settings.timestep:.9g}" gravity="0 0 0" cone="{settings.cone}" impratio="{settings.impratio:.9g}"
-          solver="{settings.solver}" iterations="{settings.iterations}" ls_iterations="{settings.ls_iterations}"
-          integrator="implicitfast"{iso}/>
-  <visual><quality shadowsize="{_SHADOW_SIZE}"/><global offwidth="1280" offheight="960"/></visual>
-  <default>
-    <default class="object">
-      <geom contype="0" conaffinity="1" condim="{condim}" priority="1" friction="0.5 0 0"
-            solref="{_v(settings.solref)}" solimp="{_v(settings.solimp)}" rgba="0.85 0.55 0.3 1"/>
-    </default>
-    <default class="gripper">
-      <geom contype="1" conaffinity="0" condim="{condim}" friction="0 0 0"/>
-    </default>
-  </default>
-  <asset>
-{obj_assets}
-  </asset>
-  <worldbody>
-    <light pos="0 0 1.5" dir="0 0 -1" directional="true"/>
-    <body name="target" mocap="true"/>
-    <body name="palm" gravcomp="1">
-      <freejoint name="palm_free"/>
-      <geom name="palm" type="box" pos="{_v(spec.palm_center)}" size="{_v(palm_half)}" mass="{spec.palm_mass:.9g}"
-            class="gripper" rgba="0.2 0.2 0.25 1"/>
-      {fingers[0]}
-      {fingers[1]}
-    </body>
-{obj_body}
-  </worldbody>
-  <equality>
-    <weld body1="palm" body2="target" relpose="0 0 0 1 0 0 0" solref="{_v(settings.weld_solref)}"/>
-    <joint joint1="finger0" joint2="finger1" polycoef="0 1 0 0 0"/>
-  </equality>
-  <actuator>
-    <intvelocity name="finger0" joint="finger0" kp="{settings.finger_kp:.9g}" actrange="0 {travel:.9g}"
-                 forcerange="{-f:.9g} {f:.9g}"/>
-    <intvelocity name="finger1" joint="finger1" kp="{settings.finger_kp:.9g}" actrange="0 {travel:.9g}"
-                 forcerange="{-f:.9g} {f:.9g}"/>
-  </actuator>
-</mujoco>
-"""
+    for k, axis in ((0, [1.0, 0.0, 0.0]), (1, [-1.0, 0.0, 0.0])):
+        finger = palm.add_body(name=f"finger{k}", pos=spec.pad_center(k), gravcomp=1.0)
+        finger.add_joint(name=f"finger{k}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, range=[0.0, travel],
+                         damping=damping)
+        finger.add_geom(gripper_class, name=f"pad{k}", type=box, size=np.asarray(spec.pad_size) / 2.0,
+                        mass=spec.finger_mass, rgba=[0.3, 0.3, 0.35, 1.0])
+    add_object_body(s, obj, [str(p) for p in assets.piece_paths], str(assets.visual_path) if visual else None,
+                    object_class)
+
+    weld = s.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY, name1="palm",
+                          name2="target", solref=list(settings.weld_solref))
+    # anchor 0, relpose (0 0 0, 1 0 0 0): the palm sits at the target; torquescale 1.
+    weld.data[:11] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    coupling = s.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1="finger0", name2="finger1")
+    coupling.data[:5] = [0.0, 1.0, 0.0, 0.0, 0.0]                  # polycoef: finger1 = finger0
+    f = spec.grip_force
+    for k in (0, 1):
+        act = s.add_actuator(name=f"finger{k}", target=f"finger{k}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_intvelocity(kp=settings.finger_kp)
+        act.actrange = [0.0, travel]
+        act.forcerange = [-f, f]
+    return s
 
 
 class MujocoEngine(Engine):
@@ -123,14 +124,14 @@ class MujocoEngine(Engine):
                  visual: bool = False):
         self.spec = spec
         self.config = config
-        self.model = mujoco.MjModel.from_xml_string(scene_xml(obj, assets, spec, config.mujoco, visual))
+        self.spec_model = scene_spec(obj, assets, spec, config.mujoco, visual)
+        self.model = self.spec_model.compile()
         self.data = mujoco.MjData(self.model)
         self.timestep = float(self.model.opt.timestep)
         m = self.model
         self._object_body = m.body("object").id
         self._palm_body = m.body("palm").id
-        piece_names = [f"object_piece_{k}" for k in range(len(assets.piece_paths))]
-        self._object_geoms = np.array([m.geom(n).id for n in piece_names])
+        self._object_geoms = np.array([m.geom(f"object_piece_{k}").id for k in range(len(assets.piece_paths))])
         self._pad_geoms = np.array([m.geom("pad0").id, m.geom("pad1").id])
         self._gripper_geoms = np.array([m.geom("palm").id, *self._pad_geoms])
         self._obj_qpos = m.jnt_qposadr[m.joint("object_free").id]

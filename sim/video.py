@@ -1,7 +1,7 @@
 """Off-screen replay videos of a trial: frames from the engine's renderer, written to mp4 with imageio-ffmpeg.
 
-MuJoCo renders with MUJOCO_GL=egl (set by sim.mujoco_engine before its
-import), PyBullet with its TinyRenderer in DIRECT mode, so no display is
+MuJoCo renders with MUJOCO_GL=egl (set by the sim package, sim/__init__.py,
+before mujoco is imported), PyBullet with its TinyRenderer in DIRECT mode, so no display is
 needed. Frames are taken every 1 / fps seconds of simulated time, so the
 video plays in real time: a trial of T seconds has floor(T fps) + 1 frames.
 """

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 import time
 
-import sim  # noqa: F401  (sets MUJOCO_GL=egl before mujoco is first imported)
-import mujoco  # noqa: E402
+import sim  # noqa: F401  (first: the sim package chooses MUJOCO_GL before mujoco is imported)
+import mujoco
 import numpy as np
 import pybullet as pb
 import pytest
