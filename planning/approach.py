@@ -13,10 +13,18 @@ z = approach (fingers point along +z), origin = grasp centre; the open pads'
 inner faces at x = -/+ width / 2, the pads running along z from the palm's
 face at z = -palm_clearance to their tips at pad_length - palm_clearance; the
 palm spans both pads behind that face, palm_thickness deep.
+
+The simulators start the open gripper ``approach_standoff`` behind the grasp
+pose and move it in along the approach axis (z). The boxes checked here are
+the volume the open gripper sweeps on the way in: the pads at the grasp pose
+and the palm stretched back by the standoff (behind the palm's face the pads'
+sweep lies inside the palm's). So a grasp clear here can be approached
+without touching the object, and its pregrasp pose is clear too.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,32 +32,47 @@ import numpy as np
 from planning.mesh import PreparedObject
 
 
+# How far (m) behind the grasp pose the simulators start the open gripper (sim.config.ProtocolConfig).
+DEFAULT_APPROACH_STANDOFF = 0.06
+
+
 @dataclass(frozen=True)
 class JawGeometry:
     """Box sizes (m) of the gripper's pads (thickness along x, width along y, length
-    along z), the distance from the grasp centre back to the palm's face, and the palm's
-    depth along z. The defaults are the bundled PR2 profile's (assets/grippers/pr2.toml)."""
+    along z), the distance from the grasp centre back to the palm's face, the palm's
+    depth along z, and the approach standoff: how far back along z the gripper starts
+    (the checked volume is swept over it; 0: the grasp pose alone). The defaults are
+    the bundled PR2 profile's (assets/grippers/pr2.toml) and the simulators' standoff."""
 
     pad_thickness: float = 0.008
     pad_width: float = 0.022
     pad_length: float = 0.055
     palm_clearance: float = 0.035
     palm_thickness: float = 0.030
+    approach_standoff: float = DEFAULT_APPROACH_STANDOFF
 
     def __post_init__(self) -> None:
         if min(self.pad_thickness, self.pad_width, self.pad_length, self.palm_clearance, self.palm_thickness) <= 0:
             raise ValueError("jaw geometry sizes must be positive")
         if self.palm_clearance >= self.pad_length:
             raise ValueError("palm_clearance must be shorter than the pads")
+        if self.approach_standoff < 0:
+            raise ValueError(f"approach_standoff must be non-negative, got {self.approach_standoff}")
+
+    def at_pose(self) -> "JawGeometry":
+        """The same boxes at the grasp pose alone (no approach swept)."""
+        return dataclasses.replace(self, approach_standoff=0.0)
 
 
 def gripper_boxes(width: float, jaws: JawGeometry) -> tuple[np.ndarray, np.ndarray]:
     """Centres (3, 3) and half sizes (3, 3) of the open gripper's boxes in the gripper frame:
-    the -x pad, the +x pad and the palm (m)."""
+    the -x pad, the +x pad and the palm (m), the palm stretched back by the approach standoff
+    (the volume swept on the way in)."""
     offset = 0.5 * width + 0.5 * jaws.pad_thickness
     pad_z = 0.5 * jaws.pad_length - jaws.palm_clearance
     pad_half = 0.5 * np.array([jaws.pad_thickness, jaws.pad_width, jaws.pad_length])
-    palm_half = 0.5 * np.array([width + 2 * jaws.pad_thickness, jaws.pad_width, jaws.palm_thickness])
+    palm_half = 0.5 * np.array([width + 2 * jaws.pad_thickness, jaws.pad_width,
+                                jaws.palm_thickness + jaws.approach_standoff])
     centres = np.array([[-offset, 0.0, pad_z], [offset, 0.0, pad_z],
                         [0.0, 0.0, -jaws.palm_clearance - palm_half[2]]])
     return centres, np.stack([pad_half, pad_half, palm_half])

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planning.approach import JawGeometry
+from planning.approach import DEFAULT_APPROACH_STANDOFF, JawGeometry
 
 GRIPPER_DIR = Path(__file__).resolve().parent.parent / "assets" / "grippers"
 DEFAULT_GRIPPER = "pr2"
@@ -73,11 +73,12 @@ class GripperSpec:
             raise GripperError(f"gripper {self.name!r}: palm_clearance {self.palm_clearance} must be shorter "
                                f"than the pads ({self.pad_size[2]})")
 
-    def jaw_geometry(self) -> JawGeometry:
-        """The boxes as the planner sees them (collision-free approaches, gripper-body checks)."""
+    def jaw_geometry(self, approach_standoff: float = DEFAULT_APPROACH_STANDOFF) -> JawGeometry:
+        """The boxes as the planner sees them (collision-free approaches, gripper-body checks), swept
+        over the simulators' approach from ``approach_standoff`` (m; sim.config.ProtocolConfig's)."""
         return JawGeometry(pad_thickness=self.pad_size[0], pad_width=self.pad_size[1],
                            pad_length=self.pad_size[2], palm_clearance=self.palm_clearance,
-                           palm_thickness=self.palm_thickness)
+                           palm_thickness=self.palm_thickness, approach_standoff=approach_standoff)
 
     @property
     def half_travel(self) -> float:

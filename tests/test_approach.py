@@ -2,42 +2,77 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
+import trimesh
 
 from planning.approach import JawGeometry, choose_approaches, clear_of, clearance_reference, gripper_boxes
 from planning.grasp import AntipodalConfig, GraspSet, sample_antipodal
+from planning.mesh import PrepareConfig, prepare_mesh
 from planning.noise import NoiseModel
 from planning.pf import estimate_pf
+from planning.sdf import SdfConfig
 
 JAWS = JawGeometry()
 
 
 def test_gripper_boxes_follow_the_profile():
-    centres, halves = gripper_boxes(0.10, JAWS)
+    centres, halves = gripper_boxes(0.10, JAWS.at_pose())
     lo, hi = centres - halves, centres + halves
     assert lo[0, 0] == pytest.approx(-0.058) and hi[0, 0] == pytest.approx(-0.05)   # -x pad, outside the opening
     assert hi[0, 2] == pytest.approx(0.02) and lo[0, 2] == pytest.approx(-0.035)     # tips 55 - 35 mm ahead
     assert hi[2, 2] == pytest.approx(-0.035) and lo[2, 2] == pytest.approx(-0.065)   # the palm behind its face
+    # Swept over the 60 mm approach, the palm reaches 60 mm further back; the pads are unchanged.
+    swept_c, swept_h = gripper_boxes(0.10, JAWS)
+    assert (swept_c - swept_h)[2, 2] == pytest.approx(-0.125) and (swept_c + swept_h)[2, 2] == pytest.approx(-0.035)
+    np.testing.assert_allclose((swept_c - swept_h)[:2], lo[:2])
 
 
-def test_branch_and_bound_matches_the_dense_reference(bunny):
-    grasps = sample_antipodal(bunny, AntipodalConfig(n_grasps=40), seed=8)
-    rng = np.random.default_rng(1)
-    approaches = grasps.approaches.copy()      # the sampler's (clear) approaches, and
-    for i in range(0, 40, 2):                  # random ones, many of them in collision
+def _swept_reference(obj, center, axis, approach, width, jaws, spacing=0.001):
+    """The slow reference for the swept check: the dense-grid minimum over the boxes at the grasp pose
+    moved back along the approach in 1 mm steps over the whole standoff."""
+    z = approach / np.linalg.norm(approach)
+    offsets = np.arange(0.0, jaws.approach_standoff + 1e-9, 0.001)
+    return min(clearance_reference(obj, center - d * z, axis, approach, width, jaws.at_pose(), spacing)
+               for d in offsets)
+
+
+def test_swept_check_matches_the_union_of_poses_along_the_approach(bunny):
+    grasps = sample_antipodal(bunny, AntipodalConfig(n_grasps=12, jaws=JAWS.at_pose()), seed=3)
+    rng = np.random.default_rng(5)
+    approaches = grasps.approaches.copy()
+    for i in range(0, 12, 2):                  # the sampler's approaches (clear at the pose) and random ones
         a = rng.normal(size=3)
         approaches[i] = a - (a @ grasps.axes[i]) * grasps.axes[i]
-    ref = np.array([clearance_reference(bunny, c, v, a, grasps.width, JAWS)
+    ref = np.array([_swept_reference(bunny, c, v, a, grasps.width, JAWS, spacing=0.002)
                     for c, v, a in zip(grasps.centers, grasps.axes, approaches)])
-    assert (ref < 0).sum() >= 5 and (ref > 0.002).sum() >= 5
-    for margin in (-0.001, 0.0, 0.003):
-        fast = clear_of(bunny, grasps.centers, grasps.axes, approaches, grasps.width, JAWS, margin)
-        # They may differ only where the dense grid (1 mm) and the bound (0.5 mm) resolve the
-        # same surface differently: within 1.2 mm of the margin.
-        differ = fast != (ref >= margin)
-        assert (np.abs(ref[differ] - margin) < 1.2e-3).all()
-        assert differ.mean() <= 0.1
+    fast = clear_of(bunny, grasps.centers, grasps.axes, approaches, grasps.width, JAWS, 0.0)
+    differ = fast != (ref >= 0.0)
+    assert (ref < 0).any() and (ref > 0.002).any()
+    # A 2 mm reference grid may miss up to ~1.7 mm of overlap that the bound resolves.
+    assert (np.abs(ref[differ]) < 2e-3).all() and differ.mean() <= 0.2
+
+
+def test_a_palm_that_would_sweep_through_the_object_is_not_clear():
+    # A 40 mm cube under a plate 95-105 mm above its centre, joined by a post at the side: grasped across
+    # the cube from above, the palm (35-65 mm above the grasp at the pose) is clear of the plate, but on
+    # the way in from 60 mm back it passes through it.
+    cube = trimesh.creation.box((0.04, 0.04, 0.04))
+    plate = trimesh.creation.box((0.14, 0.03, 0.01), trimesh.transformations.translation_matrix([0.0, 0, 0.10]))
+    post = trimesh.creation.box((0.01, 0.03, 0.10), trimesh.transformations.translation_matrix([0.065, 0, 0.05]))
+    bar = trimesh.creation.box((0.05, 0.01, 0.01), trimesh.transformations.translation_matrix([0.04, 0, 0.0]))
+    obj = prepare_mesh(trimesh.boolean.union([cube, plate, post, bar]), "gantry",
+                       PrepareConfig(sdf=SdfConfig(resolution=96)))
+    rot, shift = obj.transform[:3, :3], obj.transform[:3, 3]
+    centre = (rot @ np.zeros(3) + shift)[None]
+    axis = (rot @ [0.0, 1.0, 0.0])[None]             # closing across the cube's y faces, clear of the bar
+    down = (rot @ [0.0, 0.0, -1.0])[None]
+    assert clear_of(obj, centre, axis, down, 0.10, JAWS.at_pose(), 0.0)[0]
+    assert not clear_of(obj, centre, axis, down, 0.10, JAWS, 0.0)[0]
+    # A 29 mm standoff stops short of the plate (the back of the palm reaches 94 mm): clear again.
+    assert clear_of(obj, centre, axis, down, 0.10, dataclasses.replace(JAWS, approach_standoff=0.029), 0.0)[0]
 
 
 def test_box_clearance_levels(box):
