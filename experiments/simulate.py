@@ -147,7 +147,8 @@ def simulate_run(label_dir: Path, out: Path, engines: list[str], n_draws: int, c
                         "assets_wall_seconds": time.perf_counter() - start}
                 if todo:
                     gs = grasps_from_table(g_rows)
-                    with open_session(engine, obj, assets, config) as session:
+                    with open_session(engine, obj, assets, config,
+                                      friction_mean=label_config.noise.friction_mean) as session:
                         for first, last in todo:
                             ids = grasp_ids[first:last]
                             draws = draws_for_grasps(label_config.noise, label_config.seed, name, ids, draw_ids)
@@ -250,7 +251,8 @@ def replay(label_dir: Path, name: str, grasp_id: int, draw: int | None, engine: 
         d = draws_for_grasps(label_config.noise, label_config.seed, name, [grasp_id], [draw])
     obj = load_prepared(Path(label_dir) / "objects" / name / "prepared")
     assets = collision_assets(obj, cache_dir, config.decomposition)
-    with open_session(engine, obj, assets, config, visual=True) as session:
+    with open_session(engine, obj, assets, config, visual=True,
+                      friction_mean=label_config.noise.friction_mean) as session:
         return record_trial(session, grasp, d.object_pose[0, 0], d.gripper_offset[0, 0], d.friction[0, 0], out)
 
 

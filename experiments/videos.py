@@ -41,7 +41,8 @@ def render_draws(run: Path, config, picks: pd.DataFrame, out: Path, cache_dir: P
         sim_config = conditions[(row.engine, row.variant, row.protocol)]
         obj = load_prepared(run / "objects" / row.object / "prepared")
         assets = collision_assets(obj, cache_dir, sim_config.decomposition)
-        with open_session(row.engine, obj, assets, sim_config, visual=True) as session:
+        with open_session(row.engine, obj, assets, sim_config, visual=True,
+                          friction_mean=config.label.noise.friction_mean) as session:
             outcome, _ = record_trial(session, grasp, draws.object_pose[0, 0], draws.gripper_offset[0, 0],
                                       draws.friction[0, 0], path, video)
         videos[pos] = (path, outcome.outcome)

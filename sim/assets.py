@@ -32,7 +32,7 @@ from sim.config import DecompositionConfig
 from sim.decompose import decompose
 
 # Bump when the files written here change meaning, so old cache entries are not reused.
-ASSET_VERSION = 1
+ASSET_VERSION = 2
 DEFAULT_CACHE_DIR = Path("results") / "cache" / "collision"
 OBJECT_RGBA = (0.85, 0.55, 0.3, 1.0)
 
@@ -47,7 +47,12 @@ class CollisionAssets:
     from planning); method "coacd" or "convex-hull"; fell_back and reason:
     whether and why CoACD was replaced by the convex hull; seconds: the
     decomposition's wall time when it was made; cached: this call found it on
-    disk; key: the cache key.
+    disk; key: the cache key. outside_fraction: the pieces' volume outside the
+    true surface / the object's volume; max_outside_distance: their vertices'
+    largest distance outside it (m); max_outside_depth: the deepest point of
+    the pieces outside it (m); refinements: finer CoACD reruns made to
+    bring those within the decomposition config's bounds; flagged: still outside
+    them (sim.decompose.measure_fit).
     """
 
     folder: Path
@@ -62,6 +67,11 @@ class CollisionAssets:
     seconds: float
     cached: bool
     key: str
+    outside_fraction: float
+    max_outside_distance: float
+    max_outside_depth: float
+    refinements: int
+    flagged: bool
 
     @property
     def n_vertices(self) -> int:
@@ -89,7 +99,7 @@ def collision_assets(obj: PreparedObject, cache_dir: str | Path = DEFAULT_CACHE_
     folder = cache_dir / f"{obj.name}-{key[:16]}"
     if (folder / "assets.json").exists():
         return _read(folder, cached=True)
-    dec = decompose(obj.mesh, obj.watertight, config)
+    dec = decompose(obj, config)
     cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=cache_dir, prefix=f".{folder.name}."))
     try:
@@ -102,6 +112,9 @@ def collision_assets(obj: PreparedObject, cache_dir: str | Path = DEFAULT_CACHE_
         meta = {"key": key, "object": obj.name, "method": dec.method, "fell_back": dec.fell_back,
                 "reason": dec.reason, "seconds": dec.seconds, "coacd_params": dec.params,
                 "pieces": names, "piece_vertices": [len(p.vertices) for p in dec.pieces],
+                "outside_fraction": dec.fit.outside_fraction, "max_outside_distance": dec.fit.max_outside_distance,
+                "max_outside_depth": dec.fit.max_outside_depth,
+                "refinements": dec.refinements, "flagged": dec.flagged,
                 "config": dataclasses.asdict(config), "asset_version": ASSET_VERSION}
         (tmp / "assets.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
         try:
@@ -123,7 +136,11 @@ def _read(folder: Path, cached: bool) -> CollisionAssets:
     return CollisionAssets(folder=folder, pieces=pieces, piece_paths=paths, visual_path=folder / "visual.obj",
                            urdf_path=folder / "object.urdf", mjcf_path=folder / "object.xml",
                            method=meta["method"], fell_back=meta["fell_back"], reason=meta["reason"],
-                           seconds=meta["seconds"], cached=cached, key=meta["key"])
+                           seconds=meta["seconds"], cached=cached, key=meta["key"],
+                           outside_fraction=meta["outside_fraction"],
+                           max_outside_distance=meta["max_outside_distance"],
+                           max_outside_depth=meta["max_outside_depth"], refinements=meta["refinements"],
+                           flagged=meta["flagged"])
 
 
 def _vec(values) -> str:

@@ -7,10 +7,14 @@ moves with these numbers, so they are all recorded in a run's manifest.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from planning.approach import DEFAULT_APPROACH_STANDOFF
+
 Protocol = Literal["lift", "shake", "pull"]
+GripForceMode = Literal["relative", "absolute"]
 
 
 def _positive(owner: str, **values: float) -> None:
@@ -26,6 +30,10 @@ class ProtocolConfig:
     control_period: the engine-neutral loop's period; targets are updated and
         outcomes checked once per period (20 ms: the same outcomes as 10 ms on
         the bundled bunny, a quarter less wall time; time_of_loss resolves to it).
+    approach: True: the open gripper starts approach_standoff (m) behind the
+        grasp pose along its approach axis and moves in at approach_speed (m/s),
+        object free and gravity off, so contacts push the object; False: the
+        old protocol, the gripper is placed at the grasp pose (teleported).
     close_timeout: closing gives up this long after it starts (fingers still moving).
     settle_time: the fingers count as stalled after moving less than
         stall_speed for this long; in the final hold, an object creeping
@@ -39,15 +47,21 @@ class ProtocolConfig:
         pull_time: ramp-up and hold of each of the six pulls; pull_frame:
         "gripper" (+-x closing axis, +-y, +-z approach) or "world".
     loss_time: the object counts as lost after touching no part of the gripper this long.
-    max_slip: ... or after its centre moved this far in the palm frame.
+    max_slip (m), max_rotation (rad): the success bounds. Held requires that,
+        for the whole load phase, the object point that was at the grasp centre
+        when closing ended stays within max_slip of it in the palm frame, and the
+        object's rotation in the palm frame stays within max_rotation.
     start_penetration: a gripper part deeper than this in the object at the
-        start is start_in_collision.
+        start (the pregrasp pose) is start_in_collision.
     min_gap: a pad gap narrower than this after closing means the jaws closed on nothing.
     max_speed, max_angular_speed, max_penetration, max_palm_error (palm
         position off its target): past these the simulation is unstable.
     """
 
     control_period: float = 0.02
+    approach: bool = True
+    approach_standoff: float = DEFAULT_APPROACH_STANDOFF
+    approach_speed: float = 0.10
     close_timeout: float = 1.5
     settle_time: float = 0.05
     stall_speed: float = 0.005
@@ -64,7 +78,8 @@ class ProtocolConfig:
     pull_time: float = 0.2
     pull_frame: Literal["gripper", "world"] = "gripper"
     loss_time: float = 0.05
-    max_slip: float = 0.05
+    max_slip: float = 0.02
+    max_rotation: float = math.radians(15.0)
     start_penetration: float = 0.001
     min_gap: float = 0.001
     max_speed: float = 10.0
@@ -76,12 +91,17 @@ class ProtocolConfig:
         _positive("protocol", control_period=self.control_period, close_timeout=self.close_timeout,
                   settle_time=self.settle_time, stall_speed=self.stall_speed,
                   settle_speed=self.settle_speed, lift_speed=self.lift_speed,
-                  loss_time=self.loss_time, max_slip=self.max_slip, max_speed=self.max_speed,
+                  loss_time=self.loss_time, max_slip=self.max_slip, max_rotation=self.max_rotation,
+                  approach_speed=self.approach_speed, max_speed=self.max_speed,
                   max_angular_speed=self.max_angular_speed, max_penetration=self.max_penetration,
                   max_palm_error=self.max_palm_error,
                   shake_frequency=self.shake_frequency, pull_time=self.pull_time)
         if self.lift_height < 0 or self.hold_time < 0 or self.pull_ramp < 0 or self.shake_cycles < 0:
             raise ValueError("protocol lift_height, hold_time, pull_ramp and shake_cycles must be non-negative")
+        if self.approach_standoff < 0:
+            raise ValueError(f"protocol.approach_standoff must be non-negative, got {self.approach_standoff}")
+        if not self.pull_multiple > 0:
+            raise ValueError(f"protocol.pull_multiple must be positive, got {self.pull_multiple}")
         if self.pull_frame not in ("gripper", "world"):
             raise ValueError(f"protocol.pull_frame must be 'gripper' or 'world', got {self.pull_frame!r}")
 
@@ -167,6 +187,15 @@ class DecompositionConfig:
     mcts_iterations, mcts_depth, mcts_nodes, resolution: CoACD's search budget.
     time_limit: seconds before giving up on CoACD and using the convex hull.
     seed: CoACD's random seed (fixed: the same mesh gives the same pieces).
+    max_outside_fraction, max_outside_distance (m): the bounds on how far the pieces
+        may stray outside the true object (their volume outside its surface as a
+        fraction of its volume; their vertices' largest distance outside it). The
+        distance bound is twice the trial's start_penetration: an added layer thinner
+        than that cannot turn a clear start into a collision by itself; 5 % of the
+        volume is an added layer of under 1 mm on a household object.
+    refinements: while the fit exceeds a bound, CoACD runs again at half the
+        threshold and twice the pieces, this many times at most (the best fit is
+        kept; one still outside the bounds is flagged in assets.json).
     """
 
     threshold: float = 0.08
@@ -179,6 +208,9 @@ class DecompositionConfig:
     resolution: int = 1000
     time_limit: float = 120.0
     seed: int = 0
+    max_outside_fraction: float = 0.05
+    max_outside_distance: float = 0.002
+    refinements: int = 2
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.threshold <= 1.0:
@@ -189,7 +221,10 @@ class DecompositionConfig:
             raise ValueError("decomposition.max_hulls must be >= 1 and max_hull_vertices >= 4")
         if min(self.mcts_iterations, self.mcts_depth, self.mcts_nodes, self.resolution) < 1:
             raise ValueError("decomposition MCTS settings and resolution must be >= 1")
-        _positive("decomposition", time_limit=self.time_limit)
+        _positive("decomposition", time_limit=self.time_limit, max_outside_fraction=self.max_outside_fraction,
+                  max_outside_distance=self.max_outside_distance)
+        if self.refinements < 0:
+            raise ValueError(f"decomposition.refinements must be non-negative, got {self.refinements}")
 
 
 @dataclass(frozen=True)
@@ -201,12 +236,21 @@ class SimConfig:
     gripper: a profile name in assets/grippers or a path to a TOML profile.
     torsion_patch_radius: radius a (m) of the pressed disc behind torsional
     friction; each engine's torsional coefficient is (2/3) mu a, the
-    "coupled" soft-finger model of planning.quality at the same radius.
+    "coupled" soft-finger model of planning.quality at the same radius;
+    with MuJoCo's condim 6, rolling friction is a / 4 (m, see rolling_coefficient).
+    grip_force_mode: "relative" (default): each finger squeezes with
+    grip_force_multiple times m g / (2 mu_mean), the force at which two pads
+    through the centre of mass just carry the weight at the noise model's mean
+    friction (planning.quality.grip_force_for), capped at the gripper's
+    grip_force; "absolute": grip_force N per finger (None: the gripper's maximum).
     """
 
     protocol: Protocol = "lift"
     gripper: str = "pr2"
     torsion_patch_radius: float = 0.005
+    grip_force_mode: GripForceMode = "relative"
+    grip_force_multiple: float = 1.5
+    grip_force: float | None = None
     timing: ProtocolConfig = field(default_factory=ProtocolConfig)
     mujoco: MujocoSettings = field(default_factory=MujocoSettings)
     bullet: BulletSettings = field(default_factory=BulletSettings)
@@ -217,7 +261,18 @@ class SimConfig:
             raise ValueError(f"protocol must be 'lift', 'shake' or 'pull', got {self.protocol!r}")
         if self.torsion_patch_radius < 0:
             raise ValueError(f"torsion_patch_radius must be non-negative, got {self.torsion_patch_radius}")
+        if self.grip_force_mode not in ("relative", "absolute"):
+            raise ValueError(f"grip_force_mode must be 'relative' or 'absolute', got {self.grip_force_mode!r}")
+        if not self.grip_force_multiple > 0:
+            raise ValueError(f"grip_force_multiple must be positive, got {self.grip_force_multiple}")
+        if self.grip_force is not None and not self.grip_force > 0:
+            raise ValueError(f"grip_force must be positive (N per finger), got {self.grip_force}")
 
     def torsional_coefficient(self, friction: float) -> float:
         """Torsional friction (m): torque limit per newton of normal force at sliding friction ``friction``."""
         return 2.0 / 3.0 * friction * self.torsion_patch_radius
+
+    def rolling_coefficient(self) -> float:
+        """Rolling friction (m) for MuJoCo's condim 6: the largest tilting moment per newton a pressed disc of
+        radius a carries before its (linear) pressure falls to zero at one edge, a / 4."""
+        return 0.25 * self.torsion_patch_radius

@@ -18,11 +18,17 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import dataclasses
+import logging
+
 import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
+from planning.mesh import PreparedObject
 from sim.config import DecompositionConfig
+
+log = logging.getLogger(__name__)
 
 # Pieces smaller than this (m^3) are slivers CoACD leaves at cuts; they add contacts, not shape.
 MIN_PIECE_VOLUME = 1e-9
@@ -33,12 +39,34 @@ COACD_LOG_LEVEL = "off"
 
 
 @dataclass(frozen=True)
+class Fit:
+    """How far a decomposition strays outside the true object (see :func:`measure_fit`).
+
+    outside_fraction: volume of the pieces outside the true surface / the object's volume.
+    max_outside_distance: the largest distance (m) of a piece vertex outside the true surface (0 if none).
+    max_outside_depth: the largest distance (m) from the true surface of any point of the pieces
+        outside it: how thick the added material gets, which vertices alone miss when a hull
+        bridges a concavity (a mug's cavity) between vertices on the surface.
+    """
+
+    outside_fraction: float
+    max_outside_distance: float
+    max_outside_depth: float
+
+    def within(self, config: DecompositionConfig) -> bool:
+        return (self.outside_fraction <= config.max_outside_fraction
+                and self.max_outside_distance <= config.max_outside_distance)
+
+
+@dataclass(frozen=True)
 class Decomposition:
     """Convex pieces (each a closed trimesh in the object frame, m) and how they were made.
 
     method: "coacd" or "convex-hull"; fell_back: CoACD failed or timed out;
     reason: why (empty when CoACD succeeded); params: the CoACD arguments
-    used; seconds: wall time.
+    used; seconds: wall time. fit: measured against the true object;
+    refinements: CoACD reruns at finer settings because the first fit exceeded the
+    bounds; flagged: the kept pieces still exceed them.
     """
 
     pieces: tuple[trimesh.Trimesh, ...]
@@ -47,6 +75,9 @@ class Decomposition:
     reason: str
     params: dict
     seconds: float
+    fit: Fit
+    refinements: int
+    flagged: bool
 
 
 def coacd_params(watertight: bool, config: DecompositionConfig) -> dict:
@@ -127,15 +158,106 @@ def convex_piece(points: np.ndarray, max_vertices: int) -> trimesh.Trimesh | Non
     return piece
 
 
-def decompose(mesh: trimesh.Trimesh, watertight: bool, config: DecompositionConfig) -> Decomposition:
-    """Convex pieces of a mesh: CoACD within config.time_limit, else the convex hull (recorded)."""
+# Grid points the grid estimate of the outside volume tests (about), over the pieces' bounding box.
+FIT_POINTS = 200_000
+# Points sampled on the outside region's surface (and the points of the grid estimate rechecked exactly)
+# for its largest distance from the object.
+DEPTH_SAMPLES = 4000
+
+
+def _inside_true(obj: PreparedObject, points: np.ndarray) -> np.ndarray:
+    """Points (N, 3) inside the true object: the mesh's own inside test when it is watertight, else the
+    sign of its SDF (the planner's repair of an open mesh)."""
+    if obj.watertight:
+        return obj.mesh.contains(points)
+    return obj.sdf(points) < 0
+
+
+def _distance_to_surface(obj: PreparedObject, points: np.ndarray) -> float:
+    """The largest exact distance (m) from points (N, 3) to the object's mesh (0 for none)."""
+    if not len(points):
+        return 0.0
+    _, dist, _ = trimesh.proximity.closest_point(obj.mesh, points)
+    return float(np.max(dist))
+
+
+def outside_grid(obj: PreparedObject, pieces, points: int = FIT_POINTS) -> tuple[float, float]:
+    """The pieces' volume outside the true object as a fraction of its volume, and the largest distance (m)
+    of that outside region from the surface, from a grid of about ``points`` points over the pieces'
+    bounding box (the inside test: _inside_true). Accurate to a fraction of a grid cell; it works on
+    meshes that are not watertight, where the exact boolean cannot."""
+    planes = [ConvexHull(p.vertices).equations for p in pieces]         # a x + b <= 0 inside
+    lo = np.min([p.bounds[0] for p in pieces], axis=0)
+    hi = np.max([p.bounds[1] for p in pieces], axis=0)
+    step = float(np.prod(hi - lo) / points) ** (1.0 / 3.0)
+    axes = [np.arange(a + 0.5 * step, b, step) for a, b in zip(lo, hi)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    in_pieces = np.zeros(len(grid), dtype=bool)
+    for piece, eq in zip(pieces, planes):
+        near = np.flatnonzero((grid >= piece.bounds[0]).all(axis=1) & (grid <= piece.bounds[1]).all(axis=1))
+        inside = np.ones(len(near), dtype=bool)
+        for a, b in zip(eq[:, :3], eq[:, 3]):       # plane by plane: no (points x planes) temporary
+            inside &= grid[near] @ a + b <= 0.0
+        in_pieces[near[inside]] = True
+    candidates = grid[in_pieces]
+    out = candidates[~_inside_true(obj, candidates)] if len(candidates) else candidates
+    fraction = len(out) * step ** 3 / float(obj.mass.volume)
+    # The SDF ranks the outside points; the deepest few are measured exactly.
+    deepest = out[np.argsort(obj.sdf(out))[-DEPTH_SAMPLES:]] if len(out) else out
+    return float(fraction), _distance_to_surface(obj, deepest)
+
+
+def outside_exact(obj: PreparedObject, pieces) -> tuple[float, float]:
+    """As :func:`outside_grid`, exactly, for a watertight mesh: the boolean difference (pieces' union minus
+    the object, manifold3d through trimesh), its volume, and its largest distance from the surface over
+    its vertices and DEPTH_SAMPLES points on its faces (seeded)."""
+    union = pieces[0] if len(pieces) == 1 else trimesh.boolean.union(list(pieces), engine="manifold")
+    diff = trimesh.boolean.difference([union, obj.mesh], engine="manifold")
+    if diff.is_empty or not len(diff.faces):
+        return 0.0, 0.0
+    samples, _ = trimesh.sample.sample_surface(diff, DEPTH_SAMPLES, seed=0)
+    depth = _distance_to_surface(obj, np.concatenate([diff.vertices, samples]))
+    return float(diff.volume / obj.mass.volume), depth
+
+
+def measure_fit(obj: PreparedObject, pieces: tuple[trimesh.Trimesh, ...] | list[trimesh.Trimesh]) -> Fit:
+    """How far the pieces stray outside the true object: the outside volume and depth (exact for a
+    watertight mesh, else from a grid against the SDF's inside), and the largest exact distance of a
+    piece vertex outside the surface."""
+    fraction = depth = None
+    if obj.watertight:
+        try:
+            fraction, depth = outside_exact(obj, pieces)
+        except (ValueError, RuntimeError) as exc:      # manifold3d refuses a mesh it cannot repair
+            log.info("%s: exact outside volume failed (%s); using the grid estimate", obj.name, exc)
+    if fraction is None:
+        fraction, depth = outside_grid(obj, pieces)
+    vertices = np.unique(np.concatenate([p.vertices for p in pieces]), axis=0)
+    distance = _distance_to_surface(obj, vertices[~_inside_true(obj, vertices)])
+    return Fit(fraction, distance, depth)
+
+
+def refined(config: DecompositionConfig, round_: int) -> DecompositionConfig:
+    """The settings of refinement round ``round_`` (1, 2, ...): each round halves the concavity threshold
+    (down to 0.01, CoACD's lower limit) and doubles the piece budget and the manifold pre-pass grid
+    (which is what thickens the thin walls of meshes that are not watertight)."""
+    scale = 2 ** round_
+    return dataclasses.replace(config, threshold=max(0.01, config.threshold / scale),
+                               max_hulls=config.max_hulls * scale,
+                               preprocess_resolution=min(1000, config.preprocess_resolution * scale))
+
+
+def _coacd_pieces(mesh: trimesh.Trimesh, watertight: bool, config: DecompositionConfig,
+                  time_limit: float) -> tuple[list[trimesh.Trimesh], dict, str]:
+    """CoACD's pieces (vertex-capped, slivers dropped) within time_limit s, the parameters used, and why
+    there are none ("" if there are)."""
     start = time.perf_counter()
     params = coacd_params(watertight, config)
-    parts, reason = run_coacd_limited(mesh.vertices, mesh.faces, params, config.time_limit)
+    parts, reason = run_coacd_limited(mesh.vertices, mesh.faces, params, time_limit)
     if parts is None and params["preprocess_mode"] == "off" and "crashed" in reason:
         # Watertight to trimesh is not always 2-manifold to CoACD: try once more with its repair pass.
         params = params | {"preprocess_mode": "on"}
-        remaining = config.time_limit - (time.perf_counter() - start)
+        remaining = time_limit - (time.perf_counter() - start)
         if remaining > 0:
             parts, retry_reason = run_coacd_limited(mesh.vertices, mesh.faces, params, remaining)
             reason = f"{reason}; with the repair pass: {retry_reason}" if parts is None else ""
@@ -144,9 +266,41 @@ def decompose(mesh: trimesh.Trimesh, watertight: bool, config: DecompositionConf
         pieces = [p for p in (convex_piece(v, config.max_hull_vertices) for v, _ in parts) if p is not None]
         if not pieces:
             reason = "CoACD pieces were all degenerate"
+    return pieces, params, reason
+
+
+def decompose(obj: PreparedObject, config: DecompositionConfig) -> Decomposition:
+    """Convex pieces of a prepared object's mesh: CoACD (each run within config.time_limit), measured
+    against the true object and run again at finer settings while the fit exceeds the bounds (at most
+    config.refinements rounds; the best fit is kept, and flagged if still outside them); else the convex
+    hull (recorded)."""
+    start = time.perf_counter()
+    pieces, params, reason = _coacd_pieces(obj.mesh, obj.watertight, config, config.time_limit)
     if pieces:
-        return Decomposition(tuple(pieces), "coacd", False, "", params, time.perf_counter() - start)
-    hull = convex_piece(mesh.vertices, config.max_hull_vertices)
+        fit = measure_fit(obj, pieces)
+        best, rounds = (fit, pieces, params), 0
+        while not best[0].within(config) and rounds < config.refinements:
+            rounds += 1
+            finer, finer_params, why = _coacd_pieces(obj.mesh, obj.watertight, refined(config, rounds),
+                                                     config.time_limit)
+            if not finer:
+                log.info("%s: refinement %d of the decomposition failed (%s)", obj.name, rounds, why)
+                break
+            finer_fit = measure_fit(obj, finer)
+            if finer_fit.outside_fraction < best[0].outside_fraction:
+                best = (finer_fit, finer, finer_params)
+        fit, pieces, params = best
+        flagged = not fit.within(config)
+        if flagged:
+            log.warning("%s: convex pieces exceed the fit bounds after %d refinements: %.1f %% of the volume "
+                        "outside the surface, a vertex %.1f mm out", obj.name, rounds,
+                        100 * fit.outside_fraction, 1e3 * fit.max_outside_distance)
+        return Decomposition(tuple(pieces), "coacd", False, "", params, time.perf_counter() - start, fit,
+                             rounds, flagged)
+    log.info("%s: convex hull instead of CoACD (%s)", obj.name, reason)
+    hull = convex_piece(obj.mesh.vertices, config.max_hull_vertices)
     if hull is None:
         raise ValueError("the mesh's convex hull is degenerate")
-    return Decomposition((hull,), "convex-hull", True, reason, params, time.perf_counter() - start)
+    fit = measure_fit(obj, [hull])
+    return Decomposition((hull,), "convex-hull", True, reason, params, time.perf_counter() - start, fit, 0,
+                         not fit.within(config))

@@ -49,9 +49,10 @@ class Engine(ABC):
     timestep: float
 
     @abstractmethod
-    def reset(self, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float) -> None:
+    def reset(self, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float, grip_force: float) -> None:
         """Start a trial: object at object_pose, gripper open at gripper_pose (palm target there too),
-        everything at rest, gravity off, no external force, object-finger friction ``friction``."""
+        everything at rest, gravity off, no external force, object-finger friction ``friction``, and the
+        fingers' force limit ``grip_force`` (N per finger) for this trial."""
 
     @abstractmethod
     def set_gravity(self, on: bool) -> None:
@@ -59,11 +60,12 @@ class Engine(ABC):
 
     @abstractmethod
     def set_palm_target(self, pose: np.ndarray) -> None:
-        """Where the palm is driven to (4, 4)."""
+        """Where the palm is driven to (4, 4): the target moves there from where it was at a constant rate
+        over the next step(n), so the palm is never jerked by a jump of its target (see TargetRamp)."""
 
     @abstractmethod
     def set_fingers(self, closing: bool) -> None:
-        """Close at the spec's speed, force-limited at its grip force, or stop (hold position)."""
+        """Close at the spec's speed, force-limited at the trial's grip force, or stop (hold position)."""
 
     @abstractmethod
     def set_object_force(self, force: np.ndarray) -> None:
@@ -78,6 +80,12 @@ class Engine(ABC):
         """The current snapshot."""
 
     @abstractmethod
+    def fingerprint(self) -> str:
+        """A digest (hex) of every number the engine simulates the current trial with: the compiled model
+        and its options (MuJoCo), or the physics parameters and every body's dynamics (PyBullet). Two
+        settings that give the same digest after the same reset simulate the same thing."""
+
+    @abstractmethod
     def render(self, width: int, height: int, look_at: np.ndarray, distance: float,
                azimuth: float, elevation: float) -> np.ndarray:
         """An off-screen RGB frame (height, width, 3) uint8 from an orbit camera (angles in degrees)."""
@@ -85,6 +93,49 @@ class Engine(ABC):
     @abstractmethod
     def close(self) -> None:
         """Free the engine's resources."""
+
+
+class TargetRamp:
+    """A palm target that moves from where it was to where it was last set, linearly in position and by
+    normalised linear interpolation of its quaternion (any component order), over the substeps of one
+    step(n) call.
+
+    Why: the protocol updates the target once per control period (20 ms). A target that jumps
+    by a lift's 5 mm per period makes the palm's constraint (MuJoCo's weld, Bullet's fixed
+    constraint) jerk it at tens of m/s^2 every period, and an object whose friction would carry
+    the lift's real acceleration slipped by 5-20 mm.
+    """
+
+    def __init__(self) -> None:
+        self.pos = np.zeros(3)
+        self.quat = np.array([1.0, 0.0, 0.0, 0.0])
+        self._from: tuple[np.ndarray, np.ndarray] | None = None
+
+    def jump(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        """Put the target at (pos (3,), quat (4,)) at once (at a reset)."""
+        self.pos, self.quat = np.asarray(pos, dtype=float).copy(), np.asarray(quat, dtype=float).copy()
+        self._from = None
+
+    def set(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        """The next target (pos (3,), quat (4,)), reached at the end of the next step(n)."""
+        quat = np.asarray(quat, dtype=float)
+        if quat @ self.quat < 0:              # the same rotation, on the near side of the double cover
+            quat = -quat
+        if self._from is None:
+            self._from = (self.pos, self.quat)
+        self.pos, self.quat = np.asarray(pos, dtype=float).copy(), quat.copy()
+
+    def substeps(self, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The targets at the ends of the n substeps of this step, positions (n, 3) and unit quaternions
+        (n, 4), or None if the target stands still."""
+        if self._from is None:
+            return None
+        (p0, q0), self._from = self._from, None
+        if np.array_equal(p0, self.pos) and np.array_equal(q0, self.quat):
+            return None
+        s = (np.arange(1, n + 1) / n)[:, None]
+        quats = (1.0 - s) * q0 + s * self.quat
+        return (1.0 - s) * p0 + s * self.pos, quats / np.linalg.norm(quats, axis=1, keepdims=True)
 
 
 def invert(pose: np.ndarray) -> np.ndarray:

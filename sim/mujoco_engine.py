@@ -20,6 +20,7 @@ which Python imports before this module.
 
 from __future__ import annotations
 
+import hashlib
 import os
 
 import mujoco
@@ -29,7 +30,7 @@ from planning.mesh import PreparedObject
 from planning.quality import GRAVITY
 from sim.assets import OBJECT_RGBA, CollisionAssets, add_object_body
 from sim.config import MujocoSettings, SimConfig
-from sim.engine import Engine, EngineState, quat_xyzw
+from sim.engine import Engine, EngineState, TargetRamp, quat_xyzw
 from sim.gripper import GripperSpec
 
 # Shadow maps larger than this fail in software EGL.
@@ -89,12 +90,14 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     palm.add_geom(gripper_class, name="palm", type=box, pos=spec.palm_center, size=np.asarray(spec.palm_size) / 2.0,
                   mass=spec.palm_mass, rgba=[0.2, 0.2, 0.25, 1.0])
     travel = spec.half_travel
-    # Critical damping of the finger servo (implicit in implicitfast, so it never destabilises).
-    damping = 2.0 * np.sqrt(settings.finger_kp * spec.finger_mass)
+    # The servo's critical damping sits inside the actuator, so that it is clipped with the force: a
+    # finger pressing on the object squeezes with exactly the grip force, and a weak servo still closes
+    # at the set speed. (As passive joint damping it dragged the fingers: at 5 N they closed at
+    # 5 / 63 m/s, and the stiff drag against the soft contact made them oscillate by 0.2-0.5 mm.)
+    servo_damping = 2.0 * np.sqrt(settings.finger_kp * spec.finger_mass)
     for k, axis in ((0, [1.0, 0.0, 0.0]), (1, [-1.0, 0.0, 0.0])):
         finger = palm.add_body(name=f"finger{k}", pos=spec.pad_center(k), gravcomp=1.0)
-        finger.add_joint(name=f"finger{k}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, range=[0.0, travel],
-                         damping=damping)
+        finger.add_joint(name=f"finger{k}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, range=[0.0, travel])
         finger.add_geom(gripper_class, name=f"pad{k}", type=box, size=np.asarray(spec.pad_size) / 2.0,
                         mass=spec.finger_mass, rgba=[0.3, 0.3, 0.35, 1.0])
     add_object_body(s, obj, [str(p) for p in assets.piece_paths], str(assets.visual_path) if visual else None,
@@ -109,7 +112,7 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     f = spec.grip_force
     for k in (0, 1):
         act = s.add_actuator(name=f"finger{k}", target=f"finger{k}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_intvelocity(kp=settings.finger_kp)
+        act.set_to_intvelocity(kp=settings.finger_kp, kv=servo_damping)
         act.actrange = [0.0, travel]
         act.forcerange = [-f, f]
     return s
@@ -138,19 +141,23 @@ class MujocoEngine(Engine):
         self._obj_qvel = m.jnt_dofadr[m.joint("object_free").id]
         self._palm_qpos = m.jnt_qposadr[m.joint("palm_free").id]
         self._finger_qpos = np.array([m.jnt_qposadr[m.joint(f"finger{k}").id] for k in (0, 1)])
+        self._rolling = config.rolling_coefficient() if config.mujoco.condim == 6 else 0.0
+        self._target = TargetRamp()
         self._renderer = None
 
-    def reset(self, object_pose, gripper_pose, friction):
+    def reset(self, object_pose, gripper_pose, friction, grip_force):
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         mu = float(friction)
-        m.geom_friction[self._object_geoms] = [mu, self.config.torsional_coefficient(mu), 0.0]
+        m.geom_friction[self._object_geoms] = [mu, self.config.torsional_coefficient(mu), self._rolling]
+        m.actuator_forcerange[:] = [-float(grip_force), float(grip_force)]
         m.opt.gravity[:] = 0.0
         d.qpos[self._obj_qpos:self._obj_qpos + 3] = object_pose[:3, 3]
         d.qpos[self._obj_qpos + 3:self._obj_qpos + 7] = _quat_wxyz(object_pose[:3, :3])
         d.qpos[self._palm_qpos:self._palm_qpos + 3] = gripper_pose[:3, 3]
         d.qpos[self._palm_qpos + 3:self._palm_qpos + 7] = _quat_wxyz(gripper_pose[:3, :3])
-        self.set_palm_target(gripper_pose)
+        self._target.jump(gripper_pose[:3, 3], _quat_wxyz(gripper_pose[:3, :3]))
+        d.mocap_pos[0], d.mocap_quat[0] = self._target.pos, self._target.quat
         d.ctrl[:] = 0.0
         mujoco.mj_forward(m, d)
 
@@ -158,8 +165,7 @@ class MujocoEngine(Engine):
         self.model.opt.gravity[:] = (0.0, 0.0, -GRAVITY if on else 0.0)
 
     def set_palm_target(self, pose):
-        self.data.mocap_pos[0] = pose[:3, 3]
-        self.data.mocap_quat[0] = _quat_wxyz(pose[:3, :3])
+        self._target.set(pose[:3, 3], _quat_wxyz(pose[:3, :3]))
 
     def set_fingers(self, closing):
         self.data.ctrl[:] = self.spec.closing_speed if closing else 0.0
@@ -168,7 +174,14 @@ class MujocoEngine(Engine):
         self.data.xfrc_applied[self._object_body, :3] = force
 
     def step(self, n):
-        mujoco.mj_step(self.model, self.data, nstep=n)
+        ramp = self._target.substeps(n)
+        if ramp is None:
+            mujoco.mj_step(self.model, self.data, nstep=n)
+            return
+        m, d = self.model, self.data
+        for pos, quat in zip(*ramp):
+            d.mocap_pos[0], d.mocap_quat[0] = pos, quat
+            mujoco.mj_step(m, d)
 
     def state(self) -> EngineState:
         d = self.data
@@ -195,6 +208,12 @@ class MujocoEngine(Engine):
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
             warning = "MuJoCo: bad acceleration (simulation diverged)"
         return EngineState(obj_pose, velocity, palm_pose, opening, pads, touching, penetration, warning)
+
+    def fingerprint(self):
+        # mj_saveModel writes the whole compiled model (options, geoms, friction, solver settings) as bytes.
+        buffer = np.zeros(mujoco.mj_sizeModel(self.model), dtype=np.uint8)
+        mujoco.mj_saveModel(self.model, None, buffer)
+        return hashlib.sha256(buffer.tobytes()).hexdigest()
 
     def render(self, width, height, look_at, distance, azimuth, elevation):
         if self._renderer is None or (self._renderer.width, self._renderer.height) != (width, height):

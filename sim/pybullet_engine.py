@@ -21,6 +21,9 @@ its warm-start impulses and friction anchors) survives from one trial to the nex
 
 from __future__ import annotations
 
+import hashlib
+import json
+
 import numpy as np
 import pybullet as pb
 
@@ -28,7 +31,7 @@ from planning.mesh import PreparedObject
 from sim.assets import CollisionAssets
 from sim.config import SimConfig
 from planning.quality import GRAVITY
-from sim.engine import Engine, EngineState, quat_xyzw
+from sim.engine import Engine, EngineState, TargetRamp, quat_xyzw
 from sim.gripper import GripperSpec
 
 # A contact point closer than this (m) counts as touching; Bullet also reports
@@ -64,9 +67,10 @@ class PybulletEngine(Engine):
         self.timestep = s.timestep
         self.client = pb.connect(pb.DIRECT)
         c = self.client
-        pb.setPhysicsEngineParameter(fixedTimeStep=s.timestep, numSolverIterations=s.solver_iterations,
-                                     numSubSteps=0, erp=s.erp, contactERP=s.contact_erp, frictionERP=s.erp,
-                                     deterministicOverlappingPairs=1, physicsClientId=c)
+        self._parameters = dict(fixedTimeStep=s.timestep, numSolverIterations=s.solver_iterations,
+                                numSubSteps=0, erp=s.erp, contactERP=s.contact_erp, frictionERP=s.erp,
+                                deterministicOverlappingPairs=1)
+        pb.setPhysicsEngineParameter(**self._parameters, physicsClientId=c)
         pb.setGravity(0, 0, 0, physicsClientId=c)
         flags = pb.URDF_USE_INERTIA_FROM_FILE
         self.object = pb.loadURDF(str(assets.urdf_path), flags=flags, physicsClientId=c)
@@ -77,9 +81,10 @@ class PybulletEngine(Engine):
         self.gripper = self._build_gripper(visual)
         self._palm_constraint = pb.createConstraint(self.gripper, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0],
                                                     [0, 0, 0], [0, 0, 0], physicsClientId=c)
-        gear = pb.createConstraint(self.gripper, 0, self.gripper, 1, pb.JOINT_GEAR, [1, 0, 0],
-                                   [0, 0, 0], [0, 0, 0], physicsClientId=c)
-        pb.changeConstraint(gear, gearRatio=-1, maxForce=10.0 * spec.grip_force, erp=0.2, physicsClientId=c)
+        self._gear = pb.createConstraint(self.gripper, 0, self.gripper, 1, pb.JOINT_GEAR, [1, 0, 0],
+                                         [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        self._grip_force = spec.grip_force
+        pb.changeConstraint(self._gear, gearRatio=-1, maxForce=10.0 * spec.grip_force, erp=0.2, physicsClientId=c)
         for link in (-1, 0, 1):
             pb.changeDynamics(self.gripper, link, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0,
                               physicsClientId=c)
@@ -97,6 +102,7 @@ class PybulletEngine(Engine):
         self._park()
         self._state_id = pb.saveState(physicsClientId=c)
         self._force = np.zeros(3)
+        self._target = TargetRamp()
 
     def _build_gripper(self, visual: bool) -> int:
         c, spec = self.client, self.spec
@@ -130,10 +136,12 @@ class PybulletEngine(Engine):
         pb.resetBasePositionAndOrientation(self.gripper, [0.0, 0.0, -100.0], [0, 0, 0, 1], physicsClientId=c)
         pb.performCollisionDetection(physicsClientId=c)
 
-    def reset(self, object_pose, gripper_pose, friction):
+    def reset(self, object_pose, gripper_pose, friction, grip_force):
         c = self.client
         pb.restoreState(self._state_id, physicsClientId=c)
         self._park()
+        self._grip_force = float(grip_force)
+        pb.changeConstraint(self._gear, gearRatio=-1, maxForce=10.0 * self._grip_force, erp=0.2, physicsClientId=c)
         mu = float(friction)
         pb.changeDynamics(self.object, -1, lateralFriction=mu,
                           spinningFriction=self.config.torsional_coefficient(mu), physicsClientId=c)
@@ -145,7 +153,8 @@ class PybulletEngine(Engine):
         pb.resetBaseVelocity(self.gripper, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         for joint in (0, 1):
             pb.resetJointState(self.gripper, joint, 0.0, 0.0, physicsClientId=c)
-        self.set_palm_target(gripper_pose)
+        self._target.jump(*_pos_quat(gripper_pose))
+        self._move_palm_constraint(self._target.pos, self._target.quat)
         self.set_gravity(False)
         self.set_fingers(False)
         self._force = np.zeros(3)
@@ -155,8 +164,10 @@ class PybulletEngine(Engine):
         pb.setGravity(0, 0, -GRAVITY if on else 0.0, physicsClientId=self.client)
 
     def set_palm_target(self, pose):
-        pos, quat = _pos_quat(pose)
-        pb.changeConstraint(self._palm_constraint, jointChildPivot=pos, jointChildFrameOrientation=quat,
+        self._target.set(*_pos_quat(pose))
+
+    def _move_palm_constraint(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        pb.changeConstraint(self._palm_constraint, jointChildPivot=pos.tolist(), jointChildFrameOrientation=quat.tolist(),
                             maxForce=self.config.bullet.palm_max_force, physicsClientId=self.client)
 
     def set_fingers(self, closing):
@@ -164,10 +175,10 @@ class PybulletEngine(Engine):
         for joint in (0, 1):
             if closing:
                 pb.setJointMotorControl2(self.gripper, joint, pb.POSITION_CONTROL, targetPosition=spec.half_travel,
-                                         maxVelocity=spec.closing_speed, force=spec.grip_force, physicsClientId=c)
+                                         maxVelocity=spec.closing_speed, force=self._grip_force, physicsClientId=c)
             else:
                 pb.setJointMotorControl2(self.gripper, joint, pb.VELOCITY_CONTROL, targetVelocity=0.0,
-                                         force=spec.grip_force, physicsClientId=c)
+                                         force=self._grip_force, physicsClientId=c)
 
     def set_object_force(self, force):
         self._force = np.asarray(force, dtype=float).copy()
@@ -175,7 +186,10 @@ class PybulletEngine(Engine):
     def step(self, n):
         c = self.client
         push = bool(np.any(self._force))
-        for _ in range(n):
+        ramp = self._target.substeps(n)
+        for k in range(n):
+            if ramp is not None:
+                self._move_palm_constraint(ramp[0][k], ramp[1][k])
             if push:
                 # Bullet clears external forces after every step.
                 com, _ = pb.getBasePositionAndOrientation(self.object, physicsClientId=c)
@@ -201,6 +215,15 @@ class PybulletEngine(Engine):
                     pads[point[3]] = True
                 penetration = max(penetration, -distance - COLLISION_MARGIN)
         return EngineState(obj_pose, np.array([*lin, *ang]), palm, opening, pads, touching, penetration)
+
+    def fingerprint(self):
+        # Bullet reports back only some engine parameters, so those it was given are recorded too.
+        c = self.client
+        bodies = {name: [pb.getDynamicsInfo(body, link, physicsClientId=c) for link in links]
+                  for name, body, links in (("object", self.object, (-1,)), ("gripper", self.gripper, (-1, 0, 1)))}
+        record = {"engine": pb.getPhysicsEngineParameters(physicsClientId=c), "set": self._parameters,
+                  "bodies": bodies, "grip_force": self._grip_force}
+        return hashlib.sha256(json.dumps(record, sort_keys=True, default=repr).encode()).hexdigest()
 
     def render(self, width, height, look_at, distance, azimuth, elevation):
         c = self.client

@@ -1,14 +1,24 @@
-"""The engine-neutral trial protocol and its outcome codes.
+"""The engine-neutral trial protocol, its stages and its outcome codes.
 
 A trial of grasp k under draw i:
 
-1. **start**: the object at the draw's perturbed pose, the gripper open at
-   G_k exp(nu) (the draw's gripper perturbation), friction = the draw's. A
-   gripper part deeper than ``start_penetration`` in the object: start_in_collision.
-2. **close** (gravity off, as force closure has no gravity): the coupled
-   fingers close at the spec's speed until they stall on the object. Pads
-   closing to ``min_gap``, or not both touching the object: missed.
-3. **load**, by protocol:
+1. **start**: the object at the draw's perturbed pose, the open gripper at
+   its pregrasp pose: ``approach_standoff`` behind G_k exp(nu) (the draw's
+   gripper pose) along its approach axis (z); friction = the draw's. The
+   pregrasp gripper overlapping the object by more than ``start_penetration``
+   (decided on the object's true geometry by ``start_clear``, the planner's
+   own check, planning.approach.clear_of): start_in_collision.
+2. **approach** (gravity off, object free): the palm moves in along the
+   approach axis at ``approach_speed`` to the grasp pose. Contacts push the
+   object; the trial records whether the gripper touched it and how far (m)
+   and how much (rad) the object moved. Stage "reached" when the palm arrives.
+   With ``approach = False`` the gripper starts at the grasp pose (the old,
+   teleporting protocol) and the trial starts here.
+3. **close** (gravity off, as force closure has no gravity): the coupled
+   fingers close at the spec's speed, force-limited at the trial's grip force,
+   until they stall on the object. Pads closing to ``min_gap``, no stall, or
+   not both touching the object: missed. Otherwise stage "closed".
+4. **load**, by protocol:
    - lift: gravity on; the palm rises ``lift_height`` (minimum-jerk profile,
      peak speed ``lift_speed``) and holds ``hold_time``.
    - shake: lift, then shake along world x, then world y, then twist about
@@ -16,18 +26,21 @@ A trial of grasp k under draw i:
    - pull: gravity stays off; six forces of ``pull_multiple`` times the
      object's weight, +x, -x, +y, -y, +z, -z (gripper or world frame), each
      ramped up, held and released in turn.
-   The object is lost when it touches no part of the gripper for ``loss_time``
-   or its centre has moved ``max_slip`` in the palm frame: dropped, with the
-   time of loss measured from the start of the load phase. In the final hold
-   (nothing moves the palm any more) an object that touches the gripper and
-   has crept slower than ``settle_speed`` for ``settle_time + loss_time`` is
-   held, and the trial stops there (``stop_early``).
-4. Throughout, non-finite state, speeds past the bounds, penetration past
-   ``max_penetration``, fingers outside their travel, the palm off its target
-   by ``max_palm_error``, or an engine warning: unstable (never held).
-
-Slip is the distance the object's centre moved in the palm frame from the
-end of closing to the end of the trial (or to the loss).
+   **Success criterion.** Measured in the palm frame from the end of closing:
+   slip is the distance the object point that sat at the grasp centre (the
+   palm frame's origin) has moved, rotation the angle of the object's
+   relative rotation. The trial is held (stage "held") only if, at every
+   control period of the whole load phase, slip <= ``max_slip``, rotation <=
+   ``max_rotation`` and the object has not been out of contact with the
+   gripper for ``loss_time``. The first violation is the loss: dropped, with
+   the time of loss from the start of the load phase and the phase it
+   happened in. In the final hold (nothing moves the palm any more) an
+   object that touches the gripper and has crept slower than
+   ``settle_speed`` for ``settle_time + loss_time`` is held, and the trial
+   stops there (``stop_early``).
+5. Throughout 2-4, non-finite state, speeds past the bounds, penetration
+   past ``max_penetration``, fingers outside their travel, the palm off its
+   target by ``max_palm_error``, or an engine warning: unstable (never held).
 """
 
 from __future__ import annotations
@@ -39,8 +52,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.config import ProtocolConfig, SimConfig
 from planning.quality import GRAVITY
+from sim.config import ProtocolConfig, SimConfig
 from sim.engine import Engine, EngineState, invert
 from sim.gripper import GripperSpec
 
@@ -53,33 +66,69 @@ OUTCOMES = (HELD, DROPPED, MISSED, START_IN_COLLISION, UNSTABLE)
 # Integer codes for arrays and tables: OUTCOME_CODES[name] and OUTCOMES[code].
 OUTCOME_CODES = {name: code for code, name in enumerate(OUTCOMES)}
 
+# The furthest stage a trial got to: nothing (start_in_collision, or unstable before
+# arriving), reached the grasp pose, closed on both pads, held under the load.
+STAGES = ("none", "reached", "closed", "held")
+STAGE_CODES = {name: code for code, name in enumerate(STAGES)}
+
+# An approach that moved the object by more than this (m, rad) touched it (nothing else acts on it then).
+PUSH_TOUCH = 1e-5
+PUSH_TOUCH_ANGLE = 1e-4
+
 PULL_DIRECTIONS = (("+x", 0, 1.0), ("-x", 0, -1.0), ("+y", 1, 1.0), ("-y", 1, -1.0), ("+z", 2, 1.0), ("-z", 2, -1.0))
 
 
 @dataclass(frozen=True)
 class TrialOutcome:
-    """What one trial did.
+    """What one trial did (SI units; "palm frame" = the gripper frame, origin at the grasp centre).
 
-    outcome: one of OUTCOMES. slip: m; slip_angle: rad (object rotation in
-    the palm frame over the same span). time_of_loss: s after the load phase
-    began, NaN unless dropped. phase: where the trial ended or the object was
-    lost ("start", "close", "lift", "hold", "shake-x", "shake-y", "twist",
-    "pull+x", ...). closed_gap: pad gap after closing (m, NaN if closing never
-    finished). sim_time: simulated seconds. detail: why, for unstable and missed.
+    outcome: one of OUTCOMES; stage: the furthest of STAGES reached.
+    slip (m), slip_angle (rad): the object's slip and rotation in the palm frame
+        (see the module docstring) at the end of the trial or at the loss;
+        slip_max, rotation_max: their largest values over the load phase
+        (NaN for trials that never reached it).
+    time_of_loss: s after the load phase began, NaN unless dropped.
+    phase: where the trial ended or the object was lost ("start", "approach",
+        "close", "lift", "hold", "shake-x", "shake-y", "twist", "pull+x", ...).
+    closed_gap: pad gap after closing (m, NaN if closing never finished).
+    sim_time: simulated seconds.
+    grip_force: the force each finger squeezed with (N).
+    approach_contact: the gripper touched the object before closing began
+        (during the approach: a contact at a control period, or the object moved
+        by more than PUSH_TOUCH / PUSH_TOUCH_ANGLE; with approach off, at the start);
+        push_distance (m), push_rotation (rad): how far the object's centre of
+        mass moved and how much it turned from the start to the end of the
+        approach (0 without an approach; NaN if it never ended).
+    start_overlap: the engine's deepest gripper-object overlap at the start (m),
+        on its own collision geometry (the convex pieces); start_in_collision
+        is decided on the true geometry, so this shows what the decomposition adds.
+    detail: why, for unstable, missed, start_in_collision and dropped.
     """
 
     outcome: str
+    stage: str
     slip: float
     slip_angle: float
+    slip_max: float
+    rotation_max: float
     time_of_loss: float
     phase: str
     closed_gap: float
     sim_time: float
+    grip_force: float
+    approach_contact: bool
+    push_distance: float
+    push_rotation: float
+    start_overlap: float
     detail: str = ""
 
     @property
     def code(self) -> int:
         return OUTCOME_CODES[self.outcome]
+
+    @property
+    def stage_code(self) -> int:
+        return STAGE_CODES[self.stage]
 
 
 @dataclass(frozen=True)
@@ -189,58 +238,142 @@ def _instability(s: EngineState, t: ProtocolConfig, spec: GripperSpec, palm_targ
     return ""
 
 
-def _relative_motion(rel0: np.ndarray, rel: np.ndarray) -> tuple[float, float]:
-    """Translation (m) and rotation angle (rad) between two object-in-palm poses."""
-    slip = float(np.linalg.norm(rel[:3, 3] - rel0[:3, 3]))
-    cos = (np.trace(rel0[:3, :3].T @ rel[:3, :3]) - 1.0) / 2.0
-    return slip, float(math.acos(min(1.0, max(-1.0, cos))))
+def lift_peak_acceleration(t: ProtocolConfig) -> float:
+    """The largest upward acceleration (m/s^2) of the lift: the minimum-jerk profile's peak, 10 / sqrt(3) h / T^2
+    over a lift of height h and duration T = 1.875 h / v (v = the peak speed)."""
+    if t.lift_height <= 0:
+        return 0.0
+    duration = 1.875 * t.lift_height / t.lift_speed
+    return 10.0 / math.sqrt(3.0) * t.lift_height / duration ** 2
+
+
+def _rotation_angle(r0: np.ndarray, r1: np.ndarray) -> float:
+    """Angle (rad) of the rotation r0^T r1 between two rotation matrices (3, 3)."""
+    cos = (np.trace(r0.T @ r1) - 1.0) / 2.0
+    return float(math.acos(min(1.0, max(-1.0, cos))))
+
+
+def _slip(rel0: np.ndarray, anchor: np.ndarray, rel: np.ndarray) -> tuple[float, float]:
+    """Slip (m) of the object point ``anchor`` (3,) (object frame; at the palm origin when rel0 was taken)
+    and rotation (rad), between two object-in-palm poses (4, 4)."""
+    point = rel[:3, :3] @ anchor + rel[:3, 3]
+    return float(np.linalg.norm(point)), _rotation_angle(rel0[:3, :3], rel[:3, :3])
 
 
 FrameHook = Callable[[Engine, float], None]
+# Whether the open gripper at a pose (4, 4, in the object's frame) is clear of the object's true geometry.
+StartCheck = Callable[[np.ndarray], bool]
+
+
+@dataclass
+class _Trial:
+    """The running record of one trial (filled in as it goes; frozen into a TrialOutcome at the end)."""
+
+    grip_force: float
+    start_overlap: float = 0.0
+    clock: float = 0.0
+    stage: str = "none"
+    approach_contact: bool = False
+    push_distance: float = 0.0
+    push_rotation: float = 0.0
+    slip: float = math.nan
+    slip_angle: float = math.nan
+    slip_max: float = math.nan
+    rotation_max: float = math.nan
+    closed_gap: float = math.nan
+
+    def done(self, outcome: str, phase: str, detail: str = "", time_of_loss: float = math.nan) -> TrialOutcome:
+        return TrialOutcome(outcome, self.stage, self.slip, self.slip_angle, self.slip_max, self.rotation_max,
+                            time_of_loss, phase, self.closed_gap, self.clock, self.grip_force,
+                            self.approach_contact, self.push_distance, self.push_rotation, self.start_overlap,
+                            detail)
+
+
+def pregrasp_pose(gripper_pose: np.ndarray, t: ProtocolConfig) -> np.ndarray:
+    """Where the open gripper starts (4, 4): approach_standoff behind ``gripper_pose`` along its approach
+    axis (its z), or the grasp pose itself when the approach is off."""
+    if not t.approach or t.approach_standoff == 0:
+        return gripper_pose.copy()
+    return _translated(gripper_pose, -t.approach_standoff * gripper_pose[:3, 2])
 
 
 def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float,
-              spec: GripperSpec, config: SimConfig, mass: float, on_tick: FrameHook | None = None,
+              spec: GripperSpec, config: SimConfig, mass: float, grip_force: float, start_clear: StartCheck,
+              com: np.ndarray | None = None, on_tick: FrameHook | None = None,
               stop_early: bool = True) -> TrialOutcome:
     """Run one trial (see the module docstring) and classify it.
 
-    object_pose, gripper_pose: (4, 4) world poses; friction: object-finger
-    coefficient; mass: the object's mass (kg), for the pull forces. on_tick
-    is called with (engine, sim time) at the start and after every control
-    period (for video). stop_early=False simulates the whole schedule even
-    after the outcome is decided (replays show the fall).
+    object_pose, gripper_pose: (4, 4) world poses (gripper_pose: at the grasp;
+    the trial starts at its pregrasp pose); friction: object-finger coefficient;
+    mass: the object's mass (kg), for the pull forces; grip_force: N per finger;
+    start_clear: the true-geometry check of the pregrasp pose (object frame);
+    com: (3,) the centre of mass in the object frame (m), where the push is
+    measured (default the frame origin). on_tick is called with (engine, sim
+    time) at the start and after every control period (for video).
+    stop_early=False simulates the whole schedule even after the outcome is
+    decided (replays show the fall).
     """
     t = config.timing
     n = max(1, int(round(t.control_period / engine.timestep)))
     dt = n * engine.timestep
-    engine.reset(object_pose, gripper_pose, friction)
-    clock = 0.0
+    start = pregrasp_pose(np.asarray(gripper_pose, dtype=float), t)
+    engine.reset(object_pose, start, friction, grip_force)
+    rec = _Trial(grip_force=float(grip_force))
     s = engine.state()
+    rec.start_overlap = float(s.penetration)
     if on_tick:
-        on_tick(engine, clock)
-    nan = float("nan")
+        on_tick(engine, rec.clock)
 
-    def done(outcome, phase, slip=nan, angle=nan, loss=nan, gap=nan, detail=""):
-        return TrialOutcome(outcome, slip, angle, loss, phase, gap, clock, detail)
+    def tick(target: np.ndarray) -> str:
+        """Step one control period with the palm driven to ``target``; the instability found ("" if none)."""
+        engine.step(n)
+        rec.clock += dt
+        nonlocal s
+        s = engine.state()
+        if on_tick:
+            on_tick(engine, rec.clock)
+        return _instability(s, t, spec, target)
 
-    if s.penetration > t.start_penetration:
-        return done(START_IN_COLLISION, "start", detail=f"{s.penetration * 1e3:.2f} mm deep at the start")
+    if not start_clear(invert(object_pose) @ start):
+        return rec.done(START_IN_COLLISION, "start", f"the open gripper overlaps the object by more than "
+                                                      f"{t.start_penetration * 1e3:.2g} mm at the start")
     if not s.finite:
-        return done(UNSTABLE, "start", detail="non-finite state")
+        return rec.done(UNSTABLE, "start", "non-finite state")
 
     engine.set_gravity(False)
+    engine.set_fingers(False)
+    rec.approach_contact = bool(s.gripper_contact)
+    if t.approach and t.approach_standoff > 0:
+        anchor = np.zeros(3) if com is None else np.asarray(com, dtype=float)
+        begin = s.object_pose.copy()
+        travel = t.approach_standoff
+        steps = max(1, int(math.ceil(travel / (t.approach_speed * dt))))
+        for k in range(1, steps + 1):
+            target = _translated(start, (k / steps) * travel * start[:3, 2])
+            engine.set_palm_target(target)
+            problem = tick(target)
+            if problem:
+                rec.push_distance = rec.push_rotation = math.nan
+                return rec.done(UNSTABLE, "approach", problem)
+            rec.approach_contact |= bool(s.gripper_contact)
+        before = begin[:3, :3] @ anchor + begin[:3, 3]
+        after = s.object_pose[:3, :3] @ anchor + s.object_pose[:3, 3]
+        rec.push_distance = float(np.linalg.norm(after - before))
+        rec.push_rotation = _rotation_angle(begin[:3, :3], s.object_pose[:3, :3])
+        # Contact is sampled once per control period, and a brief knock between two samples leaves the
+        # object drifting; with gravity off only the gripper can have moved it.
+        rec.approach_contact |= rec.push_distance > PUSH_TOUCH or rec.push_rotation > PUSH_TOUCH_ANGLE
+    rec.stage = "reached"
+
     engine.set_fingers(True)
     stalled, last_gap = 0.0, s.opening
     closed = False
-    while clock < t.close_timeout:
-        engine.step(n)
-        clock += dt
-        s = engine.state()
-        if on_tick:
-            on_tick(engine, clock)
-        problem = _instability(s, t, spec, gripper_pose)
+    elapsed = 0.0
+    while elapsed < t.close_timeout:
+        problem = tick(gripper_pose)
+        elapsed += dt
         if problem:
-            return done(UNSTABLE, "close", detail=problem)
+            return rec.done(UNSTABLE, "close", problem)
         if s.opening < t.min_gap:
             break
         stalled = stalled + dt if abs(s.opening - last_gap) < t.stall_speed * dt else 0.0
@@ -248,49 +381,57 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
         if stalled >= t.settle_time:
             closed = True
             break
-    gap = s.opening
+    rec.closed_gap = float(s.opening)
     if not closed or s.opening < t.min_gap or not s.pad_contact.all():
         why = ("the pads closed on each other" if s.opening < t.min_gap else
                "the fingers were still moving" if not closed else
                f"pad contact {s.pad_contact.astype(int).tolist()} after closing")
-        return done(MISSED, "close", gap=gap, detail=why)
+        return rec.done(MISSED, "close", why)
+    rec.stage = "closed"
 
     rel0 = invert(s.palm_pose) @ s.object_pose
-    load_start = clock
-    lost_for, slip, angle = 0.0, 0.0, 0.0
-    loss_time, loss_phase, phase = nan, "", "close"
+    anchor = invert(rel0)[:3, 3]              # the object point at the grasp centre, in the object frame
+    load_start = rec.clock
+    rec.slip = rec.slip_angle = rec.slip_max = rec.rotation_max = 0.0
+    lost_for = 0.0
+    loss_time, loss_phase, loss_why, phase = math.nan, "", "", "close"
     still_for, last_slip, last_angle = 0.0, 0.0, 0.0
     for cmd in schedule(config.protocol, s.palm_pose.copy(), t, mass * GRAVITY):
         engine.set_gravity(cmd.gravity)
         engine.set_palm_target(cmd.palm)
         engine.set_object_force(cmd.force)
-        engine.step(n)
-        clock += dt
+        problem = tick(cmd.palm)
         phase = cmd.phase
-        s = engine.state()
-        if on_tick:
-            on_tick(engine, clock)
         if not math.isnan(loss_time):
             continue                      # decided; a replay keeps showing the fall
-        problem = _instability(s, t, spec, cmd.palm)
         if problem:
-            return done(UNSTABLE, phase, detail=problem, gap=gap)
-        slip, angle = _relative_motion(rel0, invert(s.palm_pose) @ s.object_pose)
+            return rec.done(UNSTABLE, phase, problem)
+        slip, angle = _slip(rel0, anchor, invert(s.palm_pose) @ s.object_pose)
+        rec.slip, rec.slip_angle = slip, angle
+        rec.slip_max, rec.rotation_max = max(rec.slip_max, slip), max(rec.rotation_max, angle)
         lost_for = 0.0 if s.gripper_contact else lost_for + dt
-        if lost_for >= t.loss_time or slip > t.max_slip:
-            loss_time = clock - load_start - (lost_for if lost_for >= t.loss_time else 0.0)
+        if lost_for >= t.loss_time or slip > t.max_slip or angle > t.max_rotation:
+            loss_time = rec.clock - load_start - (lost_for if lost_for >= t.loss_time else 0.0)
             loss_phase = phase
+            loss_why = (f"out of contact for {t.loss_time * 1e3:.3g} ms" if lost_for >= t.loss_time else
+                        f"slipped {slip * 1e3:.3g} mm (bound {t.max_slip * 1e3:.3g} mm)" if slip > t.max_slip
+                        else f"turned {math.degrees(angle):.3g} deg (bound {math.degrees(t.max_rotation):.3g} deg)")
             if stop_early:
                 break
             continue
         # In the final hold nothing moves the palm any more: an object that has stopped creeping
         # (and touches the gripper) stays held, so the rest of the hold decides nothing.
-        creeping = (abs(slip - last_slip) > t.settle_speed * dt or
-                    abs(angle - last_angle) > t.settle_speed / t.max_slip * dt)
+        # Rotation creeps when it would use up its bound as fast as slip at settle_speed would.
+        spin_limit = t.settle_speed * t.max_rotation / t.max_slip
+        creeping = (abs(slip - last_slip) > t.settle_speed * dt or abs(angle - last_angle) > spin_limit * dt)
         still_for = still_for + dt if phase == "hold" and s.gripper_contact and not creeping else 0.0
         last_slip, last_angle = slip, angle
-        if stop_early and still_for >= t.settle_time + t.loss_time:
+        # Stopping is safe only where creeping at those rates for a whole hold cannot cross a bound.
+        room = (slip + t.settle_speed * t.hold_time < t.max_slip and
+                angle + spin_limit * t.hold_time < t.max_rotation)
+        if stop_early and room and still_for >= t.settle_time + t.loss_time:
             break
     if not math.isnan(loss_time):
-        return TrialOutcome(DROPPED, slip, angle, loss_time, loss_phase, gap, clock)
-    return TrialOutcome(HELD, slip, angle, nan, phase, gap, clock)
+        return rec.done(DROPPED, loss_phase, loss_why, loss_time)
+    rec.stage = "held"
+    return rec.done(HELD, phase)

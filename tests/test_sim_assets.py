@@ -12,11 +12,12 @@ import pybullet as pb
 import pytest
 import trimesh
 
+from planning.corpus import generate
 from planning.mesh import PrepareConfig, prepare_mesh
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import DecompositionConfig
-from sim.decompose import convex_piece, run_coacd_limited
+from sim.decompose import convex_piece, measure_fit, outside_exact, outside_grid, refined, run_coacd_limited
 
 
 @pytest.fixture(scope="module")
@@ -77,3 +78,41 @@ def test_vertex_cap_is_enforced():
     assert len(piece.vertices) <= 20 and piece.is_watertight
     assert piece.volume > 0.6 * (4 / 3 * np.pi * 0.03 ** 3)
     assert convex_piece(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]]), 20) is None
+
+
+def test_fit_of_the_tubes_hull_is_its_bore(tube):
+    # The hull of a tube (24-sided, bore radius 20 mm, wall 10 mm) adds the bore: r_min^2 / (r_max^2 - r_min^2)
+    # = 0.8 of the tube's volume, 19.8 mm deep at the centre of its end faces (the bore's apothem); its
+    # vertices are the tube's own.
+    hull = convex_piece(tube.mesh.vertices, 200)
+    fit = measure_fit(tube, [hull])
+    assert fit.outside_fraction == pytest.approx(0.8, rel=1e-3)
+    assert 0.018 < fit.max_outside_depth <= 0.0199
+    assert fit.max_outside_distance == pytest.approx(0.0, abs=1e-9)
+    assert not fit.within(DecompositionConfig())
+
+
+@pytest.mark.parametrize("category", ["torus", "mug"])
+def test_grid_estimate_of_the_outside_volume_matches_the_exact_boolean(category, tmp_path):
+    obj = prepare_mesh(generate(category, 1, seed=7), category, PrepareConfig(sdf=SdfConfig(resolution=48)))
+    pieces = collision_assets(obj, tmp_path, DecompositionConfig(refinements=0)).pieces
+    exact, exact_depth = outside_exact(obj, pieces)
+    grid, grid_depth = outside_grid(obj, pieces)
+    assert exact > 0.01
+    assert grid == pytest.approx(exact, rel=0.15, abs=0.005)
+    assert grid_depth == pytest.approx(exact_depth, abs=0.001)
+
+
+def test_fit_is_recorded_and_a_decomposition_outside_the_bounds_is_refined_then_flagged(tmp_path, tube):
+    loose = collision_assets(tube, tmp_path, DecompositionConfig(refinements=0, max_outside_fraction=1.0,
+                                                                 max_outside_distance=0.01))
+    assert not loose.flagged and loose.refinements == 0
+    meta = json.loads((loose.folder / "assets.json").read_text())
+    for key in ("outside_fraction", "max_outside_distance", "max_outside_depth", "refinements", "flagged"):
+        assert meta[key] == getattr(loose, key)
+    # Bounds no decomposition meets: each refinement round runs, the best fit is kept, and it is flagged.
+    strict = collision_assets(tube, tmp_path, DecompositionConfig(refinements=1, max_outside_fraction=1e-6))
+    assert strict.refinements == 1 and strict.flagged
+    assert strict.outside_fraction <= loose.outside_fraction + 1e-12
+    assert refined(DecompositionConfig(), 2) == DecompositionConfig(threshold=0.02, max_hulls=64,
+                                                                    preprocess_resolution=120)

@@ -24,7 +24,7 @@ def test_video_has_one_frame_per_period(engine, tmp_path):
                                                                                    sdf=SdfConfig(resolution=24)))
     assets = collision_assets(obj, tmp_path / "cache")
     config = VideoConfig(width=160, height=128, fps=10)
-    with open_session(engine, obj, assets, SimConfig(), visual=True) as s:
+    with open_session(engine, obj, assets, SimConfig(), visual=True, friction_mean=0.5) as s:
         plain = s.run(GRASP, np.eye(4), np.eye(4), 0.05)
         outcome, n = record_trial(s, GRASP, np.eye(4), np.eye(4), 0.05, tmp_path / "v.mp4", config)
     # Filming runs the whole schedule (the fall is shown) but decides the same outcome.
