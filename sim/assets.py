@@ -191,7 +191,8 @@ def add_object_body(spec: "mujoco.MjSpec", obj: PreparedObject, piece_files: lis
         body.add_geom(default, name=f"{prefix}_piece_{k}", type=mujoco.mjtGeom.mjGEOM_MESH,
                       meshname=f"{prefix}_piece_{k}")
     if visual_file:
-        spec.add_mesh(name=f"{prefix}_visual", file=str(visual_file), inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+        spec.add_mesh(name=f"{prefix}_visual", file=str(visual_file),
+                      inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
         body.add_geom(name=f"{prefix}_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{prefix}_visual",
                       contype=0, conaffinity=0, group=1, rgba=OBJECT_RGBA)
     return body

@@ -28,7 +28,7 @@ from sim.assets import CollisionAssets, collision_assets
 from sim.config import SimConfig
 from sim.engine import Engine
 from sim.gripper import GripperSpec, check_width, load_gripper
-from sim.trial import OUTCOME_CODES, STAGE_CODES, FrameHook, TrialOutcome, run_trial
+from sim.trial import FrameHook, TrialOutcome, run_trial
 
 ENGINES = ("mujoco", "pybullet")
 

@@ -26,8 +26,8 @@ def _variants():
     out = []
     for variant in sim.get("variants", []):
         for engine in variant.get("engines") or ENGINES:
-            out.append(pytest.param(engine, build(SimConfig, base), build(SimConfig, apply_overrides(base, variant["set"])),
-                                    id=f"{variant['name']}-{engine}"))
+            changed = build(SimConfig, apply_overrides(base, variant["set"]))
+            out.append(pytest.param(engine, build(SimConfig, base), changed, id=f"{variant['name']}-{engine}"))
     return out
 
 

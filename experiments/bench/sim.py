@@ -3,7 +3,7 @@ built once and reset per trial, with the approach phase (the default) and withou
 protocol) side by side; and the share of a sweep's time that goes into convex decomposition (cold: CoACD
 runs and its fit is measured, refinements included; cached: read from disk).
 
-    .venv/bin/python -m experiments.bench.sim [--trials 60] [--grasps 12]
+    .venv/bin/python -m experiments.bench.sim [--trials 60] [--grasps 12] [--refinements N] [--cache DIR]
 
 Single process, single core. Targets (issue 9): 30 held trials/s in MuJoCo, 15 in PyBullet, with the approach.
 """
@@ -57,9 +57,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=60, help="trials per engine, object and protocol")
     parser.add_argument("--grasps", type=int, default=12, help="antipodal grasps per object")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="a collision cache to reuse (default: a fresh one, so 'cold' times CoACD)")
+    parser.add_argument("--refinements", type=int, default=None,
+                        help="decomposition refinement rounds (default: the config's); more pieces, slower steps")
     args = parser.parse_args()
     sources = {s.name: s for s in load_manifest()}
     approach = SimConfig(protocol="lift")
+    if args.refinements is not None:
+        approach = dataclasses.replace(approach, decomposition=dataclasses.replace(
+            approach.decomposition, refinements=args.refinements))
     teleport = dataclasses.replace(approach, timing=dataclasses.replace(approach.timing, approach=False))
     noise = NoiseModel()
     jaws = load_gripper(approach.gripper).jaw_geometry(approach.timing.approach_standoff)
@@ -70,7 +77,7 @@ def main() -> None:
     print(f"{'object':8s} {'engine':9s} {'protocol':9s} {'trials':>6s} {'trials/s':>9s} {'held/s':>8s} {'target':>7s} "
           f"{'ratio':>6s} {'build s':>8s} {'sim s/trial':>11s}  outcomes")
     with tempfile.TemporaryDirectory(prefix="dexsim-bench-") as tmp:
-        cache = Path(tmp)
+        cache = args.cache or Path(tmp)
         for name in OBJECTS:
             src = sources[name]
             obj = prepare_file(src.path, name, PrepareConfig(scale=src.scale))
