@@ -11,7 +11,8 @@ Contacts: only gripper-object pairs collide. The object's geoms have the
 higher priority, so MuJoCo takes their friction for every object contact:
 the object-finger coefficient is exactly the draw's (tested on a tilted
 pad). Torsional friction is (2/3) mu a (condim 4 or 6), rolling friction
-is off. Elliptic cones and impratio > 1 by default.
+a / 4 with condim 6 (off otherwise). Elliptic cones and impratio > 1 by default.
+The palm's target ramps over each control period's steps (sim.engine.TargetRamp).
 
 The model is built through mujoco.MjSpec element handles (scene_spec), and
 compiled once per engine. MUJOCO_GL is chosen by the sim package (sim/__init__.py),
@@ -127,8 +128,8 @@ class MujocoEngine(Engine):
                  visual: bool = False):
         self.spec = spec
         self.config = config
-        self.spec_model = scene_spec(obj, assets, spec, config.mujoco, visual)
-        self.model = self.spec_model.compile()
+        self.mjspec = scene_spec(obj, assets, spec, config.mujoco, visual)
+        self.model = self.mjspec.compile()
         self.data = mujoco.MjData(self.model)
         self.timestep = float(self.model.opt.timestep)
         m = self.model

@@ -17,6 +17,9 @@ contact gets exactly mu and (2/3) mu a (tested on a tilted pad).
 Each trial starts from restoreState of the state saved after loading, with
 the object and gripper first parked apart so that no contact manifold (with
 its warm-start impulses and friction anchors) survives from one trial to the next.
+The fingers' motor force and the gear's limit are set per trial (the trial's
+grip force); the palm constraint's pivot ramps over each control period's
+steps (sim.engine.TargetRamp).
 """
 
 from __future__ import annotations
