@@ -85,7 +85,7 @@ def replay(run: str | Path, name: str, grasp_id: int, draw: int | None, engine: 
          else draws_for_grasps(label.noise, label.seed, name, [grasp_id], [draw]))
     obj = load_prepared(run / "objects" / name / "prepared")
     assets = collision_assets(obj, cache_dir, settings.decomposition)
-    with open_session(engine, obj, assets, settings, visual=True) as session:
+    with open_session(engine, obj, assets, settings, visual=True, friction_mean=label.noise.friction_mean) as session:
         outcome, frames = record_trial(session, grasp, d.object_pose[0, 0], d.gripper_offset[0, 0],
                                        d.friction[0, 0], out, video)
     return Replay(Path(out), outcome, frames)
