@@ -36,7 +36,8 @@ from planning.noise import NOISE_CONDITIONS, NoiseModel, draws_for_grasps, strea
 from planning.pf import (DrawOutcomes, DrawPredictions, PFEstimate, PredictorConfig, evaluate_predictors,
                          gripper_clearance, summarise, summarise_predictors)
 from planning.quality import FrictionModel, grip_force_for
-from sim.config import ProtocolConfig
+from sim.config import SimConfig
+from sim.trial import lift_peak_acceleration
 from sim.gripper import DEFAULT_GRIPPER, load_gripper
 
 log = logging.getLogger(__name__)
@@ -112,17 +113,25 @@ class LabelConfig:
             raise ValueError(f"noise_conditions must hold 'full' and others of {', '.join(NOISE_CONDITIONS)}, "
                              f"each once; got {list(self.noise_conditions)}")
 
-    def for_gripper(self, gripper: str, protocol: ProtocolConfig = ProtocolConfig()) -> "LabelConfig":
-        """This config planned for the gripper profile ``gripper`` (a bundled name or a file):
-        its opening, its pad and palm boxes, its grip force as the predictors' cap, and the
-        lift acceleration of ``protocol``. Raises GripperError for a bad profile."""
-        spec = load_gripper(gripper)
-        jaws = spec.jaw_geometry()
+    def for_gripper(self, gripper: str) -> "LabelConfig":
+        """This config planned for the gripper profile ``gripper`` (a bundled name or a file), simulated
+        with the default settings (see for_simulation). Raises GripperError for a bad profile."""
+        return self.for_simulation(SimConfig(gripper=gripper))
+
+    def for_simulation(self, settings: SimConfig) -> "LabelConfig":
+        """This config planned for what ``settings`` simulates: the gripper's opening, its pad and palm
+        boxes swept over the approach, the grip-force rule (its maximum as the predictors' cap) and
+        the lift's acceleration. Raises GripperError for a bad gripper profile."""
+        spec = load_gripper(settings.gripper)
+        timing = settings.timing
+        jaws = spec.jaw_geometry(timing.approach_standoff if timing.approach else 0.0)
         return dataclasses.replace(
-            self, gripper=gripper, prepare=dataclasses.replace(self.prepare, gripper_width=spec.max_opening),
+            self, gripper=settings.gripper, grip_force_mode=settings.grip_force_mode,
+            grip_force_multiple=settings.grip_force_multiple, grip_force=settings.grip_force,
+            prepare=dataclasses.replace(self.prepare, gripper_width=spec.max_opening),
             sampler=dataclasses.replace(self.sampler, jaws=jaws),
             predictors=dataclasses.replace(self.predictors, jaws=jaws, grip_force=spec.grip_force,
-                                           lift_acceleration=lift_acceleration(protocol)))
+                                           lift_acceleration=lift_peak_acceleration(timing)))
 
     def noise_model(self, condition: str) -> NoiseModel:
         """The noise model of one of the run's noise conditions."""
@@ -136,15 +145,6 @@ class LabelConfig:
         else:
             force = self.grip_force or cap
         return dataclasses.replace(self.predictors, grip_force=force)
-
-
-def lift_acceleration(protocol: ProtocolConfig) -> float:
-    """The largest upward acceleration (m/s^2) of the protocol's minimum-jerk lift of height h
-    at peak speed v: 5.77 h / T^2 with T = 1.875 h / v (0 without a lift)."""
-    if protocol.lift_height <= 0:
-        return 0.0
-    duration = 1.875 * protocol.lift_height / protocol.lift_speed
-    return 10.0 / np.sqrt(3.0) * protocol.lift_height / duration ** 2
 
 
 def resolve_label_config(mapping: dict | None) -> LabelConfig:

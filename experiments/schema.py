@@ -241,14 +241,31 @@ ASSETS = TableSpec("assets", "one per (object, decomposition settings): the coll
     Column("pieces", "int64", doc="convex pieces"),
     Column("vertices", "int64", doc="vertices over all pieces"),
     Column("seconds", "float64", "s", doc="decomposition wall time when it was made"),
+    Column("outside_fraction", "float64", doc="the pieces' volume outside the true surface, as a fraction of the "
+                                              "object's volume"),
+    Column("max_outside_distance", "float64", "m", doc="the pieces' vertices' largest distance outside the surface"),
+    Column("max_outside_depth", "float64", "m", doc="the deepest point of the pieces outside the surface"),
+    Column("refinements", "int64", doc="finer CoACD reruns made to bring the fit within the bounds"),
+    Column("flagged", "bool", doc="the fit is still outside decomposition.max_outside_fraction / _distance: the "
+                                  "simulated object is fatter than the true one"),
 ))
 
 TRIAL_COLUMNS = (
     OBJECT, GRASP_ID, NOISE, DRAW, *CONDITION,
     Column("outcome", "string", doc='"held", "dropped", "missed", "start_in_collision" or "unstable" (docs/sim.md)'),
-    Column("held", "bool", doc='outcome == "held": the simulated success'),
+    Column("held", "bool", doc='outcome == "held": the simulated success (within the slip and rotation bounds for '
+                               'the whole load phase)'),
+    Column("stage", "string", doc='the furthest stage reached: "none", "reached" (approach done), "closed" (both '
+                                  'pads on the object), "held" (under load)'),
     Column("slip", "float64", "m", "palm", doc="object centre's motion in the palm frame, end of closing to end of trial"),
     Column("slip_angle", "float64", "rad", "palm", doc="object's rotation in the palm frame over the same span"),
+    Column("slip_max", "float64", "m", "palm", doc="the largest slip over the load phase (the success bound's measure)"),
+    Column("rotation_max", "float64", "rad", "palm", doc="the largest rotation over the load phase"),
+    Column("grip_force", "float64", "N", doc="the force each finger squeezed with"),
+    Column("approach_contact", "bool", doc="the approach touched the object before closing"),
+    Column("push_distance", "float64", "m", doc="how far the approach moved the object"),
+    Column("push_rotation", "float64", "rad", doc="how far the approach turned the object"),
+    Column("start_overlap", "float64", "m", doc="the engine's own gripper-object overlap at the start pose"),
     Column("time_of_loss", "float64", "s", doc="after the load phase began; NaN unless dropped"),
     Column("closed_gap", "float64", "m", doc="pad gap after closing (NaN if closing never finished)"),
     Column("end_phase", "string", doc='where the trial ended or the object was lost ("start", "close", "lift", "hold", ...)'),

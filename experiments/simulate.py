@@ -30,7 +30,7 @@ from planning.mesh import load_prepared
 from sim.assets import collision_assets
 from sim.config import DecompositionConfig, SimConfig
 from sim.session import ENGINES, SimTask, run_task
-from sim.trial import OUTCOMES
+from sim.trial import OUTCOMES, STAGES
 
 log = logging.getLogger(__name__)
 
@@ -115,9 +115,16 @@ def assets_task(prepared: Path, cache_dir: Path, decomposition: DecompositionCon
     """Worker: the object's collision assets (decomposed now or found in the cache), as an assets row."""
     obj = load_prepared(prepared)
     a = collision_assets(obj, cache_dir, decomposition)
+    if a.flagged:
+        log.info("%s: the decomposition stays outside the true surface (%.1f %% of its volume, vertices up to "
+                 "%.1f mm out)", obj.name, 100 * a.outside_fraction, 1e3 * a.max_outside_distance)
     return schema.ASSETS.table({"object": [obj.name], "assets_key": [a.key], "method": [a.method],
                                 "fell_back": [a.fell_back], "reason": [a.reason], "pieces": [len(a.pieces)],
-                                "vertices": [a.n_vertices], "seconds": [a.seconds]})
+                                "vertices": [a.n_vertices], "seconds": [a.seconds],
+                                "outside_fraction": [a.outside_fraction],
+                                "max_outside_distance": [a.max_outside_distance],
+                                "max_outside_depth": [a.max_outside_depth], "refinements": [a.refinements],
+                                "flagged": [a.flagged]})
 
 
 def assets_stage(store: RunStore, executor: Executor, names: list[str], config: SimulationConfig,
@@ -193,8 +200,16 @@ def simulate_block(task: SimTask, noise: str, variant: str, protocol: str) -> pa
         "engine": [task.engine] * (k * m), "variant": [variant] * (k * m), "protocol": [protocol] * (k * m),
         "outcome": outcome,
         "held": np.array([o == "held" for o in outcome]),
+        "stage": [STAGES[c] for c in batch.stage.reshape(-1)],
         "slip": batch.slip.reshape(-1),
         "slip_angle": batch.slip_angle.reshape(-1),
+        "slip_max": batch.slip_max.reshape(-1),
+        "rotation_max": batch.rotation_max.reshape(-1),
+        "grip_force": batch.grip_force.reshape(-1),
+        "approach_contact": batch.approach_contact.reshape(-1),
+        "push_distance": batch.push_distance.reshape(-1),
+        "push_rotation": batch.push_rotation.reshape(-1),
+        "start_overlap": batch.start_overlap.reshape(-1),
         "time_of_loss": batch.time_of_loss.reshape(-1),
         "closed_gap": batch.closed_gap.reshape(-1),
         "end_phase": [str(p) for p in batch.phase.reshape(-1)],

@@ -162,7 +162,7 @@ def run_stage(store: RunStore, executor: Executor, stage: str, tasks: Iterable[T
             store.remove_chunk(FAILURES, _failure_id(stage, r.task.id))
         else:
             failure = TaskFailure(stage, r.task.id, dict(r.task.labels), r.attempts, r.error)
-            log.warning("%s task %s failed after %d attempts: %s", stage, r.task.id, r.attempts, r.error)
+            log.info("%s task %s failed after %d attempts: %s", stage, r.task.id, r.attempts, r.error)
             log.debug("%s", r.detail)
             store.write_chunk(FAILURES, _failure_id(stage, r.task.id), failure_table([failure]))
             result.failures.append(failure)

@@ -32,7 +32,6 @@ from experiments.simulate import (SimulationConfig, assets_stage, default_settin
                                   variant_configs, write_trial_tables)
 from experiments.stages import SILENT, Reporter, StageResult, TaskFailure, stored_failures
 from experiments.store import RunFolderError, RunStore, atomic_write_json, read_manifest
-from sim.gripper import load_gripper
 
 log = logging.getLogger(__name__)
 
@@ -91,11 +90,12 @@ def load_sweep_config(path: str | Path | None, overrides: list[str]) -> tuple[Sw
         raise ConfigError("label.prepare.gripper_width and label.sampler.jaws come from the gripper profile "
                           "in a sweep; set simulation.settings.gripper instead")
     config = build(SweepConfig, mapping)
-    gripper = default_settings(config.simulation).gripper
-    if "gripper" in planned and planned["gripper"] != gripper:
-        raise ConfigError(f"label.gripper ({planned['gripper']!r}) differs from simulation.settings.gripper "
-                          f"({gripper!r}); a sweep plans for the gripper it simulates: set only the latter")
-    config = dataclasses.replace(config, label=config.label.for_gripper(gripper))
+    settings = default_settings(config.simulation)
+    for key in ("gripper", "grip_force_mode", "grip_force_multiple", "grip_force"):
+        if key in planned and planned[key] != getattr(settings, key):
+            raise ConfigError(f"label.{key} ({planned[key]!r}) differs from simulation.settings.{key} "
+                              f"({getattr(settings, key)!r}); a sweep plans for what it simulates: set only the latter")
+    config = dataclasses.replace(config, label=config.label.for_simulation(settings))
     variant_configs(config.simulation)       # every simulation variant must build, before any work starts
     return config, base
 
@@ -173,10 +173,18 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
     if selection is not None:
         pinned["selection"] = to_dict(selection)
     if simulation is not None:
-        if default_settings(simulation).gripper != label.gripper:
+        settings = default_settings(simulation)
+        if settings.gripper != label.gripper:
             raise ConfigError(f"the labels were planned for gripper {label.gripper!r} but the simulation uses "
-                              f"{default_settings(simulation).gripper!r}; label again for that gripper")
-        load_gripper(label.gripper)
+                              f"{settings.gripper!r}; label again for that gripper")
+        planned = label.for_simulation(settings)
+        if planned.sampler.jaws != label.sampler.jaws:
+            log.warning("the labels' clearance check swept an approach of %.0f mm, the simulation's is %.0f mm: "
+                        "grasps the labels call clear may start in collision", 1e3 * label.sampler.jaws.approach_standoff,
+                        1e3 * planned.sampler.jaws.approach_standoff)
+        rule = ("grip_force_mode", "grip_force_multiple", "grip_force")
+        if any(getattr(planned, k) != getattr(label, k) for k in rule):
+            log.warning("the labels' load predictors assumed another grip force than the simulation squeezes with")
         pinned["simulation"] = simulation.pinned()
     stages: dict[str, StageResult] = {}
     with RunStore(out, RUN_KIND, pinned) as store, \

@@ -24,7 +24,6 @@ from sim.assets import collision_assets
 from sim.config import SimConfig
 from sim.gripper import check_width, load_gripper
 from sim.session import open_session
-from sim.trial import TrialOutcome
 from sim.video import VideoConfig, record_trial
 
 log = logging.getLogger(__name__)
@@ -34,10 +33,13 @@ VIDEO = VideoConfig(width=480, height=352)
 
 @dataclass(frozen=True)
 class Replay:
-    """A rendered trial: the mp4, the outcome seen on camera and the frames written."""
+    """A rendered trial: the mp4, what happened on camera (outcome name, slip in m, the phase it
+    ended in) and the frames written (-1: an existing video, its outcome from the run's table)."""
 
     path: Path
-    outcome: TrialOutcome
+    outcome: str
+    slip: float
+    phase: str
     frames: int
 
 
@@ -88,7 +90,7 @@ def replay(run: str | Path, name: str, grasp_id: int, draw: int | None, engine: 
     with open_session(engine, obj, assets, settings, visual=True, friction_mean=label.noise.friction_mean) as session:
         outcome, frames = record_trial(session, grasp, d.object_pose[0, 0], d.gripper_offset[0, 0],
                                        d.friction[0, 0], out, video)
-    return Replay(Path(out), outcome, frames)
+    return Replay(Path(out), outcome.outcome, outcome.slip, outcome.phase, frames)
 
 
 def render_trials(run: str | Path, picks: pd.DataFrame, out: str | Path, cache_dir: str | Path = DEFAULT_CACHE_DIR,
@@ -102,8 +104,7 @@ def render_trials(run: str | Path, picks: pd.DataFrame, out: str | Path, cache_d
     for row in picks.itertuples(index=False):
         path = out / video_name(row)
         if path.exists():
-            rendered.append(Replay(path, TrialOutcome(row.outcome, row.slip, row.slip_angle, row.time_of_loss,
-                                                      row.end_phase, row.closed_gap, row.sim_time), -1))
+            rendered.append(Replay(path, row.outcome, row.slip, row.end_phase, -1))
             continue
         settings = _condition(run, row.engine, row.variant, row.protocol)
         rendered.append(replay(run, row.object, int(row.grasp_id), int(row.draw), row.engine, path, settings,
@@ -120,7 +121,7 @@ def surprising_videos(run: str | Path, count: int, cache_dir: str | Path = DEFAU
     picks = surprising_draws(schema.read(run, schema.TRIALS), count)
     rendered = render_trials(run, picks, run / "report" / "videos", cache_dir)
     return [(f"{r.object} grasp {r.grasp_id} draw {r.draw}, {r.engine}/{r.variant}/{r.protocol}: "
-             f"P_F {r.pf:.2f}, {r.outcome} in the run, {v.outcome.outcome} on camera", v.path)
+             f"P_F {r.pf:.2f}, {r.outcome} in the run, {v.outcome} on camera", v.path)
             for r, v in zip(picks.itertuples(index=False), rendered)]
 
 

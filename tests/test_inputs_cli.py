@@ -149,10 +149,10 @@ def test_exported_grasps_imported_again_give_identical_labels_and_trials(tmp_pat
     np.testing.assert_allclose(b[xyz].to_numpy(), a[xyz].to_numpy(), atol=1e-9)
     np.testing.assert_array_equal(b.pf.to_numpy(), a.pf.to_numpy())
     ta, tb = (pd.read_parquet(r / "trials.parquet") for r in (run, other))
-    assert list(tb.outcome) == list(ta.outcome)
-    # Poses that went through a file differ in the last bits; contact dynamics amplify that to
-    # micrometres of slip, never to another outcome.
-    np.testing.assert_allclose(tb.slip.to_numpy(), ta.slip.to_numpy(), atol=1e-5)
+    assert list(tb.outcome) == list(ta.outcome) and list(tb.stage) == list(ta.stage)
+    # Poses that went through a file differ in their last bits (1e-16 m); the approach's and the
+    # closing's contact dynamics amplify that to a fraction of a millimetre of slip, not more.
+    np.testing.assert_allclose(tb.slip.to_numpy(), ta.slip.to_numpy(), atol=1e-3)
 
 
 def test_grasps_of_another_width_are_refused_in_one_line(tmp_path, capsys):

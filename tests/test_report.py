@@ -45,10 +45,11 @@ def _write_run(run, informative: bool, identical_engines: bool, clearance_matter
                                    **{f"{p}_t{c}": 0.0 for p in ("object_twist", "gripper_twist") for c in "xyz"},
                                    **{f"{p}_r{c}": 0.0 for p in ("object_twist", "gripper_twist") for c in "xyz"}})
     run.mkdir(parents=True)
-    # Written through the schema, the predictors this fixture does not model left null.
+    # Written through the schema; the columns this fixture does not model are left null.
     frame = pd.DataFrame(trials)
-    for c in schema.DRAW_PREDICTORS:
-        frame[c.name] = None
+    for name in schema.TRIALS.names:
+        if name not in frame:
+            frame[name] = None
     schema.TRIALS.from_frame(frame).to_pandas().to_parquet(run / "trials.parquet")
     pd.DataFrame(predictions).to_parquet(run / "predictions.parquet")
     pd.DataFrame(grasps).to_parquet(run / "grasps.parquet")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from experiments.cli import database, runs
+from experiments.cli import calibrate, database, runs
 from experiments.cli.common import EXIT_CODES_HELP, EXIT_FAILURES, EXIT_INTERRUPTED, EXIT_USAGE, error, setup_logging
 from experiments.errors import UsageError
 from planning.errors import InputError
@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     runs.register(sub)
     database.register(sub)
+    calibrate.register(sub)
     return parser
 
 

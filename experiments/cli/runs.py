@@ -104,8 +104,9 @@ def cmd_simulate(args) -> int:
             error(f"--grasps FILE goes with one mesh file, got {len(sources)} objects from {args.run}")
             return EXIT_USAGE
         sources = [dataclasses.replace(sources[0], grasps=str(args.grasps))]
+        settings.setdefault("gripper", DEFAULT_GRIPPER)
         label = LabelConfig(grasp_frame=args.grasp_frame or "", grasp_width_policy=args.width_policy,
-                            n_draws=max(100, args.draws)).for_gripper(settings.get("gripper", DEFAULT_GRIPPER))
+                            n_draws=max(100, args.draws)).for_simulation(build(SimConfig, settings))
     else:
         label, sources = label_of_run(args.run)
     settings.setdefault("gripper", label.gripper)
@@ -214,9 +215,8 @@ def cmd_replay(args) -> int:
     settings = build(SimConfig, _sim_settings(args)) if (args.config or args.set) else None
     r = replay(args.run, args.object, args.grasp, args.draw, args.engine, args.out, settings, args.cache)
     draw = f"draw {args.draw}" if args.draw is not None else "the nominal pose and mean friction"
-    o = r.outcome
-    print(f"{args.object} grasp {args.grasp}, {draw}, in {args.engine}: {o.outcome} "
-          f"(slip {o.slip * 1e3:.1f} mm, ended in {o.phase}); {r.frames} frames written to {relative(r.path)}")
+    print(f"{args.object} grasp {args.grasp}, {draw}, in {args.engine}: {r.outcome} "
+          f"(slip {r.slip * 1e3:.1f} mm, ended in {r.phase}); {r.frames} frames written to {relative(r.path)}")
     return EXIT_OK
 
 
