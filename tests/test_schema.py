@@ -35,8 +35,10 @@ def test_columns_are_cast_to_their_declared_types():
     t = schema.SELECTION.table({"object": ["a", "b"], "selector": ["all"] * 2, "grasp_id": np.array([1, 2], np.int32),
                                 "rank": [0, 1]})
     assert t.schema == schema.SELECTION.arrow_schema
-    nullable = schema.DRAWS.table({"object": ["a"], "grasp_id": [0], "noise": ["full"], "draw": [0], "friction": [0.5],
-                                   "contact": ["ok"], "closure": [True], "gripper_clear": [None]})
+    row = {c: [None] for c in schema.DRAWS.names} | {"object": ["a"], "grasp_id": [0], "noise": ["full"],
+                                                      "draw": [0], "friction": [0.5], "contact": ["ok"],
+                                                      "closure": [True]}
+    nullable = schema.DRAWS.table(row)
     assert nullable.column("gripper_clear").null_count == 1
 
 
