@@ -141,3 +141,11 @@ def test_replay_without_a_draw_says_it_used_the_nominal_pose(label_dir, tmp_path
 
 def test_frame_count_formula():
     assert expected_frames(2.0, 30) == 61 and expected_frames(0.0, 30) == 1 and expected_frames(0.99, 10) == 10
+
+
+def test_calibrate_prints_the_threshold_ratio_within_the_band(capsys):
+    assert main(["calibrate", "--engines", "mujoco", "--directions", "top", "--multiples", "3"]) == 0
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if line.startswith("mujoco"))
+    ratio = float(row.split()[4])
+    assert 0.9 <= ratio <= 1.15 and row.rstrip().endswith("yes")
