@@ -4,22 +4,25 @@ For held-out test objects it runs uniform allocation, Thompson sampling and Dex-
 (correlated Thompson sampling with CCBP priors from the N_n nearest of 0, 15, 150, 1,500
 prior objects) for many trials, and reports the normalised P_F of the returned grasp
 (its brute-force P_F over the best brute-force P_F among the candidates) against
-iteration.
+iteration, with bootstrap intervals over objects.
 
 The test objects are new: corpus objects of the database's categories with indices the
-database does not hold, plus objects of categories it does not hold at all (the drill,
-the paper's shape with no near neighbour). Each is prepared, sampled and labelled exactly
-as the database's objects are (its config, seed and noise), and embedded with the
-database's shape model. The prior objects are nested random subsets of the database.
-The kernel weights are chosen by grid search on database objects (validation split),
-each with the prior from its neighbours among the others (Section IV-C).
+database does not hold (for each of the ``test.corpus_seeds``), objects of categories it
+does not hold at all (the drill, the paper's shape with no near neighbour), and any mesh
+files of ``test.paths``. Each is prepared, sampled and labelled exactly as the database's
+objects are (its config, seed and noise; mesh files at their true size unless
+``test.rescale``), and embedded with the database's shape model. The prior objects are
+nested random subsets of the database. The kernel weights and the prior strength are
+chosen on database objects (``planning.planner.calibrate``: the grid search of Section
+IV-C and the empirical-Bayes fits), and the priors are built exactly as the planner
+builds them (``planning.planner.neighbour_sums``, ``planning.priors.strength_prior``).
 
 Stages, each resumable (a rerun redoes only what is missing):
 
-1. ``weights.json``: the grid search (or the configured weights).
-2. ``objects/<name>/setup.npz``: per test object, the candidate grasps, brute-force
-   closure of draws 0..truth_draws-1 (the bandits' n-th pull of grasp k is draw n, as in
-   ``dexsim label``), the CCBP prior per prior size and the K x K kernel.
+1. ``weights.json``: the calibration (or the configured weights) and the fitted strengths.
+2. ``objects/<name>/setup.npz``: per test object, the brute-force closure of draws
+   0..truth_draws-1 of its candidates (the bandits' n-th pull of grasp k is draw n, as in
+   ``dexsim label``), the kernel sums of its prior per prior size and the K x K kernel.
 3. ``chunks/runs/<object>__<method>.parquet``: every trial's returned grasp per iteration.
 4. ``curves.csv``, ``iterations.csv``, ``curves.png``, ``summary.json`` rebuilt from 2-3.
 
@@ -47,30 +50,49 @@ from experiments.executors import Executor, ExecutorConfig, Task
 from experiments.stages import SILENT, Reporter, TaskFailure, run_stage
 from experiments.store import RunFolderError, RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
-from planning.grasp import AntipodalConfig
 from planning.noise import stream_seed
-from planning.priors import (DEFAULT_SCALES, KernelWeights, PriorObject, ValidationObject, WeightGrid,
-                             fit_prior_scale, kernel_matrix, prior_sums, select_weights)
+from planning.planner import CalibrationConfig, calibrate, nearest_neighbours, neighbour_sums
+from planning.priors import (DEFAULT_CAPS, DEFAULT_SCALES, KernelWeights, PriorStrength, WeightGrid, kernel_matrix,
+                             strength_prior)
 
 BASELINES = ("uniform", "thompson", "bayes_ucb")
 log = logging.getLogger(__name__)
-_DEXNET = re.compile(r"^dexnet_(\d+)(_fitted)?$")
+_DEXNET = re.compile(r"^dexnet_(\d+)(_fitted|_capped)?$")
 LEVELS = (0.90, 0.95)
 RULES = ("lcb", "mean")
+GROUPS = ("known categories", "novel categories", "mesh files")
+BOOTSTRAP_REPS = 1000
 
 
 @dataclass(frozen=True)
 class SplitConfig:
     """Test objects: per_category new corpus objects of each database category (indices
-    from first_index on, corpus seed corpus_seed; categories: restrict to these, empty: all
-    corpus categories in the database), plus per_category objects of each novel category
-    (corpus categories the database must not hold)."""
+    from first_index on; categories: restrict to these, empty: all corpus categories in the
+    database) and novel_per_category (default: per_category) objects of each novel category
+    (corpus categories the database must not hold), for each corpus seed of corpus_seeds
+    (seed 0 keeps the corpus names, e.g. "drill_1000"; seed s > 0 appends "_s<s>"); plus
+    the mesh files of paths (files, folders of mesh files, or TOML manifests such as
+    assets/objects.toml), their coordinates times scale (manifests give their own), kept at
+    their true size unless rescale (then shrunk to fit the gripper as the database does)."""
 
     per_category: int = 1
     categories: tuple[str, ...] = ()
     novel_categories: tuple[str, ...] = ("drill",)
+    novel_per_category: int | None = None
     first_index: int = 1000
-    corpus_seed: int = 0
+    corpus_seeds: tuple[int, ...] = (0,)
+    paths: tuple[str, ...] = ()
+    scale: float = 1.0
+    rescale: bool = False
+
+    def __post_init__(self) -> None:
+        if self.per_category < 0 or (self.novel_per_category is not None and self.novel_per_category < 0):
+            raise ValueError("per_category and novel_per_category must be non-negative")
+        if not self.corpus_seeds or len(set(self.corpus_seeds)) != len(self.corpus_seeds) \
+                or min(self.corpus_seeds) < 0:
+            raise ValueError("corpus_seeds must be a non-empty list of distinct non-negative seeds")
+        if not self.scale > 0:
+            raise ValueError(f"scale must be positive, got {self.scale}")
 
 
 @dataclass(frozen=True)
@@ -78,14 +100,17 @@ class ConvergeConfig:
     """database: the folder or file of ``dexsim db build``. methods: "uniform", "thompson",
     "bayes_ucb" (independent arms) and "dexnet_<n>" (correlated Thompson sampling, prior
     from the n_neighbours nearest of n prior objects; n = 0: no prior, correlated updates
-    only); "dexnet_<n>_fitted" is the same with the prior's kernel sums scaled by the
-    factor fitted on the validation objects (planning.priors.fit_prior_scale, an extension:
-    the paper's prior can hold thousands of pseudo-observations per grasp). truth_draws:
-    brute-force draws per grasp (at least n_iterations, so no arm runs out). prior_scale:
-    the factor for "dexnet_<n>" (1: the paper); scales: the candidates of the fit. weights: used as given when
-    search_weights is false. validation_objects: database objects (across categories) the
-    weights are scored on; search_grasps: grasps sampled from each. figure_categories:
-    categories whose test objects get their own panels (the paper's figures)."""
+    only) with the prior's strength: "dexnet_<n>" the paper's kernel sums times prior_scale
+    (1: the paper), "dexnet_<n>_fitted" times the empirical-Bayes scale, "dexnet_<n>_capped"
+    at most prior_cap pseudo-observations per grasp (empty: the empirical-Bayes cap; the
+    planner's default rule, see planning.priors.PriorStrength). truth_draws: brute-force
+    draws per grasp (at least n_iterations, so no arm runs out). scales, caps: candidates of
+    the fits. weights: used as given when search_weights is false. validation_objects:
+    database objects (across categories) the weights and strengths are fitted on;
+    search_grasps: grasps sampled from each. figure_categories: categories whose test
+    objects get their own panels (the paper's figures). margin_from: the first budget at
+    which the novel-category target (never worse than Thompson sampling beyond its
+    interval) is checked (none past n_iterations)."""
 
     database: str = "results/db"
     seed: int = 0
@@ -95,7 +120,9 @@ class ConvergeConfig:
     n_neighbours: int = 10
     truth_draws: int = 2000
     prior_scale: float = 1.0
+    prior_cap: float | None = None
     scales: tuple[float, ...] = DEFAULT_SCALES
+    caps: tuple[float, ...] = DEFAULT_CAPS
     confidence: float = 0.75
     test: SplitConfig = field(default_factory=SplitConfig)
     search_weights: bool = True
@@ -104,12 +131,14 @@ class ConvergeConfig:
     validation_objects: int = 20
     search_grasps: int = 64
     figure_categories: tuple[str, ...] = ()
+    margin_from: int = 100
     executor: ExecutorConfig = field(default_factory=lambda: ExecutorConfig(kind="pool", workers=2))
 
     def __post_init__(self) -> None:
         for m in self.methods:
             if m not in BASELINES and not _DEXNET.match(m):
-                raise ValueError(f"unknown method {m!r} (use {', '.join(BASELINES)}, dexnet_<n> or dexnet_<n>_fitted)")
+                raise ValueError(f"unknown method {m!r} (use {', '.join(BASELINES)}, dexnet_<n>, dexnet_<n>_fitted "
+                                 "or dexnet_<n>_capped)")
         if len(set(self.methods)) != len(self.methods) or not self.methods:
             raise ValueError("methods must be a non-empty list without repeats")
         if self.n_trials < 1 or self.n_iterations < 1:
@@ -120,31 +149,64 @@ class ConvergeConfig:
             raise ValueError("n_neighbours must be at least 1")
         if not self.prior_scale >= 0 or not self.scales or min(self.scales) < 0:
             raise ValueError("prior_scale and every candidate in scales must be non-negative")
+        if (self.prior_cap is not None and not self.prior_cap > 0) or not self.caps or min(self.caps) <= 0:
+            raise ValueError("prior_cap and every candidate in caps must be positive")
+        if self.margin_from < 0:
+            raise ValueError(f"margin_from must be non-negative, got {self.margin_from}")
 
     @property
     def prior_sizes(self) -> list[int]:
         return sorted({int(_DEXNET.match(m).group(1)) for m in self.methods if _DEXNET.match(m)})
 
-    @property
-    def fits_scale(self) -> bool:
-        return any(m.endswith("_fitted") for m in self.methods)
-
 
 @dataclass(frozen=True)
 class HeldOutObject:
-    """A test object to generate: corpus category and index; novel: its category is not in the database."""
+    """A test object: a corpus object (category, index, corpus seed) or a mesh file (path,
+    scale: file units to metres). kind: "known" (its category is in the database), "novel"
+    (a corpus category the database does not hold) or "file"."""
 
     name: str
     category: str
-    index: int
-    novel: bool
+    kind: str
+    index: int = -1
+    corpus_seed: int = 0
+    path: str = ""
+    scale: float = 1.0
+
+    @property
+    def novel(self) -> bool:
+        return self.kind == "novel"
+
+    @property
+    def source(self) -> str:
+        return self.path or f"corpus:{self.category}/{self.index}?seed={self.corpus_seed}"
 
 
 def method_label(method: str) -> str:
     m = _DEXNET.match(method)
     if m:
-        return f"Dex-Net 1.0, {m.group(1)} prior objects" + (" (fitted strength)" if m.group(2) else "")
+        suffix = {"_fitted": " (fitted strength)", "_capped": " (capped strength)"}.get(m.group(2) or "", "")
+        return f"Dex-Net 1.0, {m.group(1)} prior objects{suffix}"
     return {"uniform": "uniform allocation", "thompson": "Thompson sampling", "bayes_ucb": "Bayes-UCB"}[method]
+
+
+def _file_objects(split: SplitConfig) -> list[HeldOutObject]:
+    """The mesh files of test.paths (files, folders, manifests), with unique names."""
+    from experiments.objects import load_manifest, sources_from_paths, unique_names
+    sources = []
+    for raw in split.paths:
+        p = Path(raw)
+        if not p.exists():
+            raise ConfigError(f"test.paths: {raw}: no such file or folder")
+        if p.suffix == ".toml":
+            sources += load_manifest(p)
+            continue
+        found = sources_from_paths([p], split.scale)
+        if not found:
+            raise ConfigError(f"test.paths: {raw}: no mesh files in this folder")
+        sources += found
+    return [HeldOutObject(s.name, s.category or "file", "file", path=str(s.path), scale=s.scale)
+            for s in unique_names(sources)]
 
 
 def select_test_objects(db, split: SplitConfig) -> list[HeldOutObject]:
@@ -160,11 +222,22 @@ def select_test_objects(db, split: SplitConfig) -> list[HeldOutObject]:
     unknown = sorted(set(split.categories) - set(CATEGORY_NAMES))
     if unknown:
         raise ConfigError(f"test.categories: not corpus categories: {', '.join(unknown)}")
-    out = [HeldOutObject(object_name(c, split.first_index + i), c, split.first_index + i, c in split.novel_categories)
-           for c in [*known, *split.novel_categories] for i in range(split.per_category)]
-    clash = [t.name for t in out if t.name in set(db.names)]
+    novel_count = split.per_category if split.novel_per_category is None else split.novel_per_category
+    out = []
+    for seed in split.corpus_seeds:
+        suffix = f"_s{seed}" if seed else ""
+        out += [HeldOutObject(object_name(c, split.first_index + i) + suffix, c, kind, split.first_index + i, seed)
+                for c, kind in [*((c, "known") for c in known), *((c, "novel") for c in split.novel_categories)]
+                for i in range(novel_count if kind == "novel" else split.per_category)]
+    out += _file_objects(split)
+    names = [t.name for t in out]
+    clash = [n for n in names if n in set(db.names)]
     if clash:
-        raise ConfigError(f"test objects {', '.join(clash)} are in the database; raise test.first_index")
+        raise ConfigError(f"test objects {', '.join(clash)} are in the database; raise test.first_index "
+                          "(or rename the mesh files)")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ConfigError(f"test objects named twice: {', '.join(repeated)}")
     return out
 
 
@@ -177,80 +250,64 @@ def prior_subsets(db, sizes: list[int], seed: int) -> tuple[dict[int, list[str]]
     return {n: order[:min(n, len(order))] for n in sizes}, notes
 
 
-def _prior_object(db, name: str) -> PriorObject:
-    r = db.grasp_record(name)
-    return PriorObject(name, r.features, db.psi(name), np.asarray(r.successes, dtype=float),
-                       np.asarray(r.trials, dtype=float))
+def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWeights, dict]:
+    """The kernel weights (the configured ones, or the grid search on validation objects) and
+    the fitted prior scale and cap (``planning.planner.calibrate``). A validation object's
+    prior comes from its n_neighbours nearest among the largest prior subset, itself excluded.
+    Returns the weights and the record for weights.json."""
+    subsets, _ = prior_subsets(db, config.prior_sizes or [len(db.names)], config.seed)
+    among = subsets[max(subsets)] if subsets else db.names
+    cal_config = CalibrationConfig(validation_objects=config.validation_objects, n_neighbours=config.n_neighbours,
+                                   among=tuple(among), search_weights=config.search_weights, weights=config.weights,
+                                   grid=config.grid, search_grasps=config.search_grasps, scales=config.scales,
+                                   caps=config.caps, seed=config.seed)
+    cal = calibrate(db, cal_config, progress=lambda it: tqdm(it, desc="weight search", unit="combo",
+                                                             disable=not progress))
+    return cal.weights, {"weights": cal.weights.as_dict(), "prior_scale_fitted": cal.fitted_scale,
+                         "prior_cap_fitted": cal.fitted_cap, **cal.report}
 
 
-def validation_names(db, count: int, seed: int) -> list[str]:
-    """Database objects for the weight search, round-robin over categories, seeded."""
-    rng = np.random.default_rng(stream_seed(seed, "converge", "validation"))
-    by_cat: dict[str, list[str]] = {}
-    for name, cat in zip(db.names, db.categories):
-        by_cat.setdefault(cat, []).append(name)
-    pools = [list(rng.permutation(by_cat[c])) for c in sorted(by_cat)]
-    out = []
-    while len(out) < min(count, len(db.names)):
-        for pool in pools:
-            if pool and len(out) < count:
-                out.append(str(pool.pop()))
-    return out
+def method_strength(method: str, config: ConvergeConfig, fitted: dict) -> PriorStrength:
+    """The prior-strength rule of a dexnet method (fitted: weights.json's record)."""
+    suffix = _DEXNET.match(method).group(2) or ""
+    if suffix == "_fitted":
+        return PriorStrength("scaled", scale=fitted["prior_scale_fitted"])
+    if suffix == "_capped":
+        cap = config.prior_cap if config.prior_cap is not None else fitted["prior_cap_fitted"]
+        return PriorStrength("capped", scale=1.0, cap=cap)
+    return PriorStrength("paper") if config.prior_scale == 1.0 else PriorStrength("scaled", scale=config.prior_scale)
 
 
-def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWeights, float | None, dict]:
-    """The kernel weights (the configured ones, or the grid search on validation objects)
-    and, for "_fitted" methods, the fitted prior scale. A validation object's prior comes
-    from its n_neighbours nearest among the largest prior subset, itself excluded."""
-    info: dict = {"searched": config.search_weights}
-    items = []
-    if config.search_weights or config.fits_scale:
-        subsets, _ = prior_subsets(db, config.prior_sizes or [len(db.names)], config.seed)
-        among = subsets[max(subsets)] if subsets else db.names
-        for name in validation_names(db, config.validation_objects, config.seed):
-            neighbours = [_prior_object(db, n) for n, _ in
-                          db.nearest(db.psi(name), config.n_neighbours, exclude=(name,), among=among)]
-            r = db.grasp_record(name)
-            items.append(ValidationObject(name, r.features, db.psi(name), r.pf, neighbours, r.trials))
-        info["validation"] = [i.name for i in items]
-    weights = config.weights
-    if config.search_weights:
-        search = select_weights(items, config.grid, max_grasps=config.search_grasps, seed=config.seed,
-                                progress=lambda it: tqdm(it, desc="weight search", unit="combo", disable=not progress))
-        ranked = sorted(search.tried, key=lambda x: -x[1])
-        weights = search.best
-        info |= {"score": search.score,
-                 "top": [{"weights": w.as_dict(), "log_likelihood": s} for w, s in ranked[:10]]}
-    scale = None
-    if config.fits_scale:
-        fit = fit_prior_scale(items, weights, config.scales, max_grasps=config.search_grasps, seed=config.seed)
-        scale = fit.best
-        info["scale_fit"] = {"best": fit.best, "beta_binomial_log_likelihood": fit.score,
-                             "tried": [{"scale": c, "log_likelihood": v} for c, v in fit.tried]}
-    return weights, scale, info
-
-
-def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_json: str,
-                 fitted_scale: float | None, out_path: str) -> dict:
-    """Stage 2 for one test object (a pool task): generate, prepare, sample, label by brute
-    force, embed, build the priors and the kernel; writes out_path (npz) atomically."""
+def _prepare_test_object(test: HeldOutObject, split: SplitConfig, dbc):
+    """A test object prepared as the database's objects are (mesh files at their true size
+    unless split.rescale)."""
     from planning.corpus import generate
+    from planning.mesh import file_sha256, load_mesh, prepare_mesh
+    if test.path:
+        prep = dataclasses.replace(dbc.prepare, scale=dbc.prepare.scale * test.scale, rescale=split.rescale)
+        return prepare_mesh(load_mesh(test.path), test.name, prep, source=test.path,
+                            source_sha256=file_sha256(test.path))
+    mesh = generate(test.category, test.index, seed=test.corpus_seed)
+    return prepare_mesh(mesh, test.name, dbc.prepare, source=test.source)
+
+
+def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_json: str, out_path: str) -> dict:
+    """Stage 2 for one test object (a pool task): prepare, sample, label by brute force,
+    embed, build the prior sums and the kernel; writes out_path (npz) atomically."""
     from planning.database import GraspDatabase
     from planning.features import grasp_features
-    from planning.grasp import sample_antipodal
-    from planning.mesh import prepare_mesh
     from planning.pf import estimate_pf
+    from planning.planner import candidate_grasps
     from planning.shape.model import shape_feature
 
     config = build(ConvergeConfig, json.loads(config_json))
-    weights = KernelWeights(**json.loads(weights_json))
+    fitted = json.loads(weights_json)
+    weights = KernelWeights(**fitted["weights"])
     start = time.perf_counter()
     with GraspDatabase.open(db_path) as db:
         dbc = db.config
-        mesh = generate(test.category, test.index, seed=config.test.corpus_seed)
-        source = f"corpus:{test.category}/{test.index}?seed={config.test.corpus_seed}"
-        obj = prepare_mesh(mesh, test.name, dbc.prepare, source=source)
-        grasps = sample_antipodal(obj, database_sampler(db), seed=stream_seed(dbc.seed, obj.name, "antipodal"))
+        obj = _prepare_test_object(test, config.test, dbc)
+        grasps = candidate_grasps(obj, db)
         closure = np.concatenate([estimate_pf(obj, grasps, dbc.noise, dbc.seed, min(250, config.truth_draws - first),
                                               dbc.friction, first_draw=first)[1].closure
                                   for first in range(0, config.truth_draws, 250)], axis=1)
@@ -259,23 +316,26 @@ def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_js
         subsets, _ = prior_subsets(db, config.prior_sizes, config.seed)
         arrays = {"closure": np.packbits(closure, axis=1), "n_draws": np.array(closure.shape[1]),
                   "pf": closure.mean(axis=1), "psi": psi, "kernel": kernel_matrix(features, features, weights)}
-        neighbours, quality = {}, {}
-        scales = {"": config.prior_scale} | ({"_fitted": fitted_scale} if fitted_scale is not None else {})
+        neighbours, quality, cache = {}, {}, {}
         for n, among in subsets.items():
-            found = db.nearest(psi, config.n_neighbours, among=among) if among else []
-            succ, fail = prior_sums(features, psi, [_prior_object(db, m) for m, _ in found], weights)
-            neighbours[n] = [(m, db.category(m), d) for m, d in found]
-            for suffix, c in scales.items():
-                prior = Beliefs(1.0 + c * succ, 1.0 + c * fail)
-                arrays[f"alpha_{n}{suffix}"], arrays[f"beta_{n}{suffix}"] = prior.alpha, prior.beta
-                quality[f"{n}{suffix}"] = _prior_quality(prior, arrays["pf"], config.confidence)
+            found = nearest_neighbours(db, psi, config.n_neighbours, among) if among else ()
+            succ, fail = neighbour_sums(db, features, psi, found, weights, cache)
+            arrays[f"succ_{n}"], arrays[f"fail_{n}"] = succ, fail
+            neighbours[n] = [(nb.name, nb.category, nb.distance) for nb in found]
+            for method in config.methods:
+                m = _DEXNET.match(method)
+                if m and int(m.group(1)) == n:
+                    prior = strength_prior(succ, fail, method_strength(method, config, fitted))
+                    quality[method] = _prior_quality(prior, arrays["pf"], config.confidence)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(out_path, buf.getvalue())
-    return {"object": test.name, "category": test.category, "novel": test.novel, "n_grasps": len(grasps),
+    return {"object": test.name, "category": test.category, "kind": test.kind, "novel": test.novel,
+            "corpus_seed": test.corpus_seed, "source": obj.source, "n_grasps": len(grasps),
+            "extents_m": [float(e) for e in obj.extents], "notes": list(obj.notes),
             "pf_max": float(arrays["pf"].max()), "pf_mean": float(arrays["pf"].mean()),
             "neighbours": {str(n): v for n, v in neighbours.items()},
-            "priors": {str(n): v for n, v in quality.items()}, "seconds": time.perf_counter() - start}
+            "priors": quality, "seconds": time.perf_counter() - start}
 
 
 def _prior_quality(prior: Beliefs, pf: np.ndarray, confidence: float) -> dict:
@@ -290,17 +350,6 @@ def _prior_quality(prior: Beliefs, pf: np.ndarray, confidence: float) -> dict:
             "returned_npf": float(pf[best] / pf.max()) if pf.max() > 0 else float("nan")}
 
 
-def database_sampler(db) -> AntipodalConfig:
-    """The sampler the database's objects were drawn with, so test objects get candidates
-    of the same kind. ``db.config`` fills keys absent from the stored config with today's
-    defaults; the approach check is a sampler feature newer than some databases, and its
-    absence from the stored config means it was off when they were built."""
-    stored = json.loads(db.attrs["config"]).get("sampler", {})
-    if "require_clear_approach" not in stored:
-        return dataclasses.replace(db.config.sampler, require_clear_approach=False)
-    return db.config.sampler
-
-
 def _load_setup(path: str | Path) -> dict[str, np.ndarray]:
     with np.load(path) as z:
         data = {k: z[k] for k in z.files}
@@ -308,16 +357,19 @@ def _load_setup(path: str | Path) -> dict[str, np.ndarray]:
     return data
 
 
-def run_method(setup_path: str, name: str, method: str, config_json: str) -> pa.Table:
+def run_method(setup_path: str, name: str, method: str, config_json: str, weights_json: str) -> pa.Table:
     """Stage 3 for one (object, method) (a pool task): every trial, returned grasp per iteration."""
     config = build(ConvergeConfig, json.loads(config_json))
     data = _load_setup(setup_path)
     k = len(data["pf"])
     m = _DEXNET.match(method)
     policy = "thompson" if m else method
-    key = f"{m.group(1)}{m.group(2) or ''}" if m else ""
-    prior = Beliefs(data[f"alpha_{key}"], data[f"beta_{key}"]) if m else None
-    kernel = data["kernel"] if m else None
+    prior = kernel = None
+    if m:
+        n = int(m.group(1))
+        prior = strength_prior(data[f"succ_{n}"], data[f"fail_{n}"], method_strength(method, config,
+                                                                                       json.loads(weights_json)))
+        kernel = data["kernel"]
     cfg = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
     oracle = TableOracle(data["closure"])
     rows = {"object": [], "method": [], "trial": [], "best_lcb": [], "best_mean": []}
@@ -339,48 +391,102 @@ def iterations_to(curve: np.ndarray, level: float) -> int:
     return int(hit[0]) if hit.size else -1
 
 
+def _first_hits(curves: np.ndarray, level: np.ndarray | float) -> np.ndarray:
+    """iterations_to for each row of curves (R, T + 1) (level: scalar or (R,)); -1 if never."""
+    hit = curves >= np.asarray(level, dtype=float).reshape(-1, 1) - 1e-12
+    return np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
+
+
+def _speedup(reference: np.ndarray, own: np.ndarray, never: int) -> np.ndarray:
+    """max(reference, 1) / max(own, 1) with "never reached" (-1) counted as never (T + 1)."""
+    ref = np.where(reference < 0, never, np.maximum(reference, 1))
+    return ref / np.where(own < 0, never, np.maximum(own, 1))
+
+
+def _interval(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.percentile(samples, 2.5, axis=0), np.percentile(samples, 97.5, axis=0)
+
+
 def summarise_curves(npf: dict[tuple[str, str], np.ndarray], groups: dict[str, list[str]],
-                     methods: tuple[str, ...]) -> tuple[list[dict], list[dict]]:
-    """Mean curves and iteration counts per group of objects.
+                     methods: tuple[str, ...], margin_from: int = 100, reps: int = BOOTSTRAP_REPS,
+                     seed: int = 0) -> tuple[list[dict], list[dict]]:
+    """Mean curves, iteration counts and their 95 % bootstrap intervals per group of objects.
 
     npf: {(object, method): (R, T + 1)} normalised P_F of one rule; groups: {group: objects}.
-    Returns the curve rows (group, method, iteration, mean, sem, n_runs) and the iteration
-    rows (first, final, iterations to 90 / 95 %, iterations to Thompson sampling's final
-    value and the speed-up over it).
+    Objects are averaged over trials first, so each object counts once; intervals resample
+    objects (trials, for a group of one object), the same resamples for every method, so
+    that differences between methods are paired. Returns the curve rows (group, method,
+    iteration, mean, sem, low, high, n_objects) and the iteration rows: first (iteration 1),
+    final, iterations to 90 / 95 %, iterations to Thompson sampling's final value and the
+    speed-up over it, the speed-up to 90 % over Thompson sampling (never reached counts as
+    T + 1), each with its interval, and the worst margin from iteration margin_from on of the
+    method's mean over the lower end of Thompson sampling's interval (negative: worse than
+    Thompson sampling beyond its interval) with the iteration where it is worst.
     """
     curves, iters = [], []
+    rng = np.random.default_rng(seed)
     for group, names in groups.items():
-        means = {}
-        for method in methods:
-            runs = [npf[(o, method)] for o in names if (o, method) in npf]
-            if not runs:
-                continue
-            # Average over trials within an object first, so each object counts once.
-            # The spread is across objects, or across trials for a single object.
+        per = {m: [npf[(o, m)] for o in names if (o, m) in npf] for m in methods}
+        per = {m: v for m, v in per.items() if v}
+        if not per:
+            continue
+        n_units = {m: (len(v) if len(v) > 1 else len(v[0])) for m, v in per.items()}
+        counts = {}
+        for size in sorted(set(n_units.values())):
+            counts[size] = rng.multinomial(size, np.full(size, 1.0 / size), size=reps) / size
+        means, boot = {}, {}
+        for method, runs in per.items():
+            # Average over trials within an object first; the spread is across objects, or
+            # across trials for a single object.
             spread = np.stack([r.mean(axis=0) for r in runs]) if len(runs) > 1 else runs[0]
             mean = spread.mean(axis=0)
             sem = spread.std(axis=0, ddof=1) / np.sqrt(len(spread)) if len(spread) > 1 else np.zeros_like(mean)
-            means[method] = mean
-            curves += [{"group": group, "method": method, "iteration": t, "mean": float(mean[t]),
-                        "sem": float(sem[t]), "n_objects": len(runs)} for t in range(len(mean))]
-        ts_final = means["thompson"][-1] if "thompson" in means else None
-        ts_iters = iterations_to(means["thompson"], ts_final) if ts_final is not None else -1
+            samples = counts[n_units[method]] @ spread
+            low, high = _interval(samples)
+            means[method], boot[method] = mean, samples
+            curves += [{"group": group, "method": method, "iteration": t, "mean": float(mean[t]), "sem": float(sem[t]),
+                        "low": float(low[t]), "high": float(high[t]), "n_objects": len(runs)}
+                       for t in range(len(mean))]
+        ts = means.get("thompson")
+        ts_final = ts[-1] if ts is not None else None
+        ts_iters = iterations_to(ts, ts_final) if ts is not None else -1
         for method, mean in means.items():
-            row = {"group": group, "method": method, "n_objects": len(names), "prior_only": float(mean[0]),
+            samples = boot[method]
+            never = samples.shape[1]
+            row = {"group": group, "method": method, "n_objects": len(per[method]), "prior_only": float(mean[0]),
                    "first": float(mean[1]) if len(mean) > 1 else float("nan"), "final": float(mean[-1])}
+            lo, hi = _interval(samples[:, [1 if len(mean) > 1 else 0, -1]])
+            row |= {"first_low": float(lo[0]), "first_high": float(hi[0]), "final_low": float(lo[1]),
+                    "final_high": float(hi[1])}
             for level in LEVELS:
-                row[f"iterations_to_{int(level * 100)}"] = iterations_to(mean, level)
-            if ts_final is not None:
+                key = f"iterations_to_{int(level * 100)}"
+                row[key] = iterations_to(mean, level)
+                hits = _first_hits(samples, level)
+                reached = np.where(hits < 0, never, hits)
+                row[f"{key}_low"], row[f"{key}_high"] = (int(np.percentile(reached, 2.5)),
+                                                         int(np.percentile(reached, 97.5)))
+            if ts is not None:
                 own = iterations_to(mean, ts_final)
                 row["iterations_to_thompson_final"] = own
                 # A method already there before any evaluation (own = 0) is counted as needing one.
                 row["speedup_vs_thompson"] = max(ts_iters, 1) / max(own, 1) if own >= 0 else float("nan")
+                speed = _speedup(_first_hits(boot["thompson"], LEVELS[0]), _first_hits(samples, LEVELS[0]), never)
+                row["speedup_to_90"] = float(_speedup(np.array([iterations_to(ts, LEVELS[0])]),
+                                                      np.array([iterations_to(mean, LEVELS[0])]), never)[0])
+                row["speedup_to_90_low"], row["speedup_to_90_high"] = (float(np.percentile(speed, 2.5)),
+                                                                       float(np.percentile(speed, 97.5)))
+                ts_low = _interval(boot["thompson"])[0]
+                margin = mean[margin_from:] - ts_low[margin_from:]
+                if margin.size:
+                    row["margin_vs_thompson_low"] = float(margin.min())
+                    row["margin_worst_at"] = margin_from + int(np.argmin(margin))
             iters.append(row)
     return curves, iters
 
 
 def plot_curves(curves: list[dict], panels: list[str], methods: tuple[str, ...], path: Path, titles: dict) -> None:
-    """One panel per group: mean normalised P_F against iteration (log axis), with +-1 s.e.m."""
+    """One panel per group: mean normalised P_F against iteration (log axis), with its 95 %
+    bootstrap interval."""
     from matplotlib.figure import Figure
     panels = [p for p in panels if any(c["group"] == p for c in curves)]
     cols = min(2, len(panels))
@@ -394,9 +500,9 @@ def plot_curves(curves: list[dict], panels: list[str], methods: tuple[str, ...],
                 continue
             t = np.array([c["iteration"] for c in pts])
             m = np.array([c["mean"] for c in pts])
-            s = np.array([c["sem"] for c in pts])
             line, = ax.plot(t, m, label=method_label(method), lw=1.6)
-            ax.fill_between(t, m - s, m + s, color=line.get_color(), alpha=0.15, lw=0)
+            ax.fill_between(t, [c["low"] for c in pts], [c["high"] for c in pts], color=line.get_color(),
+                            alpha=0.15, lw=0)
         ax.set_xscale("log")
         ax.set_ylim(0.0, 1.02)
         ax.axhline(0.9, color="0.6", lw=0.8, ls="--")
@@ -452,13 +558,12 @@ def run_converge(config: ConvergeConfig, out: str | Path, reporter: Reporter = S
             tests = select_test_objects(db, config.test)
             _, notes = prior_subsets(db, config.prior_sizes, config.seed)
             weights_path = folder / "weights.json"
-            if weights_path.exists():
-                stored = json.loads(weights_path.read_text())
-                weights, fitted = KernelWeights(**stored["weights"]), stored["prior_scale_fitted"]
-            else:
-                weights, fitted, info = choose_weights(db, config, progress)
-                atomic_write_json(weights_path, {"weights": weights.as_dict(), "prior_scale_fitted": fitted, **info})
+            if not weights_path.exists():
+                _, record = choose_weights(db, config, progress)
+                atomic_write_json(weights_path, record)
+            fitted = json.loads(weights_path.read_text())
         db_path = str(db.path)
+        weights_json = json.dumps({k: fitted[k] for k in ("weights", "prior_scale_fitted", "prior_cap_fitted")})
 
         def setup_path(name: str) -> Path:
             return folder / "objects" / name / "setup.npz"
@@ -466,27 +571,41 @@ def run_converge(config: ConvergeConfig, out: str | Path, reporter: Reporter = S
         def info_path(name: str) -> Path:
             return folder / "objects" / name / "setup.json"
 
-        setup_tasks = [Task(f"setup:{t.name}", setup_object, (db_path, t, config_json, json.dumps(weights.as_dict()),
-                                                              fitted, str(setup_path(t.name))), labels={"object": t.name})
+        setup_tasks = [Task(f"setup:{t.name}", setup_object, (db_path, t, config_json, weights_json,
+                                                              str(setup_path(t.name))), labels={"object": t.name})
                        for t in tests]
         setup = run_stage(store, executor, "converge setup", setup_tasks,
                           lambda r: atomic_write_json(info_path(r.task.args[1].name), r.value), reporter,
                           unit="object",
                           is_done=lambda t: setup_path(t.args[1].name).exists() and info_path(t.args[1].name).exists())
         setups = {t.name: json.loads(info_path(t.name).read_text()) for t in tests if info_path(t.name).exists()}
-        runs = [Task(f"{name}__{m}", run_method, (str(setup_path(name)), name, m, config_json),
+        runs = [Task(f"{name}__{m}", run_method, (str(setup_path(name)), name, m, config_json, weights_json),
                      labels={"object": name, "variant": m})
                 for name in [t.name for t in tests if t.name in setups] for m in config.methods]
         trials = run_stage(store, executor, "converge runs", runs,
                            lambda r: store.write_chunk("runs", r.task.id, r.value), reporter, unit="run",
                            is_done=lambda t: store.has_chunk("runs", t.id))
         failures = setup.failures + trials.failures
-        iterations, targets = _report(store, config, tests, setups, weights, notes, failures,
+        iterations, targets = _report(store, config, tests, setups, fitted, notes, failures,
                                       time.perf_counter() - start)
     return ConvergeResult(folder, iterations, targets, failures, notes, time.perf_counter() - start)
 
 
-def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject], setups: dict, weights: KernelWeights,
+def report_groups(tests: list[HeldOutObject], usable: set[str], seeds: tuple[int, ...]) -> dict[str, list[str]]:
+    """Pooled groups (known categories, novel categories, mesh files), the same per corpus
+    seed when there are several ("known categories, seed 1"), and one group per object."""
+    kinds = {"known": GROUPS[0], "novel": GROUPS[1], "file": GROUPS[2]}
+    groups = {g: [t.name for t in tests if t.name in usable and kinds[t.kind] == g] for g in GROUPS}
+    if len(seeds) > 1:
+        for seed in seeds:
+            for kind in ("known", "novel"):
+                groups[f"{kinds[kind]}, seed {seed}"] = [t.name for t in tests if t.name in usable
+                                                        and t.kind == kind and t.corpus_seed == seed]
+    groups = {g: v for g, v in groups.items() if v}
+    return groups | {t.name: [t.name] for t in tests if t.name in usable}
+
+
+def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject], setups: dict, fitted: dict,
             notes: list[str], failures: list[TaskFailure], seconds: float) -> tuple[list[dict], dict]:
     folder = store.folder
     table = store.read_stage("runs", ["object", "method", "trial"])
@@ -500,17 +619,14 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject],
             for rule in RULES:
                 npf[rule][(obj, method)] = np.stack([normalised_pf(np.asarray(b, dtype=np.int64), pf[obj])
                                                      for b in part[f"best_{rule}"]])
-    usable = [t for t in tests if t.name in setups and pf[t.name].max() > 0]
+    usable = {t.name for t in tests if t.name in setups and pf[t.name].max() > 0}
     for t in tests:
-        if t.name in setups and not pf[t.name].max() > 0:
+        if t.name in setups and t.name not in usable:
             notes.append(f"{t.name}: no candidate grasp has P_F > 0, left out of the curves")
-    groups = {"known categories": [t.name for t in usable if not t.novel],
-              "novel categories": [t.name for t in usable if t.novel]}
-    groups = {g: v for g, v in groups.items() if v}
-    groups |= {t.name: [t.name] for t in usable}
+    groups = report_groups(tests, usable, config.test.corpus_seeds)
     curve_rows, iter_rows = [], []
     for rule in RULES:
-        c, i = summarise_curves(npf[rule], groups, config.methods)
+        c, i = summarise_curves(npf[rule], groups, config.methods, config.margin_from, seed=config.seed)
         curve_rows += [r | {"rule": rule} for r in c]
         iter_rows += [r | {"rule": rule} for r in i]
     atomic_write_text(folder / "curves.csv", _csv(curve_rows))
@@ -519,18 +635,18 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject],
                      "reason": f.error} for f in failures]
     atomic_write_text(folder / "failures.csv", _csv(failure_rows) if failure_rows else "stage,object,method,reason\n")
     lcb_curves = [r for r in curve_rows if r["rule"] == "lcb"]
-    singles = {v[0] for g, v in groups.items() if g.endswith("categories") and len(v) == 1}
-    panels = list(groups)[:2] + [t.name for t in usable if (t.category in config.figure_categories or t.novel)
-                                 and t.name not in singles]
+    pooled = [g for g in GROUPS if g in groups]
+    singles = {groups[g][0] for g in pooled if len(groups[g]) == 1}
+    panels = pooled + [t.name for t in tests if t.name in usable and t.name not in singles
+                       and (t.category in config.figure_categories or t.novel)][:6]
     titles = {g: f"{g} ({len(v)} objects)" for g, v in groups.items() if len(v) > 1}
     if lcb_curves:
         plot_curves(lcb_curves, panels, config.methods, folder / "curves.png", titles)
     targets = _targets(iter_rows, config)
     summary = {"targets": targets, "n_test_objects": len(tests), "n_usable": len(usable), "n_trials": config.n_trials,
-               "n_iterations": config.n_iterations, "weights": weights.as_dict(),
-               "prior_scale_fitted": json.loads((folder / "weights.json").read_text())["prior_scale_fitted"],
-               "notes": notes,
-               "failures": failure_rows, "seconds_this_run": seconds,
+               "n_iterations": config.n_iterations, "weights": fitted["weights"],
+               "prior_scale_fitted": fitted["prior_scale_fitted"], "prior_cap_fitted": fitted["prior_cap_fitted"],
+               "notes": notes, "failures": failure_rows, "seconds_this_run": seconds,
                "objects": {n: {k: v for k, v in s.items() if k != "neighbours"} for n, s in setups.items()},
                "neighbours": {n: s.get("neighbours") for n, s in setups.items()}}
     atomic_write_json(folder / "summary.json", summary)
@@ -538,20 +654,33 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject],
 
 
 def _targets(iter_rows: list[dict], config: ConvergeConfig) -> dict:
-    """The issue's targets, measured for Dex-Net with the most prior objects (and its
-    fitted-strength variant) on known categories: mean normalised P_F >= 0.90 from the
-    first iteration, and >= 2x fewer iterations than Thompson sampling to reach Thompson
-    sampling's final value."""
+    """The issue's targets, measured for every Dex-Net method with the most prior objects
+    (published rule): on known categories mean normalised P_F >= 0.90 at iteration 1 and
+    >= 2x fewer iterations than Thompson sampling to 90 %; on novel categories never below
+    the lower end of Thompson sampling's interval from iteration margin_from on."""
     sizes = config.prior_sizes
     out = {}
-    for method in ([f"dexnet_{max(sizes)}", f"dexnet_{max(sizes)}_fitted"] if sizes else []):
-        row = next((r for r in iter_rows if r["rule"] == "lcb" and r["group"] == "known categories"
-                    and r["method"] == method), None)
-        if row is None:
-            continue
-        t = {"first_iteration": row["first"], "first_iteration_at_least_0.90": bool(row["first"] >= 0.90)}
-        if "speedup_vs_thompson" in row:
-            t |= {"speedup_vs_thompson": row["speedup_vs_thompson"],
-                  "speedup_at_least_2": bool(row["speedup_vs_thompson"] >= 2.0)}
-        out[method] = t
+    if not sizes:
+        return out
+    top = max(sizes)
+    for method in [m for m in config.methods if _DEXNET.match(m) and int(_DEXNET.match(m).group(1)) == top]:
+        rows = {r["group"]: r for r in iter_rows if r["rule"] == "lcb" and r["method"] == method}
+        t = {}
+        known = rows.get(GROUPS[0])
+        if known is not None:
+            t |= {"first_iteration": known["first"], "first_iteration_interval": [known["first_low"],
+                                                                                 known["first_high"]],
+                  "first_iteration_at_least_0.90": bool(known["first"] >= 0.90)}
+            if "speedup_to_90" in known:
+                t |= {"speedup_to_90": known["speedup_to_90"],
+                      "speedup_to_90_interval": [known["speedup_to_90_low"], known["speedup_to_90_high"]],
+                      "speedup_to_90_at_least_2": bool(known["speedup_to_90"] >= 2.0),
+                      "speedup_vs_thompson_final": known["speedup_vs_thompson"]}
+        novel = rows.get(GROUPS[1])
+        if novel is not None and "margin_vs_thompson_low" in novel:
+            t |= {"novel_margin_vs_thompson_low": novel["margin_vs_thompson_low"],
+                  "novel_margin_worst_at": novel["margin_worst_at"],
+                  "novel_never_worse_than_thompson": bool(novel["margin_vs_thompson_low"] >= 0.0)}
+        if t:
+            out[method] = t
     return out

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, fields
+from typing import Literal
 
 import numpy as np
 from scipy.spatial.distance import cdist
@@ -301,15 +302,12 @@ class ScaleFit:
 DEFAULT_SCALES = tuple(float(c) for c in np.geomspace(1e-4, 1.0, 17))
 
 
-def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
-                    scales: tuple[float, ...] = DEFAULT_SCALES, alpha0: float = 1.0, beta0: float = 1.0,
-                    max_grasps: int | None = 64, seed: int = 0) -> ScaleFit:
-    """The factor c on the kernel sums of IV.1 / IV.2 that maximises the mean beta-binomial
-    log-likelihood of the validation grasps' labels, S_i = pf_i N_i successes out of
-    N_i trials, under Beta(alpha0 + c sum k S, beta0 + c sum k (N - S)) (empirical Bayes;
-    an extension, the paper has c = 1). Grasps are subsampled as in :func:`select_weights`."""
+def _strength_terms(validation: list[ValidationObject], weights: KernelWeights, max_grasps: int | None,
+                    seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per validation object: the kernel sums (k,), (k,) of its (subsampled) grasps' priors and
+    their labels, successes (k,) of trials (k,)."""
     if any(item.trials is None for item in validation):
-        raise ValueError("fitting the prior scale needs every validation object's trials")
+        raise ValueError("fitting the prior strength needs every validation object's trials")
     rng = np.random.default_rng(seed)
     terms = []
     for item in validation:
@@ -321,9 +319,89 @@ def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
         terms.append((kern @ s, kern @ f, np.rint(np.asarray(item.pf, dtype=float)[idx] * n), n))
     if not terms:
         raise ValueError("no validation object has neighbours to build a prior from")
+    return terms
+
+
+def _fit(terms, candidates, prior_of, alpha0: float, beta0: float) -> ScaleFit:
     tried = []
-    for c in scales:
-        total = sum(betabinom.logpmf(k, n, alpha0 + c * a, beta0 + c * b).sum() for a, b, k, n in terms)
-        tried.append((float(c), float(total / sum(len(t[3]) for t in terms))))
+    for value in candidates:
+        total = 0.0
+        for a, b, k, n in terms:
+            prior = prior_of(a, b, value)
+            total += betabinom.logpmf(k, n, prior.alpha, prior.beta).sum()
+        tried.append((float(value), float(total / sum(len(t[3]) for t in terms))))
     best, score = max(tried, key=lambda x: x[1])
     return ScaleFit(best, score, tried)
+
+
+def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
+                    scales: tuple[float, ...] = DEFAULT_SCALES, alpha0: float = 1.0, beta0: float = 1.0,
+                    max_grasps: int | None = 64, seed: int = 0) -> ScaleFit:
+    """The factor c on the kernel sums of IV.1 / IV.2 that maximises the mean beta-binomial
+    log-likelihood of the validation grasps' labels, S_i = pf_i N_i successes out of
+    N_i trials, under Beta(alpha0 + c sum k S, beta0 + c sum k (N - S)) (empirical Bayes;
+    an extension, the paper has c = 1). Grasps are subsampled as in :func:`select_weights`."""
+    terms = _strength_terms(validation, weights, max_grasps, seed)
+    return _fit(terms, scales, lambda a, b, c: strength_prior(a, b, PriorStrength("scaled", scale=c), alpha0, beta0),
+                alpha0, beta0)
+
+
+DEFAULT_CAPS = tuple(float(c) for c in (1, 2, 3, 5, 7, 10, 15, 20, 30, 50, 70, 100, 150, 200, 300, 500, 1000))
+
+
+def fit_prior_cap(validation: list[ValidationObject], weights: KernelWeights,
+                  caps: tuple[float, ...] = DEFAULT_CAPS, alpha0: float = 1.0, beta0: float = 1.0,
+                  max_grasps: int | None = 64, seed: int = 0) -> ScaleFit:
+    """The cap on pseudo-observations per grasp (the "capped" rule with scale 1: the paper's
+    means, its sums kept below the cap) that maximises the mean beta-binomial log-likelihood
+    of the validation grasps' labels, as :func:`fit_prior_scale` does for the scale
+    (empirical Bayes). ``ScaleFit.best`` is the cap."""
+    terms = _strength_terms(validation, weights, max_grasps, seed)
+    return _fit(terms, caps, lambda a, b, cap: strength_prior(a, b, PriorStrength("capped", cap=cap), alpha0, beta0),
+                alpha0, beta0)
+
+
+StrengthRule = Literal["paper", "scaled", "capped"]
+STRENGTH_RULES: tuple[str, ...] = ("paper", "scaled", "capped")
+
+
+@dataclass(frozen=True)
+class PriorStrength:
+    """How many pseudo-observations a grasp's CCBP prior holds. The paper keeps all of its
+    kernel sums (c = 1): with the default database a grasp's prior holds hundreds to
+    thousands, and the few grasps with the most similar labelled neighbours hold the most,
+    which is what traps the planner on shapes the database does not know (docs/bandits.md).
+
+    rule: "paper": Beta(alpha0 + sum k S, beta0 + sum k (N - S)), Equations IV.1 / IV.2;
+    "scaled": the sums times scale (e.g. the empirical-Bayes fit, :func:`fit_prior_scale`);
+    "capped": the sums times scale, then each grasp's shrunk, its mean kept, to at most cap
+    pseudo-observations (:func:`fit_prior_cap` fits the cap). scale: c >= 0 ("scaled",
+    "capped"); cap: pseudo-observations per grasp at most ("capped").
+    """
+
+    rule: StrengthRule = "capped"
+    scale: float = 1.0
+    cap: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.rule not in STRENGTH_RULES:
+            raise ValueError(f"strength rule must be one of {STRENGTH_RULES}, got {self.rule!r}")
+        if not (self.scale >= 0 and np.isfinite(self.scale)):
+            raise ValueError(f"strength scale must be finite and non-negative, got {self.scale}")
+        if not (self.cap > 0 and np.isfinite(self.cap)):
+            raise ValueError(f"strength cap must be positive and finite, got {self.cap}")
+
+
+def strength_prior(successes: np.ndarray, failures: np.ndarray, strength: PriorStrength,
+                   alpha0: float = 1.0, beta0: float = 1.0) -> Beliefs:
+    """The Beta priors (K,) from the kernel sums (K,), (K,) of :func:`prior_sums` under a
+    strength rule (see :class:`PriorStrength`)."""
+    s, f = np.asarray(successes, dtype=float), np.asarray(failures, dtype=float)
+    if strength.rule == "paper":
+        return Beliefs(alpha0 + s, beta0 + f)
+    factor = np.full(s.shape, strength.scale)
+    if strength.rule == "capped":
+        mass = strength.scale * (s + f)
+        over = mass > strength.cap
+        factor[over] = strength.cap / (s + f)[over]
+    return Beliefs(alpha0 + factor * s, beta0 + factor * f)

@@ -26,11 +26,12 @@ database = "{db}"
 n_trials = 3
 n_iterations = 60
 truth_draws = 60
-methods = ["uniform", "thompson", "dexnet_0", "dexnet_5", "dexnet_5_fitted"]
+methods = ["uniform", "thompson", "dexnet_0", "dexnet_5", "dexnet_5_fitted", "dexnet_5_capped"]
 n_neighbours = 3
 validation_objects = 3
 search_grasps = 10
 figure_categories = ["box"]
+margin_from = 20
 
 [test]
 categories = ["box", "can"]
@@ -73,14 +74,18 @@ def test_end_to_end_writes_curves_and_iterations(tiny_db, tmp_path, capsys):
     groups = set(curves["group"])
     assert {"known categories", "novel categories", "box_1000", "can_1000", "drill_1000"} <= groups
     known = curves[(curves.group == "known categories") & (curves.rule == "lcb")]
-    assert set(known["method"]) == {"uniform", "thompson", "dexnet_0", "dexnet_5", "dexnet_5_fitted"}
+    assert set(known["method"]) == {"uniform", "thompson", "dexnet_0", "dexnet_5", "dexnet_5_fitted",
+                                    "dexnet_5_capped"}
     assert (known.groupby("method")["iteration"].max() == 60).all()
     assert curves["mean"].between(0.0, 1.0).all()
+    # Bootstrap intervals hold the mean (a percentile interval of means of resamples).
+    assert (curves["low"] <= curves["mean"] + 1e-9).all() and (curves["mean"] <= curves["high"] + 1e-9).all()
     # Every independent method starts from the same flat prior: the same returned grasp.
     start = known[known.iteration == 0].set_index("method")["mean"]
     assert start["uniform"] == start["thompson"] == start["dexnet_0"]
     iters = pd.read_csv(out / "iterations.csv")
-    assert {"iterations_to_90", "iterations_to_95", "speedup_vs_thompson"} <= set(iters.columns)
+    assert {"iterations_to_90", "iterations_to_95", "speedup_vs_thompson", "speedup_to_90", "first_low",
+            "first_high", "margin_vs_thompson_low"} <= set(iters.columns)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_test_objects"] == 3 and summary["failures"] == []
     # The drill's category is not in the database, so its neighbours are other categories.
@@ -88,11 +93,17 @@ def test_end_to_end_writes_curves_and_iterations(tiny_db, tmp_path, capsys):
     assert len(summary["neighbours"]["box_1000"]["5"]) == 3
     weights = json.loads((out / "weights.json").read_text())
     assert weights["searched"] and len(weights["top"]) == 10
-    # The fitted prior scale is one of the candidates, and it is what the fitted priors use.
-    fitted = weights["prior_scale_fitted"]
+    # The fitted prior scale and cap are candidates of their fits, and what the priors use.
+    fitted, cap = weights["prior_scale_fitted"], weights["prior_cap_fitted"]
     assert fitted in [t["scale"] for t in weights["scale_fit"]["tried"]]
+    assert cap in [t["cap"] for t in weights["cap_fit"]["tried"]]
     setup = np.load(out / "objects" / "box_1000" / "setup.npz")
-    np.testing.assert_allclose(setup["alpha_5_fitted"] - 1.0, fitted * (setup["alpha_5"] - 1.0), rtol=1e-10)
+    succ, fail = setup["succ_5"], setup["fail_5"]
+    priors = summary["objects"]["box_1000"]["priors"]
+    assert priors["dexnet_5"]["pseudo_observations"] == pytest.approx(np.mean(succ + fail))
+    assert priors["dexnet_5_fitted"]["pseudo_observations"] == pytest.approx(fitted * np.mean(succ + fail))
+    assert priors["dexnet_5_capped"]["pseudo_observations"] == pytest.approx(np.mean(np.minimum(succ + fail, cap)))
+    assert "target, Dex-Net 1.0, 5 prior objects (capped strength)" in printed
 
 
 def test_rerun_resumes_and_is_deterministic(tiny_db, tmp_path):
@@ -181,7 +192,7 @@ def test_iterations_to_and_speedup_known_answers():
     assert len(curves) == 2 * 101
 
 
-@pytest.mark.parametrize("name", ["paper_fig8", "paper_fig9", "converge_small"])
+@pytest.mark.parametrize("name", ["paper_fig8", "paper_fig9", "converge_small", "converge_bundled"])
 def test_bundled_configs_parse(name):
     from experiments.db_build import DEFAULT_CATEGORIES
     from experiments.objects import PROJECT_ROOT
@@ -194,3 +205,71 @@ def test_bundled_configs_parse(name):
         assert len(DEFAULT_CATEGORIES) * config.test.per_category >= 20
     if name == "paper_fig9":
         assert config.prior_sizes == [0, 15, 150, 1500]
+        # The issue's targets are measured over at least three seeds of the test objects.
+        assert len(config.test.corpus_seeds) >= 3 and "dexnet_1500_capped" in config.methods
+    if name == "converge_bundled":
+        assert config.test.paths == ("assets/objects.toml",)
+
+
+def test_mesh_files_and_corpus_seeds_are_test_objects(tiny_db, tmp_path, capsys):
+    """test.paths (here through --objects) adds mesh files, prepared at their true size unless
+    test.rescale; test.corpus_seeds repeats the corpus split with other seeds."""
+    import trimesh
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box((0.20, 0.15, 0.12)).export(meshes / "crate.stl")
+    trimesh.creation.icosphere(radius=0.03).export(meshes / "ball.obj")
+    cfg = _config(tmp_path, tiny_db)
+    out = tmp_path / "files"
+    args = ["converge", str(cfg), "--out", str(out), "--quiet", "--set", "test.categories=['box']",
+            "--set", "test.corpus_seeds=[0, 3]", "--set", "methods=['thompson', 'dexnet_5_capped']",
+            "--objects", str(meshes)]
+    # At its true size the 120 mm crate does not fit the 100 mm gripper: a failure row, the rest runs.
+    assert main(args) == 1
+    captured = capsys.readouterr()
+    assert "crate" in captured.err and "no antipodal grasp" in captured.err
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["objects"]) == {"box_1000", "drill_1000", "box_1000_s3", "drill_1000_s3", "ball"}
+    assert [f["object"] for f in summary["failures"]] == ["crate"]
+    ball = summary["objects"]["ball"]
+    assert ball["kind"] == "file" and not ball["notes"]
+    np.testing.assert_allclose(ball["extents_m"], 0.06, rtol=0.01)
+    assert summary["objects"]["box_1000_s3"]["corpus_seed"] == 3
+    groups = set(pd.read_csv(out / "curves.csv")["group"])
+    assert {"mesh files", "known categories, seed 0", "novel categories, seed 3", "ball"} <= groups
+    assert "mesh files" in captured.out
+    # With test.rescale the crate shrinks as a database object does (smallest side to 80 mm).
+    again = tmp_path / "rescaled"
+    assert main(args[:3] + [str(again)] + args[4:] + ["--set", "test.rescale=true"]) == 0
+    crate = json.loads((again / "summary.json").read_text())["objects"]["crate"]
+    assert min(crate["extents_m"]) == pytest.approx(0.08, rel=1e-6) and "rescaled" in crate["notes"][0]
+    # A path that does not exist is one clear line.
+    capsys.readouterr()
+    assert main(["converge", str(cfg), "--out", str(tmp_path / "x"), "--quiet", "--objects",
+                 str(tmp_path / "nowhere.stl")]) == 2
+    assert "test.paths" in capsys.readouterr().err
+
+
+def test_intervals_and_targets_known_answers():
+    t = np.arange(201)
+    # Three objects with identical curves: every bootstrap resample gives the same mean.
+    ts = np.minimum(0.5 + 0.002 * t, 0.95)
+    slow = ts - 0.1
+    npf = {(o, "thompson"): np.repeat(ts[None], 2, axis=0) for o in "abc"}
+    npf |= {(o, "dexnet_5"): np.repeat(slow[None], 2, axis=0) for o in "abc"}
+    curves, iters = summarise_curves(npf, {"g": ["a", "b", "c"]}, ("thompson", "dexnet_5"), margin_from=100)
+    row = {r["method"]: r for r in iters}
+    assert row["thompson"]["first_low"] == row["thompson"]["first_high"] == pytest.approx(ts[1])
+    # 0.1 below Thompson sampling everywhere, and its interval has no width: margin -0.1.
+    assert row["dexnet_5"]["margin_vs_thompson_low"] == pytest.approx(-0.1)
+    assert row["thompson"]["margin_vs_thompson_low"] == pytest.approx(0.0, abs=1e-12)
+    # Thompson sampling reaches 0.9 at t = 200; the slow method never does (counted as T + 1 = 201).
+    assert row["thompson"]["iterations_to_90"] == 200 and row["dexnet_5"]["iterations_to_90"] == -1
+    assert row["dexnet_5"]["speedup_to_90"] == pytest.approx(200 / 201)
+    # Spread between objects widens the interval: one object far below the others.
+    npf[("c", "thompson")] = np.repeat((ts * 0.5)[None], 2, axis=0)
+    _, iters = summarise_curves(npf, {"g": ["a", "b", "c"]}, ("thompson", "dexnet_5"))
+    ts_row = next(r for r in iters if r["method"] == "thompson")
+    assert ts_row["final_low"] < ts_row["final"] < ts_row["final_high"] + 1e-12
+    # All three resampled as the low object happens with probability 1/27 > 2.5 %.
+    assert ts_row["final_low"] == pytest.approx(0.9 * 0.5, abs=1e-9)

@@ -13,9 +13,9 @@ from planning.features import FEATURE_NAMES, grasp_features
 from planning.grasp import sample_antipodal
 from planning.noise import NoiseModel
 from planning.pf import estimate_pf
-from planning.priors import (KernelWeights, PriorObject, ValidationObject, WeightGrid, ccbp_prior,
-                             ccbp_prior_reference, fit_prior_scale, kernel_matrix, kernel_matrix_reference,
-                             log_likelihood, prior_sums, select_weights)
+from planning.priors import (DEFAULT_CAPS, KernelWeights, PriorObject, PriorStrength, ValidationObject, WeightGrid,
+                             ccbp_prior, ccbp_prior_reference, fit_prior_cap, fit_prior_scale, kernel_matrix,
+                             kernel_matrix_reference, log_likelihood, prior_sums, select_weights, strength_prior)
 
 ZERO = KernelWeights(0.0, 0.0, 0.0, 0.0, 0.0)
 INF = KernelWeights(*([np.inf] * 5))
@@ -219,3 +219,62 @@ def test_weights_limits_drive_the_correlated_bandit(labelled_box):
     plain = run_bandit(TableOracle(out.closure), k, cfg, bandit_rng(1, "box", 0))
     np.testing.assert_array_equal(sharp.arms, plain.arms)
     np.testing.assert_array_equal(sharp.best_lcb, plain.best_lcb)
+
+
+def test_strength_rules_against_a_per_grasp_reference(rng):
+    s = rng.uniform(0, 300, 50)
+    f = rng.uniform(0, 300, 50)
+    s[:5], f[:5] = 0.0, 0.0          # grasps with no similar labelled grasp at all
+    for strength in (PriorStrength("paper"), PriorStrength("scaled", scale=0.3), PriorStrength("capped", cap=25.0),
+                     PriorStrength("capped", scale=0.05, cap=25.0)):
+        fast = strength_prior(s, f, strength)
+        for k in range(50):
+            c = 1.0 if strength.rule == "paper" else strength.scale
+            a, b = c * s[k], c * f[k]
+            if strength.rule == "capped" and a + b > strength.cap:
+                a, b = strength.cap * s[k] / (s[k] + f[k]), strength.cap * f[k] / (s[k] + f[k])
+            assert fast.alpha[k] == pytest.approx(1.0 + a, rel=1e-12)
+            assert fast.beta[k] == pytest.approx(1.0 + b, rel=1e-12)
+    capped = strength_prior(s, f, PriorStrength("capped", cap=25.0))
+    paper = strength_prior(s, f, PriorStrength("paper"))
+    # The cap keeps the paper's means and holds at most 25 pseudo-observations.
+    np.testing.assert_allclose(capped.mean[5:], (s[5:] + 1) / (s[5:] + f[5:] + 2), atol=0.03)
+    assert (capped.alpha + capped.beta - 2 <= 25.0 + 1e-9).all()
+    np.testing.assert_array_equal(capped.alpha[:5], paper.alpha[:5])
+    for bad, message in (({"rule": "strong"}, "rule"), ({"scale": -1.0}, "scale"), ({"cap": 0.0}, "cap")):
+        with pytest.raises(ValueError, match=message):
+            PriorStrength(**bad)
+
+
+def _population_problem(n_true: float, masses: np.ndarray, seed: int = 3):
+    """Validation objects whose grasps' true P_F vary around their neighbour's (exact-feature
+    copy's) rate with concentration n_true: theta ~ Beta(mu n_true, (1 - mu) n_true), the
+    neighbour labelled with `masses` trials at rate mu, the object with 100 draws at theta."""
+    rng = np.random.default_rng(seed)
+    items = []
+    for i in range(4):
+        k = len(masses)
+        f = _random_features(rng, k)
+        mu = rng.uniform(0.2, 0.8, k)
+        theta = rng.beta(mu * n_true, (1 - mu) * n_true)
+        labels = rng.binomial(100, theta)
+        neighbour = PriorObject(f"n{i}", f, np.zeros(100), np.rint(mu * masses), masses.astype(float))
+        items.append(ValidationObject(f"v{i}", f, np.zeros(100), labels / 100, [neighbour], np.full(k, 100.0)))
+    return items
+
+
+def test_fitted_cap_recovers_the_between_object_concentration():
+    w = KernelWeights(*([np.inf] * 4), 0.0)
+    # Neighbour evidence of 50 to 5,000 trials a grasp, but the object's P_F differs from the
+    # neighbour's with concentration 20: the evidence is worth ~20 pseudo-observations, however large.
+    masses = np.geomspace(50, 5000, 200).round()
+    items = _population_problem(20.0, masses)
+    cap = fit_prior_cap(items, w, max_grasps=None)
+    assert cap.best in (15.0, 20.0, 30.0), cap.best
+    assert cap.score == max(v for _, v in cap.tried) and len(cap.tried) == len(DEFAULT_CAPS)
+    # A cap fits such data better than any single scale can (masses vary 100-fold).
+    scale = fit_prior_scale(items, w, max_grasps=None)
+    assert cap.score > scale.score + 0.05
+    # With right priors (the object is its neighbour: n_true huge) the largest cap wins.
+    right = fit_prior_cap(_population_problem(1e6, np.full(200, 5000.0)), w, max_grasps=None)
+    assert right.best == max(DEFAULT_CAPS)

@@ -64,23 +64,42 @@ def cmd_neighbours(args) -> int:
 
 
 def cmd_converge(args) -> int:
-    from experiments.converge import ConvergeConfig, method_label, run_converge
+    from experiments.converge import GROUPS, ConvergeConfig, method_label, run_converge
     overrides = list(args.set) + ([f"executor.workers={args.workers}"] if args.workers is not None else [])
-    config = build(ConvergeConfig, apply_overrides(load_toml(args.config), overrides))
+    mapping = apply_overrides(load_toml(args.config), overrides)
+    if args.objects:
+        test = dict(mapping.get("test", {}))
+        test["paths"] = [*test.get("paths", []), *(str(p) for p in args.objects)]
+        mapping["test"] = test
+    config = build(ConvergeConfig, mapping)
     out = args.out or Path("results") / "converge" / Path(args.config).stem
     result = run_converge(config, out, reporter(args), progress=not args.quiet)
-    rows = [r for r in result.iterations if r["rule"] == "lcb" and r["group"] in ("known categories", "novel categories")]
+    seeds = config.test.corpus_seeds
+    shown = [*GROUPS, *(f"{g}, seed {s}" for s in seeds for g in GROUPS[:2] if len(seeds) > 1)]
+    rows = [r for r in result.iterations if r["rule"] == "lcb" and r["group"] in shown]
     if rows:
-        print(f"{'group':18s} {'method':50s} {'iter 1':>7s} {'final':>7s} {'to 90%':>7s} {'to 95%':>7s} "
-              f"{'to TS final':>11s} {'speed-up':>8s}")
-        for r in sorted(rows, key=lambda r: (r["group"], config.methods.index(r["method"]))):
-            print(f"{r['group']:18s} {method_label(r['method']):50s} {r['first']:7.3f} {r['final']:7.3f} "
-                  f"{r['iterations_to_90']:7d} {r['iterations_to_95']:7d} "
-                  f"{r.get('iterations_to_thompson_final', -1):11d} {r.get('speedup_vs_thompson', float('nan')):8.2f}")
+        print(f"{'group':28s} {'method':50s} {'iter 1 [95% interval]':>22s} {'final [95% interval]':>22s} "
+              f"{'to 90%':>7s} {'to 95%':>7s} {'x TS to 90%':>11s}")
+        for r in sorted(rows, key=lambda r: (shown.index(r["group"]), config.methods.index(r["method"]))):
+            print(f"{r['group']:28s} {method_label(r['method']):50s} "
+                  f"{r['first']:7.3f} [{r['first_low']:.3f}, {r['first_high']:.3f}] "
+                  f"{r['final']:7.3f} [{r['final_low']:.3f}, {r['final_high']:.3f}] "
+                  f"{r['iterations_to_90']:7d} {r['iterations_to_95']:7d} {r.get('speedup_to_90', float('nan')):11.2f}")
     for method, t in result.targets.items():
-        print(f"target, {method_label(method)}, known categories: normalised P_F at iteration 1 "
-              f"{t['first_iteration']:.3f} (target 0.90), speed-up over Thompson sampling "
-              f"{t.get('speedup_vs_thompson', float('nan')):.2f}x (target 2x)")
+        parts = []
+        if "first_iteration" in t:
+            lo, hi = t["first_iteration_interval"]
+            parts.append(f"known categories: normalised P_F at iteration 1 {t['first_iteration']:.3f} "
+                         f"[{lo:.3f}, {hi:.3f}] (target 0.90)")
+        if "speedup_to_90" in t:
+            lo, hi = t["speedup_to_90_interval"]
+            parts.append(f"iterations to 90 % {t['speedup_to_90']:.2f}x fewer than Thompson sampling "
+                         f"[{lo:.2f}, {hi:.2f}] (target 2x)")
+        if "novel_margin_vs_thompson_low" in t:
+            parts.append(f"novel categories: worst margin over Thompson sampling's lower bound from iteration "
+                         f"{config.margin_from} on {t['novel_margin_vs_thompson_low']:+.3f} at iteration "
+                         f"{t['novel_margin_worst_at']} (target >= 0)")
+        print(f"target, {method_label(method)}: " + "; ".join(parts))
     for note in result.notes:
         print(f"note: {note}")
     for f in result.failures:
@@ -122,6 +141,8 @@ def register(sub) -> None:
                     "needs to reach 90 % and 95 % of the best grasp (iterations.csv).")
     p.add_argument("config", type=Path, help="TOML config, e.g. experiments/configs/paper_fig9.toml")
     p.add_argument("--out", type=Path, help="output folder (default results/converge/<config name>)")
+    p.add_argument("--objects", type=Path, nargs="+", metavar="PATH",
+                   help="mesh files, folders or TOML manifests to add as test objects (test.paths)")
     add_set_option(p, "n_trials=5")
     p.add_argument("--workers", type=positive_int, help="worker processes (default: the config's executor.workers)")
     add_output_options(p)

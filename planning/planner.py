@@ -1,0 +1,389 @@
+"""Plan grasps for a prepared object with a prior-object database, as Dex-Net 1.0 does
+(Sections IV and V of the paper).
+
+:func:`plan_grasps` takes a prepared object, its K candidate grasps (drawn with the
+database's sampler: :func:`candidate_grasps`), an open :class:`planning.database.GraspDatabase`
+and a :class:`PlanConfig`, and
+
+1. computes the grasp features (``planning.features``) and the object's shape feature psi
+   with the database's shape model,
+2. finds the object's N_n nearest prior objects in psi space,
+3. builds the CCBP priors (Equations IV.1 / IV.2) and applies the prior-strength rule
+   (``planning.priors.PriorStrength``; default: at most ``cap`` pseudo-observations per
+   grasp, the cap fitted by empirical Bayes on the database, so that no prior holds more
+   than the object's own draws can overturn: docs/bandits.md has the measurements),
+4. runs the policy for the budget on the object's own label draws: the n-th pull of grasp
+   k is draw n of ``planning.noise.draws_for_grasps(db.noise, db.seed, obj.name, [k], [n])``,
+   the draws of ``dexsim label`` and of both simulators (a lazy force-closure oracle),
+5. returns a :class:`PlanResult`: per-grasp posterior, lower confidence bound and prior,
+   the ranking, the neighbours, the grasp the policy returned at each budget of a list, and
+   stage timings.
+
+The kernel weights and the strength rule's parameters are per database (psi's scale is
+set by its trained network): :func:`calibrate` chooses them on the database's own objects
+(the grid search of Section IV-C and the empirical-Bayes fit of the cap, or of the scale
+for the "scaled" rule) and
+``PlanConfig(weights=..., strength=...)`` takes them. Nothing here looks at the object's
+category, so meshes outside the database's categories plan the same way.
+
+Determinism: the same object, grasps, database and config give the same result; the
+bandit's random stream is ``bandit_rng(config.seed, obj.name, config.trial)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy.special import betaincinv
+
+from planning.bandits import BanditConfig, BanditTrace, Beliefs, LazyClosureOracle, bandit_rng, run_bandit
+from planning.features import grasp_features
+from planning.grasp import AntipodalConfig, GraspSet, sample_antipodal
+from planning.mesh import PreparedObject
+from planning.noise import stream_seed
+from planning.priors import (DEFAULT_CAPS, DEFAULT_SCALES, KernelWeights, PriorObject, PriorStrength,
+                             ValidationObject, WeightGrid, fit_prior_cap, fit_prior_scale, kernel_matrix, prior_sums,
+                             select_weights, strength_prior)
+
+log = logging.getLogger(__name__)
+
+PlanPolicy = Literal["dexnet", "dexnet_no_prior", "thompson", "uniform", "bayes_ucb"]
+PLAN_POLICIES: tuple[str, ...] = ("dexnet", "dexnet_no_prior", "thompson", "uniform", "bayes_ucb")
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """policy: "dexnet" (Dex-Net 1.0: correlated Thompson sampling with CCBP priors from the
+    database), "dexnet_no_prior" (correlated Thompson sampling, no prior: the paper's
+    Fig. 8), "thompson", "uniform", "bayes_ucb" (independent arms, no database).
+    n_iterations: the budget T (force-closure evaluations); budgets: iteration counts
+    (each 0 .. T; 0 = the prior alone) at which the returned grasp is reported.
+    n_neighbours: N_n prior objects; among: restrict them to these database objects
+    (empty: all). weights: the kernel weights (choose them per database with
+    :func:`calibrate`); strength: the prior-strength rule. confidence: p of the lower
+    confidence bound that picks the returned grasp. seed, trial: the bandit's stream."""
+
+    policy: PlanPolicy = "dexnet"
+    n_iterations: int = 1000
+    budgets: tuple[int, ...] = (1, 10, 100, 1000)
+    n_neighbours: int = 10
+    among: tuple[str, ...] = ()
+    weights: KernelWeights = field(default_factory=KernelWeights)
+    strength: PriorStrength = field(default_factory=PriorStrength)
+    confidence: float = 0.75
+    seed: int = 0
+    trial: int = 0
+
+    def __post_init__(self) -> None:
+        if self.policy not in PLAN_POLICIES:
+            raise ValueError(f"policy must be one of {PLAN_POLICIES}, got {self.policy!r}")
+        if self.n_iterations < 0:
+            raise ValueError(f"n_iterations must be non-negative, got {self.n_iterations}")
+        bad = [b for b in self.budgets if not 0 <= b <= self.n_iterations]
+        if bad:
+            raise ValueError(f"budgets {bad} lie outside 0 .. n_iterations ({self.n_iterations})")
+        if self.n_neighbours < 1:
+            raise ValueError(f"n_neighbours must be at least 1, got {self.n_neighbours}")
+        if not 0 < self.confidence < 1:
+            raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
+
+    @property
+    def uses_database(self) -> bool:
+        return self.policy == "dexnet"
+
+    @property
+    def correlated(self) -> bool:
+        return self.policy in ("dexnet", "dexnet_no_prior")
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    """A prior object: its database name, category and squared psi distance to the object."""
+
+    name: str
+    category: str
+    distance: float
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A planned object (arrays over its K candidate grasps, in the order of ``grasps``).
+
+    grasps: the candidates (principal frame, m). prior, posterior: Beta beliefs (K,) before
+    the first and after the last iteration. mean (K,): posterior means, estimates of P_F; lcb (K,): the posterior's
+    lower confidence bound at ``confidence`` (its 1 - p quantile). ranking (K,) int: grasp
+    indices by lcb, best first (ties by mean, then index). pulls, successes (K,) int: the
+    evaluations of each grasp and how many were in force closure. neighbours: the prior
+    objects used, nearest first. psi (100,): the object's shape feature (empty when the
+    policy uses no database). budgets and returned, returned_mean: the grasp the policy
+    returned after each budget by the lower-confidence-bound rule (the published one) and by
+    the posterior mean. prior_pseudo_observations: mean alpha + beta - alpha0 - beta0 of the
+    prior. trace: the bandit run (``planning.bandits.BanditTrace``). seconds: wall-clock per
+    stage ("features", "shape", "neighbours", "priors", "kernel", "closure", "bandit"; the
+    bandit's time excludes the force-closure evaluations, which are "closure").
+    """
+
+    name: str
+    policy: str
+    grasps: GraspSet
+    prior: Beliefs
+    posterior: Beliefs
+    mean: np.ndarray
+    lcb: np.ndarray
+    ranking: np.ndarray
+    pulls: np.ndarray
+    successes: np.ndarray
+    neighbours: tuple[Neighbour, ...]
+    psi: np.ndarray
+    budgets: tuple[int, ...]
+    returned: tuple[int, ...]
+    returned_mean: tuple[int, ...]
+    prior_pseudo_observations: float
+    confidence: float
+    trace: BanditTrace
+    seconds: dict[str, float]
+
+    @property
+    def best(self) -> int:
+        """The grasp returned after the whole budget (lower-confidence-bound rule)."""
+        return int(self.trace.best_lcb[-1])
+
+
+def database_sampler(db) -> AntipodalConfig:
+    """The sampler the database's objects were drawn with, so a new object gets candidates
+    of the same kind. ``db.config`` fills keys absent from the stored config with today's
+    defaults; the approach check is a sampler feature newer than some databases, and its
+    absence from the stored config means it was off when they were built."""
+    stored = json.loads(db.attrs["config"]).get("sampler", {})
+    if "require_clear_approach" not in stored:
+        return dataclasses.replace(db.config.sampler, require_clear_approach=False)
+    return db.config.sampler
+
+
+def candidate_grasps(obj: PreparedObject, db, seed: int | None = None) -> GraspSet:
+    """K antipodal candidates with the database's sampler config; seed defaults to the
+    database's own rule, ``stream_seed(db.seed, obj.name, "antipodal")``. Raises NoGraspError."""
+    if seed is None:
+        seed = stream_seed(db.seed, obj.name, "antipodal")
+    return sample_antipodal(obj, database_sampler(db), seed=seed)
+
+
+def prior_object(db, name: str) -> PriorObject:
+    """A database object as a prior object: its grasps' features, psi, S and N."""
+    r = db.grasp_record(name)
+    return PriorObject(name, r.features, db.psi(name), np.asarray(r.successes, dtype=float),
+                       np.asarray(r.trials, dtype=float))
+
+
+def nearest_neighbours(db, psi: np.ndarray, n: int, among=()) -> tuple[Neighbour, ...]:
+    """The n database objects nearest to psi (100,), nearest first (among: restrict to these)."""
+    found = db.nearest(psi, n, among=tuple(among) or None) if (among or len(db)) else []
+    return tuple(Neighbour(m, db.category(m), float(d)) for m, d in found)
+
+
+def neighbour_sums(db, features: dict[str, np.ndarray], psi: np.ndarray, neighbours, weights: KernelWeights,
+                   cache: dict[str, PriorObject] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel sums (K,), (K,) of Equations IV.1 / IV.2 over the neighbours' labelled grasps
+    (``planning.priors.prior_sums``). cache: prior objects already read, by name (filled)."""
+    objects = []
+    for nb in neighbours:
+        if cache is not None and nb.name in cache:
+            objects.append(cache[nb.name])
+            continue
+        p = prior_object(db, nb.name)
+        if cache is not None:
+            cache[nb.name] = p
+        objects.append(p)
+    return prior_sums(features, psi, objects, weights)
+
+
+class _TimedOracle:
+    """Wraps an oracle and adds up the seconds its outcome calls take."""
+
+    def __init__(self, oracle):
+        self.oracle = oracle
+        self.seconds = 0.0
+
+    def outcome(self, arm: int, n: int) -> bool:
+        start = time.perf_counter()
+        out = self.oracle.outcome(arm, n)
+        self.seconds += time.perf_counter() - start
+        return out
+
+
+def plan_grasps(obj: PreparedObject, grasps: GraspSet, db, config: PlanConfig = PlanConfig(),
+                features: dict[str, np.ndarray] | None = None, psi: np.ndarray | None = None) -> PlanResult:
+    """Plan grasps for a prepared object with a database (see the module docstring).
+
+    obj: the prepared object (its name keys its draws); grasps: its K candidates (e.g.
+    :func:`candidate_grasps`); db: an open GraspDatabase (its noise, seed and friction model
+    label the object's draws; its shape model embeds the object); features, psi: the
+    object's grasp features and shape feature if already computed (they are otherwise
+    computed here and timed).
+    """
+    k = len(grasps)
+    if k < 1:
+        raise ValueError(f"{obj.name}: no candidate grasps to plan over")
+    seconds: dict[str, float] = {}
+
+    def timed(stage, fn, *args, **kwargs):
+        start = time.perf_counter()
+        out = fn(*args, **kwargs)
+        seconds[stage] = seconds.get(stage, 0.0) + time.perf_counter() - start
+        return out
+
+    if config.correlated and features is None:
+        features = timed("features", grasp_features, obj, grasps)
+    neighbours: tuple[Neighbour, ...] = ()
+    prior: Beliefs | None = None
+    if config.uses_database:
+        if psi is None:
+            from planning.shape.model import shape_feature
+            psi = timed("shape", shape_feature, obj, db.shape_model)
+        neighbours = timed("neighbours", nearest_neighbours, db, psi, config.n_neighbours, config.among)
+        if len(neighbours) < config.n_neighbours:
+            log.info("%s: %d prior objects, not %d: the database (or `among`) holds no more", obj.name,
+                     len(neighbours), config.n_neighbours)
+        succ, fail = timed("priors", neighbour_sums, db, features, psi, neighbours, config.weights)
+        prior = strength_prior(succ, fail, config.strength)
+    kernel = timed("kernel", kernel_matrix, features, features, config.weights) if config.correlated else None
+    policy = "thompson" if config.correlated else config.policy
+    bandit = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
+    oracle = _TimedOracle(LazyClosureOracle(obj, grasps, db.noise, db.seed, db.config.friction))
+    start = time.perf_counter()
+    trace = run_bandit(oracle, k, bandit, bandit_rng(config.seed, obj.name, config.trial), prior=prior, kernel=kernel)
+    seconds["closure"] = oracle.seconds
+    seconds["bandit"] = time.perf_counter() - start - oracle.seconds
+
+    start_beliefs = Beliefs.uniform(k, bandit.alpha0, bandit.beta0) if prior is None else prior
+    post = trace.final
+    mean = post.mean
+    lcb = betaincinv(post.alpha, post.beta, 1.0 - config.confidence)
+    ranking = np.lexsort((np.arange(k), -mean, -lcb))
+    pulls = np.bincount(trace.arms, minlength=k)
+    successes = np.bincount(trace.arms, weights=trace.outcomes, minlength=k).astype(np.int64)
+    pseudo = float(np.mean(start_beliefs.alpha + start_beliefs.beta - bandit.alpha0 - bandit.beta0))
+    budgets = tuple(int(b) for b in config.budgets)
+    return PlanResult(
+        name=obj.name, policy=config.policy, grasps=grasps, prior=start_beliefs, posterior=post, mean=mean, lcb=lcb,
+        ranking=ranking, pulls=pulls, successes=successes, neighbours=neighbours,
+        psi=np.asarray(psi, dtype=float) if psi is not None else np.zeros(0), budgets=budgets,
+        returned=tuple(int(trace.best_lcb[b]) for b in budgets),
+        returned_mean=tuple(int(trace.best_mean[b]) for b in budgets),
+        prior_pseudo_observations=pseudo, confidence=config.confidence, trace=trace, seconds=seconds)
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """How :func:`calibrate` chooses a database's kernel weights and prior strength.
+
+    validation_objects: database objects (round-robin over categories, seeded) the choices
+    are scored on, each with the prior from its n_neighbours nearest other objects (among:
+    restrict those to these names; empty: all); search_weights: run the grid search of
+    Section IV-C over ``grid`` (else keep ``weights``); search_grasps: grasps subsampled
+    per validation object; strength: the rule whose parameter the empirical-Bayes fit sets
+    (the cap of "capped", from ``caps``; the scale of "scaled", from ``scales``; "paper" has
+    none, and both fits are reported whatever the rule); seed."""
+
+    validation_objects: int = 20
+    n_neighbours: int = 10
+    among: tuple[str, ...] = ()
+    search_weights: bool = True
+    weights: KernelWeights = field(default_factory=KernelWeights)
+    grid: WeightGrid = field(default_factory=WeightGrid)
+    search_grasps: int = 64
+    scales: tuple[float, ...] = DEFAULT_SCALES
+    caps: tuple[float, ...] = DEFAULT_CAPS
+    strength: PriorStrength = field(default_factory=PriorStrength)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.validation_objects < 1:
+            raise ValueError(f"validation_objects must be at least 1, got {self.validation_objects}")
+        if self.n_neighbours < 1:
+            raise ValueError(f"n_neighbours must be at least 1, got {self.n_neighbours}")
+        if self.search_grasps < 1:
+            raise ValueError(f"search_grasps must be at least 1, got {self.search_grasps}")
+        if not self.scales or min(self.scales) < 0:
+            raise ValueError("scales must be a non-empty list of non-negative numbers")
+        if not self.caps or min(self.caps) <= 0:
+            raise ValueError("caps must be a non-empty list of positive numbers")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A database's kernel weights and prior strength (:func:`calibrate`): the fitted scale
+    and cap (empirical Bayes), the strength they give the configured rule, and the report
+    of how they were chosen (validation objects, the search's best combinations, both fits'
+    likelihood curves; JSON-able)."""
+
+    weights: KernelWeights
+    strength: PriorStrength
+    fitted_scale: float
+    fitted_cap: float
+    report: dict
+
+    def apply(self, config: PlanConfig) -> PlanConfig:
+        """config with these weights and this strength."""
+        return dataclasses.replace(config, weights=self.weights, strength=self.strength)
+
+
+def validation_names(db, count: int, seed: int) -> list[str]:
+    """Database objects for calibration, round-robin over categories, seeded."""
+    rng = np.random.default_rng(stream_seed(seed, "converge", "validation"))
+    by_cat: dict[str, list[str]] = {}
+    for name, cat in zip(db.names, db.categories):
+        by_cat.setdefault(cat, []).append(name)
+    pools = [list(rng.permutation(by_cat[c])) for c in sorted(by_cat)]
+    out: list[str] = []
+    while len(out) < min(count, len(db.names)):
+        for pool in pools:
+            if pool and len(out) < count:
+                out.append(str(pool.pop()))
+    return out
+
+
+def calibrate(db, config: CalibrationConfig = CalibrationConfig(), progress=None) -> Calibration:
+    """Choose a database's kernel weights (grid search, Section IV-C) and the scale of its
+    prior-strength rule (empirical Bayes, ``planning.priors.fit_prior_scale``) on its own
+    objects: each validation object gets the prior from its n_neighbours nearest others.
+    progress: an optional wrapper for the iterable of weight combinations (e.g. tqdm)."""
+    cache: dict[str, PriorObject] = {}
+    items = []
+    names = validation_names(db, config.validation_objects, config.seed)
+    for name in names:
+        found = db.nearest(db.psi(name), config.n_neighbours, exclude=(name,), among=tuple(config.among) or None)
+        neighbours = []
+        for m, _ in found:
+            if m not in cache:
+                cache[m] = prior_object(db, m)
+            neighbours.append(cache[m])
+        r = db.grasp_record(name)
+        items.append(ValidationObject(name, r.features, db.psi(name), r.pf, neighbours, r.trials))
+    report: dict = {"validation": names, "searched": config.search_weights}
+    weights = config.weights
+    if config.search_weights:
+        search = select_weights(items, config.grid, max_grasps=config.search_grasps, seed=config.seed,
+                                progress=progress)
+        weights = search.best
+        ranked = sorted(search.tried, key=lambda x: -x[1])
+        report |= {"score": search.score,
+                   "top": [{"weights": w.as_dict(), "log_likelihood": s} for w, s in ranked[:10]]}
+    scale = fit_prior_scale(items, weights, config.scales, max_grasps=config.search_grasps, seed=config.seed)
+    cap = fit_prior_cap(items, weights, config.caps, max_grasps=config.search_grasps, seed=config.seed)
+    report["scale_fit"] = {"best": scale.best, "beta_binomial_log_likelihood": scale.score,
+                           "tried": [{"scale": c, "log_likelihood": v} for c, v in scale.tried]}
+    report["cap_fit"] = {"best": cap.best, "beta_binomial_log_likelihood": cap.score,
+                         "tried": [{"cap": c, "log_likelihood": v} for c, v in cap.tried]}
+    strength = config.strength
+    if strength.rule == "scaled":
+        strength = dataclasses.replace(strength, scale=scale.best)
+    elif strength.rule == "capped":
+        strength = dataclasses.replace(strength, scale=1.0, cap=cap.best)
+    return Calibration(weights, strength, scale.best, cap.best, report)
