@@ -52,7 +52,7 @@ from experiments.store import RunFolderError, RunStore, atomic_write_bytes, atom
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
 from planning.noise import stream_seed
 from planning.planner import CalibrationConfig, calibrate, nearest_neighbours, neighbour_sums
-from planning.priors import (DEFAULT_CAPS, DEFAULT_SCALES, KernelWeights, PriorStrength, WeightGrid, kernel_matrix,
+from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, KernelWeights, PriorStrength, WeightGrid, kernel_matrix,
                              strength_prior)
 
 BASELINES = ("uniform", "thompson", "bayes_ucb")
@@ -102,12 +102,13 @@ class ConvergeConfig:
     from the n_neighbours nearest of n prior objects; n = 0: no prior, correlated updates
     only) with the prior's strength: "dexnet_<n>" the paper's kernel sums times prior_scale
     (1: the paper), "dexnet_<n>_fitted" times the empirical-Bayes scale, "dexnet_<n>_capped"
-    at most prior_cap pseudo-observations per grasp (empty: the empirical-Bayes cap; the
-    planner's default rule, see planning.priors.PriorStrength). truth_draws: brute-force
-    draws per grasp (at least n_iterations, so no arm runs out). scales, caps: candidates of
-    the fits. weights: used as given when search_weights is false. validation_objects:
-    database objects (across categories) the weights and strengths are fitted on;
-    search_grasps: grasps sampled from each. figure_categories: categories whose test
+    at most prior_cap pseudo-observations per grasp (empty: the empirical-Bayes cap, falling
+    with the object's psi distance to its nearest prior object by the fitted novelty scale;
+    the planner's default rule, see planning.priors.PriorStrength). truth_draws: brute-force
+    draws per grasp (at least n_iterations, so no arm runs out). scales, caps,
+    novelty_scales: candidates of the fits. weights: used as given when search_weights is
+    false. validation_objects: database objects (across categories) the weights and
+    strengths are fitted on; search_grasps: grasps sampled from each. figure_categories: categories whose test
     objects get their own panels (the paper's figures). margin_from: the first budget at
     which the novel-category target (never worse than Thompson sampling beyond its
     interval) is checked (none past n_iterations)."""
@@ -123,6 +124,7 @@ class ConvergeConfig:
     prior_cap: float | None = None
     scales: tuple[float, ...] = DEFAULT_SCALES
     caps: tuple[float, ...] = DEFAULT_CAPS
+    novelty_scales: tuple[float, ...] = DEFAULT_NOVELTY_SCALES
     confidence: float = 0.75
     test: SplitConfig = field(default_factory=SplitConfig)
     search_weights: bool = True
@@ -260,11 +262,12 @@ def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWe
     cal_config = CalibrationConfig(validation_objects=config.validation_objects, n_neighbours=config.n_neighbours,
                                    among=tuple(among), search_weights=config.search_weights, weights=config.weights,
                                    grid=config.grid, search_grasps=config.search_grasps, scales=config.scales,
-                                   caps=config.caps, seed=config.seed)
+                                   caps=config.caps, novelty_scales=config.novelty_scales, seed=config.seed)
     cal = calibrate(db, cal_config, progress=lambda it: tqdm(it, desc="weight search", unit="combo",
                                                              disable=not progress))
     return cal.weights, {"weights": cal.weights.as_dict(), "prior_scale_fitted": cal.fitted_scale,
-                         "prior_cap_fitted": cal.fitted_cap, **cal.report}
+                         "prior_cap_fitted": cal.fitted_cap, "prior_novelty_scale_fitted": cal.fitted_novelty_scale,
+                         **cal.report}
 
 
 def method_strength(method: str, config: ConvergeConfig, fitted: dict) -> PriorStrength:
@@ -273,8 +276,10 @@ def method_strength(method: str, config: ConvergeConfig, fitted: dict) -> PriorS
     if suffix == "_fitted":
         return PriorStrength("scaled", scale=fitted["prior_scale_fitted"])
     if suffix == "_capped":
-        cap = config.prior_cap if config.prior_cap is not None else fitted["prior_cap_fitted"]
-        return PriorStrength("capped", scale=1.0, cap=cap)
+        if config.prior_cap is not None:
+            return PriorStrength("capped", scale=1.0, cap=config.prior_cap)
+        return PriorStrength("capped", scale=1.0, cap=fitted["prior_cap_fitted"],
+                             novelty_scale=fitted["prior_novelty_scale_fitted"])
     return PriorStrength("paper") if config.prior_scale == 1.0 else PriorStrength("scaled", scale=config.prior_scale)
 
 
@@ -320,12 +325,13 @@ def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_js
         for n, among in subsets.items():
             found = nearest_neighbours(db, psi, config.n_neighbours, among) if among else ()
             succ, fail = neighbour_sums(db, features, psi, found, weights, cache)
-            arrays[f"succ_{n}"], arrays[f"fail_{n}"] = succ, fail
+            nearest = found[0].distance if found else 0.0
+            arrays[f"succ_{n}"], arrays[f"fail_{n}"], arrays[f"nearest_{n}"] = succ, fail, np.array(nearest)
             neighbours[n] = [(nb.name, nb.category, nb.distance) for nb in found]
             for method in config.methods:
                 m = _DEXNET.match(method)
                 if m and int(m.group(1)) == n:
-                    prior = strength_prior(succ, fail, method_strength(method, config, fitted))
+                    prior = strength_prior(succ, fail, method_strength(method, config, fitted), nearest_distance=nearest)
                     quality[method] = _prior_quality(prior, arrays["pf"], config.confidence)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
@@ -367,8 +373,9 @@ def run_method(setup_path: str, name: str, method: str, config_json: str, weight
     prior = kernel = None
     if m:
         n = int(m.group(1))
-        prior = strength_prior(data[f"succ_{n}"], data[f"fail_{n}"], method_strength(method, config,
-                                                                                       json.loads(weights_json)))
+        prior = strength_prior(data[f"succ_{n}"], data[f"fail_{n}"],
+                               method_strength(method, config, json.loads(weights_json)),
+                               nearest_distance=float(data[f"nearest_{n}"]))
         kernel = data["kernel"]
     cfg = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
     oracle = TableOracle(data["closure"])
@@ -563,7 +570,8 @@ def run_converge(config: ConvergeConfig, out: str | Path, reporter: Reporter = S
                 atomic_write_json(weights_path, record)
             fitted = json.loads(weights_path.read_text())
         db_path = str(db.path)
-        weights_json = json.dumps({k: fitted[k] for k in ("weights", "prior_scale_fitted", "prior_cap_fitted")})
+        weights_json = json.dumps({k: fitted[k] for k in ("weights", "prior_scale_fitted", "prior_cap_fitted",
+                                                          "prior_novelty_scale_fitted")})
 
         def setup_path(name: str) -> Path:
             return folder / "objects" / name / "setup.npz"
@@ -646,6 +654,7 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject],
     summary = {"targets": targets, "n_test_objects": len(tests), "n_usable": len(usable), "n_trials": config.n_trials,
                "n_iterations": config.n_iterations, "weights": fitted["weights"],
                "prior_scale_fitted": fitted["prior_scale_fitted"], "prior_cap_fitted": fitted["prior_cap_fitted"],
+               "prior_novelty_scale_fitted": fitted["prior_novelty_scale_fitted"],
                "notes": notes, "failures": failure_rows, "seconds_this_run": seconds,
                "objects": {n: {k: v for k, v in s.items() if k != "neighbours"} for n, s in setups.items()},
                "neighbours": {n: s.get("neighbours") for n, s in setups.items()}}

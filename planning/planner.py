@@ -47,9 +47,9 @@ from planning.features import grasp_features
 from planning.grasp import AntipodalConfig, GraspSet, sample_antipodal
 from planning.mesh import PreparedObject
 from planning.noise import stream_seed
-from planning.priors import (DEFAULT_CAPS, DEFAULT_SCALES, KernelWeights, PriorObject, PriorStrength,
-                             ValidationObject, WeightGrid, fit_prior_cap, fit_prior_scale, kernel_matrix, prior_sums,
-                             select_weights, strength_prior)
+from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, KernelWeights, PriorObject,
+                             PriorStrength, ValidationObject, WeightGrid, fit_prior_cap, fit_prior_scale,
+                             kernel_matrix, prior_sums, select_weights, strength_prior)
 
 log = logging.getLogger(__name__)
 
@@ -251,7 +251,8 @@ def plan_grasps(obj: PreparedObject, grasps: GraspSet, db, config: PlanConfig = 
             log.info("%s: %d prior objects, not %d: the database (or `among`) holds no more", obj.name,
                      len(neighbours), config.n_neighbours)
         succ, fail = timed("priors", neighbour_sums, db, features, psi, neighbours, config.weights)
-        prior = strength_prior(succ, fail, config.strength)
+        prior = strength_prior(succ, fail, config.strength,
+                               nearest_distance=neighbours[0].distance if neighbours else 0.0)
     kernel = timed("kernel", kernel_matrix, features, features, config.weights) if config.correlated else None
     policy = "thompson" if config.correlated else config.policy
     bandit = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
@@ -287,9 +288,13 @@ class CalibrationConfig:
     are scored on, each with the prior from its n_neighbours nearest other objects (among:
     restrict those to these names; empty: all); search_weights: run the grid search of
     Section IV-C over ``grid`` (else keep ``weights``); search_grasps: grasps subsampled
-    per validation object; strength: the rule whose parameter the empirical-Bayes fit sets
-    (the cap of "capped", from ``caps``; the scale of "scaled", from ``scales``; "paper" has
-    none, and both fits are reported whatever the rule); seed."""
+    per validation object; strength: the rule whose parameters the empirical-Bayes fits set
+    (the cap of "capped" and its novelty scale, from ``caps`` x ``novelty_scales``; the scale
+    of "scaled", from ``scales``; "paper" has none, and both fits are reported whatever the
+    rule). hold_out_categories: fit the cap also on each validation object with its own
+    category held out of its neighbours (the database's own novel shapes: without them the
+    fit sees only near neighbours and cannot tell how fast trust should fall with distance).
+    seed."""
 
     validation_objects: int = 20
     n_neighbours: int = 10
@@ -300,6 +305,8 @@ class CalibrationConfig:
     search_grasps: int = 64
     scales: tuple[float, ...] = DEFAULT_SCALES
     caps: tuple[float, ...] = DEFAULT_CAPS
+    novelty_scales: tuple[float, ...] = DEFAULT_NOVELTY_SCALES
+    hold_out_categories: bool = True
     strength: PriorStrength = field(default_factory=PriorStrength)
     seed: int = 0
 
@@ -314,6 +321,8 @@ class CalibrationConfig:
             raise ValueError("scales must be a non-empty list of non-negative numbers")
         if not self.caps or min(self.caps) <= 0:
             raise ValueError("caps must be a non-empty list of positive numbers")
+        if not self.novelty_scales or min(self.novelty_scales) <= 0:
+            raise ValueError("novelty_scales must be a non-empty list of positive numbers (inf allowed)")
 
 
 @dataclass(frozen=True)
@@ -327,6 +336,7 @@ class Calibration:
     strength: PriorStrength
     fitted_scale: float
     fitted_cap: float
+    fitted_novelty_scale: float
     report: dict
 
     def apply(self, config: PlanConfig) -> PlanConfig:
@@ -350,23 +360,34 @@ def validation_names(db, count: int, seed: int) -> list[str]:
 
 
 def calibrate(db, config: CalibrationConfig = CalibrationConfig(), progress=None) -> Calibration:
-    """Choose a database's kernel weights (grid search, Section IV-C) and the scale of its
-    prior-strength rule (empirical Bayes, ``planning.priors.fit_prior_scale``) on its own
-    objects: each validation object gets the prior from its n_neighbours nearest others.
-    progress: an optional wrapper for the iterable of weight combinations (e.g. tqdm)."""
+    """Choose a database's kernel weights (grid search, Section IV-C) and the parameters of its
+    prior-strength rules (empirical Bayes: ``planning.priors.fit_prior_scale`` and
+    ``fit_prior_cap``) on its own objects: each validation object gets the prior from its
+    n_neighbours nearest others, and, for the cap fit, also from its n_neighbours nearest
+    objects of other categories (``hold_out_categories``). progress: an optional wrapper for
+    the iterable of weight combinations (e.g. tqdm)."""
     cache: dict[str, PriorObject] = {}
-    items = []
+
+    def prior(name: str) -> PriorObject:
+        if name not in cache:
+            cache[name] = prior_object(db, name)
+        return cache[name]
+
+    pool = set(config.among) if config.among else set(db.names)
+    items, held_out = [], []
     names = validation_names(db, config.validation_objects, config.seed)
     for name in names:
-        found = db.nearest(db.psi(name), config.n_neighbours, exclude=(name,), among=tuple(config.among) or None)
-        neighbours = []
-        for m, _ in found:
-            if m not in cache:
-                cache[m] = prior_object(db, m)
-            neighbours.append(cache[m])
         r = db.grasp_record(name)
-        items.append(ValidationObject(name, r.features, db.psi(name), r.pf, neighbours, r.trials))
-    report: dict = {"validation": names, "searched": config.search_weights}
+        psi = db.psi(name)
+        found = db.nearest(psi, config.n_neighbours, exclude=(name,), among=tuple(sorted(pool)))
+        items.append(ValidationObject(name, r.features, psi, r.pf, [prior(m) for m, _ in found], r.trials))
+        if config.hold_out_categories:
+            others = tuple(sorted(m for m in pool if db.category(m) != db.category(name)))
+            if others:
+                found = db.nearest(psi, config.n_neighbours, among=others)
+                held_out.append(ValidationObject(name, r.features, psi, r.pf, [prior(m) for m, _ in found],
+                                                 r.trials))
+    report: dict = {"validation": names, "searched": config.search_weights, "held_out_categories": len(held_out)}
     weights = config.weights
     if config.search_weights:
         search = select_weights(items, config.grid, max_grasps=config.search_grasps, seed=config.seed,
@@ -376,14 +397,15 @@ def calibrate(db, config: CalibrationConfig = CalibrationConfig(), progress=None
         report |= {"score": search.score,
                    "top": [{"weights": w.as_dict(), "log_likelihood": s} for w, s in ranked[:10]]}
     scale = fit_prior_scale(items, weights, config.scales, max_grasps=config.search_grasps, seed=config.seed)
-    cap = fit_prior_cap(items, weights, config.caps, max_grasps=config.search_grasps, seed=config.seed)
+    cap = fit_prior_cap(items + held_out, weights, config.caps, config.novelty_scales,
+                        max_grasps=config.search_grasps, seed=config.seed)
     report["scale_fit"] = {"best": scale.best, "beta_binomial_log_likelihood": scale.score,
                            "tried": [{"scale": c, "log_likelihood": v} for c, v in scale.tried]}
-    report["cap_fit"] = {"best": cap.best, "beta_binomial_log_likelihood": cap.score,
-                         "tried": [{"cap": c, "log_likelihood": v} for c, v in cap.tried]}
+    report["cap_fit"] = {"best": cap.cap, "novelty_scale": cap.novelty_scale, "beta_binomial_log_likelihood": cap.score,
+                         "tried": [{"cap": c, "novelty_scale": d0, "log_likelihood": v} for c, d0, v in cap.tried]}
     strength = config.strength
     if strength.rule == "scaled":
         strength = dataclasses.replace(strength, scale=scale.best)
     elif strength.rule == "capped":
-        strength = dataclasses.replace(strength, scale=1.0, cap=cap.best)
-    return Calibration(weights, strength, scale.best, cap.best, report)
+        strength = dataclasses.replace(strength, scale=1.0, cap=cap.cap, novelty_scale=cap.novelty_scale)
+    return Calibration(weights, strength, scale.best, cap.cap, cap.novelty_scale, report)

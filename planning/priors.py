@@ -303,9 +303,10 @@ DEFAULT_SCALES = tuple(float(c) for c in np.geomspace(1e-4, 1.0, 17))
 
 
 def _strength_terms(validation: list[ValidationObject], weights: KernelWeights, max_grasps: int | None,
-                    seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """Per validation object: the kernel sums (k,), (k,) of its (subsampled) grasps' priors and
-    their labels, successes (k,) of trials (k,)."""
+                    seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]]:
+    """Per validation object: the kernel sums (k,), (k,) of its (subsampled) grasps' priors,
+    their labels, successes (k,) of trials (k,), and its squared psi distance to its nearest
+    neighbour."""
     if any(item.trials is None for item in validation):
         raise ValueError("fitting the prior strength needs every validation object's trials")
     rng = np.random.default_rng(seed)
@@ -316,22 +317,20 @@ def _strength_terms(validation: list[ValidationObject], weights: KernelWeights, 
         d2, shape_d2, s, f, idx = _validation_terms(item, max_grasps, rng)
         kern = kernel_from_distances(d2, weights, shape_d2)
         n = np.asarray(item.trials, dtype=float)[idx]
-        terms.append((kern @ s, kern @ f, np.rint(np.asarray(item.pf, dtype=float)[idx] * n), n))
+        nearest = min(float(((np.asarray(item.shape) - np.asarray(nb.shape)) ** 2).sum()) for nb in item.neighbours)
+        terms.append((kern @ s, kern @ f, np.rint(np.asarray(item.pf, dtype=float)[idx] * n), n, nearest))
     if not terms:
         raise ValueError("no validation object has neighbours to build a prior from")
     return terms
 
 
-def _fit(terms, candidates, prior_of, alpha0: float, beta0: float) -> ScaleFit:
-    tried = []
-    for value in candidates:
-        total = 0.0
-        for a, b, k, n in terms:
-            prior = prior_of(a, b, value)
-            total += betabinom.logpmf(k, n, prior.alpha, prior.beta).sum()
-        tried.append((float(value), float(total / sum(len(t[3]) for t in terms))))
-    best, score = max(tried, key=lambda x: x[1])
-    return ScaleFit(best, score, tried)
+def _mean_log_likelihood(terms, strength: "PriorStrength", alpha0: float, beta0: float) -> float:
+    """Mean beta-binomial log-likelihood per validation grasp of its labels under its prior."""
+    total = 0.0
+    for a, b, k, n, nearest in terms:
+        prior = strength_prior(a, b, strength, alpha0, beta0, nearest_distance=nearest)
+        total += betabinom.logpmf(k, n, prior.alpha, prior.beta).sum()
+    return float(total / sum(len(t[3]) for t in terms))
 
 
 def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
@@ -342,23 +341,43 @@ def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
     N_i trials, under Beta(alpha0 + c sum k S, beta0 + c sum k (N - S)) (empirical Bayes;
     an extension, the paper has c = 1). Grasps are subsampled as in :func:`select_weights`."""
     terms = _strength_terms(validation, weights, max_grasps, seed)
-    return _fit(terms, scales, lambda a, b, c: strength_prior(a, b, PriorStrength("scaled", scale=c), alpha0, beta0),
-                alpha0, beta0)
+    tried = [(float(c), _mean_log_likelihood(terms, PriorStrength("scaled", scale=c), alpha0, beta0)) for c in scales]
+    best, score = max(tried, key=lambda x: x[1])
+    return ScaleFit(best, score, tried)
 
 
 DEFAULT_CAPS = tuple(float(c) for c in (1, 2, 3, 5, 7, 10, 15, 20, 30, 50, 70, 100, 150, 200, 300, 500, 1000))
+# Squared psi distances over which the cap falls by e (inf: it does not depend on distance).
+DEFAULT_NOVELTY_SCALES = (float("inf"), 3000.0, 1000.0, 300.0, 100.0, 30.0, 10.0)
+
+
+@dataclass(frozen=True)
+class CapFit:
+    """Result of :func:`fit_prior_cap`: the best cap and novelty scale, their mean
+    beta-binomial log-likelihood per validation grasp, and every pair tried with its score."""
+
+    cap: float
+    novelty_scale: float
+    score: float
+    tried: list[tuple[float, float, float]]
 
 
 def fit_prior_cap(validation: list[ValidationObject], weights: KernelWeights,
-                  caps: tuple[float, ...] = DEFAULT_CAPS, alpha0: float = 1.0, beta0: float = 1.0,
-                  max_grasps: int | None = 64, seed: int = 0) -> ScaleFit:
-    """The cap on pseudo-observations per grasp (the "capped" rule with scale 1: the paper's
-    means, its sums kept below the cap) that maximises the mean beta-binomial log-likelihood
-    of the validation grasps' labels, as :func:`fit_prior_scale` does for the scale
-    (empirical Bayes). ``ScaleFit.best`` is the cap."""
+                  caps: tuple[float, ...] = DEFAULT_CAPS, novelty_scales: tuple[float, ...] = (float("inf"),),
+                  alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64, seed: int = 0) -> CapFit:
+    """The cap on pseudo-observations per grasp, and how it falls with the object's squared
+    psi distance to its nearest neighbour (cap exp(-d / novelty_scale); the "capped" rule with
+    scale 1), that maximise the mean beta-binomial log-likelihood of the validation grasps'
+    labels, as :func:`fit_prior_scale` does for the scale (empirical Bayes). Every pair of
+    the two grids is tried; novelty_scales (inf only: no dependence on distance) are only
+    identifiable if the validation objects' neighbours lie at a range of distances (e.g.
+    with their own category held out, as ``planning.planner.calibrate`` does)."""
     terms = _strength_terms(validation, weights, max_grasps, seed)
-    return _fit(terms, caps, lambda a, b, cap: strength_prior(a, b, PriorStrength("capped", cap=cap), alpha0, beta0),
-                alpha0, beta0)
+    tried = [(float(c), float(d0), _mean_log_likelihood(terms, PriorStrength("capped", cap=c, novelty_scale=d0),
+                                                         alpha0, beta0))
+             for c in caps for d0 in novelty_scales]
+    cap, d0, score = max(tried, key=lambda x: x[2])
+    return CapFit(cap, d0, score, tried)
 
 
 StrengthRule = Literal["paper", "scaled", "capped"]
@@ -375,13 +394,17 @@ class PriorStrength:
     rule: "paper": Beta(alpha0 + sum k S, beta0 + sum k (N - S)), Equations IV.1 / IV.2;
     "scaled": the sums times scale (e.g. the empirical-Bayes fit, :func:`fit_prior_scale`);
     "capped": the sums times scale, then each grasp's shrunk, its mean kept, to at most cap
-    pseudo-observations (:func:`fit_prior_cap` fits the cap). scale: c >= 0 ("scaled",
-    "capped"); cap: pseudo-observations per grasp at most ("capped").
+    pseudo-observations, cap exp(-d / novelty_scale) for an object whose nearest prior
+    object lies at squared psi distance d (:func:`fit_prior_cap` fits both). scale: c >= 0
+    ("scaled", "capped"); cap: pseudo-observations per grasp at most ("capped");
+    novelty_scale: the squared psi distance over which the cap falls by a factor e (inf: the
+    cap does not depend on the shape's novelty).
     """
 
     rule: StrengthRule = "capped"
     scale: float = 1.0
     cap: float = 20.0
+    novelty_scale: float = float("inf")
 
     def __post_init__(self) -> None:
         if self.rule not in STRENGTH_RULES:
@@ -390,18 +413,26 @@ class PriorStrength:
             raise ValueError(f"strength scale must be finite and non-negative, got {self.scale}")
         if not (self.cap > 0 and np.isfinite(self.cap)):
             raise ValueError(f"strength cap must be positive and finite, got {self.cap}")
+        if not self.novelty_scale > 0:
+            raise ValueError(f"strength novelty_scale must be positive (inf: none), got {self.novelty_scale}")
+
+    def cap_at(self, nearest_distance: float) -> float:
+        """The cap for an object at squared psi distance nearest_distance from its nearest prior object."""
+        return self.cap * float(np.exp(-max(nearest_distance, 0.0) / self.novelty_scale))
 
 
 def strength_prior(successes: np.ndarray, failures: np.ndarray, strength: PriorStrength,
-                   alpha0: float = 1.0, beta0: float = 1.0) -> Beliefs:
+                   alpha0: float = 1.0, beta0: float = 1.0, nearest_distance: float = 0.0) -> Beliefs:
     """The Beta priors (K,) from the kernel sums (K,), (K,) of :func:`prior_sums` under a
-    strength rule (see :class:`PriorStrength`)."""
+    strength rule (see :class:`PriorStrength`); nearest_distance: the object's squared psi
+    distance to its nearest prior object (used by a "capped" rule with a finite novelty_scale)."""
     s, f = np.asarray(successes, dtype=float), np.asarray(failures, dtype=float)
     if strength.rule == "paper":
         return Beliefs(alpha0 + s, beta0 + f)
     factor = np.full(s.shape, strength.scale)
     if strength.rule == "capped":
+        cap = strength.cap_at(nearest_distance)
         mass = strength.scale * (s + f)
-        over = mass > strength.cap
-        factor[over] = strength.cap / (s + f)[over]
+        over = mass > cap
+        factor[over] = cap / (s + f)[over]
     return Beliefs(alpha0 + factor * s, beta0 + factor * f)

@@ -185,11 +185,13 @@ def test_calibration_picks_a_scale_from_its_candidates(mixed_db):
     assert isinstance(cal, Calibration)
     assert cal.fitted_scale in [t["scale"] for t in cal.report["scale_fit"]["tried"]]
     assert cal.fitted_cap in [t["cap"] for t in cal.report["cap_fit"]["tried"]]
-    # The default rule is the capped one, and calibration sets its cap (scale 1).
-    assert cal.strength == PriorStrength("capped", scale=1.0, cap=cal.fitted_cap)
+    # The default rule is the capped one, and calibration sets its cap and novelty scale (scale 1).
+    assert cal.strength == PriorStrength("capped", scale=1.0, cap=cal.fitted_cap,
+                                         novelty_scale=cal.fitted_novelty_scale)
     best = max(cal.report["cap_fit"]["tried"], key=lambda t: t["log_likelihood"])
-    assert best["cap"] == cal.fitted_cap
-    assert len(cal.report["validation"]) == 4
+    assert (best["cap"], best["novelty_scale"]) == (cal.fitted_cap, cal.fitted_novelty_scale)
+    # Every validation object was also fitted with its own category held out of its neighbours.
+    assert len(cal.report["validation"]) == 4 and cal.report["held_out_categories"] == 4
     with GraspDatabase.open(mixed_db) as db:
         scaled = calibrate(db, build(CalibrationConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID,
                                                          "strength": {"rule": "scaled"}}))

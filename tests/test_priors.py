@@ -13,7 +13,7 @@ from planning.features import FEATURE_NAMES, grasp_features
 from planning.grasp import sample_antipodal
 from planning.noise import NoiseModel
 from planning.pf import estimate_pf
-from planning.priors import (DEFAULT_CAPS, KernelWeights, PriorObject, PriorStrength, ValidationObject, WeightGrid,
+from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, KernelWeights, PriorObject, PriorStrength, ValidationObject, WeightGrid,
                              ccbp_prior, ccbp_prior_reference, fit_prior_cap, fit_prior_scale, kernel_matrix,
                              kernel_matrix_reference, log_likelihood, prior_sums, select_weights, strength_prior)
 
@@ -246,19 +246,22 @@ def test_strength_rules_against_a_per_grasp_reference(rng):
             PriorStrength(**bad)
 
 
-def _population_problem(n_true: float, masses: np.ndarray, seed: int = 3):
+def _population_problem(n_true: float, masses: np.ndarray, seed: int = 3, distance: float = 0.0, count: int = 4):
     """Validation objects whose grasps' true P_F vary around their neighbour's (exact-feature
     copy's) rate with concentration n_true: theta ~ Beta(mu n_true, (1 - mu) n_true), the
-    neighbour labelled with `masses` trials at rate mu, the object with 100 draws at theta."""
+    neighbour labelled with `masses` trials at rate mu, the object with 100 draws at theta;
+    the neighbour's psi lies at squared distance `distance` from the object's."""
     rng = np.random.default_rng(seed)
     items = []
-    for i in range(4):
+    for i in range(count):
         k = len(masses)
         f = _random_features(rng, k)
         mu = rng.uniform(0.2, 0.8, k)
         theta = rng.beta(mu * n_true, (1 - mu) * n_true)
         labels = rng.binomial(100, theta)
-        neighbour = PriorObject(f"n{i}", f, np.zeros(100), np.rint(mu * masses), masses.astype(float))
+        psi = np.zeros(100)
+        psi[0] = np.sqrt(distance)
+        neighbour = PriorObject(f"n{i}", f, psi, np.rint(mu * masses), masses.astype(float))
         items.append(ValidationObject(f"v{i}", f, np.zeros(100), labels / 100, [neighbour], np.full(k, 100.0)))
     return items
 
@@ -270,11 +273,35 @@ def test_fitted_cap_recovers_the_between_object_concentration():
     masses = np.geomspace(50, 5000, 200).round()
     items = _population_problem(20.0, masses)
     cap = fit_prior_cap(items, w, max_grasps=None)
-    assert cap.best in (15.0, 20.0, 30.0), cap.best
-    assert cap.score == max(v for _, v in cap.tried) and len(cap.tried) == len(DEFAULT_CAPS)
+    assert cap.cap in (15.0, 20.0, 30.0), cap.cap
+    assert cap.novelty_scale == np.inf and len(cap.tried) == len(DEFAULT_CAPS)
+    assert cap.score == max(v for _, _, v in cap.tried)
     # A cap fits such data better than any single scale can (masses vary 100-fold).
     scale = fit_prior_scale(items, w, max_grasps=None)
     assert cap.score > scale.score + 0.05
     # With right priors (the object is its neighbour: n_true huge) the largest cap wins.
     right = fit_prior_cap(_population_problem(1e6, np.full(200, 5000.0)), w, max_grasps=None)
-    assert right.best == max(DEFAULT_CAPS)
+    assert right.cap == max(DEFAULT_CAPS)
+
+
+def test_fitted_novelty_scale_discounts_distant_neighbours():
+    # Near neighbours (squared psi distance 0) are worth 30 pseudo-observations, distant ones
+    # (100) only 3: cap exp(-100 / d0) = 3 / 30 gives d0 = 100 / ln 10 = 43, between the
+    # candidates 30 and 100. (Concentrations well above the 100 draws per label are not
+    # identifiable, so the test stays below them.)
+    w = KernelWeights(*([np.inf] * 4), 0.0)
+    masses = np.full(200, 3000.0)
+    items = (_population_problem(30.0, masses, seed=4) +
+             _population_problem(3.0, masses, seed=5, distance=100.0))
+    fit = fit_prior_cap(items, w, novelty_scales=DEFAULT_NOVELTY_SCALES, max_grasps=None)
+    assert fit.novelty_scale in (30.0, 100.0) and fit.cap in (20.0, 30.0, 50.0), (fit.cap, fit.novelty_scale)
+    flat = fit_prior_cap(items, w, max_grasps=None)
+    assert flat.novelty_scale == np.inf and fit.score > flat.score + 0.1
+    assert PriorStrength("capped", cap=fit.cap, novelty_scale=fit.novelty_scale).cap_at(100.0) < 0.4 * fit.cap
+    # The distance enters strength_prior through nearest_distance.
+    s, f = np.array([600.0]), np.array([2400.0])
+    near = strength_prior(s, f, PriorStrength("capped", cap=100.0, novelty_scale=50.0))
+    far = strength_prior(s, f, PriorStrength("capped", cap=100.0, novelty_scale=50.0), nearest_distance=50.0)
+    assert near.alpha[0] + near.beta[0] - 2 == pytest.approx(100.0)
+    assert far.alpha[0] + far.beta[0] - 2 == pytest.approx(100.0 / np.e)
+    assert far.mean[0] == pytest.approx((1 + 0.2 * 100 / np.e) / (2 + 100 / np.e))
