@@ -183,7 +183,7 @@ def prior_object(db, name: str) -> PriorObject:
 
 def nearest_neighbours(db, psi: np.ndarray, n: int, among=()) -> tuple[Neighbour, ...]:
     """The n database objects nearest to psi (100,), nearest first (among: restrict to these)."""
-    found = db.nearest(psi, n, among=tuple(among) or None) if (among or len(db)) else []
+    found = db.nearest(psi, n, among=tuple(among) or None) if len(db) else []
     return tuple(Neighbour(m, db.category(m), float(d)) for m, d in found)
 
 
@@ -191,16 +191,11 @@ def neighbour_sums(db, features: dict[str, np.ndarray], psi: np.ndarray, neighbo
                    cache: dict[str, PriorObject] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The kernel sums (K,), (K,) of Equations IV.1 / IV.2 over the neighbours' labelled grasps
     (``planning.priors.prior_sums``). cache: prior objects already read, by name (filled)."""
-    objects = []
+    cache = {} if cache is None else cache
     for nb in neighbours:
-        if cache is not None and nb.name in cache:
-            objects.append(cache[nb.name])
-            continue
-        p = prior_object(db, nb.name)
-        if cache is not None:
-            cache[nb.name] = p
-        objects.append(p)
-    return prior_sums(features, psi, objects, weights)
+        if nb.name not in cache:
+            cache[nb.name] = prior_object(db, nb.name)
+    return prior_sums(features, psi, [cache[nb.name] for nb in neighbours], weights)
 
 
 class _TimedOracle:
