@@ -263,7 +263,7 @@ def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWe
                                    among=tuple(among), search_weights=config.search_weights, weights=config.weights,
                                    grid=config.grid, search_grasps=config.search_grasps, scales=config.scales,
                                    caps=config.caps, novelty_scales=config.novelty_scales, seed=config.seed)
-    cal = calibrate(db, cal_config, progress=lambda it: tqdm(it, desc="weight search", unit="combo",
+    cal = calibrate(db, cal_config, progress=lambda it: tqdm(it, desc="weight search", unit="object",
                                                              disable=not progress))
     return cal.weights, {"weights": cal.weights.as_dict(), "prior_scale_fitted": cal.fitted_scale,
                          "prior_cap_fitted": cal.fitted_cap, "prior_novelty_scale_fitted": cal.fitted_novelty_scale,

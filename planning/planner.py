@@ -360,7 +360,7 @@ def calibrate(db, config: CalibrationConfig = CalibrationConfig(), progress=None
     ``fit_prior_cap``) on its own objects: each validation object gets the prior from its
     n_neighbours nearest others, and, for the cap fit, also from its n_neighbours nearest
     objects of other categories (``hold_out_categories``). progress: an optional wrapper for
-    the iterable of weight combinations (e.g. tqdm)."""
+    the iterable of validation objects of the weight search (e.g. tqdm)."""
     cache: dict[str, PriorObject] = {}
 
     def prior(name: str) -> PriorObject:

@@ -254,17 +254,7 @@ def _validation_terms(item: ValidationObject, max_grasps: int | None, rng: np.ra
     return d2, shape_d2[None, :], s, f, idx
 
 
-def select_weights(validation: list[ValidationObject], grid: WeightGrid = WeightGrid(),
-                   alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64,
-                   seed: int = 0, progress=None) -> WeightSearch:
-    """Grid search for the kernel weights maximising the mean log-likelihood of the true
-    P_F of the validation objects' grasps under their CCBP prior means (Section IV-C).
-
-    Each validation object's pairwise squared distances to its neighbours' grasps are
-    computed once; max_grasps (None: all) subsamples its grasps, seeded, to bound memory
-    (64 x 2,500 prior grasps x 4 maps of float64 is 5 MB an object). progress: an optional
-    wrapper for the iterable of combinations (e.g. tqdm).
-    """
+def _search_terms(validation: list[ValidationObject], max_grasps: int | None, seed: int):
     if not validation:
         raise ValueError("weight selection needs at least one validation object")
     rng = np.random.default_rng(seed)
@@ -275,9 +265,63 @@ def select_weights(validation: list[ValidationObject], grid: WeightGrid = Weight
             terms.append((d2, shape_d2, s, f, np.asarray(item.pf, dtype=float)[idx]))
     if not terms:
         raise ValueError("no validation object has neighbours to build a prior from")
+    return terms
+
+
+def select_weights(validation: list[ValidationObject], grid: WeightGrid = WeightGrid(),
+                   alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64,
+                   seed: int = 0, progress=None) -> WeightSearch:
+    """Grid search for the kernel weights maximising the mean log-likelihood of the true
+    P_F of the validation objects' grasps under their CCBP prior means (Section IV-C).
+
+    Each validation object's pairwise squared distances to its neighbours' grasps are
+    computed once; max_grasps (None: all) subsamples its grasps, seeded, to bound memory
+    (64 x 2,500 prior grasps x 4 maps of float64 is 5 MB an object). progress: an optional
+    wrapper for the iterable of validation objects (e.g. tqdm).
+
+    Fast path: the kernel factorises over the maps, exp(-1/2 sum_m w_m^2 d_m^2) =
+    prod_m exp(-1/2 w_m^2 d_m^2), so each map's factor is computed once per candidate
+    weight and the grid is walked as nested products (one multiply per combination
+    instead of a sum and an exp); the shape factor is constant per neighbour and folds into
+    the vectors S and N - S. :func:`select_weights_reference` evaluates every combination
+    directly; the two agree to rounding.
+    """
+    terms = _search_terms(validation, max_grasps, seed)
     combos = grid.combinations()
+    names = [f.name for f in fields(grid)]
+    maps = names[:-1]
+    total = np.zeros(len(combos))
+    count = 0
+    for d2, shape_d2, s, f, mu in (progress(terms) if progress else terms):
+        factors = [[np.exp(-0.5 * _term(w, d2[m])) for w in getattr(grid, m)] for m in maps]
+        shape_factor = [np.exp(-0.5 * _term(w, shape_d2[0])) for w in grid.shape]
+        scores = []
+
+        def walk(level: int, product: np.ndarray | None) -> None:
+            if level == len(maps):
+                for sf in shape_factor:
+                    prior = Beliefs(alpha0 + product @ (sf * s), beta0 + product @ (sf * f))
+                    scores.append(log_likelihood(mu, prior))
+                return
+            for factor in factors[level]:
+                walk(level + 1, factor if product is None else product * factor)
+
+        walk(0, None)
+        total += np.asarray(scores) * len(mu)
+        count += len(mu)
+    tried = [(w, float(v / count)) for w, v in zip(combos, total)]
+    best_w, best_score = max(tried, key=lambda x: x[1])
+    return WeightSearch(best_w, best_score, tried)
+
+
+def select_weights_reference(validation: list[ValidationObject], grid: WeightGrid = WeightGrid(),
+                             alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64,
+                             seed: int = 0) -> WeightSearch:
+    """Slow reference for :func:`select_weights`: the kernel of every combination from its
+    definition, one combination and one validation object at a time."""
+    terms = _search_terms(validation, max_grasps, seed)
     tried = []
-    for w in (progress(combos) if progress else combos):
+    for w in grid.combinations():
         num, count = 0.0, 0
         for d2, shape_d2, s, f, mu in terms:
             kern = kernel_from_distances(d2, w, shape_d2)

@@ -15,7 +15,8 @@ from planning.noise import NoiseModel
 from planning.pf import estimate_pf
 from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, KernelWeights, PriorObject, PriorStrength, ValidationObject, WeightGrid,
                              ccbp_prior, ccbp_prior_reference, fit_prior_cap, fit_prior_scale, kernel_matrix,
-                             kernel_matrix_reference, log_likelihood, prior_sums, select_weights, strength_prior)
+                             kernel_matrix_reference, log_likelihood, prior_sums, select_weights,
+                             select_weights_reference, strength_prior)
 
 ZERO = KernelWeights(0.0, 0.0, 0.0, 0.0, 0.0)
 INF = KernelWeights(*([np.inf] * 5))
@@ -305,3 +306,17 @@ def test_fitted_novelty_scale_discounts_distant_neighbours():
     assert near.alpha[0] + near.beta[0] - 2 == pytest.approx(100.0)
     assert far.alpha[0] + far.beta[0] - 2 == pytest.approx(100.0 / np.e)
     assert far.mean[0] == pytest.approx((1 + 0.2 * 100 / np.e) / (2 + 100 / np.e))
+
+
+def test_fast_weight_search_equals_the_reference(rng):
+    train = [PriorObject(f"t{i}", _random_features(rng, 30), rng.normal(size=100) * 0.2,
+                         rng.integers(0, 51, 30).astype(float), np.full(30, 50.0)) for i in range(4)]
+    val = [ValidationObject(f"v{i}", _random_features(rng, 25), rng.normal(size=100) * 0.2, rng.uniform(0, 1, 25),
+                            train[i:i + 3]) for i in range(2)]
+    grid = WeightGrid(center=(0.0, 20.0, np.inf), axis=(0.0, 2.0), moment_arms=(0.0, 50.0),
+                      heightmaps=(0.0, 100.0), shape=(0.0, 1.0, np.inf))
+    fast = select_weights(val, grid, max_grasps=20, seed=2)
+    slow = select_weights_reference(val, grid, max_grasps=20, seed=2)
+    assert [w for w, _ in fast.tried] == [w for w, _ in slow.tried] == grid.combinations()
+    np.testing.assert_allclose([v for _, v in fast.tried], [v for _, v in slow.tried], rtol=1e-10, atol=1e-12)
+    assert fast.best == slow.best
