@@ -219,17 +219,23 @@ def test_mesh_files_and_corpus_seeds_are_test_objects(tiny_db, tmp_path, capsys)
     meshes.mkdir()
     trimesh.creation.box((0.20, 0.15, 0.12)).export(meshes / "crate.stl")
     trimesh.creation.icosphere(radius=0.03).export(meshes / "ball.obj")
+    # A manifest gives its own scale (file units to metres) and category.
+    manifest = tmp_path / "objects.toml"
+    manifest.write_text('[[object]]\nname = "small_ball"\npath = "meshes/ball.obj"\nscale = 0.5\ncategory = "sphere"\n')
     cfg = _config(tmp_path, tiny_db)
     out = tmp_path / "files"
     args = ["converge", str(cfg), "--out", str(out), "--quiet", "--set", "test.categories=['box']",
             "--set", "test.corpus_seeds=[0, 3]", "--set", "methods=['thompson', 'dexnet_5_capped']",
-            "--objects", str(meshes)]
+            "--objects", str(meshes), str(manifest)]
     # At its true size the 120 mm crate does not fit the 100 mm gripper: a failure row, the rest runs.
     assert main(args) == 1
     captured = capsys.readouterr()
     assert "crate" in captured.err and "no antipodal grasp" in captured.err
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["objects"]) == {"box_1000", "drill_1000", "box_1000_s3", "drill_1000_s3", "ball"}
+    assert set(summary["objects"]) == {"box_1000", "drill_1000", "box_1000_s3", "drill_1000_s3", "ball", "small_ball"}
+    small = summary["objects"]["small_ball"]
+    assert small["category"] == "sphere" and small["kind"] == "file"
+    np.testing.assert_allclose(small["extents_m"], 0.03, rtol=0.01)
     assert [f["object"] for f in summary["failures"]] == ["crate"]
     ball = summary["objects"]["ball"]
     assert ball["kind"] == "file" and not ball["notes"]
