@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, fields
+from typing import Literal
 
 import numpy as np
 from scipy.spatial.distance import cdist
@@ -253,17 +254,7 @@ def _validation_terms(item: ValidationObject, max_grasps: int | None, rng: np.ra
     return d2, shape_d2[None, :], s, f, idx
 
 
-def select_weights(validation: list[ValidationObject], grid: WeightGrid = WeightGrid(),
-                   alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64,
-                   seed: int = 0, progress=None) -> WeightSearch:
-    """Grid search for the kernel weights maximising the mean log-likelihood of the true
-    P_F of the validation objects' grasps under their CCBP prior means (Section IV-C).
-
-    Each validation object's pairwise squared distances to its neighbours' grasps are
-    computed once; max_grasps (None: all) subsamples its grasps, seeded, to bound memory
-    (64 x 2,500 prior grasps x 4 maps of float64 is 5 MB an object). progress: an optional
-    wrapper for the iterable of combinations (e.g. tqdm).
-    """
+def _search_terms(validation: list[ValidationObject], max_grasps: int | None, seed: int):
     if not validation:
         raise ValueError("weight selection needs at least one validation object")
     rng = np.random.default_rng(seed)
@@ -274,9 +265,63 @@ def select_weights(validation: list[ValidationObject], grid: WeightGrid = Weight
             terms.append((d2, shape_d2, s, f, np.asarray(item.pf, dtype=float)[idx]))
     if not terms:
         raise ValueError("no validation object has neighbours to build a prior from")
+    return terms
+
+
+def select_weights(validation: list[ValidationObject], grid: WeightGrid = WeightGrid(),
+                   alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64,
+                   seed: int = 0, progress=None) -> WeightSearch:
+    """Grid search for the kernel weights maximising the mean log-likelihood of the true
+    P_F of the validation objects' grasps under their CCBP prior means (Section IV-C).
+
+    Each validation object's pairwise squared distances to its neighbours' grasps are
+    computed once; max_grasps (None: all) subsamples its grasps, seeded, to bound memory
+    (64 x 2,500 prior grasps x 4 maps of float64 is 5 MB an object). progress: an optional
+    wrapper for the iterable of validation objects (e.g. tqdm).
+
+    Fast path: the kernel factorises over the maps, exp(-1/2 sum_m w_m^2 d_m^2) =
+    prod_m exp(-1/2 w_m^2 d_m^2), so each map's factor is computed once per candidate
+    weight and the grid is walked as nested products (one multiply per combination
+    instead of a sum and an exp); the shape factor is constant per neighbour and folds into
+    the vectors S and N - S. :func:`select_weights_reference` evaluates every combination
+    directly; the two agree to rounding.
+    """
+    terms = _search_terms(validation, max_grasps, seed)
     combos = grid.combinations()
+    names = [f.name for f in fields(grid)]
+    maps = names[:-1]
+    total = np.zeros(len(combos))
+    count = 0
+    for d2, shape_d2, s, f, mu in (progress(terms) if progress else terms):
+        factors = [[np.exp(-0.5 * _term(w, d2[m])) for w in getattr(grid, m)] for m in maps]
+        shape_factor = [np.exp(-0.5 * _term(w, shape_d2[0])) for w in grid.shape]
+        scores = []
+
+        def walk(level: int, product: np.ndarray | None) -> None:
+            if level == len(maps):
+                for sf in shape_factor:
+                    prior = Beliefs(alpha0 + product @ (sf * s), beta0 + product @ (sf * f))
+                    scores.append(log_likelihood(mu, prior))
+                return
+            for factor in factors[level]:
+                walk(level + 1, factor if product is None else product * factor)
+
+        walk(0, None)
+        total += np.asarray(scores) * len(mu)
+        count += len(mu)
+    tried = [(w, float(v / count)) for w, v in zip(combos, total)]
+    best_w, best_score = max(tried, key=lambda x: x[1])
+    return WeightSearch(best_w, best_score, tried)
+
+
+def select_weights_reference(validation: list[ValidationObject], grid: WeightGrid = WeightGrid(),
+                             alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64,
+                             seed: int = 0) -> WeightSearch:
+    """Slow reference for :func:`select_weights`: the kernel of every combination from its
+    definition, one combination and one validation object at a time."""
+    terms = _search_terms(validation, max_grasps, seed)
     tried = []
-    for w in (progress(combos) if progress else combos):
+    for w in grid.combinations():
         num, count = 0.0, 0
         for d2, shape_d2, s, f, mu in terms:
             kern = kernel_from_distances(d2, w, shape_d2)
@@ -301,15 +346,13 @@ class ScaleFit:
 DEFAULT_SCALES = tuple(float(c) for c in np.geomspace(1e-4, 1.0, 17))
 
 
-def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
-                    scales: tuple[float, ...] = DEFAULT_SCALES, alpha0: float = 1.0, beta0: float = 1.0,
-                    max_grasps: int | None = 64, seed: int = 0) -> ScaleFit:
-    """The factor c on the kernel sums of IV.1 / IV.2 that maximises the mean beta-binomial
-    log-likelihood of the validation grasps' labels, S_i = pf_i N_i successes out of
-    N_i trials, under Beta(alpha0 + c sum k S, beta0 + c sum k (N - S)) (empirical Bayes;
-    an extension, the paper has c = 1). Grasps are subsampled as in :func:`select_weights`."""
+def _strength_terms(validation: list[ValidationObject], weights: KernelWeights, max_grasps: int | None,
+                    seed: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]]:
+    """Per validation object: the kernel sums (k,), (k,) of its (subsampled) grasps' priors,
+    their labels, successes (k,) of trials (k,), and its squared psi distance to its nearest
+    neighbour."""
     if any(item.trials is None for item in validation):
-        raise ValueError("fitting the prior scale needs every validation object's trials")
+        raise ValueError("fitting the prior strength needs every validation object's trials")
     rng = np.random.default_rng(seed)
     terms = []
     for item in validation:
@@ -318,12 +361,122 @@ def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
         d2, shape_d2, s, f, idx = _validation_terms(item, max_grasps, rng)
         kern = kernel_from_distances(d2, weights, shape_d2)
         n = np.asarray(item.trials, dtype=float)[idx]
-        terms.append((kern @ s, kern @ f, np.rint(np.asarray(item.pf, dtype=float)[idx] * n), n))
+        nearest = min(float(((np.asarray(item.shape) - np.asarray(nb.shape)) ** 2).sum()) for nb in item.neighbours)
+        terms.append((kern @ s, kern @ f, np.rint(np.asarray(item.pf, dtype=float)[idx] * n), n, nearest))
     if not terms:
         raise ValueError("no validation object has neighbours to build a prior from")
-    tried = []
-    for c in scales:
-        total = sum(betabinom.logpmf(k, n, alpha0 + c * a, beta0 + c * b).sum() for a, b, k, n in terms)
-        tried.append((float(c), float(total / sum(len(t[3]) for t in terms))))
+    return terms
+
+
+def _mean_log_likelihood(terms, strength: "PriorStrength", alpha0: float, beta0: float) -> float:
+    """Mean beta-binomial log-likelihood per validation grasp of its labels under its prior."""
+    total = 0.0
+    for a, b, k, n, nearest in terms:
+        prior = strength_prior(a, b, strength, alpha0, beta0, nearest_distance=nearest)
+        total += betabinom.logpmf(k, n, prior.alpha, prior.beta).sum()
+    return float(total / sum(len(t[3]) for t in terms))
+
+
+def fit_prior_scale(validation: list[ValidationObject], weights: KernelWeights,
+                    scales: tuple[float, ...] = DEFAULT_SCALES, alpha0: float = 1.0, beta0: float = 1.0,
+                    max_grasps: int | None = 64, seed: int = 0) -> ScaleFit:
+    """The factor c on the kernel sums of IV.1 / IV.2 that maximises the mean beta-binomial
+    log-likelihood of the validation grasps' labels, S_i = pf_i N_i successes out of
+    N_i trials, under Beta(alpha0 + c sum k S, beta0 + c sum k (N - S)) (empirical Bayes;
+    an extension, the paper has c = 1). Grasps are subsampled as in :func:`select_weights`."""
+    terms = _strength_terms(validation, weights, max_grasps, seed)
+    tried = [(float(c), _mean_log_likelihood(terms, PriorStrength("scaled", scale=c), alpha0, beta0)) for c in scales]
     best, score = max(tried, key=lambda x: x[1])
     return ScaleFit(best, score, tried)
+
+
+DEFAULT_CAPS = tuple(float(c) for c in (1, 2, 3, 5, 7, 10, 15, 20, 30, 50, 70, 100, 150, 200, 300, 500, 1000))
+# Squared psi distances over which the cap falls by e (inf: it does not depend on distance).
+DEFAULT_NOVELTY_SCALES = (float("inf"), 3000.0, 1000.0, 300.0, 100.0, 30.0, 10.0)
+
+
+@dataclass(frozen=True)
+class CapFit:
+    """Result of :func:`fit_prior_cap`: the best cap and novelty scale, their mean
+    beta-binomial log-likelihood per validation grasp, and every pair tried with its score."""
+
+    cap: float
+    novelty_scale: float
+    score: float
+    tried: list[tuple[float, float, float]]
+
+
+def fit_prior_cap(validation: list[ValidationObject], weights: KernelWeights,
+                  caps: tuple[float, ...] = DEFAULT_CAPS, novelty_scales: tuple[float, ...] = (float("inf"),),
+                  alpha0: float = 1.0, beta0: float = 1.0, max_grasps: int | None = 64, seed: int = 0) -> CapFit:
+    """The cap on pseudo-observations per grasp, and how it falls with the object's squared
+    psi distance to its nearest neighbour (cap exp(-d / novelty_scale); the "capped" rule with
+    scale 1), that maximise the mean beta-binomial log-likelihood of the validation grasps'
+    labels, as :func:`fit_prior_scale` does for the scale (empirical Bayes). Every pair of
+    the two grids is tried; novelty_scales (inf only: no dependence on distance) are only
+    identifiable if the validation objects' neighbours lie at a range of distances (e.g.
+    with their own category held out, as ``planning.planner.calibrate`` does)."""
+    terms = _strength_terms(validation, weights, max_grasps, seed)
+    tried = [(float(c), float(d0), _mean_log_likelihood(terms, PriorStrength("capped", cap=c, novelty_scale=d0),
+                                                         alpha0, beta0))
+             for c in caps for d0 in novelty_scales]
+    cap, d0, score = max(tried, key=lambda x: x[2])
+    return CapFit(cap, d0, score, tried)
+
+
+StrengthRule = Literal["paper", "scaled", "capped"]
+STRENGTH_RULES: tuple[str, ...] = ("paper", "scaled", "capped")
+
+
+@dataclass(frozen=True)
+class PriorStrength:
+    """How many pseudo-observations a grasp's CCBP prior holds. The paper keeps all of its
+    kernel sums (c = 1): with the default database a grasp's prior holds hundreds to
+    thousands, and the few grasps with the most similar labelled neighbours hold the most,
+    which is what traps the planner on shapes the database does not know (docs/bandits.md).
+
+    rule: "paper": Beta(alpha0 + sum k S, beta0 + sum k (N - S)), Equations IV.1 / IV.2;
+    "scaled": the sums times scale (e.g. the empirical-Bayes fit, :func:`fit_prior_scale`);
+    "capped": the sums times scale, then each grasp's shrunk, its mean kept, to at most cap
+    pseudo-observations, cap exp(-d / novelty_scale) for an object whose nearest prior
+    object lies at squared psi distance d (:func:`fit_prior_cap` fits both). scale: c >= 0
+    ("scaled", "capped"); cap: pseudo-observations per grasp at most ("capped");
+    novelty_scale: the squared psi distance over which the cap falls by a factor e (inf: the
+    cap does not depend on the shape's novelty).
+    """
+
+    rule: StrengthRule = "capped"
+    scale: float = 1.0
+    cap: float = 20.0
+    novelty_scale: float = float("inf")
+
+    def __post_init__(self) -> None:
+        if self.rule not in STRENGTH_RULES:
+            raise ValueError(f"strength rule must be one of {STRENGTH_RULES}, got {self.rule!r}")
+        if not (self.scale >= 0 and np.isfinite(self.scale)):
+            raise ValueError(f"strength scale must be finite and non-negative, got {self.scale}")
+        if not (self.cap > 0 and np.isfinite(self.cap)):
+            raise ValueError(f"strength cap must be positive and finite, got {self.cap}")
+        if not self.novelty_scale > 0:
+            raise ValueError(f"strength novelty_scale must be positive (inf: none), got {self.novelty_scale}")
+
+    def cap_at(self, nearest_distance: float) -> float:
+        """The cap for an object at squared psi distance nearest_distance from its nearest prior object."""
+        return self.cap * float(np.exp(-max(nearest_distance, 0.0) / self.novelty_scale))
+
+
+def strength_prior(successes: np.ndarray, failures: np.ndarray, strength: PriorStrength,
+                   alpha0: float = 1.0, beta0: float = 1.0, nearest_distance: float = 0.0) -> Beliefs:
+    """The Beta priors (K,) from the kernel sums (K,), (K,) of :func:`prior_sums` under a
+    strength rule (see :class:`PriorStrength`); nearest_distance: the object's squared psi
+    distance to its nearest prior object (used by a "capped" rule with a finite novelty_scale)."""
+    s, f = np.asarray(successes, dtype=float), np.asarray(failures, dtype=float)
+    if strength.rule == "paper":
+        return Beliefs(alpha0 + s, beta0 + f)
+    factor = np.full(s.shape, strength.scale)
+    if strength.rule == "capped":
+        cap = strength.cap_at(nearest_distance)
+        mass = strength.scale * (s + f)
+        over = mass > cap
+        factor[over] = cap / (s + f)[over]
+    return Beliefs(alpha0 + factor * s, beta0 + factor * f)
