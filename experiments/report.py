@@ -92,6 +92,7 @@ class RunTables:
     trials: pd.DataFrame
     failures: pd.DataFrame
     assets: pd.DataFrame
+    selection: pd.DataFrame
 
 
 def load_tables(run: Path) -> RunTables:
@@ -101,7 +102,8 @@ def load_tables(run: Path) -> RunTables:
         raise RunFolderError(f"{run}: no simulated trials to report on (run `dexsim simulate {run}` first)")
     return RunTables(*(schema.read(run, spec, required=False) for spec in
                        (schema.OBJECTS, schema.GRASPS, schema.PREDICTIONS)), trials,
-                     schema.read(run, schema.FAILURES, required=False), schema.read(run, schema.ASSETS, required=False))
+                     *(schema.read(run, spec, required=False) for spec in
+                       (schema.FAILURES, schema.ASSETS, schema.SELECTION)))
 
 
 def available_predictors(t: RunTables) -> list[Predictor]:
@@ -314,6 +316,35 @@ def per_object(per_grasp: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def budget_table(t: RunTables, per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) -> pd.DataFrame:
+    """The paper's Fig. 9 in physics: per planning policy, budget and main condition, the simulated
+    success rate of the grasp the policy returned (mean over objects of the mean over trials, with a
+    95 % interval from a bootstrap over objects) beside its analytic normalised P_F (its P_F over the
+    best P_F among the object's candidates)."""
+    picks = t.selection[t.selection.budget >= 0] if len(t.selection) else t.selection
+    if picks.empty:
+        return pd.DataFrame()
+    full = t.predictions[t.predictions.noise == "full"]
+    best = full.groupby("object").pf.max()
+    pf = full.set_index(["object", "grasp_id"]).pf
+    rows = []
+    for key in main_conditions(t.trials):
+        g = per_grasp.set_index(CONDITION).loc[[key]].set_index(["object", "grasp_id"]).success
+        d = picks.assign(success=[g.get((o, i), np.nan) for o, i in zip(picks.object, picks.grasp_id)],
+                         npf=[pf.get((o, i), np.nan) / best.get(o, np.nan) if best.get(o, 0) > 0 else np.nan
+                              for o, i in zip(picks.object, picks.grasp_id)])
+        for (policy, budget), sub in d.groupby(["selector", "budget"], sort=True):
+            per_object = sub.groupby("object")[["success", "npf"]].mean().dropna(subset=["success"])
+            if per_object.empty:
+                continue
+            boot = ObjectBootstrap(per_object.index.to_numpy(), reps, seed)
+            e = boot.estimate(lambda x, w: (w @ x) / w.sum(axis=1), per_object.success.to_numpy(float))
+            rows.append({"policy": policy, "budget": int(budget), "engine": key[1], "objects": len(per_object),
+                         "trials": int(sub.trial.nunique()), "success": e.value, "success_low": e.low,
+                         "success_high": e.high, "npf": float(per_object.npf.mean())})
+    return pd.DataFrame(rows)
+
+
 def surprising_draws(trials: pd.DataFrame, n: int) -> pd.DataFrame:
     """Up to n trials where P_F was most wrong, at most one per grasp (distinct grasps): held with
     the lowest P_F, dropped with the highest, in the main conditions. Only held and dropped
@@ -412,6 +443,22 @@ def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFr
     return paras
 
 
+def budget_conclusion(budgets: pd.DataFrame) -> list[str]:
+    """A sentence per engine: each policy's simulated success at its smallest and largest budget."""
+    if budgets.empty:
+        return []
+    paras = []
+    for engine, b in budgets.groupby("engine", sort=True):
+        parts = []
+        for policy, p in b.groupby("policy", sort=False):
+            p = p.sort_values("budget")
+            first, last = p.iloc[0], p.iloc[-1]
+            parts.append(f"{policy} {first.success:.2f} after {first.budget} and {last.success:.2f} "
+                         f"[{last.success_low:.2f}, {last.success_high:.2f}] after {last.budget} iterations")
+        paras.append(f"The grasp each planner returns, held in {engine}: " + "; ".join(parts) + ".")
+    return paras
+
+
 # -- the page -------------------------------------------------------------------------------------------
 
 LABELS = {"success_rate": "simulated success", "success_rate_low": "low", "success_rate_high": "high",
@@ -474,13 +521,11 @@ figcaption{font-size:12px;color:#444}"""
 
 
 def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path]] | None = None,
-                 slip_bound: float | None = None, rotation_bound: float | None = None,
-                 budgets: pd.DataFrame | None = None) -> Path:
+                 slip_bound: float | None = None, rotation_bound: float | None = None) -> Path:
     """Write ``<run>/report/`` (index.html, PNGs, CSVs) and return the page's path.
 
     videos: replay videos to show, as (caption, mp4 path) pairs. slip_bound (m), rotation_bound
-    (rad): the simulated success criterion, drawn on the slip plot. budgets: the Fig. 9-in-physics
-    table (policy, budget, engine, success with interval, npf), if the run has one.
+    (rad): the simulated success criterion, drawn on the slip plot.
     """
     run = Path(run)
     t = load_tables(run)
@@ -498,11 +543,13 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
     calib = calibration_table(main_grasps, reps=reps)
     bins = outcome_bins(t.trials.set_index(CONDITION).loc[mains].reset_index())
     surprising = surprising_draws(t.trials, 12)
-    paragraphs = conclusion(decomp, agreement, summary)
+    budgets = budget_table(t, per_grasp, reps)
+    paragraphs = conclusion(decomp, agreement, summary) + budget_conclusion(budgets)
 
     for name, df in (("decomposition", decomp), ("summary", summary), ("engine_agreement", agreement),
                      ("contact_variants", spread), ("per_object", objects), ("calibration", calib),
-                     ("outcomes_by_pf", bins), ("surprising", surprising), ("per_grasp", per_grasp)):
+                     ("outcomes_by_pf", bins), ("surprising", surprising), ("per_grasp", per_grasp),
+                     ("budgets", budgets)):
         atomic_write_text(out / f"{name}.csv", df.to_csv(index=False))
     atomic_write_text(out / "conclusion.txt", "\n\n".join(paragraphs) + "\n")
 
@@ -521,7 +568,7 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
     slip_png = plots.slip_plot(t.trials.set_index(CONDITION).loc[mains].reset_index(), out / "slip.png",
                                slip_bound, rotation_bound)
     variants_png = plots.variants_plot(spread, out / "contact_variants.png") if not spread.empty else None
-    budget_png = plots.budget_plot(budgets, out / "budgets.png") if budgets is not None and len(budgets) else None
+    budget_png = plots.budget_plot(budgets, out / "budgets.png") if len(budgets) else None
 
     headline = decomp.set_index(CONDITION).loc[[k for k in mains if k in set(decomp.set_index(CONDITION).index)]] \
         .reset_index() if not decomp.empty else decomp
@@ -564,7 +611,7 @@ this page.</p>
 <h2>Simulated conditions</h2>{_table_html(shown_summary)}
 <h2>Calibration and outcomes by P_F</h2>{img("calibration", out / "calibration.png")}
 {img("outcomes", out / "outcomes_by_pf.png")}
-{"<h2>Fig. 9 in physics: the grasp each planner returns</h2>" + img("budgets", budget_png) if budget_png else ""}
+{"<h2>Fig. 9 in physics: does the planner's choice hold, and how soon?</h2>" + img("budgets", budget_png) + _table_html(budgets) if budget_png else ""}
 <h2>Per object</h2>{img("per object", object_png)}{_table_html(_objects_wide(objects, mains))}
 <h2>PyBullet against MuJoCo on the same draws</h2>{img("engines", engine_png)}{_table_html(agreement)}
 <h2>Slip and rotation in the grip</h2>{img("slip", slip_png)}

@@ -223,12 +223,39 @@ PREDICTIONS = TableSpec("predictions", "one per (grasp, noise condition): every 
     *GRASP_PREDICTORS,
 ))
 
-SELECTION = TableSpec("selection", "one per (object, selector, grasp) chosen for simulation",
-                      ("object", "selector", "grasp_id"), (
+SELECTION = TableSpec("selection", "one per (object, selector, budget, trial, grasp) chosen for simulation",
+                      ("object", "selector", "budget", "trial", "rank"), (
     OBJECT,
-    Column("selector", "string", doc='which rule chose the grasp: "all", "stratified", or "<policy>" for a bandit'),
+    Column("selector", "string", doc='which rule chose the grasp: "all", "stratified", "plan", or a bandit or '
+                                     'planning policy ("thompson", "uniform", "dexnet", "dexnet_no_prior", ...)'),
+    Column("budget", "int64", doc="for a policy: the iterations after which it returned the grasp (-1: not a "
+                                  "budgeted pick)"),
+    Column("trial", "int64", doc="for a policy: the bandit run (its random stream); 0 otherwise"),
     GRASP_ID,
     Column("rank", "int64", doc="0 = the selector's first choice"),
+))
+
+PLAN = TableSpec("plan", "one per (object, grasp) of a plan run: the planner's beliefs after its budget",
+                 ("object", "grasp_id"), (
+    OBJECT, GRASP_ID,
+    Column("policy", "string", doc='the planner ("dexnet": correlated Thompson sampling with priors from the database)'),
+    Column("prior_alpha", "float64", doc="the Beta prior from the nearest prior objects (CCBP, capped strength)"),
+    Column("prior_beta", "float64"),
+    Column("alpha", "float64", doc="the posterior after the budget"), Column("beta", "float64"),
+    Column("mean", "float64", doc="posterior mean: the planner's estimate of P_F"),
+    Column("lcb", "float64", doc="the lower confidence bound the returned grasp maximises"),
+    Column("rank", "int64", doc="0 = the grasp the planner returns"),
+    Column("pulls", "int64", doc="force-closure evaluations of the grasp (label draws 0 .. pulls-1)"),
+    Column("successes", "int64", doc="of them in force closure"),
+))
+
+NEIGHBOURS = TableSpec("neighbours", "one per (object, prior object) whose grasps seeded the object's priors",
+                       ("object", "rank"), (
+    OBJECT,
+    Column("rank", "int64", doc="0 = the nearest"),
+    Column("neighbour", "string", doc="the database object"),
+    Column("category", "string", doc="its category"),
+    Column("distance", "float64", doc="squared distance in the database's shape-feature (psi) space"),
 ))
 
 ASSETS = TableSpec("assets", "one per (object, decomposition settings): the collision geometry both engines use",
@@ -312,7 +339,7 @@ FAILURES = TableSpec("failures", "one per task that failed every attempt and has
     Column("error", "string", doc="the last attempt's exception, one line"),
 ))
 
-RUN_TABLES = (OBJECTS, GRASPS, DRAWS, PREDICTIONS, SELECTION, ASSETS, TRIALS, GRASP_TRIALS, FAILURES)
+RUN_TABLES = (OBJECTS, GRASPS, DRAWS, PREDICTIONS, SELECTION, PLAN, NEIGHBOURS, ASSETS, TRIALS, GRASP_TRIALS, FAILURES)
 
 RUN_FOLDER = (
     ("manifest.json", "kind, layout version, the pinned config of every stage that ran (label, selection, "

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import pyarrow as pa
@@ -25,24 +25,42 @@ from experiments.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.store import RunStore
 from planning.noise import stream_seed
 
-SelectionMode = Literal["all", "stratified", "bandit"]
+if TYPE_CHECKING:
+    from experiments.plan import PlannerConfig
+    from planning.planner import PlanConfig
+
+SelectionMode = Literal["all", "stratified", "bandit", "plan"]
 
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Which candidates to execute per object (see the module docstring)."""
+    """Which candidates to execute per object (see the module docstring).
+
+    policies, budgets, trials: besides the mode's grasps, execute the grasp each of these
+    planning policies (planning.planner.PLAN_POLICIES, e.g. "uniform", "thompson",
+    "dexnet_no_prior", "dexnet") returns after each budget of iterations, in each of
+    ``trials`` bandit runs, with the priors of ``database`` (the run's plan settings') for
+    "dexnet": the paper's Fig. 9, in physics. Empty policies: none."""
 
     mode: SelectionMode = "stratified"
     grasps_per_object: int = 50
     bins: int = 5
     policy: str = "thompson"
     iterations: int = 500
+    policies: tuple[str, ...] = ()
+    budgets: tuple[int, ...] = (1, 10, 100, 1000)
+    trials: int = 3
 
     def __post_init__(self) -> None:
-        if self.mode not in ("all", "stratified", "bandit"):
-            raise ValueError(f"selection mode must be all, stratified or bandit, got {self.mode!r}")
-        if self.grasps_per_object < 1 or self.bins < 1 or self.iterations < 0:
-            raise ValueError("grasps_per_object and bins must be at least 1, iterations non-negative")
+        if self.mode not in ("all", "stratified", "bandit", "plan"):
+            raise ValueError(f"selection mode must be all, stratified, bandit or plan, got {self.mode!r}")
+        if self.grasps_per_object < 1 or self.bins < 1 or self.iterations < 0 or self.trials < 1:
+            raise ValueError("grasps_per_object, bins and trials must be at least 1, iterations non-negative")
+        from planning.planner import PLAN_POLICIES
+        unknown = sorted(set(self.policies) - set(PLAN_POLICIES))
+        if unknown or any(b < 0 for b in self.budgets) or (self.policies and not self.budgets):
+            raise ValueError(f"selection.policies must be of {', '.join(PLAN_POLICIES)} (got {unknown}) with "
+                             "non-negative budgets")
 
 
 def stratified(pf: np.ndarray, count: int, bins: int, rng: np.random.Generator) -> np.ndarray:
@@ -76,7 +94,8 @@ def bandit_picks(obj, grasps, label: LabelConfig, policy: str, iterations: int, 
     return np.argsort(-lcb, kind="stable")[:count]
 
 
-def select_object(run: Path, name: str, config: SelectionConfig, label: LabelConfig) -> pa.Table:
+def select_object(run: Path, name: str, config: SelectionConfig, label: LabelConfig,
+                  plan: "PlanConfig | None" = None, database_path: str = "") -> pa.Table:
     """Worker: the selection rows of one labelled object of the run in folder ``run``."""
     import pyarrow.parquet as pq
 
@@ -89,19 +108,36 @@ def select_object(run: Path, name: str, config: SelectionConfig, label: LabelCon
     elif config.mode == "stratified":
         rng = np.random.default_rng(stream_seed(label.seed, name, "select"))
         picks, selector = stratified(rows.pf.to_numpy(), config.grasps_per_object, config.bins, rng), "stratified"
+    elif config.mode == "plan":
+        ranked = pq.read_table(Path(run) / "chunks" / "plan" / f"{name}.parquet").to_pandas().sort_values("rank")
+        picks = np.searchsorted(ids, ranked.grasp_id.to_numpy()[:config.grasps_per_object])
+        selector = "plan"
     else:
         obj = load_prepared(Path(run) / "objects" / name / "prepared")
         picks = bandit_picks(obj, grasps_from_table(rows), label, config.policy, config.iterations,
                              config.grasps_per_object)
         selector = config.policy
-    return schema.SELECTION.table({"object": [name] * len(picks), "selector": [selector] * len(picks),
-                                   "grasp_id": ids[picks], "rank": np.arange(len(picks))})
+    table = schema.SELECTION.table({"object": [name] * len(picks), "selector": [selector] * len(picks),
+                                    "budget": np.full(len(picks), -1), "trial": np.zeros(len(picks), dtype=int),
+                                    "grasp_id": ids[picks], "rank": np.arange(len(picks))})
+    if config.policies:
+        from experiments.plan import policy_picks
+        table = pa.concat_tables([table, policy_picks(run, name, database_path, plan, config.policies,
+                                                      config.trials)])
+    return table
 
 
 def selection_stage(store: RunStore, executor: Executor, names: list[str], config: SelectionConfig,
-                    label: LabelConfig, reporter: Reporter = SILENT) -> StageResult:
-    """Select the grasps of every labelled object not selected yet."""
-    tasks = [Task(n, select_object, (store.folder, n, config, label), labels={"object": n}) for n in names]
+                    label: LabelConfig, reporter: Reporter = SILENT, planner: "PlannerConfig | None" = None) -> StageResult:
+    """Select the grasps of every labelled object not selected yet. planner: the run's plan settings
+    (its database), needed by the "plan" mode and by policies that use the database."""
+    plan = None
+    if config.policies:
+        from experiments.plan import PlannerConfig, plan_config
+        planner = planner or PlannerConfig()
+        plan = plan_config(planner, n_iterations=max(config.budgets), budgets=tuple(config.budgets))
+    path = planner.database if planner is not None else ""
+    tasks = [Task(n, select_object, (store.folder, n, config, label, plan, path), labels={"object": n}) for n in names]
 
     def on_result(result: TaskResult) -> None:
         store.write_chunk("selection", result.task.id, result.value)
@@ -112,7 +148,7 @@ def selection_stage(store: RunStore, executor: Executor, names: list[str], confi
 
 def selected_grasps(store: RunStore) -> dict[str, np.ndarray]:
     """{object: sorted distinct grasp ids} chosen by any selector."""
-    table = store.read_stage("selection", ["object", "selector", "rank"])
+    table = store.read_stage("selection", list(schema.SELECTION.key))
     if table is None:
         return {}
     df = table.to_pandas()

@@ -27,6 +27,8 @@ from experiments.config import ConfigError, apply_overrides, build, load_toml, t
 from experiments.executors import Executor, ExecutorConfig
 from experiments.label import LABEL_STAGES, LabelConfig, label_stage, labelled_objects, write_label_tables
 from experiments.objects import ObjectSource, load_manifest, sources_from_paths
+from experiments.plan import PLAN_STAGES, PlannerConfig, plan_stage, write_plan_tables
+from experiments.plan import to_pinned as plan_section
 from experiments.selection import SelectionConfig, selected_grasps, selection_stage
 from experiments.simulate import (SimulationConfig, assets_stage, default_settings, simulation_stage, simulation_tasks,
                                   variant_configs, write_trial_tables)
@@ -62,9 +64,14 @@ class ReportConfig:
 
 @dataclass(frozen=True)
 class SweepConfig:
+    """label, objects, selection, simulation, executor, report: the stages' settings (docs/runs.md).
+    plan: the database and planner, used when the selection executes the planner's grasps
+    (selection.mode = "plan") or the grasps planning policies return (selection.policies)."""
+
     label: LabelConfig = field(default_factory=LabelConfig)
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    plan: PlannerConfig = field(default_factory=PlannerConfig)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
@@ -159,17 +166,21 @@ def label_of_run(folder: str | Path) -> tuple[LabelConfig, list[ObjectSource]]:
 def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
             selection: SelectionConfig | None = None, simulation: SimulationConfig | None = None,
             executor: ExecutorConfig = ExecutorConfig(), reporter: Reporter = SILENT,
-            only: set[str] | None = None, copy_from: Path | None = None) -> RunResult:
+            only: set[str] | None = None, copy_from: Path | None = None,
+            planner: PlannerConfig | None = None) -> RunResult:
     """Run (or resume, or extend) the stages the arguments ask for into folder ``out``.
 
     label and sources are always given (a simulation is of labelled objects); selection and
-    simulation add stages 2-4. only: restrict stages 2-4 to these objects. copy_from: a run
-    folder whose label stage (same config, same sources) is taken over instead of redone.
+    simulation add stages 2-4; planner adds the plan stage after the label (experiments.plan).
+    only: restrict the later stages to these objects. copy_from: a run folder whose label stage
+    (same config, same sources) is taken over instead of redone.
     """
     if simulation is not None and simulation.draws > label.n_draws:
         raise ConfigError(f"{simulation.draws} simulated draws per grasp, but the labels have {label.n_draws}: "
                           "simulated draws are a subset of the labelled ones")
     pinned = {"label": _label_section(label, sources)}
+    if planner is not None:
+        pinned["plan"] = plan_section(planner)
     if selection is not None:
         pinned["selection"] = to_dict(selection)
     if simulation is not None:
@@ -190,11 +201,13 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
     with RunStore(out, RUN_KIND, pinned) as store, \
             Executor(executor, ray_temp_dir=store.folder / "ray") as ex:
         if copy_from is not None and Path(copy_from).resolve() != store.folder.resolve():
-            store.copy_stages_from(copy_from, LABEL_STAGES)
+            store.copy_stages_from(copy_from, LABEL_STAGES + PLAN_STAGES)
         stages["label"] = label_stage(store, ex, sources, label, reporter)
         names = [n for n in labelled_objects(store) if only is None or n in only]
+        if planner is not None:
+            stages["plan"] = plan_stage(store, ex, names, planner, reporter)
         if selection is not None:
-            stages["select"] = selection_stage(store, ex, names, selection, label, reporter)
+            stages["select"] = selection_stage(store, ex, names, selection, label, reporter, planner)
         if simulation is not None:
             chosen = {n: ids for n, ids in selected_grasps(store).items() if n in set(names)}
             stages["assets"], broken = assets_stage(store, ex, sorted(chosen), simulation, reporter)
@@ -208,12 +221,13 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
 
 def write_tables(store: RunStore, sources: list[ObjectSource]) -> None:
     """Every final table, rebuilt from the chunks (deterministic, whatever order tasks ran in)."""
-    selection = store.read_stage("selection", ["object", "selector", "rank"])
+    selection = store.read_stage("selection", list(schema.SELECTION.key))
     chosen = set()
     if selection is not None:
         store.write_table("selection", selection)
         chosen = set(zip(selection["object"].to_pylist(), selection["grasp_id"].to_pylist()))
     write_label_tables(store, sources, chosen)
+    write_plan_tables(store)
     write_trial_tables(store)
     failures = stored_failures(store)
     store.write_table("failures", failures if failures is not None else schema.FAILURES.empty())
@@ -241,7 +255,9 @@ def run_sweep(config: SweepConfig, sources: list[ObjectSource], out: str | Path,
     """Every stage of a sweep into ``out`` (resuming it if it holds the same sweep)."""
     if not sources:
         raise ConfigError("the config selects no objects (objects.manifest / objects.paths / objects.names)")
-    return execute(out, config.label, sources, config.selection, config.simulation, config.executor, reporter)
+    uses_plan = config.selection.mode == "plan" or bool(config.selection.policies)
+    return execute(out, config.label, sources, config.selection, config.simulation, config.executor, reporter,
+                   planner=config.plan if uses_plan else None)
 
 
 def simulate_run(run: str | Path, simulation: SimulationConfig, selection: SelectionConfig | None = None,
@@ -261,7 +277,16 @@ def simulate_run(run: str | Path, simulation: SimulationConfig, selection: Selec
         selection = build(SelectionConfig, pinned) if pinned else SelectionConfig(mode="all")
     target = Path(out) if out is not None else Path(run)
     return execute(target, label, sources, selection, simulation, executor, reporter, only=only,
-                   copy_from=Path(run) if target.resolve() != Path(run).resolve() else None)
+                   copy_from=Path(run) if target.resolve() != Path(run).resolve() else None,
+                   planner=planner_of_run(run))
+
+
+def planner_of_run(folder: str | Path) -> PlannerConfig | None:
+    """The planner settings a run pins (None for a run without a plan)."""
+    section = read_manifest(folder, RUN_KIND)["pinned"].get("plan")
+    if section is None:
+        return None
+    return build(PlannerConfig, {k: v for k, v in section.items() if k not in ("weights", "strength")})
 
 
 def simulation_of_run(folder: str | Path) -> SimulationConfig | None:
@@ -280,7 +305,10 @@ def report_run(folder: str | Path, bootstrap: int = 1000, videos: int = 0, best_
     from experiments.videos import best_and_worst_videos, surprising_videos
     simulation = simulation_of_run(folder)
     cache = Path(cache_dir or (simulation.cache_dir if simulation else SimulationConfig().cache_dir)).resolve()
+    timing = default_settings(simulation).timing if simulation else None
     with RunStore(folder, RUN_KIND, {}) as store:
         films = best_and_worst_videos(store.folder, cache_dir=cache) if best_and_worst and simulation else []
         films += surprising_videos(store.folder, videos, cache) if simulation else []
-        return build_report(store.folder, reps=bootstrap, videos=films)
+        return build_report(store.folder, reps=bootstrap, videos=films,
+                            slip_bound=timing.max_slip if timing else None,
+                            rotation_bound=timing.max_rotation if timing else None)

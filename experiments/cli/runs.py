@@ -132,6 +132,36 @@ def cmd_simulate(args) -> int:
     return _exit_code(result)
 
 
+def cmd_plan(args) -> int:
+    from experiments.plan import PlannerConfig, label_for_database
+    from experiments import schema
+    from experiments.label import LabelConfig
+    from experiments.selection import SelectionConfig
+    from experiments.sweep import execute
+    planner = PlannerConfig(database=str(args.db), policy=args.policy, n_iterations=args.iterations,
+                            budgets=tuple(b for b in args.budgets if b <= args.iterations),
+                            n_neighbours=args.neighbours, top=args.top)
+    label = label_for_database(args.db, LabelConfig().for_gripper(args.gripper or DEFAULT_GRIPPER))
+    sources = sources_from_paths(args.meshes, scale=args.scale, units=args.units or "")
+    result = execute(args.out, label, sources, SelectionConfig(mode="plan", grasps_per_object=args.top),
+                     executor=executor_config(args), reporter=reporter(args), planner=planner)
+    _print_failures(result)
+    plan = schema.read(result.folder, schema.PLAN, required=False)
+    grasps = schema.read(result.folder, schema.GRASPS, required=False)
+    neighbours = schema.read(result.folder, schema.NEIGHBOURS, required=False)
+    for name, rows in plan.groupby("object", sort=True):
+        top = rows.sort_values("rank").head(min(5, args.top)).merge(grasps[["object", "grasp_id", "pf"]])
+        near = neighbours[neighbours.object == name].sort_values("rank")
+        print(f"{name}: {args.policy}, {args.iterations} iterations; prior objects: "
+              + (", ".join(f"{n.neighbour} ({n.category})" for n in near.head(5).itertuples()) or "none"))
+        print(top[["rank", "grasp_id", "mean", "lcb", "pulls", "pf"]].rename(
+            columns={"mean": "posterior mean", "lcb": "lower bound", "pf": "label P_F"}).to_string(
+            index=False, float_format=lambda v: f"{v:.3f}"))
+    print(f"plan written to {relative(result.folder)}; simulate its top {args.top} grasps with "
+          f"`dexsim simulate {relative(result.folder)}`")
+    return _exit_code(result)
+
+
 def cmd_export(args) -> int:
     from experiments.export import export_run
     for path in export_run(args.run, args.out, args.format, args.frame, args.objects, args.selected):
@@ -189,8 +219,17 @@ def _print_headline(page: Path) -> None:
 
 
 def cmd_demo(args) -> int:
-    """The main job on the bundled objects: a small sweep in both engines, videos, the report."""
-    from experiments.sweep import DEMO_CONFIG
+    """The main job on the bundled objects: a small database (built once), a sweep in both engines with
+    the planners' picks, videos, the report."""
+    from experiments.db_build import build_config, build_database
+    from experiments.sweep import CONFIG_DIR, DEMO_CONFIG, load_sweep_config
+    config, _ = load_sweep_config(DEMO_CONFIG, [])
+    built = build_database(build_config(load_toml(CONFIG_DIR / "demo_db.toml")), config.plan.database,
+                           reporter(args), progress=not args.quiet)
+    if built.report is None:
+        error(f"the demo database could not be built in {relative(built.folder)}")
+        return EXIT_FAILURES
+    print(f"prior-object database: {relative(built.folder)} ({built.n_objects} objects)")
     result, page = _sweep(DEMO_CONFIG, [], args.out, args, best_and_worst=True)
     if page is None:
         error("the demo simulated no trials")
@@ -297,6 +336,30 @@ def register(sub) -> None:
     add_executor_options(p)
     add_output_options(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("plan", help="plan grasps for meshes with the prior-object database (Dex-Net 1.0)",
+                       description="Prepare each mesh at its true size, sample candidates as the database's objects "
+                                   "were, find the nearest prior objects by shape, build the CCBP priors, run the "
+                                   "planner (default Dex-Net 1.0: correlated Thompson sampling) for a budget of "
+                                   "iterations, and write the ranked grasps with their posterior, lower confidence "
+                                   "bound and the neighbours used into a run folder that `dexsim simulate` and "
+                                   "`dexsim replay` take.")
+    p.add_argument("meshes", nargs="+", help="mesh, glTF or robot files, folders or manifests of them")
+    p.add_argument("--db", type=Path, required=True, help="the database folder or file (`dexsim db build`)")
+    p.add_argument("--out", type=Path, default=Path("results/plan"), help="run folder (default results/plan)")
+    p.add_argument("--policy", choices=("dexnet", "dexnet_no_prior", "thompson", "uniform", "bayes_ucb"),
+                   default="dexnet", help="the planner (default dexnet: correlated Thompson sampling with priors)")
+    p.add_argument("--iterations", type=positive_int, default=1000, help="force-closure evaluations (default 1000)")
+    p.add_argument("--budgets", type=non_negative_int, nargs="+", default=[1, 10, 100, 1000],
+                   help="also record the grasp returned after these many iterations")
+    p.add_argument("--top", type=positive_int, default=10, help="grasps to rank and simulate (default 10)")
+    p.add_argument("--neighbours", type=positive_int, default=10, help="prior objects (default 10)")
+    p.add_argument("--gripper", help="the gripper (its opening must be the database's)")
+    p.add_argument("--scale", type=positive_float, default=1.0, help="multiply the meshes' coordinates by this")
+    p.add_argument("--units", choices=UNIT_CHOICES, help="the meshes' unit (default: detected)")
+    add_executor_options(p)
+    add_output_options(p)
+    p.set_defaults(func=cmd_plan)
 
     p = sub.add_parser("export", help="write a run's labelled grasps for other tools (CSV, NPZ, JSON, ACRONYM HDF5)",
                        description="Write the grasps of a run with their labels (P_F, interval, clearance, epsilon, "
