@@ -13,6 +13,7 @@ grasp returned at each budget. The selection stage then executes the top-ranked 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 from dataclasses import dataclass
@@ -95,7 +96,6 @@ def calibration(path: str | Path) -> tuple[KernelWeights, PriorStrength]:
 
 def _database_id(db) -> str:
     """What identifies a database build: its object list and creation attributes."""
-    import hashlib
     return hashlib.sha256(json.dumps([list(db.names), db.attrs.get("git_revision", ""),
                                       db.attrs.get("config", "")], sort_keys=True).encode()).hexdigest()[:16]
 
