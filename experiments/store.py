@@ -117,14 +117,25 @@ def git_revision() -> str:
         return "unknown"
 
 
-def first_difference(a, b, path: str = "") -> str | None:
-    """Where two JSON-like values first differ, as "key: old -> new", or None if equal."""
+_NO_DEFAULT = object()
+
+
+def first_difference(a, b, path: str = "", defaults=_NO_DEFAULT) -> str | None:
+    """Where two JSON-like values first differ, as "key: old -> new", or None if equal.
+
+    defaults: a value of the same shape as ``b`` holding the current defaults. A key that ``a``
+    (an older run's record) lacks is no difference when ``b`` gives it its default, because a
+    setting added later with a default that reproduces the old behaviour changes nothing.
+    """
     if isinstance(a, dict) and isinstance(b, dict):
         for key in sorted(set(a) | set(b)):
             sub = f"{path}.{key}" if path else key
+            default = defaults.get(key, _NO_DEFAULT) if isinstance(defaults, dict) else _NO_DEFAULT
+            if key not in a and key in b and default is not _NO_DEFAULT and b[key] == default:
+                continue
             if key not in a or key not in b:
                 return f"{sub}: {'missing' if key not in a else a[key]!r} -> {'missing' if key not in b else b[key]!r}"
-            found = first_difference(a[key], b[key], sub)
+            found = first_difference(a[key], b[key], sub, default)
             if found:
                 return found
         return None
@@ -169,15 +180,19 @@ class RunStore:
     it is closed, so a second command writing the same folder refuses with a message.
 
         with RunStore(out, "run", {"label": label_config}) as store: ...
+
+    pinned: the config sections the results depend on; reopening with a different one refuses.
+    defaults: the same sections built from default configs, so a run recorded before a setting
+    existed resumes when the setting keeps its default (the manifest then records it).
     """
 
-    def __init__(self, folder: str | Path, kind: str, pinned: dict[str, dict]):
+    def __init__(self, folder: str | Path, kind: str, pinned: dict[str, dict], defaults: dict | None = None):
         self.folder = Path(folder)
         self._lock_fh = None
         self._prepare_folder()
         self._lock()
         try:
-            self.manifest, self.resumed = self._open_manifest(kind, _plain(pinned))
+            self.manifest, self.resumed = self._open_manifest(kind, _plain(pinned), _plain(defaults or {}))
             self._drop_partial_writes()
         except BaseException:
             self.close()
@@ -212,7 +227,7 @@ class RunStore:
         fh.flush()
         self._lock_fh = fh
 
-    def _open_manifest(self, kind: str, pinned: dict) -> tuple[dict, bool]:
+    def _open_manifest(self, kind: str, pinned: dict, defaults: dict) -> tuple[dict, bool]:
         path = self.folder / MANIFEST
         if not path.exists():
             if any(p.name != LOCK for p in self.folder.iterdir()):
@@ -225,20 +240,23 @@ class RunStore:
         if manifest.get("kind") != kind:
             raise RunMismatchError(f"{self.folder} holds a {manifest.get('kind')!r} folder, not a {kind!r} one; "
                                    "choose another --out")
-        added = []
+        added, defaulted = [], []
         for section, value in pinned.items():
             if section in manifest["pinned"]:
-                diff = first_difference(manifest["pinned"][section], value, section)
+                diff = first_difference(manifest["pinned"][section], value, section,
+                                        defaults.get(section, _NO_DEFAULT))
                 if diff is not None:
                     raise RunMismatchError(f"{self.folder} holds a run with a different config ({diff}); "
                                            "choose another --out folder or delete it to start over")
+                if first_difference(manifest["pinned"][section], value) is not None:
+                    defaulted.append(section)
             else:
                 added.append(section)
-        if added:
-            for section in added:
+        if added or defaulted:
+            for section in added + defaulted:
                 manifest["pinned"][section] = pinned[section]
-            manifest["extended"].append({"sections": added, "versions": package_versions(),
-                                         "git_revision": git_revision()})
+            manifest["extended"].append({"sections": added, "defaults_recorded": defaulted,
+                                         "versions": package_versions(), "git_revision": git_revision()})
             atomic_write_json(path, manifest)
         return manifest, True
 
@@ -313,6 +331,10 @@ def read_stage(folder: Path, stage: str, sort_by: list[str]) -> pa.Table | None:
     if not paths:
         return None
     table = pa.concat_tables([pq.read_table(p) for p in paths], promote_options="permissive")
+    lacking = [k for k in sort_by if k not in table.column_names]
+    if lacking:
+        raise RunFolderError(f"{folder}/chunks/{stage}: written by an older dexsim (no columns {lacking}); "
+                             f"delete that folder and run the command again to redo the stage")
     return table.sort_by([(k, "ascending") for k in sort_by]).combine_chunks()
 
 

@@ -198,7 +198,9 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
             log.warning("the labels' load predictors assumed another grip force than the simulation squeezes with")
         pinned["simulation"] = simulation.pinned()
     stages: dict[str, StageResult] = {}
-    with RunStore(out, RUN_KIND, pinned) as store, \
+    defaults = {"label": {"config": to_dict(LabelConfig())}, "selection": to_dict(SelectionConfig()),
+                "simulation": SimulationConfig().pinned()}
+    with RunStore(out, RUN_KIND, pinned, defaults) as store, \
             Executor(executor, ray_temp_dir=store.folder / "ray") as ex:
         if copy_from is not None and Path(copy_from).resolve() != store.folder.resolve():
             store.copy_stages_from(copy_from, LABEL_STAGES + PLAN_STAGES)

@@ -30,6 +30,30 @@ def test_sections_are_pinned_and_new_ones_extend_the_manifest(tmp_path):
         RunStore(tmp_path / "r", "converge", {})
 
 
+def test_a_setting_added_later_resumes_an_older_run_only_at_its_default(tmp_path):
+    with RunStore(tmp_path / "r", "run", {"selection": {"mode": "all"}}):
+        pass
+    defaults = {"selection": {"mode": "stratified", "budgets": [1, 10]}}
+    with pytest.raises(RunMismatchError, match=r"selection.budgets: 'missing' -> \[5\]"):
+        RunStore(tmp_path / "r", "run", {"selection": {"mode": "all", "budgets": [5]}}, defaults)
+    with pytest.raises(RunMismatchError, match=r"selection.budgets: 'missing' -> \[1, 10\]"):
+        RunStore(tmp_path / "r", "run", {"selection": {"mode": "all", "budgets": [1, 10]}})
+    with RunStore(tmp_path / "r", "run", {"selection": {"mode": "all", "budgets": [1, 10]}}, defaults) as store:
+        assert store.resumed
+    manifest = read_manifest(tmp_path / "r")
+    assert manifest["pinned"]["selection"] == {"mode": "all", "budgets": [1, 10]}
+    assert manifest["extended"][-1]["defaults_recorded"] == ["selection"]
+
+
+def test_chunks_without_the_columns_a_stage_now_has_name_the_stage_to_redo(tmp_path):
+    import pyarrow.parquet as pq
+    with RunStore(tmp_path / "r", "run", {}) as store:
+        (store.folder / "chunks" / "selection").mkdir(parents=True)
+        pq.write_table(pa.table({"object": ["a"], "grasp_id": [1]}), store.folder / "chunks" / "selection" / "a.parquet")
+        with pytest.raises(RunFolderError, match=r"chunks/selection: written by an older dexsim \(no columns \['budget'\]\)"):
+            store.read_stage("selection", ["object", "budget"])
+
+
 def test_a_second_writer_is_refused_while_the_first_holds_the_folder(tmp_path):
     folder = tmp_path / "r"
     with RunStore(folder, "run", {}):
