@@ -203,6 +203,70 @@ def decomposition(per_grasp: pd.DataFrame, predictors: list[Predictor], reps: in
     return pd.DataFrame(rows)
 
 
+def _paired_auc_difference(boot: ObjectBootstrap, g: pd.DataFrame, a: np.ndarray, b: np.ndarray) -> Estimate:
+    """AUC(a) - AUC(b) of two per-grasp scores (G,) for the same draws of grasps g, with its interval
+    from the same replicates for both, so what the two share (objects, grasps, draws) cancels."""
+    held, trials = g.held.to_numpy(float), g.trials.to_numpy(float)
+    return boot.estimate(lambda x, y, h, n, w: weighted_auc(x, h, n - h, w) - weighted_auc(y, h, n - h, w),
+                         a, b, held, trials)
+
+
+def element_effects(per_grasp: pd.DataFrame, predictors: list[Predictor], reps: int = 1000,
+                    seed: int = 0) -> pd.DataFrame:
+    """One row per (simulated condition, predictor that adds one modelling element to another):
+    the change in ROC-AUC the element makes, with a paired 95 % interval over objects, and the share
+    of the gap to a perfect predictor (1 - AUC of the base) it closes."""
+    keys = {p.key for p in predictors}
+    labels = {p.key: p.label for p in predictors}
+    rows = []
+    for key, g in per_grasp.groupby(CONDITION, sort=True):
+        for p in [p for p in predictors if p.base in keys]:
+            a, b = g[f"score_{p.key}"].to_numpy(float), g[f"score_{p.base}"].to_numpy(float)
+            ok = np.isfinite(a) & np.isfinite(b)
+            sub = g[ok]
+            if sub.empty:
+                continue
+            boot = ObjectBootstrap(sub.object.to_numpy(), reps, seed)
+            d = _paired_auc_difference(boot, sub, a[ok], b[ok])
+            base_auc = float(weighted_auc(b[ok], sub.held.to_numpy(float), (sub.trials - sub.held).to_numpy(float),
+                                          np.ones((1, len(sub))))[0])
+            rows.append(dict(zip(CONDITION, key)) | {
+                "element": p.element, "predictor": p.key, "predictor_label": p.label, "base": p.base,
+                "base_label": labels[p.base], "base_auc": base_auc, "delta_auc": d.value,
+                "delta_auc_low": d.low, "delta_auc_high": d.high,
+                "gap_share": d.value / (1.0 - base_auc) if base_auc < 1 else np.nan})
+    return pd.DataFrame(rows)
+
+
+def condition_effects(per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) -> pd.DataFrame:
+    """The baseline's ROC-AUC in every other noise condition or variant against the main condition
+    of the same engine and protocol, on the grasps both have, with a paired 95 % interval."""
+    rows = []
+    score = f"score_{BASELINE}"
+    if score not in per_grasp:
+        return pd.DataFrame(rows)
+    mains = {(k[1], k[3]): k for k in main_conditions(per_grasp)}
+    indexed = per_grasp.set_index(CONDITION)
+    for key, g in per_grasp.groupby(CONDITION, sort=True):
+        main = mains.get((key[1], key[3]))
+        if main is None or key == main:
+            continue
+        both = g.merge(indexed.loc[[main]].reset_index()[["object", "grasp_id", "held", "trials", score]],
+                       on=["object", "grasp_id"], suffixes=("", "_main"))
+        both = both[np.isfinite(both[score]) & np.isfinite(both[f"{score}_main"])]
+        if both.empty:
+            continue
+        boot = ObjectBootstrap(both.object.to_numpy(), reps, seed)
+        h, n = both.held.to_numpy(float), both.trials.to_numpy(float)
+        hm, nm = both.held_main.to_numpy(float), both.trials_main.to_numpy(float)
+        d = boot.estimate(lambda x, y, w: weighted_auc(x, h, n - h, w) - weighted_auc(y, hm, nm - hm, w),
+                          both[score].to_numpy(float), both[f"{score}_main"].to_numpy(float))
+        rows.append(dict(zip(CONDITION, key)) | {"condition": condition_label(key), "grasps": len(both),
+                                                 "delta_auc": d.value, "delta_auc_low": d.low,
+                                                 "delta_auc_high": d.high})
+    return pd.DataFrame(rows)
+
+
 def condition_summary(per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) -> pd.DataFrame:
     """One row per simulated condition: trials, success rate, mean P_F (each with an interval over
     objects), top-k precision of P_F per object."""
@@ -370,7 +434,8 @@ def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
     return f"{v:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(lo) else f"{v:.2f}"
 
 
-def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFrame) -> list[str]:
+def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFrame,
+               effects: pd.DataFrame | None = None, condition_deltas: pd.DataFrame | None = None) -> list[str]:
     """Paragraphs stating what the numbers say: the best predictor per engine, what each modelling
     element adds over the model it extends (and how much of the gap to a perfect predictor it
     closes), how the noise conditions and variants move the baseline, and engine agreement.
@@ -401,36 +466,7 @@ def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFr
         first.append(text + ".")
     if first:
         paras.append(" ".join(first))
-    elements = []
-    for p in [p for p in PREDICTORS if p.base and p.key in labels and p.base in labels]:
-        deltas = []
-        for key in mains:
-            rows = decomp.set_index(CONDITION).loc[[key]].set_index("predictor")
-            if p.key in rows.index and p.base in rows.index:
-                a, b = rows.loc[p.key, "auc"], rows.loc[p.base, "auc"]
-                if np.isfinite(a) and np.isfinite(b):
-                    deltas.append((key[1], a - b, (a - b) / (1.0 - b) if b < 1 else np.nan))
-        if deltas:
-            parts = ", ".join(f"{d:+.2f} in {e} ({share:.0%} of the remaining gap)" if np.isfinite(share)
-                              else f"{d:+.2f} in {e}" for e, d, share in deltas)
-            elements.append((np.mean([d for _, d, _ in deltas]), f"{p.element} changes the AUC of "
-                             f"{labels[p.base]} by {parts}"))
-    if elements:
-        elements.sort(key=lambda x: -x[0])
-        paras.append("What each modelling element does: " + "; ".join(t for _, t in elements) +
-                     ". A positive change closes part of the gap between the analytic label and physics.")
-    noise_rows = decomp[(decomp.predictor == BASELINE) & (decomp.noise != mains[0][0])
-                        & (decomp.variant == mains[0][2]) & (decomp.protocol == mains[0][3])]
-    if len(noise_rows):
-        names = {"pose_only": "with pose noise only", "friction_only": "with friction noise only", "none": "without noise"}
-        parts = [f"{names.get(r.noise, r.noise)} {_fmt(r)} in {r.engine}" for _, r in noise_rows.iterrows()]
-        paras.append(f"The baseline {labels[BASELINE]} under other noise conditions (AUC): " + "; ".join(parts) + ".")
-    variant_rows = decomp[(decomp.predictor == BASELINE) & (decomp.variant != mains[0][2])
-                          & (decomp.noise == mains[0][0]) & (decomp.protocol == mains[0][3])]
-    if len(variant_rows):
-        parts = [f"{r.variant} {_fmt(r)} in {r.engine}" for _, r in variant_rows.iterrows()]
-        paras.append(f"With other simulated grippers or contact settings, {labels[BASELINE]} reaches (AUC): "
-                     + "; ".join(parts) + ".")
+    paras += _effects_paragraphs(effects, condition_deltas, decomp, mains)
     if not agreement.empty:
         main = agreement[(agreement.noise == mains[0][0]) & (agreement.variant == mains[0][2])
                          & (agreement.protocol == mains[0][3])].set_index("draws")
@@ -440,6 +476,46 @@ def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFr
                          f"{c.agreement:.1%} of the {int(c.n)} draws that started clear of the object in both "
                          f"(kappa {c.kappa:.2f}); the second number is the one that measures physics, the first "
                          "also counts the shared geometry check.")
+    return paras
+
+
+def _delta(r, column: str = "delta_auc") -> str:
+    lo, hi = getattr(r, f"{column}_low"), getattr(r, f"{column}_high")
+    value = getattr(r, column)
+    return f"{value:+.2f} [{lo:+.2f}, {hi:+.2f}]" if np.isfinite(lo) else f"{value:+.2f}"
+
+
+def _resolved(r) -> bool:
+    """The paired interval excludes zero."""
+    return bool(np.isfinite(r.delta_auc_low) and (r.delta_auc_low > 0 or r.delta_auc_high < 0))
+
+
+def _effects_paragraphs(effects: pd.DataFrame | None, condition_deltas: pd.DataFrame | None,
+                        decomp: pd.DataFrame, mains: list[tuple]) -> list[str]:
+    """What each modelling element changes (largest first; those no interval resolves named together), and
+    how the noise conditions and variants move the baseline, all with paired intervals over objects."""
+    paras = []
+    if effects is not None and not effects.empty:
+        main = effects.set_index(CONDITION).loc[[k for k in mains if k in set(effects.set_index(CONDITION).index)]]
+        main = main.reset_index()
+        resolved, unresolved = [], []
+        for (element, base), rows in main.groupby(["element", "base_label"], sort=False):
+            parts = ", ".join(f"{_delta(r)} in {r.engine} ({r.gap_share:.0%} of the gap)" for r in rows.itertuples())
+            entry = (rows.delta_auc.mean(), f"{element} over {base}", f"{element} over {base}: {parts}")
+            (resolved if any(_resolved(r) for r in rows.itertuples()) else unresolved).append(entry)
+        if resolved:
+            resolved.sort(key=lambda x: -x[0])
+            paras.append("What each modelling element changes in the ROC-AUC (paired intervals over objects; "
+                         "the share of the gap to a perfect predictor it closes): "
+                         + "; ".join(t for _, _, t in resolved) + ".")
+        if unresolved:
+            names = [name for _, name, _ in sorted(unresolved, key=lambda x: -x[0])]
+            paras.append("No measurable change (every interval holds zero): " + "; ".join(names) + ".")
+    if condition_deltas is not None and not condition_deltas.empty:
+        labels = dict(zip(decomp.predictor, decomp.predictor_label))
+        parts = [f"{r.condition} {_delta(r)}" for r in condition_deltas.itertuples()]
+        paras.append(f"The AUC of {labels.get(BASELINE, BASELINE)} in the other simulated conditions, against the "
+                     "main condition of the same engine on the same grasps: " + "; ".join(parts) + ".")
     return paras
 
 
@@ -486,6 +562,28 @@ def _cell(row, metric: str) -> str:
         return "n/a"
     ci = f"<br><small>{lo:.2f} to {hi:.2f}</small>" if np.isfinite(lo) else ""
     return f"{v:.2f}{ci}"
+
+
+def effects_html(effects: pd.DataFrame, mains: list[tuple]) -> str:
+    """The main conditions' element effects: rows = element (over its base), columns = engine."""
+    if effects.empty:
+        return "<p>none</p>"
+    main = effects.set_index(CONDITION).loc[[k for k in mains if k in set(effects.set_index(CONDITION).index)]]
+    main = main.reset_index()
+    engines = list(dict.fromkeys(main.engine))
+    body = []
+    order = main.groupby(["element", "base_label"], sort=False).delta_auc.mean().sort_values(ascending=False)
+    for element, base in order.index:
+        cells = []
+        for e in engines:
+            r = main[(main.element == element) & (main.base_label == base) & (main.engine == e)]
+            cells.append("<td></td>" if r.empty else
+                         f"<td>{r.iloc[0].delta_auc:+.2f}<br><small>{r.iloc[0].delta_auc_low:+.2f} to "
+                         f"{r.iloc[0].delta_auc_high:+.2f}; {r.iloc[0].gap_share:.0%} of the gap</small></td>")
+        body.append(f"<tr><th class='row'>{html.escape(element)}<br><small>over {html.escape(base)}"
+                    f"</small></th>{''.join(cells)}</tr>")
+    head = "".join(f"<th>{html.escape(e)}</th>" for e in engines)
+    return f'<table class="t d"><tr><th>element</th>{head}</tr>{"".join(body)}</table>'
 
 
 def decomposition_html(decomp: pd.DataFrame, metric: str) -> str:
@@ -544,12 +642,14 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
     bins = outcome_bins(t.trials.set_index(CONDITION).loc[mains].reset_index())
     surprising = surprising_draws(t.trials, 12)
     budgets = budget_table(t, per_grasp, reps)
-    paragraphs = conclusion(decomp, agreement, summary) + budget_conclusion(budgets)
+    effects = element_effects(per_grasp, predictors, reps)
+    condition_deltas = condition_effects(per_grasp, reps)
+    paragraphs = conclusion(decomp, agreement, summary, effects, condition_deltas) + budget_conclusion(budgets)
 
     for name, df in (("decomposition", decomp), ("summary", summary), ("engine_agreement", agreement),
                      ("contact_variants", spread), ("per_object", objects), ("calibration", calib),
                      ("outcomes_by_pf", bins), ("surprising", surprising), ("per_grasp", per_grasp),
-                     ("budgets", budgets)):
+                     ("budgets", budgets), ("element_effects", effects), ("condition_effects", condition_deltas)):
         atomic_write_text(out / f"{name}.csv", df.to_csv(index=False))
     atomic_write_text(out / "conclusion.txt", "\n\n".join(paragraphs) + "\n")
 
@@ -604,7 +704,8 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
 Intervals are 95 % bootstraps over objects (and grasps inside them). Every number is also in the CSV files beside
 this page.</p>
 <h2>Main conditions: every predictor</h2>{headline_html}
-<h2>The gap, decomposed: ROC-AUC of each predictor for a per-trial hold</h2>{decomposition_html(decomp, "auc")}
+<h2>The gap, decomposed: what each modelling element changes in the ROC-AUC</h2>{effects_html(effects, mains)}
+<h2>ROC-AUC of each predictor for a per-trial hold, every condition</h2>{decomposition_html(decomp, "auc")}
 {img("predictors", figures[0][1]) if not decomp.empty else ""}
 <h2>Per-grasp Spearman of each predictor with the simulated success rate</h2>{decomposition_html(decomp, "spearman")}
 <h2>Cohen's kappa of each predictor's per-draw verdict against held</h2>{decomposition_html(decomp, "kappa")}

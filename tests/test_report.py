@@ -11,8 +11,9 @@ import pandas as pd
 import pytest
 
 from experiments import schema
-from experiments.report import (available_predictors, build_report, condition_summary, conclusion, decomposition,
-                                engine_agreement, grasp_outcomes, load_tables, surprising_draws)
+from experiments.report import (available_predictors, build_report, condition_effects, condition_summary, conclusion,
+                                decomposition, element_effects, engine_agreement, grasp_outcomes, load_tables,
+                                surprising_draws)
 
 
 def _write_run(run, informative: bool, identical_engines: bool, clearance_matters: bool = False, seed: int = 0,
@@ -93,15 +94,49 @@ def test_the_conclusion_is_computed_from_the_numbers(tmp_path):
         predictors = available_predictors(t)
         per = grasp_outcomes(t, predictors)
         texts[name] = conclusion(decomposition(per, predictors, 100), engine_agreement(t.trials),
-                                 condition_summary(per, 100))
+                                 condition_summary(per, 100), element_effects(per, predictors, 100),
+                                 condition_effects(per, 100))
     assert texts["good"] != texts["clear"]
     assert "best predictor of a hold is force closure" in texts["good"][0]
     assert "best predictor of a hold is gripper clear" in texts["clear"][0]
     d = _decomp(runs["clear"], 100).set_index(["engine", "predictor"])
     auc = d.loc[("mujoco", "clearance"), "auc"]
     assert f"ROC-AUC {auc:.2f}" in texts["clear"][0]                    # the number in the text is the table's
-    assert any("gripper-body clearance check changes the AUC" in p for p in texts["clear"])
+    changes = [p for p in texts["clear"] if p.startswith("What each modelling element changes")]
+    assert changes and "the gripper-body clearance check over force closure (paper soft finger): +" in changes[0]
     assert any("agree on" in p and "started clear" in p for p in texts["clear"])
+
+
+def test_element_effects_are_the_paired_differences_of_the_tables_aucs(tmp_path):
+    run = _write_run(tmp_path / "c", informative=True, identical_engines=False, clearance_matters=True)
+    t = load_tables(run)
+    predictors = available_predictors(t)
+    per = grasp_outcomes(t, predictors)
+    decomp = decomposition(per, predictors, 200).set_index(["engine", "predictor"])
+    effects = element_effects(per, predictors, 200)
+    assert len(effects) and set(effects.predictor) <= {p.key for p in predictors if p.base}
+    for r in effects.itertuples():
+        expected = decomp.loc[(r.engine, r.predictor), "auc"] - decomp.loc[(r.engine, r.base), "auc"]
+        assert r.delta_auc == pytest.approx(expected, abs=1e-12)
+        assert r.delta_auc_low <= r.delta_auc <= r.delta_auc_high
+    # a predictor against itself: zero, with a zero-width paired interval
+    same = per.assign(score_fc_two_sided=per.score_fc_paper)
+    two_sided = element_effects(same, predictors, 200).query("predictor == 'fc_two_sided'")
+    assert (two_sided.delta_auc == 0).all() and (two_sided.delta_auc_low == 0).all() and (two_sided.delta_auc_high == 0).all()
+
+
+def test_condition_effects_compare_each_condition_with_the_main_one_on_the_same_grasps(tmp_path):
+    run = _write_run(tmp_path / "v", informative=True, identical_engines=False)
+    t = load_tables(run)
+    per = grasp_outcomes(t, available_predictors(t))
+    copy = per.assign(variant="copy")
+    uninformed = per.assign(variant="uninformed", held=per.trials - per.held)     # outcomes inverted
+    deltas = condition_effects(pd.concat([per, copy, uninformed]), 200).set_index(["engine", "variant"])
+    assert set(deltas.index.get_level_values("variant")) == {"copy", "uninformed"}
+    for engine in per.engine.unique():
+        assert deltas.loc[(engine, "copy"), "delta_auc"] == 0
+        main = decomposition(per, available_predictors(t), 50).set_index(["engine", "predictor"]).loc[(engine, "fc_paper"), "auc"]
+        assert deltas.loc[(engine, "uninformed"), "delta_auc"] == pytest.approx((1 - main) - main, abs=1e-9)
 
 
 def test_engine_agreement_on_all_draws_and_on_clear_starts(tmp_path):
