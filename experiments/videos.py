@@ -2,19 +2,28 @@
 
 Everything a replay needs (the label config, the objects, the grasps, the simulation
 conditions) comes from the run folder, so any folder `dexsim simulate` or `dexsim sweep`
-wrote can be filmed.
+wrote can be filmed. Every frame says what it shows (sim.video): the object, grasp and
+draw, the engine, the grasp's P_F and other predictors of the labels, the phase, the
+time and the outcome.
+
+* :func:`replay`: one trial, one engine, one mp4.
+* :func:`object_replay` / :func:`object_replays`: per object, its best and its worst grasp
+  by P_F on the same draw, PyBullet and MuJoCo side by side (1280 x 480), each grasp after
+  a title card; one mp4 per object.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
 from experiments import schema
-from experiments.label import grasps_from_table, labelled_objects
+from experiments.label import LabelConfig, grasps_from_table, labelled_objects
 from experiments.simulate import DEFAULT_CACHE_DIR, DEFAULT_VARIANT, variant_configs
 from experiments.store import RunFolderError
 from experiments.sweep import label_of_run, simulation_of_run
@@ -24,11 +33,17 @@ from sim.assets import collision_assets
 from sim.config import SimConfig
 from sim.gripper import check_width, load_gripper
 from sim.session import open_session
-from sim.video import VideoConfig, record_trial
+from sim.video import Film, VideoConfig, film_trial, side_by_side, title_card, write_mp4
 
 log = logging.getLogger(__name__)
 
-VIDEO = VideoConfig(width=480, height=352)
+VIDEO = VideoConfig()
+# The engines of a per-object replay, left to right.
+SIDE_BY_SIDE = ("pybullet", "mujoco")
+TITLE_SECONDS = 1.5
+# Grasp predictors shown on the frames when the labels have them (grasps / predictions tables).
+_SHOWN = (("pf", "P_F"), ("pf_clear", "P_F clear"), ("p_clear", "clear"), ("pf_load", "P_F load"),
+          ("pf_pads", "P_F pads"), ("epsilon", "eps"))
 
 
 @dataclass(frozen=True)
@@ -41,6 +56,20 @@ class Replay:
     slip: float
     phase: str
     frames: int
+
+
+@dataclass(frozen=True)
+class ObjectReplay:
+    """A per-object replay: the mp4; which grasps (best, worst by P_F) on which draw; each grasp's P_F and its
+    outcome on camera per engine ({grasp_id: {engine: outcome}}); a caption for reports."""
+
+    path: Path
+    object: str
+    grasps: tuple[int, ...]
+    draw: int | None
+    pf: dict[int, float]
+    outcomes: dict[int, dict[str, str]]
+    caption: str
 
 
 def video_name(row) -> str:
@@ -59,44 +88,87 @@ def _condition(run: Path, engine: str, variant: str, protocol: str) -> SimConfig
                              f"(have: {', '.join('/'.join(k) for k in conditions)})") from None
 
 
-def replay(run: str | Path, name: str, grasp_id: int, draw: int | None, engine: str, out: str | Path,
-           settings: SimConfig | None = None, cache_dir: str | Path = DEFAULT_CACHE_DIR,
-           video: VideoConfig = VideoConfig()) -> Replay:
-    """Render one trial of a run to an mp4: grasp ``grasp_id`` of object ``name`` under label draw
-    ``draw`` (None: the nominal pose and the mean friction). settings: the simulator's settings
-    (default: the run's default condition for ``engine``). Raises RunFolderError for an object,
-    grasp or condition the run does not have, GripperError for a gripper of another width."""
-    run = Path(run)
-    label, _ = label_of_run(run)
+def _default_settings(run: Path, engine: str, label: LabelConfig) -> SimConfig:
+    """The run's default condition for ``engine`` (its first protocol), or the label's gripper unsimulated."""
+    simulation = simulation_of_run(run)
+    if simulation is None:
+        return SimConfig(gripper=label.gripper)
+    return _condition(run, engine, DEFAULT_VARIANT, simulation.protocols[0])
+
+
+def _grasp_rows(run: Path, name: str) -> pd.DataFrame:
     if name not in labelled_objects(run):
         raise RunFolderError(f"{run}: no labelled object {name!r} (have: {', '.join(labelled_objects(run))})")
     grasps = schema.read(run, schema.GRASPS)
-    rows = grasps[grasps.object == name].sort_values("grasp_id")
+    return grasps[grasps.object == name].sort_values("grasp_id")
+
+
+def _header(run: Path, row: pd.Series, draw: int | None, friction: float, noise: str) -> list[str]:
+    """The frames' top lines: what is filmed; the grasp's predictors; this draw's friction and analytic label."""
+    values = dict(row)
+    predictions = schema.read(run, schema.PREDICTIONS, required=False)
+    match = predictions[(predictions.object == row.object) & (predictions.grasp_id == row.grasp_id)
+                        & (predictions.noise == noise)]
+    if len(match):
+        values |= {k: v for k, v in match.iloc[0].items() if k not in values or pd.isna(values[k])}
+    what = f"{row.object}  |  grasp {int(row.grasp_id)}  |  " + (
+        f"draw {draw}" if draw is not None else "nominal pose, mean friction")
+    predictors = "  |  ".join(f"{label} {float(values[key]):.2f}" for key, label in _SHOWN
+                              if key in values and values[key] is not None and not pd.isna(values[key]))
+    this = f"this draw: mu {friction:.2f}"
+    if draw is not None:
+        draws = schema.read(run, schema.DRAWS, required=False)
+        d = draws[(draws.object == row.object) & (draws.grasp_id == row.grasp_id) & (draws.draw == draw)
+                  & (draws.noise == noise)]
+        if len(d):
+            closure = d.iloc[0].closure
+            clear = d.iloc[0].gripper_clear
+            this += f", force closure {'yes' if closure else 'no'}" + (
+                "" if clear is None or pd.isna(clear) else f", gripper clear {'yes' if clear else 'no'}")
+    return [what, predictors, this] if predictors else [what, this]
+
+
+def _film(run: Path, name: str, grasp_id: int, draw: int | None, engine: str, settings: SimConfig | None,
+          cache_dir: str | Path, video: VideoConfig, noise: str = "full") -> Film:
+    """Film one trial of the run (see replay)."""
+    label, _ = label_of_run(run)
+    rows = _grasp_rows(run, name)
     match = rows[rows.grasp_id == grasp_id]
     if match.empty:
         raise RunFolderError(f"{run}: object {name!r} has no grasp {grasp_id} (0..{len(rows) - 1})")
     if draw is not None and not 0 <= draw < label.n_draws:
         raise RunFolderError(f"{run}: draw {draw} is not a label draw (0..{label.n_draws - 1})")
-    if settings is None:
-        simulation = simulation_of_run(run)
-        protocol = simulation.protocols[0] if simulation else "lift"
-        settings = _condition(run, engine, DEFAULT_VARIANT, protocol) if simulation else SimConfig(gripper=label.gripper)
+    settings = settings or _default_settings(run, engine, label)
     check_width(load_gripper(settings.gripper), label.prepare.gripper_width, f"the labels in {run}")
     grasp = grasps_from_table(match)[0]
-    d = (nominal_draws(label.noise, (1, 1)) if draw is None
-         else draws_for_grasps(label.noise, label.seed, name, [grasp_id], [draw]))
+    model = label.noise_model(noise)
+    d = (nominal_draws(model, (1, 1)) if draw is None
+         else draws_for_grasps(model, label.seed, name, [grasp_id], [draw]))
     obj = load_prepared(run / "objects" / name / "prepared")
     assets = collision_assets(obj, cache_dir, settings.decomposition)
+    friction = float(d.friction[0, 0])
+    header = _header(run, match.iloc[0], draw, friction, noise)
     with open_session(engine, obj, assets, settings, visual=True, friction_mean=label.noise.friction_mean) as session:
-        outcome, frames = record_trial(session, grasp, d.object_pose[0, 0], d.gripper_offset[0, 0],
-                                       d.friction[0, 0], out, video)
-    return Replay(Path(out), outcome.outcome, outcome.slip, outcome.phase, frames)
+        return film_trial(session, grasp, d.object_pose[0, 0], d.gripper_offset[0, 0], friction, video, header)
+
+
+def replay(run: str | Path, name: str, grasp_id: int, draw: int | None, engine: str, out: str | Path,
+           settings: SimConfig | None = None, cache_dir: str | Path = DEFAULT_CACHE_DIR,
+           video: VideoConfig = VIDEO, noise: str = "full") -> Replay:
+    """Render one trial of a run to an mp4: grasp ``grasp_id`` of object ``name`` under label draw
+    ``draw`` of noise condition ``noise`` (None: the nominal pose and the mean friction). settings: the
+    simulator's settings (default: the run's default condition for ``engine``). Raises RunFolderError for
+    an object, grasp or condition the run does not have, GripperError for a gripper of another width."""
+    run = Path(run)
+    film = _film(run, name, grasp_id, draw, engine, settings, cache_dir, video, noise)
+    write_mp4(film.frames, out, video.fps)
+    return Replay(Path(out), film.outcome.outcome, film.outcome.slip, film.outcome.phase, len(film.frames))
 
 
 def render_trials(run: str | Path, picks: pd.DataFrame, out: str | Path, cache_dir: str | Path = DEFAULT_CACHE_DIR,
                   video: VideoConfig = VIDEO) -> list[Replay]:
-    """Render each picked row (object, grasp_id, draw, engine, variant, protocol) of the run's trials
-    table into folder ``out``, in row order. Existing videos are kept (names are deterministic), so
+    """Render each picked row (object, grasp_id, draw, engine, variant, protocol; noise if present) of the run's
+    trials table into folder ``out``, in row order. Existing videos are kept (names are deterministic), so
     a rerun renders only what is missing; their outcome is then the table's."""
     run, out = Path(run), Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -108,7 +180,7 @@ def render_trials(run: str | Path, picks: pd.DataFrame, out: str | Path, cache_d
             continue
         settings = _condition(run, row.engine, row.variant, row.protocol)
         rendered.append(replay(run, row.object, int(row.grasp_id), int(row.draw), row.engine, path, settings,
-                               cache_dir, video))
+                               cache_dir, video, getattr(row, "noise", "full")))
     return rendered
 
 
@@ -132,6 +204,8 @@ def best_and_worst_videos(run: str | Path, objects: tuple[str, ...] = ("mug", "b
     d = schema.read(run, schema.TRIALS)
     protocol = simulation_of_run(run).protocols[0]
     d = d[(d.draw == 0) & (d.variant == DEFAULT_VARIANT) & (d.protocol == protocol)]
+    if "noise" in d:
+        d = d[d.noise == "full"]
     names = [n for n in objects if n in set(d.object)] or sorted(set(d.object))[:2]
     picks, captions = [], []
     for name in names:
@@ -146,3 +220,83 @@ def best_and_worst_videos(run: str | Path, objects: tuple[str, ...] = ("mug", "b
         return []
     rendered = render_trials(run, pd.DataFrame(picks), run / "report" / "videos", cache_dir)
     return [(caption, v.path) for caption, v in zip(captions, rendered)]
+
+
+# -- per-object replays: best and worst grasp by P_F, both engines side by side -------------------------
+
+def best_and_worst(run: str | Path, name: str) -> list[tuple[str, int, float]]:
+    """The object's best and worst grasp by P_F as (which, grasp_id, P_F): among the grasps the run
+    simulated if it simulated any, else among all its labelled grasps; ties go to the lower grasp id.
+    One entry when both are the same grasp. Raises RunFolderError for an object the run did not label."""
+    run = Path(run)
+    rows = _grasp_rows(run, name)
+    if rows.empty:
+        raise RunFolderError(f"{run}: object {name!r} has no grasps")
+    trials = schema.read(run, schema.TRIALS, required=False)
+    simulated = set(trials.loc[trials.object == name, "grasp_id"])
+    if simulated:
+        rows = rows[rows.grasp_id.isin(simulated)]
+    ranked = rows.assign(pf=rows.pf.fillna(-1.0)).sort_values(["pf", "grasp_id"], ascending=[False, True])
+    best, worst = ranked.iloc[0], ranked.sort_values(["pf", "grasp_id"], ascending=[True, True]).iloc[0]
+    picks = [("best", int(best.grasp_id), float(best.pf))]
+    if int(worst.grasp_id) != picks[0][1]:
+        picks.append(("worst", int(worst.grasp_id), float(worst.pf)))
+    return picks
+
+
+def object_replay(run: str | Path, name: str, out: str | Path, cache_dir: str | Path = DEFAULT_CACHE_DIR,
+                  draw: int | None = 0, settings: dict[str, SimConfig] | None = None,
+                  video: VideoConfig = VIDEO) -> ObjectReplay:
+    """One mp4 for object ``name``: its best and its worst grasp by P_F (:func:`best_and_worst`), each after a
+    title card, PyBullet (left) and MuJoCo (right) side by side on the same draw (label draw ``draw`` of the
+    full noise model; None: the nominal pose and the mean friction), one (H, 2W) frame per time step, the
+    shorter clip held on its last frame. settings: per engine (default: the run's default condition).
+    Raises RunFolderError for an object, draw or condition the run does not have."""
+    run = Path(run)
+    picks = best_and_worst(run, name)
+    frames, outcomes, pf = [], {}, {}
+    draw_text = f"draw {draw}" if draw is not None else "the nominal pose and the mean friction"
+    for which, grasp_id, p in picks:
+        films = [_film(run, name, grasp_id, draw, engine, (settings or {}).get(engine), cache_dir, video)
+                 for engine in SIDE_BY_SIDE]
+        outcomes[grasp_id] = {e: f.outcome.outcome for e, f in zip(SIDE_BY_SIDE, films)}
+        pf[grasp_id] = p
+        sides = "   |   ".join(f"{e}: {f.outcome.outcome}" for e, f in zip(SIDE_BY_SIDE, films))
+        frames += title_card([f"{name}: {which} grasp by P_F", f"grasp {grasp_id}, P_F {p:.2f}, {draw_text}",
+                              f"left PyBullet, right MuJoCo", sides], 2 * video.width, video.height,
+                             int(math.ceil(TITLE_SECONDS * video.fps)))
+        frames += side_by_side(films[0].frames, films[1].frames)
+    write_mp4(frames, out, video.fps)
+    caption = f"{name}, {draw_text}: " + "; ".join(
+        f"{which} grasp {g} (P_F {p:.2f}): " + ", ".join(f"{e} {o}" for e, o in outcomes[g].items())
+        for which, g, p in picks)
+    return ObjectReplay(Path(out), name, tuple(g for _, g, _ in picks), draw, pf, outcomes, caption)
+
+
+def object_replays(run: str | Path, objects: list[str] | None = None, out_dir: str | Path | None = None,
+                   cache_dir: str | Path = DEFAULT_CACHE_DIR, draw: int | None = 0) -> list[tuple[str, Path]]:
+    """Per-object replays (:func:`object_replay`) of ``objects`` (default: every object the run simulated, else
+    every labelled one) into ``out_dir`` (default RUN/report/videos) as ``<object>_best_worst.mp4``, with
+    (caption, path) pairs for the report. A video already there (with its caption beside it, .json) is kept;
+    an object that cannot be filmed is logged and skipped, so a sweep's report never fails on one."""
+    run = Path(run)
+    out_dir = Path(out_dir) if out_dir is not None else run / "report" / "videos"
+    if objects is None:
+        trials = schema.read(run, schema.TRIALS, required=False)
+        objects = sorted(set(trials.object)) or labelled_objects(run)
+    made = []
+    for name in objects:
+        path = out_dir / f"{name}_best_worst.mp4"
+        meta = path.with_suffix(".json")
+        if path.exists() and meta.exists():
+            made.append((json.loads(meta.read_text())["caption"], path))
+            continue
+        try:
+            r = object_replay(run, name, path, cache_dir, draw)
+        except RunFolderError as exc:
+            log.warning("no per-object replay of %r: %s", name, exc)
+            continue
+        meta.write_text(json.dumps({"caption": r.caption, "grasps": list(r.grasps), "draw": r.draw,
+                                    "outcomes": {str(k): v for k, v in r.outcomes.items()}}, indent=1) + "\n")
+        made.append((r.caption, path))
+    return made

@@ -36,13 +36,25 @@ from planning.mesh import PreparedObject
 DEFAULT_APPROACH_STANDOFF = 0.06
 
 
+# A box as six numbers (m): centre (x, y, z) and half sizes (x, y, z), in the gripper frame.
+Box = tuple[float, float, float, float, float, float]
+
+
 @dataclass(frozen=True)
 class JawGeometry:
     """Box sizes (m) of the gripper's pads (thickness along x, width along y, length
     along z), the distance from the grasp centre back to the palm's face, the palm's
     depth along z, and the approach standoff: how far back along z the gripper starts
     (the checked volume is swept over it; 0: the grasp pose alone). The defaults are
-    the bundled PR2 profile's (assets/grippers/pr2.toml) and the simulators' standoff."""
+    the bundled PR2 profile's (assets/grippers/pr2.toml) and the simulators' standoff.
+
+    A gripper built from a robot file (sim.gripper) has a body that three boxes do not
+    describe: ``palm_boxes`` (fixed to the hand) and ``finger_boxes`` (the -x finger's,
+    x measured from its pad face at x = 0, so the finger lies at x <= 0; the +x finger is
+    its mirror image) then replace the pad and palm boxes of the clearance check, each
+    swept back over the standoff. The pad fields still describe the pad's contact face:
+    its width, its length, and palm_clearance, from the grasp centre back to the face's
+    near end."""
 
     pad_thickness: float = 0.008
     pad_width: float = 0.022
@@ -50,6 +62,8 @@ class JawGeometry:
     palm_clearance: float = 0.035
     palm_thickness: float = 0.030
     approach_standoff: float = DEFAULT_APPROACH_STANDOFF
+    palm_boxes: tuple[Box, ...] = ()
+    finger_boxes: tuple[Box, ...] = ()
 
     def __post_init__(self) -> None:
         if min(self.pad_thickness, self.pad_width, self.pad_length, self.palm_clearance, self.palm_thickness) <= 0:
@@ -58,6 +72,11 @@ class JawGeometry:
             raise ValueError("palm_clearance must be shorter than the pads")
         if self.approach_standoff < 0:
             raise ValueError(f"approach_standoff must be non-negative, got {self.approach_standoff}")
+        if bool(self.palm_boxes) != bool(self.finger_boxes):
+            raise ValueError("palm_boxes and finger_boxes are given together or not at all")
+        for box in (*self.palm_boxes, *self.finger_boxes):
+            if len(box) != 6 or min(box[3:]) <= 0:
+                raise ValueError(f"a box is a centre and three positive half sizes, got {box}")
 
     def at_pose(self) -> "JawGeometry":
         """The same boxes at the grasp pose alone (no approach swept)."""
@@ -65,9 +84,19 @@ class JawGeometry:
 
 
 def gripper_boxes(width: float, jaws: JawGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """Centres (3, 3) and half sizes (3, 3) of the open gripper's boxes in the gripper frame:
-    the -x pad, the +x pad and the palm (m), the palm stretched back by the approach standoff
-    (the volume swept on the way in)."""
+    """Centres (B, 3) and half sizes (B, 3) of the open gripper's boxes in the gripper frame (m):
+    the -x pad, the +x pad and the palm (B = 3), the palm stretched back by the approach standoff
+    (the volume swept on the way in); or, for explicit boxes, the -x finger's, the +x finger's
+    and the palm's, each stretched back by the standoff."""
+    if jaws.finger_boxes:
+        finger = np.asarray(jaws.finger_boxes, dtype=float)
+        near = finger.copy()
+        near[:, 0] -= 0.5 * width
+        far = near * np.array([-1.0, 1, 1, 1, 1, 1])
+        boxes = np.concatenate([near, far, np.asarray(jaws.palm_boxes, dtype=float)])
+        boxes[:, 2] -= 0.5 * jaws.approach_standoff
+        boxes[:, 5] += 0.5 * jaws.approach_standoff
+        return boxes[:, :3], boxes[:, 3:]
     offset = 0.5 * width + 0.5 * jaws.pad_thickness
     pad_z = 0.5 * jaws.pad_length - jaws.palm_clearance
     pad_half = 0.5 * np.array([jaws.pad_thickness, jaws.pad_width, jaws.pad_length])

@@ -171,12 +171,13 @@ def object_urdf(obj: PreparedObject, piece_files: list[str], visual_file: str | 
 
 
 def add_object_body(spec: "mujoco.MjSpec", obj: PreparedObject, piece_files: list[str], visual_file: str | None,
-                    default: "mujoco.MjsDefault | None" = None, prefix: str = "object") -> "mujoco.MjsBody":
+                    default: "mujoco.MjsDefault | None" = None, prefix: str = "object",
+                    visual_mesh: trimesh.Trimesh | None = None) -> "mujoco.MjsBody":
     """Add the object to an MjSpec: a free body ``prefix`` whose collision geoms (class ``default``) are the
     convex pieces (meshes ``<prefix>_piece_<k>`` read from piece_files) and returns its handle.
 
-    The visual mesh, if given, gets shell inertia and no collisions; the body's
-    inertial is explicit (planning's mass properties), so no geom's volume is used.
+    The visual mesh, if given (a file, or ``visual_mesh``'s vertices and faces), gets shell inertia and no
+    collisions; the body's inertial is explicit (planning's mass properties), so no geom's volume is used.
     """
     m = obj.mass
     i = np.asarray(m.inertia)
@@ -190,9 +191,14 @@ def add_object_body(spec: "mujoco.MjSpec", obj: PreparedObject, piece_files: lis
         spec.add_mesh(name=f"{prefix}_piece_{k}", file=str(path))
         body.add_geom(default, name=f"{prefix}_piece_{k}", type=mujoco.mjtGeom.mjGEOM_MESH,
                       meshname=f"{prefix}_piece_{k}")
-    if visual_file:
+    if visual_mesh is not None:
+        spec.add_mesh(name=f"{prefix}_visual", uservert=np.asarray(visual_mesh.vertices, dtype=float).ravel().tolist(),
+                      userface=np.asarray(visual_mesh.faces, dtype=np.int32).ravel().tolist(),
+                      inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+    elif visual_file:
         spec.add_mesh(name=f"{prefix}_visual", file=str(visual_file),
                       inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+    if visual_mesh is not None or visual_file:
         body.add_geom(name=f"{prefix}_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{prefix}_visual",
                       contype=0, conaffinity=0, group=1, rgba=OBJECT_RGBA)
     return body

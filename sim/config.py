@@ -15,6 +15,7 @@ from planning.approach import DEFAULT_APPROACH_STANDOFF
 
 Protocol = Literal["lift", "shake", "pull"]
 GripForceMode = Literal["relative", "absolute"]
+Fingertips = Literal["pads", "spheres"]
 
 
 def _positive(owner: str, **values: float) -> None:
@@ -243,6 +244,11 @@ class SimConfig:
     through the centre of mass just carry the weight at the noise model's mean
     friction (planning.quality.grip_force_for), capped at the gripper's
     grip_force; "absolute": grip_force N per finger (None: the gripper's maximum).
+    fingertips: "pads" (the profile's flat pads) or "spheres": each finger touches
+    the object only with a rigid sphere of fingertip_radius (m) on the jaw line,
+    its innermost point at the pad's face (the opening is the same), so each
+    finger makes one point contact, as the analytic jaw-line model assumes
+    (with the same torsional friction); the pads are drawn, never touched.
     """
 
     protocol: Protocol = "lift"
@@ -251,6 +257,8 @@ class SimConfig:
     grip_force_mode: GripForceMode = "relative"
     grip_force_multiple: float = 1.5
     grip_force: float | None = None
+    fingertips: Fingertips = "pads"
+    fingertip_radius: float = 0.004
     timing: ProtocolConfig = field(default_factory=ProtocolConfig)
     mujoco: MujocoSettings = field(default_factory=MujocoSettings)
     bullet: BulletSettings = field(default_factory=BulletSettings)
@@ -267,6 +275,10 @@ class SimConfig:
             raise ValueError(f"grip_force_multiple must be positive, got {self.grip_force_multiple}")
         if self.grip_force is not None and not self.grip_force > 0:
             raise ValueError(f"grip_force must be positive (N per finger), got {self.grip_force}")
+        if self.fingertips not in ("pads", "spheres"):
+            raise ValueError(f"fingertips must be 'pads' or 'spheres', got {self.fingertips!r}")
+        if not self.fingertip_radius > 0:
+            raise ValueError(f"fingertip_radius must be positive (m), got {self.fingertip_radius}")
 
     def torsional_coefficient(self, friction: float) -> float:
         """Torsional friction (m): torque limit per newton of normal force at sliding friction ``friction``."""

@@ -15,6 +15,55 @@ from dataclasses import dataclass
 import numpy as np
 
 
+# One look for both engines' replays (RGB in [0, 1]): a flat background, a checkered floor
+# (visual only: nothing collides with it), and a key light above and behind the camera with
+# the same ambient, diffuse and specular shares in both renderers.
+BACKGROUND = (0.86, 0.88, 0.91)
+FLOOR_COLOURS = ((0.55, 0.57, 0.60), (0.70, 0.72, 0.75))
+FLOOR_SQUARE = 0.05          # m, one checker square
+FLOOR_SIZE = 2.0             # m, the floor's side
+LIGHT_AMBIENT = 0.45
+LIGHT_DIFFUSE = 0.55
+LIGHT_SPECULAR = 0.05
+FOVY = 45.0                  # degrees, the vertical field of view
+
+
+@dataclass(frozen=True)
+class View:
+    """What a rendered frame shows: an orbit camera looking at ``look_at`` (3,) (world, m) from ``distance`` m at
+    ``azimuth`` and ``elevation`` (degrees, MuJoCo's convention: elevation < 0 looks down), and the floor's
+    height (world z, m; None: no floor)."""
+
+    look_at: tuple[float, float, float]
+    distance: float
+    azimuth: float
+    elevation: float
+    floor_height: float | None = None
+
+    def forward(self) -> np.ndarray:
+        """The camera's viewing direction (3,), a unit vector in the world frame."""
+        az, el = np.radians(self.azimuth), np.radians(self.elevation)
+        return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+
+    def light_direction(self) -> np.ndarray:
+        """Unit vector (3,) from the scene towards the key light: above the camera, behind it and to its left, so
+        the faces the camera sees are lit whatever the view."""
+        f = self.forward()
+        left = np.cross([0.0, 0.0, 1.0], f)
+        n = np.linalg.norm(left)
+        left = left / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+        d = -0.6 * f + 0.4 * left + np.array([0.0, 0.0, 1.0])
+        return d / np.linalg.norm(d)
+
+
+def floor_texture(pixels_per_square: int = 16) -> np.ndarray:
+    """The floor's checkerboard (H, W, 3) uint8 covering FLOOR_SIZE with FLOOR_SQUARE squares."""
+    n = int(round(FLOOR_SIZE / FLOOR_SQUARE))
+    cells = (np.add.outer(np.arange(n), np.arange(n)) % 2).astype(int)
+    colours = (np.asarray(FLOOR_COLOURS) * 255).round().astype(np.uint8)
+    return np.repeat(np.repeat(colours[cells], pixels_per_square, axis=0), pixels_per_square, axis=1)
+
+
 @dataclass(frozen=True)
 class EngineState:
     """A snapshot of the scene.
@@ -86,9 +135,9 @@ class Engine(ABC):
         settings that give the same digest after the same reset simulate the same thing."""
 
     @abstractmethod
-    def render(self, width: int, height: int, look_at: np.ndarray, distance: float,
-               azimuth: float, elevation: float) -> np.ndarray:
-        """An off-screen RGB frame (height, width, 3) uint8 from an orbit camera (angles in degrees)."""
+    def render(self, width: int, height: int, view: View) -> np.ndarray:
+        """An off-screen RGB frame (height, width, 3) uint8 of the scene as ``view`` sees it, in the common look
+        (BACKGROUND, the floor, the light); needs an engine built with visual=True for the floor."""
 
     @abstractmethod
     def close(self) -> None:

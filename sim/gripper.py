@@ -16,17 +16,27 @@ so a closed grasp squeezes with ``grip_force`` per finger.
 
 The planning side must use the same jaw opening: ``PrepareConfig.gripper_width``
 and ``GraspSet.width`` equal ``max_opening`` (see :func:`check_width`).
+
+A profile can also come from a robot file (sim.robot_gripper): a TOML profile
+with ``urdf = ...`` and the hand's link names, or a .urdf path. Its hand and
+fingers are then convex pieces of the links' collision geometry
+(``GripperSpec.robot``), and the planner checks the boxes that bound them.
+
+The engines build the gripper from :meth:`GripperSpec.palm_parts` and
+:meth:`GripperSpec.finger_parts`, which also carry the simulator's fingertip
+option: flat pads (the profile's) or small rigid spheres on the jaw line.
 """
 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
-from planning.approach import DEFAULT_APPROACH_STANDOFF, JawGeometry
+from planning.approach import DEFAULT_APPROACH_STANDOFF, Box, JawGeometry
 
 GRIPPER_DIR = Path(__file__).resolve().parent.parent / "assets" / "grippers"
 DEFAULT_GRIPPER = "pr2"
@@ -34,8 +44,66 @@ DEFAULT_GRIPPER = "pr2"
 WIDTH_TOLERANCE = 1e-6
 
 
+FINGERTIPS = ("pads", "spheres")
+
+
 class GripperError(ValueError):
     """A gripper profile that cannot be used; the message names the file or profile."""
+
+
+@dataclass(frozen=True, eq=False)
+class Part:
+    """One rigid shape of the gripper, in its body's frame (m): kind "box" (``size`` = half sizes (3,)),
+    "sphere" (``size`` = (radius,)) or "mesh" (a convex hull of ``vertices`` (V, 3), with ``file`` an OBJ of
+    it for engines that load files), centred at ``pos`` (3,). collides False: drawn in videos, never touched."""
+
+    name: str
+    kind: Literal["box", "sphere", "mesh"]
+    pos: np.ndarray
+    size: np.ndarray
+    vertices: np.ndarray | None = None
+    file: Path | None = None
+    collides: bool = True
+
+
+@dataclass(frozen=True)
+class Inertial:
+    """A body's mass (kg), centre of mass (3,) and inertia (3, 3) about it (kg m^2), in the body's frame."""
+
+    mass: float
+    com: tuple[float, float, float]
+    inertia: tuple[tuple[float, float, float], ...]
+
+
+@dataclass(frozen=True, eq=False)
+class RobotHand:
+    """The hand of a profile read from a robot file (sim.robot_gripper), SI units.
+
+    palm_pieces: convex pieces of the hand link's collision geometry, vertices (V, 3) in the gripper frame,
+    with their OBJ files (palm_files); finger_pieces / finger_files: each finger's pieces in its body frame
+    (the finger body sits at GripperSpec.pad_center(k) when open); palm_boxes, finger_boxes: the boxes that
+    bound the pieces, in planning.approach.JawGeometry's convention (the planner's clearance check);
+    palm_inertial, finger_inertial: mass from the file, inertia of the pieces at uniform density;
+    source: the robot file; links: (hand, -x finger, +x finger); notes: what was read and what assumed.
+    """
+
+    palm_pieces: tuple[np.ndarray, ...]
+    palm_files: tuple[Path, ...]
+    finger_pieces: tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]
+    finger_files: tuple[tuple[Path, ...], tuple[Path, ...]]
+    palm_boxes: tuple[Box, ...]
+    finger_boxes: tuple[Box, ...]
+    palm_inertial: Inertial
+    finger_inertial: tuple[Inertial, Inertial]
+    source: str
+    links: tuple[str, str, str]
+    notes: tuple[str, ...] = ()
+
+
+def box_inertia(mass: float, half: np.ndarray) -> np.ndarray:
+    """Inertia (3, 3) about its centre of a uniform box of ``mass`` kg and half sizes ``half`` (3,) m."""
+    a, b, c = (2.0 * np.asarray(half, dtype=float)) ** 2
+    return np.diag([b + c, a + c, a + b]) * mass / 12.0
 
 
 @dataclass(frozen=True)
@@ -48,6 +116,9 @@ class GripperSpec:
     palm_clearance: from the grasp centre back to the palm's face (m), less than the pad length.
     closing_speed: speed of each finger while closing (m/s).
     grip_force: the most each finger presses with (N).
+    robot: the hand's pieces when the profile comes from a robot file (None: the boxes above). The pad
+        fields then describe the pad's contact face (thickness of the finger behind it, its width and
+        length) and palm_clearance the distance from the grasp centre back to the face's near end.
     """
 
     name: str
@@ -60,6 +131,7 @@ class GripperSpec:
     grip_force: float
     palm_clearance: float
     description: str = ""
+    robot: RobotHand | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if len(self.pad_size) != 3 or min(self.pad_size) <= 0:
@@ -75,10 +147,62 @@ class GripperSpec:
 
     def jaw_geometry(self, approach_standoff: float = DEFAULT_APPROACH_STANDOFF) -> JawGeometry:
         """The boxes as the planner sees them (collision-free approaches, gripper-body checks), swept
-        over the simulators' approach from ``approach_standoff`` (m; sim.config.ProtocolConfig's)."""
+        over the simulators' approach from ``approach_standoff`` (m; sim.config.ProtocolConfig's). A robot
+        hand's boxes bound its pieces, so a pose the planner calls clear is clear in both engines."""
+        boxes = {} if self.robot is None else dict(palm_boxes=self.robot.palm_boxes,
+                                                   finger_boxes=self.robot.finger_boxes)
         return JawGeometry(pad_thickness=self.pad_size[0], pad_width=self.pad_size[1],
                            pad_length=self.pad_size[2], palm_clearance=self.palm_clearance,
-                           palm_thickness=self.palm_thickness, approach_standoff=approach_standoff)
+                           palm_thickness=self.palm_thickness, approach_standoff=approach_standoff, **boxes)
+
+    def palm_parts(self) -> list[Part]:
+        """The palm body's shapes, in the gripper frame: the palm box, or the robot hand's pieces."""
+        if self.robot is None:
+            return [Part("palm", "box", self.palm_center, 0.5 * np.asarray(self.palm_size))]
+        return [Part("palm" if i == 0 else f"palm_{i}", "mesh", np.zeros(3), np.zeros(3), v, f)
+                for i, (v, f) in enumerate(zip(self.robot.palm_pieces, self.robot.palm_files))]
+
+    def finger_parts(self, finger: int, fingertips: str = "pads", radius: float = 0.004) -> list[Part]:
+        """Finger ``finger``'s shapes (0: the -x jaw, 1: the +x jaw) in its body frame (the body sits at
+        pad_center(finger) when open). fingertips "pads": the pad box (or the robot finger's pieces);
+        "spheres": a rigid sphere of ``radius`` (m) on the jaw line (y = 0, z = 0 of the gripper frame)
+        whose innermost point is the pad face's, so the opening is unchanged, and the pad drawn but never
+        touched: one point contact per finger, as the analytic model's. Raises GripperError for a sphere
+        that would stick out of the pad's box the planner checks."""
+        if fingertips not in FINGERTIPS:
+            raise GripperError(f"fingertips must be one of {', '.join(FINGERTIPS)}, got {fingertips!r}")
+        if self.robot is None:
+            parts = [Part(f"pad{finger}", "box", np.zeros(3), 0.5 * np.asarray(self.pad_size))]
+        else:
+            parts = [Part(f"pad{finger}" if i == 0 else f"pad{finger}_{i}", "mesh", np.zeros(3), np.zeros(3), v, f)
+                     for i, (v, f) in enumerate(zip(self.robot.finger_pieces[finger], self.robot.finger_files[finger]))]
+        if fingertips == "pads":
+            return parts
+        t, width, length = self.pad_size
+        room = min(0.5 * t, 0.5 * width, self.palm_clearance, length - self.palm_clearance)
+        if not 0 < radius <= room + 1e-12:
+            raise GripperError(f"gripper {self.name!r}: a fingertip sphere of radius {radius * 1e3:.3g} mm does not fit "
+                               f"in its pad's box (at most {room * 1e3:.3g} mm: half the pad's thickness and width, "
+                               "and the pad's reach on either side of the grasp centre)")
+        sign = -1.0 if finger == 0 else 1.0
+        centre = np.array([sign * (0.5 * self.max_opening + radius), 0.0, 0.0]) - self.pad_center(finger)
+        drawn = [Part(p.name + "_drawn", p.kind, p.pos, p.size, p.vertices, p.file, collides=False) for p in parts]
+        return [Part(f"tip{finger}", "sphere", centre, np.array([radius])), *drawn]
+
+    def palm_inertial(self) -> Inertial:
+        """The palm body's mass, centre of mass and inertia in the gripper frame."""
+        if self.robot is not None:
+            return self.robot.palm_inertial
+        return Inertial(self.palm_mass, tuple(self.palm_center),
+                        tuple(map(tuple, box_inertia(self.palm_mass, 0.5 * np.asarray(self.palm_size)))))
+
+    def finger_inertial(self, finger: int) -> Inertial:
+        """Finger ``finger``'s mass, centre of mass and inertia in its body frame (the pad box's, or the robot
+        finger's pieces'), whatever its fingertips."""
+        if self.robot is not None:
+            return self.robot.finger_inertial[finger]
+        return Inertial(self.finger_mass, (0.0, 0.0, 0.0),
+                        tuple(map(tuple, box_inertia(self.finger_mass, 0.5 * np.asarray(self.pad_size)))))
 
     @property
     def half_travel(self) -> float:
@@ -109,12 +233,17 @@ def available_grippers(folder: Path = GRIPPER_DIR) -> list[str]:
 
 
 def load_gripper(name_or_path: str | Path = DEFAULT_GRIPPER, folder: Path = GRIPPER_DIR) -> GripperSpec:
-    """A gripper spec by profile name (assets/grippers/<name>.toml) or from a TOML file path.
+    """A gripper spec by profile name (assets/grippers/<name>.toml), from a TOML file path, or from a
+    URDF file path (its hand and finger links: sim.robot_gripper). A TOML profile with a ``urdf`` key
+    is a robot-file profile (sim.robot_gripper.load_robot_profile).
 
     Raises GripperError naming the file for a missing profile, bad TOML, an
     unknown key or a bad value.
     """
     text = str(name_or_path)
+    if text.lower().endswith(".urdf"):
+        from sim.robot_gripper import gripper_from_urdf
+        return gripper_from_urdf(Path(text))
     path = Path(text) if text.endswith(".toml") else Path(folder) / f"{text}.toml"
     if not path.is_file():
         raise GripperError(f"{path}: no such gripper profile (bundled: {', '.join(available_grippers(folder))})")
@@ -123,7 +252,10 @@ def load_gripper(name_or_path: str | Path = DEFAULT_GRIPPER, folder: Path = GRIP
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise GripperError(f"{path}: not valid TOML ({exc})") from None
-    known = set(GripperSpec.__dataclass_fields__)
+    if "urdf" in data:
+        from sim.robot_gripper import load_robot_profile
+        return load_robot_profile(path, data)
+    known = set(GripperSpec.__dataclass_fields__) - {"robot"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise GripperError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")

@@ -26,16 +26,27 @@ import os
 
 import mujoco
 import numpy as np
+import trimesh
 
 from planning.mesh import PreparedObject
 from planning.quality import GRAVITY
 from sim.assets import OBJECT_RGBA, CollisionAssets, add_object_body
 from sim.config import MujocoSettings, SimConfig
-from sim.engine import Engine, EngineState, TargetRamp, quat_xyzw
-from sim.gripper import GripperSpec
+from sim.engine import (BACKGROUND, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR, Engine,
+                        EngineState, TargetRamp, View, floor_texture, quat_xyzw)
+from sim.gripper import GripperSpec, Inertial, Part
 
 # Shadow maps larger than this fail in software EGL.
 _SHADOW_SIZE = 1024
+# Off-screen multisampling costs 3-8x per frame in software EGL (llvmpipe); frames are drawn without it.
+_OFF_SAMPLES = 0
+# The geom group the object's convex pieces are moved to in visual scenes (hidden in frames), and how far
+# (m) from the light's position the shadow map reaches.
+_PIECE_GROUP = 3
+_SHADOW_REACH = 0.6
+_PALM_RGBA = [0.2, 0.2, 0.25, 1.0]
+_FINGER_RGBA = [0.3, 0.3, 0.35, 1.0]
+_TIP_RGBA = [0.75, 0.15, 0.15, 1.0]
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 _SOLVERS = {"Newton": mujoco.mjtSolver.mjSOL_NEWTON, "CG": mujoco.mjtSolver.mjSOL_CG, "PGS": mujoco.mjtSolver.mjSOL_PGS}
 
@@ -52,9 +63,56 @@ def _pose(pos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
     return out
 
 
+def _add_part(s: mujoco.MjSpec, body, default, part: Part, rgba) -> None:
+    """One gripper shape as a geom of ``body`` (class ``default``; a part that never collides is drawn only)."""
+    kind = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+            "mesh": mujoco.mjtGeom.mjGEOM_MESH}[part.kind]
+    extra = {}
+    if part.kind == "mesh":
+        s.add_mesh(name=f"{part.name}_mesh", uservert=np.asarray(part.vertices, dtype=float).ravel().tolist(),
+                   inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX)
+        extra["meshname"] = f"{part.name}_mesh"
+    else:
+        size = np.zeros(3)
+        size[:len(part.size)] = part.size
+        extra["size"] = size
+    if not part.collides:
+        extra.update(contype=0, conaffinity=0, group=1)
+    body.add_geom(default, name=part.name, type=kind, pos=np.asarray(part.pos, dtype=float), rgba=rgba, **extra)
+
+
+def _set_inertial(body, inertial: Inertial) -> None:
+    i = np.asarray(inertial.inertia)
+    body.explicitinertial = True
+    body.mass = inertial.mass
+    body.ipos = np.asarray(inertial.com, dtype=float)
+    body.fullinertia = [i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]
+
+
+def _add_scenery(s: mujoco.MjSpec) -> None:
+    """The replays' look (sim.engine): a flat background (a skybox of one colour), a checkered floor that
+    nothing collides with (moved under the object per frame), the key light; none of it is simulated."""
+    sky = s.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
+                        rgb1=list(BACKGROUND), rgb2=list(BACKGROUND), width=16, height=16)
+    sky.nchannel = 3
+    pixels = floor_texture()
+    tex = s.add_texture(name="floor", type=mujoco.mjtTexture.mjTEXTURE_2D, width=pixels.shape[1],
+                        height=pixels.shape[0], nchannel=3)
+    tex.data = pixels.tobytes()
+    material = s.add_material(name="floor", specular=0.0, shininess=0.0, reflectance=0.0)
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor"
+    s.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.5 * FLOOR_SIZE, 0.5 * FLOOR_SIZE, 0.01],
+                         material="floor", contype=0, conaffinity=0, group=2)
+    h = s.visual.headlight
+    h.ambient, h.diffuse, h.specular = [LIGHT_AMBIENT] * 3, [0.0] * 3, [0.0] * 3
+    s.visual.quality.offsamples = _OFF_SAMPLES
+    s.visual.global_.fovy = FOVY
+
+
 def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, settings: MujocoSettings,
-               visual: bool) -> mujoco.MjSpec:
-    """The MjSpec of one object and the gripper (mesh paths absolute), built from element handles."""
+               visual: bool, fingertips: str = "pads", fingertip_radius: float = 0.004) -> mujoco.MjSpec:
+    """The MjSpec of one object and the gripper (mesh paths absolute), built from element handles; with
+    ``visual``, the visual mesh and the replays' scenery too (nothing of it collides)."""
     s = mujoco.MjSpec()
     s.modelname = f"dexsim-{obj.name}"
     s.compiler.degree = False
@@ -83,13 +141,26 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     g.contype, g.conaffinity, g.condim = 1, 0, settings.condim
     g.friction = [0.0, 0.0, 0.0]
 
-    s.worldbody.add_light(pos=[0.0, 0.0, 1.5], dir=[0.0, 0.0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    light = s.worldbody.add_light(pos=[0.0, 0.0, 1.5], dir=[0.0, 0.0, -1.0],
+                                  type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    if visual:
+        light.ambient, light.diffuse, light.specular = [0.0] * 3, [LIGHT_DIFFUSE] * 3, [LIGHT_SPECULAR] * 3
+        light.castshadow = True
+        _add_scenery(s)
     s.worldbody.add_body(name="target", mocap=True)
     palm = s.worldbody.add_body(name="palm", gravcomp=1.0)
     palm.add_freejoint(name="palm_free")
     box = mujoco.mjtGeom.mjGEOM_BOX
-    palm.add_geom(gripper_class, name="palm", type=box, pos=spec.palm_center, size=np.asarray(spec.palm_size) / 2.0,
-                  mass=spec.palm_mass, rgba=[0.2, 0.2, 0.25, 1.0])
+    # The profile's boxes with flat pads keep their geoms' own masses (the model as it always was); robot
+    # hands and fingertip spheres give the bodies explicit inertials, so a drawn-only part weighs nothing.
+    plain = spec.robot is None and fingertips == "pads"
+    if plain:
+        palm.add_geom(gripper_class, name="palm", type=box, pos=spec.palm_center,
+                      size=np.asarray(spec.palm_size) / 2.0, mass=spec.palm_mass, rgba=_PALM_RGBA)
+    else:
+        _set_inertial(palm, spec.palm_inertial())
+        for part in spec.palm_parts():
+            _add_part(s, palm, gripper_class, part, _PALM_RGBA)
     travel = spec.half_travel
     # The servo's critical damping sits inside the actuator, so that it is clipped with the force: a
     # finger pressing on the object squeezes with exactly the grip force, and a weak servo still closes
@@ -99,10 +170,17 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     for k, axis in ((0, [1.0, 0.0, 0.0]), (1, [-1.0, 0.0, 0.0])):
         finger = palm.add_body(name=f"finger{k}", pos=spec.pad_center(k), gravcomp=1.0)
         finger.add_joint(name=f"finger{k}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, range=[0.0, travel])
-        finger.add_geom(gripper_class, name=f"pad{k}", type=box, size=np.asarray(spec.pad_size) / 2.0,
-                        mass=spec.finger_mass, rgba=[0.3, 0.3, 0.35, 1.0])
-    add_object_body(s, obj, [str(p) for p in assets.piece_paths], str(assets.visual_path) if visual else None,
-                    object_class)
+        if plain:
+            finger.add_geom(gripper_class, name=f"pad{k}", type=box, size=np.asarray(spec.pad_size) / 2.0,
+                            mass=spec.finger_mass, rgba=_FINGER_RGBA)
+            continue
+        _set_inertial(finger, spec.finger_inertial(k))
+        for part in spec.finger_parts(k, fingertips, fingertip_radius):
+            _add_part(s, finger, gripper_class, part, _TIP_RGBA if part.kind == "sphere" else _FINGER_RGBA)
+    # MuJoCo averages vertex normals across edges of up to 60 degrees (a box's corners): split the visual
+    # mesh's vertices at sharp edges so that flat faces are drawn flat and curved ones smooth.
+    add_object_body(s, obj, [str(p) for p in assets.piece_paths], None, object_class,
+                    visual_mesh=trimesh.graph.smooth_shade(obj.mesh) if visual else None)
 
     weld = s.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY, name1="palm",
                           name2="target", solref=list(settings.weld_solref))
@@ -128,7 +206,7 @@ class MujocoEngine(Engine):
                  visual: bool = False):
         self.spec = spec
         self.config = config
-        self.mjspec = scene_spec(obj, assets, spec, config.mujoco, visual)
+        self.mjspec = scene_spec(obj, assets, spec, config.mujoco, visual, config.fingertips, config.fingertip_radius)
         self.model = self.mjspec.compile()
         self.data = mujoco.MjData(self.model)
         self.timestep = float(self.model.opt.timestep)
@@ -136,8 +214,15 @@ class MujocoEngine(Engine):
         self._object_body = m.body("object").id
         self._palm_body = m.body("palm").id
         self._object_geoms = np.array([m.geom(f"object_piece_{k}").id for k in range(len(assets.piece_paths))])
-        self._pad_geoms = np.array([m.geom("pad0").id, m.geom("pad1").id])
-        self._gripper_geoms = np.array([m.geom("palm").id, *self._pad_geoms])
+        self._finger_bodies = np.array([m.body("finger0").id, m.body("finger1").id])
+        self._floor = m.geom("floor").id if visual else None
+        self._scene_option = mujoco.MjvOption()
+        if visual:
+            # Draw the visual mesh, not the convex pieces under it (they would fight over the same pixels),
+            # and let the shadow map span the floor around the object (a visual setting, like the floor).
+            m.geom_group[self._object_geoms] = _PIECE_GROUP
+            self._scene_option.geomgroup[_PIECE_GROUP] = 0
+            m.vis.map.shadowclip = _SHADOW_REACH / max(float(m.stat.extent), 1e-3)
         self._obj_qpos = m.jnt_qposadr[m.joint("object_free").id]
         self._obj_qvel = m.jnt_dofadr[m.joint("object_free").id]
         self._palm_qpos = m.jnt_qposadr[m.joint("palm_free").id]
@@ -199,11 +284,11 @@ class MujocoEngine(Engine):
         penetration = 0.0
         touching = False
         if ncon:
-            geoms = d.contact.geom[:ncon]
+            bodies = self.model.geom_bodyid[d.contact.geom[:ncon]]
             dist = d.contact.dist[:ncon]
             touching = True
-            pads[0] = bool((geoms == self._pad_geoms[0]).any())
-            pads[1] = bool((geoms == self._pad_geoms[1]).any())
+            pads[0] = bool((bodies == self._finger_bodies[0]).any())
+            pads[1] = bool((bodies == self._finger_bodies[1]).any())
             penetration = float(max(0.0, -dist.min()))
         warning = ""
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
@@ -216,7 +301,9 @@ class MujocoEngine(Engine):
         mujoco.mj_saveModel(self.model, None, buffer)
         return hashlib.sha256(buffer.tobytes()).hexdigest()
 
-    def render(self, width, height, look_at, distance, azimuth, elevation):
+    def render(self, width, height, view: View):
+        if self._floor is None:
+            raise RuntimeError("this MuJoCo scene was built without visual=True: it has no scenery to render")
         if self._renderer is None or (self._renderer.width, self._renderer.height) != (width, height):
             if self._renderer is not None:
                 self._renderer.close()
@@ -226,12 +313,20 @@ class MujocoEngine(Engine):
                 raise RuntimeError(f"MuJoCo cannot render off-screen ({exc}); it was imported with "
                                    f"MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: set MUJOCO_GL=egl before "
                                    "anything imports mujoco") from None
+        m = self.model
+        # Drawn only: the floor's height and the light's direction are no part of the simulation.
+        floor = [view.look_at[0], view.look_at[1], -10.0 if view.floor_height is None else view.floor_height]
+        m.geom_pos[self._floor] = floor
+        self.data.geom_xpos[self._floor] = floor          # world geoms' poses are computed only when stepping
+        to_light = view.light_direction()
+        m.light_dir[0] = self.data.light_xdir[0] = -to_light
+        m.light_pos[0] = self.data.light_xpos[0] = np.asarray(view.look_at) + 0.5 * _SHADOW_REACH * to_light
         cam = mujoco.MjvCamera()
-        cam.lookat[:] = look_at
-        cam.distance = distance
-        cam.azimuth = azimuth
-        cam.elevation = elevation
-        self._renderer.update_scene(self.data, camera=cam)
+        cam.lookat[:] = view.look_at
+        cam.distance = view.distance
+        cam.azimuth = view.azimuth
+        cam.elevation = view.elevation
+        self._renderer.update_scene(self.data, camera=cam, scene_option=self._scene_option)
         return self._renderer.render().copy()
 
     def close(self):

@@ -26,7 +26,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import tempfile
+from pathlib import Path
 
+import imageio.v2 as imageio
 import numpy as np
 import pybullet as pb
 
@@ -34,8 +38,9 @@ from planning.mesh import PreparedObject
 from sim.assets import CollisionAssets
 from sim.config import SimConfig
 from planning.quality import GRAVITY
-from sim.engine import Engine, EngineState, TargetRamp, quat_xyzw
-from sim.gripper import GripperSpec
+from sim.engine import (BACKGROUND, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR, Engine,
+                        EngineState, TargetRamp, View, floor_texture, quat_xyzw)
+from sim.gripper import GripperSpec, Inertial, Part
 
 # A contact point closer than this (m) counts as touching; Bullet also reports
 # points within its contact breaking threshold that do not touch yet.
@@ -44,6 +49,50 @@ TOUCH_DISTANCE = 5e-4
 # surfaces and reported distances include it (a jaw 20.0 mm inside a box reads -21.0 mm).
 # Penetration is reported against the true surfaces, as in MuJoCo.
 COLLISION_MARGIN = 1e-3
+
+
+_PALM_RGBA = [0.2, 0.2, 0.25, 1]
+_FINGER_RGBA = [0.3, 0.3, 0.35, 1]
+
+
+def _principal(inertial: Inertial) -> tuple[list[float], list[float], list[float]]:
+    """An inertial as Bullet takes it: the frame's position (3,) and orientation (x, y, z, w), and the
+    diagonal (3,) in its principal axes."""
+    diag, axes = np.linalg.eigh(np.asarray(inertial.inertia, dtype=float))
+    if np.linalg.det(axes) < 0:
+        axes[:, 2] = -axes[:, 2]
+    return list(inertial.com), quat_xyzw(axes).tolist(), np.maximum(diag, 1e-12).tolist()
+
+
+def _diagonal_about_origin(inertial: Inertial) -> list[float]:
+    """The diagonal (3,) of an inertia moved from the centre of mass to the frame's origin (parallel axes)."""
+    d = np.asarray(inertial.com, dtype=float)
+    moved = np.asarray(inertial.inertia, dtype=float) + inertial.mass * (d @ d * np.eye(3) - np.outer(d, d))
+    return np.maximum(np.diag(moved), 1e-12).tolist()
+
+
+_KINDS = {"box": pb.GEOM_BOX, "sphere": pb.GEOM_SPHERE, "mesh": pb.GEOM_MESH}
+
+
+def _shape_array(client: int, parts: list[Part], create, frame_key: str) -> int:
+    """One compound shape (createCollisionShapeArray or createVisualShapeArray) of boxes, spheres and convex
+    meshes (from their OBJ files) in the link frame; -1 for no parts."""
+    if not parts:
+        return -1
+    return create(shapeTypes=[_KINDS[p.kind] for p in parts],
+                  halfExtents=[list(map(float, p.size)) if p.kind == "box" else [0.0, 0.0, 0.0] for p in parts],
+                  radii=[float(p.size[0]) if p.kind == "sphere" else 0.0 for p in parts],
+                  fileNames=[str(p.file) if p.kind == "mesh" else "" for p in parts],
+                  meshScales=[[1.0, 1.0, 1.0]] * len(parts),
+                  **{frame_key: [list(map(float, p.pos)) for p in parts]}, physicsClientId=client)
+
+
+def _shapes(client: int, parts: list[Part], visual: bool) -> tuple[int, int]:
+    """A link's collision shape (its parts that collide) and visual shape (all of them; -1 without visual)."""
+    collision = _shape_array(client, [p for p in parts if p.collides], pb.createCollisionShapeArray,
+                             "collisionFramePositions")
+    drawn = _shape_array(client, parts, pb.createVisualShapeArray, "visualFramePositions") if visual else -1
+    return collision, drawn
 
 
 def _matrix(pos, quat_xyzw) -> np.ndarray:
@@ -82,6 +131,7 @@ class PybulletEngine(Engine):
         self._inertial = _matrix(info[3], info[4])
         self._inertial_inv = np.linalg.inv(self._inertial)
         self.gripper = self._build_gripper(visual)
+        self._floor = self._build_floor() if visual else None
         self._palm_constraint = pb.createConstraint(self.gripper, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0],
                                                     [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._gear = pb.createConstraint(self.gripper, 0, self.gripper, 1, pb.JOINT_GEAR, [1, 0, 0],
@@ -108,7 +158,9 @@ class PybulletEngine(Engine):
         self._target = TargetRamp()
 
     def _build_gripper(self, visual: bool) -> int:
-        c, spec = self.client, self.spec
+        c, spec, config = self.client, self.spec, self.config
+        if spec.robot is not None or config.fingertips != "pads":
+            return self._build_parts(visual)
         pad_half = (np.asarray(spec.pad_size) / 2.0).tolist()
         palm_half = (np.asarray(spec.palm_size) / 2.0).tolist()
         palm_col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=palm_half,
@@ -129,6 +181,54 @@ class PybulletEngine(Engine):
             linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2, linkParentIndices=[0, 0],
             linkJointTypes=[pb.JOINT_PRISMATIC] * 2, linkJointAxis=[[1, 0, 0], [-1, 0, 0]],
             physicsClientId=c)
+
+    def _build_parts(self, visual: bool) -> int:
+        """The gripper from its parts (a robot hand's pieces, or fingertip spheres with the pads drawn only),
+        with explicit inertials: the same bodies, joints and masses as the plain build."""
+        c, spec, config = self.client, self.spec, self.config
+        palm_col, palm_vis = _shapes(c, spec.palm_parts(), visual)
+        fingers = [_shapes(c, spec.finger_parts(k, config.fingertips, config.fingertip_radius), visual)
+                   for k in (0, 1)]
+        # Bullet poses, and the palm constraint, refer to the base's inertial frame: it stays at the gripper
+        # frame (as in the plain build), with the palm's inertia about it (its products dropped).
+        palm_in = ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], _diagonal_about_origin(spec.palm_inertial()))
+        finger_in = [_principal(spec.finger_inertial(k)) for k in (0, 1)]
+        body = pb.createMultiBody(
+            baseMass=spec.palm_inertial().mass, baseCollisionShapeIndex=palm_col, baseVisualShapeIndex=palm_vis,
+            linkMasses=[spec.finger_inertial(k).mass for k in (0, 1)],
+            linkCollisionShapeIndices=[f[0] for f in fingers], linkVisualShapeIndices=[f[1] for f in fingers],
+            linkPositions=[spec.pad_center(0).tolist(), spec.pad_center(1).tolist()],
+            linkOrientations=[[0, 0, 0, 1]] * 2, linkInertialFramePositions=[f[0] for f in finger_in],
+            linkInertialFrameOrientations=[f[1] for f in finger_in], linkParentIndices=[0, 0],
+            linkJointTypes=[pb.JOINT_PRISMATIC] * 2, linkJointAxis=[[1, 0, 0], [-1, 0, 0]],
+            physicsClientId=c)
+        for link, principal in ((-1, palm_in), (0, finger_in[0]), (1, finger_in[1])):
+            pb.changeDynamics(body, link, localInertiaDiagonal=principal[2], physicsClientId=c)
+        if visual:
+            for link, rgba in ((-1, _PALM_RGBA), (0, _FINGER_RGBA), (1, _FINGER_RGBA)):
+                pb.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=c)
+        return body
+
+    def _build_floor(self) -> int:
+        """The replays' checkered floor: a visual shape only (no collision shape, no mass), moved under the
+        object when a frame is drawn; the texture is written once to the temporary folder."""
+        c = self.client
+        pixels = floor_texture()
+        path = Path(tempfile.gettempdir()) / f"dexsim-floor-{hashlib.sha256(pixels.tobytes()).hexdigest()[:12]}.png"
+        if not path.exists():
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.png")
+            imageio.imwrite(tmp, pixels)
+            tmp.replace(path)
+        h = 0.5 * FLOOR_SIZE
+        vertices = [[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]]
+        shape = pb.createVisualShape(pb.GEOM_MESH, vertices=vertices, indices=[0, 1, 2, 0, 2, 3],
+                                     uvs=[[0, 0], [1, 0], [1, 1], [0, 1]], normals=[[0, 0, 1]] * 4,
+                                     physicsClientId=c)
+        floor = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=shape,
+                                   basePosition=[0.0, 0.0, -10.0], physicsClientId=c)
+        texture = pb.loadTexture(str(path), physicsClientId=c)
+        pb.changeVisualShape(floor, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
+        return floor
 
     def _park(self) -> None:
         """Move the object far from the gripper and run collision detection, so Bullet drops their
@@ -224,19 +324,33 @@ class PybulletEngine(Engine):
         c = self.client
         bodies = {name: [pb.getDynamicsInfo(body, link, physicsClientId=c) for link in links]
                   for name, body, links in (("object", self.object, (-1,)), ("gripper", self.gripper, (-1, 0, 1)))}
+        # The gripper's shapes: type, dimensions, mesh file, local frame (the first two fields are ids).
+        shapes = [[list(d[2:]) for d in pb.getCollisionShapeData(self.gripper, link, physicsClientId=c)]
+                  for link in (-1, 0, 1)]
         record = {"engine": pb.getPhysicsEngineParameters(physicsClientId=c), "set": self._parameters,
-                  "bodies": bodies, "grip_force": self._grip_force}
+                  "bodies": bodies, "shapes": shapes, "grip_force": self._grip_force}
         return hashlib.sha256(json.dumps(record, sort_keys=True, default=repr).encode()).hexdigest()
 
-    def render(self, width, height, look_at, distance, azimuth, elevation):
+    def render(self, width, height, view: View):
+        if self._floor is None:
+            raise RuntimeError("this PyBullet scene was built without visual=True: it has no scenery to render")
         c = self.client
-        view = pb.computeViewMatrixFromYawPitchRoll(list(map(float, look_at)), distance, azimuth - 90.0, elevation,
-                                                    0.0, 2, physicsClientId=c)
-        proj = pb.computeProjectionMatrixFOV(45.0, width / height, 0.01, 5.0, physicsClientId=c)
-        img = pb.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER,
-                                lightDirection=[0.3, 0.3, 1.0], shadow=0, physicsClientId=c)
-        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
-        return rgba[..., :3].copy()
+        look_at = [float(v) for v in view.look_at]
+        floor = -10.0 if view.floor_height is None else float(view.floor_height)
+        pb.resetBasePositionAndOrientation(self._floor, [look_at[0], look_at[1], floor], [0, 0, 0, 1],
+                                           physicsClientId=c)
+        matrix = pb.computeViewMatrixFromYawPitchRoll(look_at, view.distance, view.azimuth - 90.0, view.elevation,
+                                                      0.0, 2, physicsClientId=c)
+        proj = pb.computeProjectionMatrixFOV(FOVY, width / height, 0.01, 5.0, physicsClientId=c)
+        img = pb.getCameraImage(width, height, matrix, proj, renderer=pb.ER_TINY_RENDERER,
+                                lightDirection=view.light_direction().tolist(), lightColor=[1.0, 1.0, 1.0],
+                                lightAmbientCoeff=LIGHT_AMBIENT, lightDiffuseCoeff=LIGHT_DIFFUSE,
+                                lightSpecularCoeff=LIGHT_SPECULAR, shadow=1, physicsClientId=c)
+        rgb = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[..., :3].copy()
+        # TinyRenderer clears to white: paint the pixels no body covers in the common background.
+        empty = np.reshape(np.asarray(img[4]), (height, width)) < 0
+        rgb[empty] = (np.asarray(BACKGROUND) * 255).round().astype(np.uint8)
+        return rgb
 
     def close(self):
         if self.client is not None and pb.isConnected(self.client):

@@ -260,7 +260,8 @@ def _slip(rel0: np.ndarray, anchor: np.ndarray, rel: np.ndarray) -> tuple[float,
     return float(np.linalg.norm(point)), _rotation_angle(rel0[:3, :3], rel[:3, :3])
 
 
-FrameHook = Callable[[Engine, float], None]
+# Called at the start and after every control period: (engine, sim time s, phase name, the state then).
+FrameHook = Callable[[Engine, float, str, EngineState], None]
 # Whether the open gripper at a pose (4, 4, in the object's frame) is clear of the object's true geometry.
 StartCheck = Callable[[np.ndarray], bool]
 
@@ -309,7 +310,7 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
     start_clear: the true-geometry check of the pregrasp pose (object frame);
     com: (3,) the centre of mass in the object frame (m), where the push is
     measured (default the frame origin). on_tick is called with (engine, sim
-    time) at the start and after every control period (for video).
+    time, phase, state) at the start and after every control period (for video).
     stop_early=False simulates the whole schedule even after the outcome is
     decided (replays show the fall).
     """
@@ -322,16 +323,17 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
     s = engine.state()
     rec.start_overlap = float(s.penetration)
     if on_tick:
-        on_tick(engine, rec.clock)
+        on_tick(engine, rec.clock, "start", s)
 
-    def tick(target: np.ndarray) -> str:
-        """Step one control period with the palm driven to ``target``; the instability found ("" if none)."""
+    def tick(target: np.ndarray, phase: str) -> str:
+        """Step one control period of ``phase`` with the palm driven to ``target``; the instability found
+        ("" if none)."""
         engine.step(n)
         rec.clock += dt
         nonlocal s
         s = engine.state()
         if on_tick:
-            on_tick(engine, rec.clock)
+            on_tick(engine, rec.clock, phase, s)
         return _instability(s, t, spec, target)
 
     if not start_clear(invert(object_pose) @ start):
@@ -351,7 +353,7 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
         for k in range(1, steps + 1):
             target = _translated(start, (k / steps) * travel * start[:3, 2])
             engine.set_palm_target(target)
-            problem = tick(target)
+            problem = tick(target, "approach")
             if problem:
                 rec.push_distance = rec.push_rotation = math.nan
                 return rec.done(UNSTABLE, "approach", problem)
@@ -370,7 +372,7 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
     closed = False
     elapsed = 0.0
     while elapsed < t.close_timeout:
-        problem = tick(gripper_pose)
+        problem = tick(gripper_pose, "close")
         elapsed += dt
         if problem:
             return rec.done(UNSTABLE, "close", problem)
@@ -400,7 +402,7 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
         engine.set_gravity(cmd.gravity)
         engine.set_palm_target(cmd.palm)
         engine.set_object_force(cmd.force)
-        problem = tick(cmd.palm)
+        problem = tick(cmd.palm, cmd.phase)
         phase = cmd.phase
         if not math.isnan(loss_time):
             continue                      # decided; a replay keeps showing the fall

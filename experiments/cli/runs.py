@@ -210,9 +210,15 @@ def cmd_report(args) -> int:
 # -- replay, objects -------------------------------------------------------------------------------------
 
 def cmd_replay(args) -> int:
-    from experiments.videos import replay
+    from experiments.videos import object_replay, replay
     from sim.config import SimConfig
     settings = build(SimConfig, _sim_settings(args)) if (args.config or args.set) else None
+    if args.grasp is None:
+        draw = 0 if args.draw is None else args.draw
+        r = object_replay(args.run, args.object, args.out, args.cache, draw,
+                          {e: settings for e in ("pybullet", "mujoco")} if settings else None)
+        print(f"{r.caption}; written to {relative(r.path)}")
+        return EXIT_OK
     r = replay(args.run, args.object, args.grasp, args.draw, args.engine, args.out, settings, args.cache)
     draw = f"draw {args.draw}" if args.draw is not None else "the nominal pose and mean friction"
     print(f"{args.object} grasp {args.grasp}, {draw}, in {args.engine}: {r.outcome} "
@@ -344,12 +350,15 @@ def register(sub) -> None:
     add_output_options(p)
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("replay", help="render one simulated trial to an mp4",
-                       description="Run one (object, grasp, draw) trial of a run folder with an off-screen camera.")
+    p = sub.add_parser("replay", help="render one simulated trial (or an object's best and worst grasp) to an mp4",
+                       description="Run one (object, grasp, draw) trial of a run folder with an off-screen camera. "
+                                   "Without --grasp: the object's best and worst grasp by P_F on one draw, PyBullet "
+                                   "and MuJoCo side by side.")
     p.add_argument("run", type=Path, help="a run folder")
     p.add_argument("--object", required=True)
-    p.add_argument("--grasp", type=int, required=True)
-    p.add_argument("--draw", type=int, help="label draw index (default: the nominal pose and the mean friction)")
+    p.add_argument("--grasp", type=int, help="grasp id (default: the best and the worst grasp by P_F, both engines)")
+    p.add_argument("--draw", type=int, help="label draw index (default: the nominal pose and the mean friction; "
+                                            "without --grasp: draw 0)")
     p.add_argument("--engine", choices=list(ENGINES), default="mujoco", help="default mujoco")
     p.add_argument("--out", type=Path, required=True, help="the mp4 to write")
     _add_sim_options(p)
