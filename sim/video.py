@@ -157,9 +157,10 @@ class FrameRecorder:
                 self.load_start = self._setup_end
             rise = max(0.0, palm_z - self._palm_z)
         c, v = self.config, self.view
-        if sim_time > self.load_start + self.lost_after + c.tail_seconds:      # False while load_start is NaN
-            return
-        while len(self.frames) <= sim_time * c.fps + 1e-6:
+        # Frames at every k / fps up to the clip's end: the sim time now, or tail_seconds after the loss.
+        end = sim_time if math.isnan(self.load_start) else min(sim_time, self.load_start + self.lost_after
+                                                                   + c.tail_seconds)
+        while len(self.frames) <= end * c.fps + 1e-6:
             view = View((v.look_at[0], v.look_at[1], v.look_at[2] + rise), v.distance, v.azimuth, v.elevation,
                         v.floor_height)
             self.frames.append(engine.render(c.width, c.height, view))
@@ -233,13 +234,14 @@ def outcome_text(outcome: TrialOutcome) -> str:
 @dataclass(frozen=True)
 class Film:
     """A filmed trial: annotated frames (H, W, 3) uint8, the outcome on camera and the same trial's outcome
-    without the camera (they agree; a disagreement is logged), and how many frames the simulation gave (the
-    rest hold the last one)."""
+    without the camera (they agree; a disagreement is logged), how many frames the simulation gave (the
+    rest hold the last one), and when the load began (s of sim time; NaN if it never did)."""
 
     frames: list[np.ndarray]
     outcome: TrialOutcome
     unfilmed: TrialOutcome
     simulated_frames: int
+    load_start: float = math.nan
 
 
 ENGINE_NAMES = {"mujoco": "MuJoCo", "pybullet": "PyBullet"}
@@ -276,7 +278,7 @@ def film_trial(session: Session, grasp: Grasp, object_pose: np.ndarray, gripper_
         elif tick.time >= lost_at - 1e-9:
             status += "  |  LOST"
         annotated.append(annotate(frame, top, [(status, _TEXT), (outcome_text(outcome), colour)], config.text_size))
-    return Film(annotated, outcome, unfilmed, simulated)
+    return Film(annotated, outcome, unfilmed, simulated, recorder.load_start)
 
 
 def write_mp4(frames: list[np.ndarray], path: str | Path, fps: int) -> Path:
