@@ -29,6 +29,7 @@ from experiments.store import RunStore
 from planning.mesh import load_prepared
 from sim.assets import collision_assets
 from sim.config import DecompositionConfig, SimConfig
+from sim.gripper import GripperError, load_gripper
 from sim.session import ENGINES, SimTask, run_task
 from sim.trial import OUTCOMES, STAGES
 
@@ -94,9 +95,14 @@ def variant_configs(config: SimulationConfig) -> dict[tuple[str, str, str], SimC
                                           list(variant.set) if variant else [])
                 name = variant.name if variant else DEFAULT_VARIANT
                 try:
-                    out[(engine, name, protocol)] = build(SimConfig, mapping)
+                    out[(engine, name, protocol)] = c = build(SimConfig, mapping)
                 except ConfigError as exc:
                     raise ConfigError(f"simulation variant {name!r}: {exc}") from None
+                if c.fingertips != "pads":          # a sphere must fit the gripper's pads: say so before any trial
+                    try:
+                        load_gripper(c.gripper).finger_parts(0, c.fingertips, c.fingertip_radius)
+                    except GripperError as exc:
+                        raise ConfigError(f"simulation variant {name!r}: fingertip_radius: {exc}") from None
     return out
 
 

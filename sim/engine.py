@@ -128,6 +128,12 @@ class Engine(ABC):
     def state(self) -> EngineState:
         """The current snapshot."""
 
+    def contacts(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gripper's contact points with the object now, the ones state() counts as touching: positions
+        (n, 3) in the world frame (m) and the gripper body each is on (n,) int (0, 1: the -x, +x finger;
+        -1: the palm). Engines that can tell implement it (both bundled ones do)."""
+        raise NotImplementedError(f"{type(self).__name__} does not report contact points")
+
     @abstractmethod
     def fingerprint(self) -> str:
         """A digest (hex) of every number the engine simulates the current trial with: the compiled model

@@ -295,6 +295,15 @@ class MujocoEngine(Engine):
             warning = "MuJoCo: bad acceleration (simulation diverged)"
         return EngineState(obj_pose, velocity, palm_pose, opening, pads, touching, penetration, warning)
 
+    def contacts(self):
+        # Every gripper-object contact MuJoCo keeps counts as touching (state()); its position is midway
+        # between the two surfaces.
+        d, ncon = self.data, self.data.ncon
+        bodies = self.model.geom_bodyid[d.contact.geom[:ncon]]
+        which = np.where(bodies[:, 0] == self._object_body, bodies[:, 1], bodies[:, 0])
+        finger = np.select([which == self._finger_bodies[0], which == self._finger_bodies[1]], [0, 1], -1)
+        return np.array(d.contact.pos[:ncon], dtype=float).reshape(-1, 3), finger.astype(int)
+
     def fingerprint(self):
         # mj_saveModel writes the whole compiled model (options, geoms, friction, solver settings) as bytes.
         buffer = np.zeros(mujoco.mj_sizeModel(self.model), dtype=np.uint8)

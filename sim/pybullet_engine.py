@@ -33,6 +33,7 @@ from pathlib import Path
 import imageio.v2 as imageio
 import numpy as np
 import pybullet as pb
+import trimesh
 
 from planning.mesh import PreparedObject
 from sim.assets import CollisionAssets
@@ -41,6 +42,7 @@ from planning.quality import GRAVITY
 from sim.engine import (BACKGROUND, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR, Engine,
                         EngineState, TargetRamp, View, floor_texture, quat_xyzw)
 from sim.gripper import GripperSpec, Inertial, Part
+from sim.robot_gripper import inset_convex
 
 # A contact point closer than this (m) counts as touching; Bullet also reports
 # points within its contact breaking threshold that do not touch yet.
@@ -74,15 +76,28 @@ def _diagonal_about_origin(inertial: Inertial) -> list[float]:
 _KINDS = {"box": pb.GEOM_BOX, "sphere": pb.GEOM_SPHERE, "mesh": pb.GEOM_MESH}
 
 
-def _shape_array(client: int, parts: list[Part], create, frame_key: str) -> int:
+def _bullet_file(part: Part) -> Path:
+    """The OBJ file Bullet collides a mesh part with: its convex piece inset by COLLISION_MARGIN
+    (sim.robot_gripper.inset_convex), since Bullet's hulls touch that far outside their vertices (a box's
+    or a sphere's margin lies inside its surface), written beside the part's own file once."""
+    path = Path(part.file).with_name(f"{Path(part.file).stem}_bullet.obj")
+    if not path.exists():
+        points, _ = inset_convex(part.vertices, COLLISION_MARGIN)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.obj")
+        trimesh.convex.convex_hull(points).export(tmp)
+        tmp.replace(path)
+    return path
+
+
+def _shape_array(client: int, parts: list[Part], create, frame_key: str, files) -> int:
     """One compound shape (createCollisionShapeArray or createVisualShapeArray) of boxes, spheres and convex
-    meshes (from their OBJ files) in the link frame; -1 for no parts."""
+    meshes (from the OBJ files ``files(part)``) in the link frame; -1 for no parts."""
     if not parts:
         return -1
     return create(shapeTypes=[_KINDS[p.kind] for p in parts],
                   halfExtents=[list(map(float, p.size)) if p.kind == "box" else [0.0, 0.0, 0.0] for p in parts],
                   radii=[float(p.size[0]) if p.kind == "sphere" else 0.0 for p in parts],
-                  fileNames=[str(p.file) if p.kind == "mesh" else "" for p in parts],
+                  fileNames=[str(files(p)) if p.kind == "mesh" else "" for p in parts],
                   meshScales=[[1.0, 1.0, 1.0]] * len(parts),
                   **{frame_key: [list(map(float, p.pos)) for p in parts]}, physicsClientId=client)
 
@@ -90,8 +105,9 @@ def _shape_array(client: int, parts: list[Part], create, frame_key: str) -> int:
 def _shapes(client: int, parts: list[Part], visual: bool) -> tuple[int, int]:
     """A link's collision shape (its parts that collide) and visual shape (all of them; -1 without visual)."""
     collision = _shape_array(client, [p for p in parts if p.collides], pb.createCollisionShapeArray,
-                             "collisionFramePositions")
-    drawn = _shape_array(client, parts, pb.createVisualShapeArray, "visualFramePositions") if visual else -1
+                             "collisionFramePositions", _bullet_file)
+    drawn = (_shape_array(client, parts, pb.createVisualShapeArray, "visualFramePositions", lambda p: p.file)
+             if visual else -1)
     return collision, drawn
 
 
@@ -318,6 +334,13 @@ class PybulletEngine(Engine):
                     pads[point[3]] = True
                 penetration = max(penetration, -distance - COLLISION_MARGIN)
         return EngineState(obj_pose, np.array([*lin, *ang]), palm, opening, pads, touching, penetration)
+
+    def contacts(self):
+        # The points state() counts as touching, on the object's surface (Bullet's positionOnB).
+        points = [p for p in pb.getContactPoints(self.gripper, self.object, physicsClientId=self.client)
+                  if p[8] < TOUCH_DISTANCE]
+        return (np.array([p[6] for p in points], dtype=float).reshape(-1, 3),
+                np.array([p[3] if p[3] in (0, 1) else -1 for p in points], dtype=int))
 
     def fingerprint(self):
         # Bullet reports back only some engine parameters, so those it was given are recorded too.

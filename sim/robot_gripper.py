@@ -56,7 +56,8 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial import QhullError
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from planning.errors import MeshError
 from planning.robot_files import _origin, _urdf_piece
@@ -281,6 +282,38 @@ def _pieces(meshes: list[trimesh.Trimesh], to_gripper: np.ndarray, tolerance: fl
             if hull is not None:
                 out.append(hull)
     return out
+
+
+def _chebyshev(eq: np.ndarray) -> tuple[np.ndarray, float]:
+    """The centre (3,) and radius (m) of the largest ball inside the halfspaces ``eq`` (n . x + d <= 0)."""
+    lp = linprog(c=[0.0, 0.0, 0.0, -1.0], A_ub=np.column_stack([eq[:, :3], np.ones(len(eq))]), b_ub=-eq[:, 3],
+                 bounds=[(None, None)] * 3 + [(0.0, None)])
+    return lp.x[:3], float(lp.x[3])
+
+
+def inset_convex(vertices: np.ndarray, depth: float) -> tuple[np.ndarray, float]:
+    """The convex hull of slab piece ``vertices`` (V, 3) with its faces moved inwards (m): by ``depth`` across
+    the approach axis (z), and by at most 0.45 of the piece's thickness along z, where the slab meets its
+    neighbours (a thin slab's outer z faces move in less); faces in between by the blend of the two by their
+    normal's z. Returns the inset's vertices (P, 3) and the smallest depth any face moved (m).
+
+    For engines that collide convex hulls a margin outside their vertices (Bullet): the inset hull, grown
+    by the margin, is the piece again (corners rounded). Hand-written (scipy's halfspace intersection about
+    the Chebyshev centre, found by a linear program) because trimesh has no polytope offset."""
+    vertices = np.asarray(vertices, dtype=float)
+    eq = ConvexHull(vertices).equations                  # rows (n, d): n . x + d <= 0 inside, |n| = 1
+    along = min(depth, 0.45 * float(np.ptp(vertices[:, 2])))
+    nz = np.abs(eq[:, 2])
+    offset = (1.0 - nz) * depth + nz * along
+    shifted = eq.copy()
+    shifted[:, 3] += offset
+    centre, radius = _chebyshev(shifted)
+    if radius <= 1e-6:                                   # too thin across as well: half its inradius all round
+        centre, inradius = _chebyshev(eq)
+        offset = np.full(len(eq), min(depth, 0.5 * inradius))
+        shifted = eq.copy()
+        shifted[:, 3] += offset
+    return HalfspaceIntersection(shifted, centre).intersections, float(offset.min())
 
 
 def _inertial(pieces: list[trimesh.Trimesh], mass: float, origin: np.ndarray) -> Inertial:
