@@ -26,8 +26,11 @@ What is read from the URDF:
 
 What is assumed:
 
-* the approach axis (the gripper's z) points from the hand's geometry towards the
-  fingers', square to the closing axis;
+* the approach axis (the gripper's z) points from the middle of the hand's bounding box
+  towards the middle of the fingers', square to the closing axis, snapped to the hand
+  link's nearest frame axis when within SNAP_DEGREES (5 deg);
+* PyBullet collides each piece inset by its hull margin (sim.pybullet_engine), so both
+  engines touch the same surface;
 * each finger's contact face (its pad): the finger's cross-section within
   ``pad_tolerance`` (0.5 mm) of its innermost point along the closing axis, as the
   rectangle that bounds it; the pad thickness is the finger's depth behind that face;
@@ -72,6 +75,8 @@ PROFILE_KEYS = ("urdf", "name", "description", "hand_link", "finger_links", "tcp
 CLOSED_GAP_TOLERANCE = 1e-3
 # Slabs thinner than this (m) are merged into the next: a hull needs some depth.
 MIN_SLAB = 1e-3
+# An estimated approach axis this close (degrees) to an axis of the hand link's frame is taken to be it.
+SNAP_DEGREES = 5.0
 GRIPPER_CACHE = Path(tempfile.gettempdir()) / "dexsim-grippers"
 
 
@@ -245,6 +250,9 @@ def slabs(mesh: trimesh.Trimesh, tolerance: float) -> list[np.ndarray]:
         cuts.append(z[-1])
     elif cuts[-1] < z[-1]:
         cuts[-1] = z[-1]               # a last interval thinner than MIN_SLAB joins the one before
+    # The ends exactly (the cuts between are rounded to 0.1 mm): no vertex beyond the first and last slab.
+    heights = np.asarray(mesh.vertices)[:, 2]
+    cuts[0], cuts[-1] = float(heights.min()), float(heights.max())
     pieces, current, bounds = [], None, None
     for lo, hi in zip(cuts[:-1], cuts[1:]):
         pts = _clip(mesh, 2, lo, hi)
@@ -404,14 +412,23 @@ def _build(path: Path, name, description, hand_link, finger_links, tcp_link, gri
 
     # The gripper frame in the hand's: x the closing axis (the +x finger opens along it).
     x = open_axis[1] / np.linalg.norm(open_axis[1])
-    hand_centre = np.concatenate([m.vertices for m in palm_meshes]).mean(axis=0) if palm_meshes else np.zeros(3)
-    finger_centre = np.concatenate([np.asarray(m.vertices) @ finger_pose(k, 0)[:3, :3].T + finger_pose(k, 0)[:3, 3]
-                                    for k in (0, 1) for m in finger_meshes[k]]).mean(axis=0)
+    # The approach: from the middle of the hand's bounding box to the middle of the fingers' (a vertex mean
+    # would lean towards where the meshes are finest), snapped to the hand frame's nearest axis within
+    # SNAP_DEGREES (robot files align their hands with the link's frame; a mesh's asymmetry tilts the estimate).
+    def middle(points: np.ndarray) -> np.ndarray:
+        return 0.5 * (points.min(axis=0) + points.max(axis=0))
+
+    hand_centre = middle(np.concatenate([m.vertices for m in palm_meshes])) if palm_meshes else np.zeros(3)
+    finger_centre = middle(np.concatenate([np.asarray(m.vertices) @ finger_pose(k, 0)[:3, :3].T
+                                           + finger_pose(k, 0)[:3, 3] for k in (0, 1) for m in finger_meshes[k]]))
     towards = finger_centre - hand_centre
     z = towards - (towards @ x) * x
     if np.linalg.norm(z) < 1e-6:
         raise GripperError(f"{path}: cannot tell the approach axis: the fingers' geometry is not ahead of the hand's")
     z /= np.linalg.norm(z)
+    nearest = np.eye(3)[int(np.argmax(np.abs(z)))] * np.sign(z[int(np.argmax(np.abs(z)))])
+    if abs(nearest @ x) < 1e-9 and nearest @ z > np.cos(np.radians(SNAP_DEGREES)):
+        z = nearest
     rot = np.stack([x, np.cross(z, x), z])                          # rows: gripper axes in the hand frame
 
     def finger_points(k: int, q: float) -> np.ndarray:
