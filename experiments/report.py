@@ -517,14 +517,18 @@ table.t th{background:#fafafa}table.t th.row{text-align:left;font-weight:normal}
 table.d td small{color:#777}tr.group td{text-align:left;font-weight:bold;background:#eef2f7}
 img{max-width:100%;height:auto;display:block;margin:.5em 0}figure{margin:0}
 .videos{display:flex;flex-wrap:wrap;gap:12px}.videos figure{width:380px}video{width:380px}
+.videos figure.wide{width:100%;max-width:1280px}.videos figure.wide video{width:100%}
 figcaption{font-size:12px;color:#444}"""
 
 
 def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path]] | None = None,
-                 slip_bound: float | None = None, rotation_bound: float | None = None) -> Path:
+                 slip_bound: float | None = None, rotation_bound: float | None = None,
+                 object_videos: list[tuple[str, Path]] | None = None) -> Path:
     """Write ``<run>/report/`` (index.html, PNGs, CSVs) and return the page's path.
 
-    videos: replay videos to show, as (caption, mp4 path) pairs. slip_bound (m), rotation_bound
+    videos: replay videos to show, as (caption, mp4 path) pairs; object_videos: per-object replays
+    (experiments.videos.object_replays: best and worst grasp, both engines side by side), shown full
+    width in their own section. slip_bound (m), rotation_bound
     (rad): the simulated success criterion, drawn on the slip plot.
     """
     run = Path(run)
@@ -587,6 +591,9 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
     video_items = "".join(
         f'<figure><video controls preload="none" src="{html.escape(_rel(p, out))}"></video>'
         f"<figcaption>{html.escape(caption)}</figcaption></figure>" for caption, p in (videos or []))
+    object_items = "".join(
+        f'<figure class="wide"><video controls preload="none" src="{html.escape(_rel(p, out))}"></video>'
+        f"<figcaption>{html.escape(caption)}</figcaption></figure>" for caption, p in (object_videos or []))
     bad_objects = t.objects[t.objects.status != "ok"][["object", "source", "reason"]] if len(t.objects) else t.objects
     noted = t.objects[(t.objects.status == "ok") & (t.objects.notes.fillna("") != "")][["object", "notes"]] \
         if len(t.objects) else t.objects
@@ -618,6 +625,8 @@ this page.</p>
 <h2>Contact settings</h2>{img("variants", variants_png) if variants_png else ""}{_table_html(spread)}
 <h2>Most surprising trials (distinct grasps)</h2>{_table_html(surprising[["object", "grasp_id", "draw", "engine", "pf", "outcome", "slip", "end_phase"]])}
 <div class="videos">{video_items or "<p>no videos rendered</p>"}</div>
+{"<h2>Per object: the best and the worst grasp by P_F (PyBullet left, MuJoCo right, the same draw)</h2>"
+ + '<div class="videos">' + object_items + "</div>" if object_items else ""}
 <h2>Objects that could not be used</h2>{_table_html(bad_objects)}
 <h2>Objects with preprocessing notes</h2>{_table_html(noted)}
 <h2>Failed tasks</h2>{_table_html(t.failures)}

@@ -56,10 +56,13 @@ class ObjectsConfig:
 
 @dataclass(frozen=True)
 class ReportConfig:
-    """videos: replay videos of the most surprising draws (high P_F dropped, low P_F held)."""
+    """videos: replay videos of the most surprising draws (high P_F dropped, low P_F held);
+    object_videos: a per-object replay (best and worst grasp by P_F, PyBullet and MuJoCo side by
+    side, experiments.videos.object_replays) of every simulated object."""
 
     videos: int = 6
     bootstrap: int = 1000
+    object_videos: bool = False
 
 
 @dataclass(frozen=True)
@@ -300,17 +303,22 @@ def simulation_of_run(folder: str | Path) -> SimulationConfig | None:
 
 
 def report_run(folder: str | Path, bootstrap: int = 1000, videos: int = 0, best_and_worst: bool = False,
-               cache_dir: str | Path | None = None) -> Path:
-    """Film the run's most surprising trials (and, if asked, the best and worst grasps of a few
-    objects), then write its report; the folder is locked meanwhile. Returns the page's path."""
+               cache_dir: str | Path | None = None, object_videos: bool = False) -> Path:
+    """Film the run's most surprising trials and, if asked, per-object replays (their best and worst
+    grasps, both engines side by side) of a few objects (best_and_worst) or of every one (object_videos),
+    then write its report; the folder is locked meanwhile. Returns the page's path."""
     from experiments.report import build_report
-    from experiments.videos import best_and_worst_videos, surprising_videos
+    from experiments.videos import DEMO_OBJECTS, object_replays, surprising_videos
     simulation = simulation_of_run(folder)
     cache = Path(cache_dir or (simulation.cache_dir if simulation else SimulationConfig().cache_dir)).resolve()
     timing = default_settings(simulation).timing if simulation else None
     with RunStore(folder, RUN_KIND, {}) as store:
-        films = best_and_worst_videos(store.folder, cache_dir=cache) if best_and_worst and simulation else []
-        films += surprising_videos(store.folder, videos, cache) if simulation else []
-        return build_report(store.folder, reps=bootstrap, videos=films,
+        replays = []
+        if simulation and (best_and_worst or object_videos):
+            simulated = sorted(set(schema.read(store.folder, schema.TRIALS).object))
+            names = simulated if object_videos else ([n for n in DEMO_OBJECTS if n in simulated] or simulated[:2])
+            replays = object_replays(store.folder, names, cache_dir=cache)
+        films = surprising_videos(store.folder, videos, cache) if simulation else []
+        return build_report(store.folder, reps=bootstrap, videos=films, object_videos=replays,
                             slip_bound=timing.max_slip if timing else None,
                             rotation_bound=timing.max_rotation if timing else None)

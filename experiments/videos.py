@@ -41,6 +41,8 @@ VIDEO = VideoConfig()
 # The engines of a per-object replay, left to right.
 SIDE_BY_SIDE = ("pybullet", "mujoco")
 TITLE_SECONDS = 1.5
+# The objects a demo's report films per object (their best and worst grasp), when the run has them.
+DEMO_OBJECTS = ("mug", "bunny")
 # Grasp predictors shown on the frames when the labels have them (grasps / predictions tables).
 _SHOWN = (("pf", "P_F"), ("pf_clear", "P_F clear"), ("p_clear", "clear"), ("pf_load", "P_F load"),
           ("pf_pads", "P_F pads"), ("epsilon", "eps"))
@@ -60,8 +62,9 @@ class Replay:
 
 @dataclass(frozen=True)
 class ObjectReplay:
-    """A per-object replay: the mp4; which grasps (best, worst by P_F) on which draw; each grasp's P_F and its
-    outcome on camera per engine ({grasp_id: {engine: outcome}}); a caption for reports."""
+    """A per-object replay: the mp4; which grasps (best, worst by P_F) on which draw; each grasp's P_F, its
+    outcome on camera and its clip's length in frames per engine ({grasp_id: {engine: ...}}); the frames
+    written (each grasp: a title card, then the longer engine's clip); a caption for reports."""
 
     path: Path
     object: str
@@ -69,6 +72,8 @@ class ObjectReplay:
     draw: int | None
     pf: dict[int, float]
     outcomes: dict[int, dict[str, str]]
+    clip_frames: dict[int, dict[str, int]]
+    frames: int
     caption: str
 
 
@@ -197,32 +202,12 @@ def surprising_videos(run: str | Path, count: int, cache_dir: str | Path = DEFAU
             for r, v in zip(picks.itertuples(index=False), rendered)]
 
 
-def best_and_worst_videos(run: str | Path, objects: tuple[str, ...] = ("mug", "bunny"),
-                          cache_dir: str | Path = DEFAULT_CACHE_DIR) -> list[tuple[str, Path]]:
-    """Videos of the highest- and lowest-P_F executed grasp of a few objects in every engine (draw 0)."""
-    run = Path(run)
-    d = schema.read(run, schema.TRIALS)
-    protocol = simulation_of_run(run).protocols[0]
-    d = d[(d.draw == 0) & (d.variant == DEFAULT_VARIANT) & (d.protocol == protocol)]
-    if "noise" in d:
-        d = d[d.noise == "full"]
-    names = [n for n in objects if n in set(d.object)] or sorted(set(d.object))[:2]
-    picks, captions = [], []
-    for name in names:
-        rows = d[d.object == name]
-        for which, pf in (("best", rows.pf.max()), ("worst", rows.pf.min())):
-            grasp_id = int(rows[rows.pf == pf].grasp_id.min())
-            for _, row in rows[rows.grasp_id == grasp_id].sort_values("engine").iterrows():
-                picks.append(row)
-                captions.append(f"{name}: {which} executed grasp {grasp_id} (P_F {pf:.2f}), {row.engine}, "
-                                f"draw 0: {row.outcome}")
-    if not picks:
-        return []
-    rendered = render_trials(run, pd.DataFrame(picks), run / "report" / "videos", cache_dir)
-    return [(caption, v.path) for caption, v in zip(captions, rendered)]
-
-
 # -- per-object replays: best and worst grasp by P_F, both engines side by side -------------------------
+
+def title_frames(video: VideoConfig = VIDEO) -> int:
+    """Frames of the title card before each grasp of a per-object replay."""
+    return int(math.ceil(TITLE_SECONDS * video.fps))
+
 
 def best_and_worst(run: str | Path, name: str) -> list[tuple[str, int, float]]:
     """The object's best and worst grasp by P_F as (which, grasp_id, P_F): among the grasps the run
@@ -254,23 +239,25 @@ def object_replay(run: str | Path, name: str, out: str | Path, cache_dir: str | 
     Raises RunFolderError for an object, draw or condition the run does not have."""
     run = Path(run)
     picks = best_and_worst(run, name)
-    frames, outcomes, pf = [], {}, {}
+    frames, outcomes, pf, lengths = [], {}, {}, {}
     draw_text = f"draw {draw}" if draw is not None else "the nominal pose and the mean friction"
     for which, grasp_id, p in picks:
         films = [_film(run, name, grasp_id, draw, engine, (settings or {}).get(engine), cache_dir, video)
                  for engine in SIDE_BY_SIDE]
         outcomes[grasp_id] = {e: f.outcome.outcome for e, f in zip(SIDE_BY_SIDE, films)}
+        lengths[grasp_id] = {e: len(f.frames) for e, f in zip(SIDE_BY_SIDE, films)}
         pf[grasp_id] = p
         sides = "   |   ".join(f"{e}: {f.outcome.outcome}" for e, f in zip(SIDE_BY_SIDE, films))
         frames += title_card([f"{name}: {which} grasp by P_F", f"grasp {grasp_id}, P_F {p:.2f}, {draw_text}",
                               f"left PyBullet, right MuJoCo", sides], 2 * video.width, video.height,
-                             int(math.ceil(TITLE_SECONDS * video.fps)))
+                             title_frames(video))
         frames += side_by_side(films[0].frames, films[1].frames)
     write_mp4(frames, out, video.fps)
     caption = f"{name}, {draw_text}: " + "; ".join(
         f"{which} grasp {g} (P_F {p:.2f}): " + ", ".join(f"{e} {o}" for e, o in outcomes[g].items())
         for which, g, p in picks)
-    return ObjectReplay(Path(out), name, tuple(g for _, g, _ in picks), draw, pf, outcomes, caption)
+    return ObjectReplay(Path(out), name, tuple(g for _, g, _ in picks), draw, pf, outcomes, lengths, len(frames),
+                        caption)
 
 
 def object_replays(run: str | Path, objects: list[str] | None = None, out_dir: str | Path | None = None,

@@ -145,3 +145,23 @@ def test_the_page_fits_a_1280_px_window_in_chromium(tmp_path):
     wide = page.with_name("wide.html")
     wide.write_text(page.read_text().replace("<body>", "<body><table><tr>" + "<td>wide-cell</td>" * 300 + "</tr></table>"))
     assert layout_width(wide, 1280) > 1280
+
+
+def test_per_object_replays_have_their_own_full_width_section(tmp_path):
+    import json
+
+    from experiments.videos import object_replays
+    run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
+    folder = run / "report" / "videos"
+    folder.mkdir(parents=True)
+    for name in ("a", "b"):                      # already filmed: kept with their captions, not filmed again
+        (folder / f"{name}_best_worst.mp4").write_bytes(b"mp4")
+        (folder / f"{name}_best_worst.json").write_text(json.dumps({"caption": f"{name}: best grasp 11 held"}))
+    made = object_replays(run, ["a", "b"])
+    assert made == [("a: best grasp 11 held", folder / "a_best_worst.mp4"),
+                    ("b: best grasp 11 held", folder / "b_best_worst.mp4")]
+    text = build_report(run, reps=50, object_videos=made).read_text()
+    section = text.split("Per object: the best and the worst grasp by P_F")[1].split("<h2>")[0]
+    assert section.count('<figure class="wide">') == 2 and 'src="videos/b_best_worst.mp4"' in section
+    assert "a: best grasp 11 held" in section
+    assert "Per object: the best and the worst" not in build_report(run, reps=50).read_text()

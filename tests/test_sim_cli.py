@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import imageio.v3 as iio
+import numpy as np
 import pandas as pd
 import pytest
 import trimesh
@@ -149,3 +150,45 @@ def test_calibrate_prints_the_threshold_ratio_within_the_band(capsys):
     row = next(line for line in out.splitlines() if line.startswith("mujoco"))
     ratio = float(row.split()[4])
     assert 0.9 <= ratio <= 1.15 and row.rstrip().endswith("yes")
+
+
+@pytest.mark.slow                     # about 30 s: four trials filmed at 640 x 480
+def test_replay_of_an_object_films_its_best_and_worst_grasp_in_both_engines(simulated, tmp_path, capsys):
+    from experiments.videos import VIDEO, title_frames
+    run, cache = simulated
+    video = tmp_path / "block.mp4"
+    code = main(["replay", str(run), "--object", "block", "--out", str(video), "--cache", str(cache)])
+    said = capsys.readouterr().out
+    assert code == 0, said
+    grasps = pd.read_parquet(run / "grasps.parquet")
+    trials = pd.read_parquet(run / "trials.parquet")
+    trials = trials[(trials.draw == 0) & (trials.noise == "full")]
+    simulated_ids = sorted(set(trials.grasp_id))
+    ranked = grasps[grasps.grasp_id.isin(simulated_ids)].sort_values(["pf", "grasp_id"], ascending=[False, True])
+    best, worst = int(ranked.grasp_id.iloc[0]), int(ranked.sort_values(["pf", "grasp_id"]).grasp_id.iloc[0])
+    assert f"best grasp {best} " in said and (best == worst or f"worst grasp {worst} " in said)
+    # On camera each engine decides what the run's trials table says for the same grasp and draw.
+    for gid in {best, worst}:
+        for engine in ("pybullet", "mujoco"):
+            row = trials[(trials.grasp_id == gid) & (trials.engine == engine)].iloc[0]
+            assert f"{engine} {row.outcome}" in said.split(f"grasp {gid} (P_F")[1].split(";")[0]
+    frames = iio.imread(video)
+    n = int(said.rsplit(";", 1)[1].split()[0])
+    # Side by side (PyBullet | MuJoCo), 2 x 640 by 480; a title card per grasp; a held clip runs the schedule.
+    assert frames.shape == (n, 480, 1280, 3)
+    held = trials[trials.grasp_id.isin({best, worst}) & (trials.outcome == "held")]
+    assert n >= len({best, worst}) * (title_frames() + VIDEO.min_frames)
+    for gid in set(held.grasp_id):
+        longest = max(expected_frames(t, VIDEO.fps) for t in held[held.grasp_id == gid].sim_time)
+        assert n >= title_frames() + longest
+    # The title cards (a dark card, 24 28 36) open each grasp's clip; the clip is not one frozen frame.
+    card = np.median(frames.reshape(n, -1, 3), axis=1)
+    is_card = np.abs(card - [24, 28, 36]).max(axis=1) < 8
+    starts = [i for i in range(n) if is_card[i] and (i == 0 or not is_card[i - 1])]
+    assert len(starts) == len({best, worst}) and starts[0] == 0
+    assert all(is_card[s:s + title_frames()].all() for s in starts)
+    ends = starts[1:] + [n]
+    for s, e in zip(starts, ends):
+        clip = frames[s + title_frames():e].astype(int)
+        assert len(clip) >= VIDEO.min_frames and clip.std() > 5
+        assert np.abs(clip[0] - clip[-1]).mean() > 1.0

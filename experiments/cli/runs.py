@@ -192,7 +192,7 @@ def _sweep(config_path: Path | None, overrides: list[str], out: Path | None, arg
     page = None
     if (result.folder / "trials.parquet").exists():
         page = report_run(result.folder, config.report.bootstrap, config.report.videos, best_and_worst,
-                          config.simulation.cache_dir)
+                          config.simulation.cache_dir, config.report.object_videos)
     return result, page
 
 
@@ -256,7 +256,7 @@ def cmd_replay(args) -> int:
         draw = 0 if args.draw is None else args.draw
         r = object_replay(args.run, args.object, args.out, args.cache, draw,
                           {e: settings for e in ("pybullet", "mujoco")} if settings else None)
-        print(f"{r.caption}; written to {relative(r.path)}")
+        print(f"{r.caption}; {r.frames} frames written to {relative(r.path)}")
         return EXIT_OK
     r = replay(args.run, args.object, args.grasp, args.draw, args.engine, args.out, settings, args.cache)
     draw = f"draw {args.draw}" if args.draw is not None else "the nominal pose and mean friction"
