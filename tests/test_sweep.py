@@ -186,7 +186,7 @@ def test_broken_meshes_are_reported_and_the_rest_labelled(tmp_path, cache, capsy
     assert set(trials.object) == {"good", "open"}
 
 
-@pytest.mark.parametrize("name", ["demo", "correlation", "contact_settings"])
+@pytest.mark.parametrize("name", ["demo", "correlation", "contact_settings", "gap"])
 def test_bundled_sweep_configs_load(name):
     from experiments.simulate import variant_configs
     from experiments.sweep import CONFIG_DIR, load_sweep_config, resolve_sources
