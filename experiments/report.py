@@ -218,6 +218,7 @@ def element_effects(per_grasp: pd.DataFrame, predictors: list[Predictor], reps: 
     of the gap to a perfect predictor (1 - AUC of the base) it closes."""
     keys = {p.key for p in predictors}
     labels = {p.key: p.label for p in predictors}
+    boots = _Bootstraps(reps, seed)
     rows = []
     for key, g in per_grasp.groupby(CONDITION, sort=True):
         for p in [p for p in predictors if p.base in keys]:
@@ -226,8 +227,7 @@ def element_effects(per_grasp: pd.DataFrame, predictors: list[Predictor], reps: 
             sub = g[ok]
             if sub.empty:
                 continue
-            boot = ObjectBootstrap(sub.object.to_numpy(), reps, seed)
-            d = _paired_auc_difference(boot, sub, a[ok], b[ok])
+            d = _paired_auc_difference(boots(sub), sub, a[ok], b[ok])
             base_auc = float(weighted_auc(b[ok], sub.held.to_numpy(float), (sub.trials - sub.held).to_numpy(float),
                                           np.ones((1, len(sub))))[0])
             rows.append(dict(zip(CONDITION, key)) | {
@@ -247,6 +247,7 @@ def condition_effects(per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) 
         return pd.DataFrame(rows)
     mains = {(k[1], k[3]): k for k in main_conditions(per_grasp)}
     indexed = per_grasp.set_index(CONDITION)
+    boots = _Bootstraps(reps, seed)
     for key, g in per_grasp.groupby(CONDITION, sort=True):
         main = mains.get((key[1], key[3]))
         if main is None or key == main:
@@ -256,7 +257,7 @@ def condition_effects(per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) 
         both = both[np.isfinite(both[score]) & np.isfinite(both[f"{score}_main"])]
         if both.empty:
             continue
-        boot = ObjectBootstrap(both.object.to_numpy(), reps, seed)
+        boot = boots(both)
         h, n = both.held.to_numpy(float), both.trials.to_numpy(float)
         hm, nm = both.held_main.to_numpy(float), both.trials_main.to_numpy(float)
         d = boot.estimate(lambda x, y, w: weighted_auc(x, h, n - h, w) - weighted_auc(y, hm, nm - hm, w),
