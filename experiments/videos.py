@@ -249,7 +249,7 @@ def object_replay(run: str | Path, name: str, out: str | Path, cache_dir: str | 
         pf[grasp_id] = p
         sides = "   |   ".join(f"{e}: {f.outcome.outcome}" for e, f in zip(SIDE_BY_SIDE, films))
         frames += title_card([f"{name}: {which} grasp by P_F", f"grasp {grasp_id}, P_F {p:.2f}, {draw_text}",
-                              f"left PyBullet, right MuJoCo", sides], 2 * video.width, video.height,
+                              "left PyBullet, right MuJoCo", sides], 2 * video.width, video.height,
                              title_frames(video))
         frames += side_by_side(films[0].frames, films[1].frames)
     write_mp4(frames, out, video.fps)

@@ -52,7 +52,6 @@ import logging
 import os
 import shutil
 import tempfile
-import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
