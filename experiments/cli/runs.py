@@ -13,7 +13,7 @@ from experiments.config import apply_overrides, build, load_toml
 from experiments.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
 from planning.mesh import GEOMETRY_KINDS
 from planning.units import UNIT_CHOICES
-from sim.gripper import DEFAULT_GRIPPER
+from sim.gripper import DEFAULT_GRIPPER, available_grippers
 
 
 def _print_failures(result) -> None:
@@ -304,8 +304,9 @@ def register(sub) -> None:
     p.add_argument("--grasps", type=positive_int, help="antipodal candidates per object (default 250)")
     p.add_argument("--draws", type=positive_int, help="Monte Carlo draws per grasp for P_F (default 100)")
     p.add_argument("--seed", type=int, help="run seed (default 0)")
-    p.add_argument("--gripper", help="plan for this gripper profile (assets/grippers: pr2 (default), franka, "
-                                     "robotiq_2f85, or a TOML path): its opening and pad and palm boxes")
+    p.add_argument("--gripper", help="plan for this gripper profile (assets/grippers: "
+                                     f"{', '.join(available_grippers())}; default pr2; or a TOML or URDF path): "
+                                     "its opening and its body's boxes")
     p.add_argument("--config", type=Path, help="TOML file with label settings (experiments.label.LabelConfig)")
     add_set_option(p, "noise.object_rotation=0.2")
     add_executor_options(p)
