@@ -287,7 +287,9 @@ def _prepare_test_object(test: HeldOutObject, split: SplitConfig, dbc):
     """A test object prepared as the database's objects are (mesh files at their true size
     unless split.rescale)."""
     from planning.corpus import generate
-    from planning.mesh import file_sha256, load_mesh, prepare_mesh
+    from planning.files.load import load_mesh
+    from planning.files.meshes import file_sha256
+    from planning.mesh import prepare_mesh
     if test.path:
         prep = dataclasses.replace(dbc.prepare, scale=dbc.prepare.scale * test.scale, rescale=split.rescale)
         return prepare_mesh(load_mesh(test.path), test.name, prep, source=test.path,

@@ -37,7 +37,9 @@ from experiments.store import RunStore, atomic_write_json, git_revision, package
 from planning.corpus import CATEGORY_NAMES, generate, mesh_sha256, object_name
 from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomic_h5, build_entry,
                                read_part_summary, write_database, write_failure_part, write_part)
-from planning.mesh import MeshError, file_sha256, load_object, prepare_mesh
+from planning.files.load import load_object
+from planning.files.meshes import file_sha256
+from planning.mesh import MeshError, prepare_mesh
 from planning.noise import stream_seed
 from planning.shape.model import ShapeReport
 

@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from experiments.config import ConfigError, load_toml
-from planning.mesh import GEOMETRY_KINDS, MESH_SUFFIXES, PrepareConfig
+from planning.files.meshes import GEOMETRY_KINDS, MESH_SUFFIXES
+from planning.files.robots import is_mjcf, referenced_files
+from planning.mesh import PrepareConfig
 from planning.units import UNIT_CHOICES
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -108,7 +110,6 @@ def _is_object_file(f: Path) -> bool:
     if suffix in MESH_SUFFIXES or suffix in (".urdf", ".mjcf"):
         return True
     if suffix == ".xml":
-        from planning.robot_files import is_mjcf
         return is_mjcf(f)
     return False
 
@@ -120,7 +121,6 @@ def folder_sources(folder: Path, scale: float = 1.0, units: str = "", geometry: 
     robots = [f for f in files if f.suffix.lower() not in MESH_SUFFIXES]
     referenced = set()
     if robots:
-        from planning.robot_files import referenced_files
         referenced = set().union(*(referenced_files(r) for r in robots))
     files = [f for f in files if f.resolve() not in referenced]
     if not files:

@@ -27,14 +27,12 @@ import logging
 import numpy as np
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 
-from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE, Contacts, find_contacts
+from planning.grasp import (CONTACT_OK, RAY_HIT, RAY_NONE, RAY_START_INSIDE, Contacts, close_jaws, find_contacts,
+                            jaw_rays)
 from planning.mesh import PreparedObject
 
 logger = logging.getLogger(__name__)
 
-# Ray status codes (as SignedDistanceField.first_crossing): 0 hit, 1 nothing within
-# the length, 2 the ray starts inside the object.
-RAY_HIT, RAY_NONE, RAY_START_INSIDE = 0, 1, 2
 # |direction . face normal| below this is a ray grazing the plane of the face it hit.
 _GRAZING = 1e-9
 
@@ -150,25 +148,12 @@ def mesh_contacts(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray, wi
     nothing within the opening, start_inside when either jaw starts inside.
     reference=True uses the brute-force intersector (slow; for tests).
     """
-    c = np.asarray(centers, dtype=float).reshape(-1, 3)
-    v = np.asarray(axes, dtype=float).reshape(-1, 3)
-    n = len(c)
-    half = 0.5 * width
-    origins = np.concatenate([c - half * v, c + half * v])
-    dirs = np.concatenate([v, -v])
+    origins, dirs, n = jaw_rays(centers, axes, width)
     cast = first_hits_reference if reference else first_hits
     t, st, inward = cast(obj, origins, dirs, width)
-    t = t.reshape(2, n).T
-    st = st.reshape(2, n).T
-    status = np.full(n, CONTACT_OK, dtype=np.int8)
-    status[(st == RAY_NONE).any(axis=1)] = CONTACT_MISSED
-    status[(st == RAY_START_INSIDE).any(axis=1)] = CONTACT_START_INSIDE
+    status, points = close_jaws(origins, dirs, t, st, n)
     ok = status == CONTACT_OK
-    points = np.full((n, 2, 3), np.nan)
     normals = np.full((n, 2, 3), np.nan)
-    o = origins.reshape(2, n, 3).transpose(1, 0, 2)
-    dd = dirs.reshape(2, n, 3).transpose(1, 0, 2)
-    points[ok] = o[ok] + t[ok][..., None] * dd[ok]
     normals[ok] = inward.reshape(2, n, 3).transpose(1, 0, 2)[ok]
     return Contacts(points, normals, status)
 

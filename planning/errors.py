@@ -1,7 +1,7 @@
 """The errors bad input raises: one line, "<file>: <problem>", never a traceback for the user.
 
 They live in their own module because the loaders (planning.mesh,
-planning.robot_files, planning.units, planning.grasp_io) all raise them and
+planning.files, planning.units, planning.grasp_io) all raise them and
 import one another's work.
 """
 

@@ -27,6 +27,9 @@ CONTACT_OK = 0
 CONTACT_MISSED = 1          # the jaws closed on nothing
 CONTACT_START_INSIDE = 2    # a jaw starts inside the object (object wider than the opening there)
 CONTACT_STATUS_NAMES = {CONTACT_OK: "ok", CONTACT_MISSED: "missed", CONTACT_START_INSIDE: "start_inside"}
+# Ray status codes (as SignedDistanceField.first_crossing and planning.contacts.first_hits): 0 hit,
+# 1 nothing within the length, 2 the ray starts inside the object.
+RAY_HIT, RAY_NONE, RAY_START_INSIDE = 0, 1, 2
 
 
 class NoGraspError(MeshError):
@@ -123,36 +126,49 @@ class Contacts:
     status: np.ndarray
 
 
+def jaw_rays(centers: np.ndarray, axes: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """The two jaws' rays of N closings (centers (N, 3) m, unit axes (N, 3)): origins and directions
+    (2N, 3), jaw 1 of every grasp first (from x - (w/2) v along +v), then jaw 2 (from x + (w/2) v
+    along -v); and N."""
+    c = np.asarray(centers, dtype=float).reshape(-1, 3)
+    v = np.asarray(axes, dtype=float).reshape(-1, 3)
+    half = 0.5 * width
+    return np.concatenate([c - half * v, c + half * v]), np.concatenate([v, -v]), len(c)
+
+
+def close_jaws(origins: np.ndarray, dirs: np.ndarray, t: np.ndarray, ray_status: np.ndarray,
+               n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Status (N,) int8 (CONTACT_*: missed when either jaw's ray meets nothing, start_inside when
+    either starts inside) and contact points (N, 2, 3) (NaN unless ok) of N closings from their
+    jaw_rays' distances t (2N,) and RAY_* statuses (2N,)."""
+    t = t.reshape(2, n).T
+    st = ray_status.reshape(2, n).T
+    status = np.full(n, CONTACT_OK, dtype=np.int8)
+    status[(st == RAY_NONE).any(axis=1)] = CONTACT_MISSED
+    status[(st == RAY_START_INSIDE).any(axis=1)] = CONTACT_START_INSIDE
+    ok = status == CONTACT_OK
+    points = np.full((n, 2, 3), np.nan)
+    o = origins.reshape(2, n, 3).transpose(1, 0, 2)
+    d = dirs.reshape(2, n, 3).transpose(1, 0, 2)
+    points[ok] = o[ok] + t[ok][..., None] * d[ok]
+    return status, points
+
+
 def find_contacts(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray, width: float,
                   reference: bool = False) -> Contacts:
     """Close the jaws of N grasps (centers (N, 3) m, unit axes (N, 3)) on the object's SDF.
 
     reference=True uses the slow dense ray marcher (for tests).
     """
-    c = np.asarray(centers, dtype=float).reshape(-1, 3)
-    v = np.asarray(axes, dtype=float).reshape(-1, 3)
-    n = len(c)
-    half = 0.5 * width
-    origins = np.concatenate([c - half * v, c + half * v])
-    dirs = np.concatenate([v, -v])
+    origins, dirs, n = jaw_rays(centers, axes, width)
     march = obj.sdf.first_crossing_reference if reference else obj.sdf.first_crossing
-    t, st = march(origins, dirs, width)
-    t = t.reshape(2, n).T
-    st = st.reshape(2, n).T
-    status = np.full(n, CONTACT_OK, dtype=np.int8)
-    status[(st == 1).any(axis=1)] = CONTACT_MISSED
-    status[(st == 2).any(axis=1)] = CONTACT_START_INSIDE
+    status, points = close_jaws(origins, dirs, *march(origins, dirs, width), n)
     ok = status == CONTACT_OK
-    points = np.full((n, 2, 3), np.nan)
     normals = np.full((n, 2, 3), np.nan)
     if ok.any():
-        o = origins.reshape(2, n, 3).transpose(1, 0, 2)[ok]
-        d = dirs.reshape(2, n, 3).transpose(1, 0, 2)[ok]
-        p = o + t[ok][..., None] * d
-        nrm = -obj.sdf.surface_normals(p)
-        bad = ~np.isfinite(nrm).all(axis=(-1, -2))
-        points[ok] = p
+        nrm = -obj.sdf.surface_normals(points[ok])
         normals[ok] = nrm
+        bad = ~np.isfinite(nrm).all(axis=(-1, -2))
         if bad.any():
             # A vanishing SDF gradient (e.g. a medial point) defines no normal: no contact.
             idx = np.flatnonzero(ok)[bad]

@@ -14,7 +14,7 @@ size in the message; one wider than the opening keeps its size with a note
 naming both (the grasp sampler refuses it when nothing on it fits).
 
 Inputs: mesh files (OBJ, STL, PLY, OFF), glTF scenes (GLB/GLTF, flattened
-with their node transforms) and robot files (URDF, MJCF; planning.robot_files).
+with their node transforms) and robot files (URDF, MJCF), read by planning.files.
 
 Departures from the paper, on purpose:
 
@@ -34,7 +34,6 @@ Departures from the paper, on purpose:
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 from dataclasses import dataclass, field
@@ -44,22 +43,16 @@ import numpy as np
 import trimesh
 
 from planning.errors import MeshError
+from planning.files.load import load_object
+from planning.files.meshes import GEOMETRY_KINDS, files_sha256
 from planning.sdf import SdfConfig, SignedDistanceField, build_sdf, grid_mass_properties
 from planning.units import UNIT_CHOICES, UnitReport, check_extent, resolve_units, width_note
 
-__all__ = ["MeshError", "PrepareConfig", "MassProperties", "PreparedObject", "LoadedObject", "CleanReport",
-           "load_object", "load_mesh", "read_mesh_file", "concatenate", "clean", "clean_mesh", "principal_frame",
-           "prepare_mesh", "prepare_file", "save_prepared", "load_prepared", "file_sha256",
-           "MESH_SUFFIXES", "ROBOT_SUFFIXES", "SUPPORTED_SUFFIXES"]
+__all__ = ["MeshError", "PrepareConfig", "MassProperties", "PreparedObject", "CleanReport", "clean", "clean_mesh",
+           "principal_frame", "prepare_mesh", "prepare_file", "save_prepared", "load_prepared"]
 
 log = logging.getLogger(__name__)
 
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
-ROBOT_SUFFIXES = (".urdf", ".xml", ".mjcf")
-SUPPORTED_SUFFIXES = MESH_SUFFIXES + ROBOT_SUFFIXES
-# Formats whose specification states the unit: glTF 2.0, URDF and MJCF are metres.
-DECLARED_UNITS = {".glb": "m", ".gltf": "m", ".urdf": "m", ".xml": "m", ".mjcf": "m"}
-GEOMETRY_KINDS = ("visual", "collision")
 
 # Skew below this fraction of the axis' spread (cubed) counts as symmetric.
 _SKEW_TOL = 1e-6
@@ -196,129 +189,6 @@ class PreparedObject:
     def unit_scale(self) -> float:
         """File units to metres at the object's true size (scale without the rescale)."""
         return self.scale / self.rescale
-
-
-@dataclass(frozen=True)
-class LoadedObject:
-    """A file read as one triangle mesh, unprocessed: mesh (file coordinates),
-    declared_unit ("m" for formats that state it, else None), notes, and files
-    (every file read: the robot file and its meshes)."""
-
-    mesh: trimesh.Trimesh
-    declared_unit: str | None = None
-    notes: tuple[str, ...] = ()
-    files: tuple[Path, ...] = ()
-
-
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def files_sha256(paths) -> str:
-    """sha256 of one file, or of the list of several files' sha256 (a robot file and its meshes)."""
-    paths = list(paths)
-    if len(paths) == 1:
-        return file_sha256(paths[0])
-    return hashlib.sha256("\n".join(file_sha256(p) for p in paths).encode()).hexdigest()
-
-
-def _check_file(path: Path) -> None:
-    if path.is_dir():
-        raise MeshError(path, _folder_problem(path))
-    if not path.exists():
-        raise MeshError(path, "no such file")
-    if not path.is_file():
-        raise MeshError(path, "not a regular file")
-    try:
-        with open(path, "rb") as fh:
-            empty = not fh.read(1)
-    except OSError as exc:
-        raise MeshError(path, f"cannot be read ({exc.strerror or type(exc).__name__})") from None
-    if empty:
-        raise MeshError(path, "empty file")
-
-
-def _folder_problem(path: Path) -> str:
-    files = [f for f in path.rglob("*") if f.is_file()]
-    meshes = [f for f in files if f.suffix.lower() in SUPPORTED_SUFFIXES]
-    if not files:
-        return "an empty folder, not a mesh file"
-    if not meshes:
-        return (f"a folder with no mesh or robot files in it ({len(files)} other file(s); "
-                f"looked for {', '.join(SUPPORTED_SUFFIXES)})")
-    return (f"a folder of {len(meshes)} mesh or robot file(s), not one mesh file; give it as a list of "
-            "objects (experiments.objects.sources_from_paths) or name a file in it")
-
-
-def concatenate(pieces: list[trimesh.Trimesh]) -> trimesh.Trimesh:
-    """Several meshes as one (float64 vertices, faces renumbered), unprocessed: nothing
-    merged or dropped here, cleaning does that."""
-    offsets = np.cumsum([0] + [len(p.vertices) for p in pieces])[:-1]
-    return trimesh.Trimesh(np.vstack([np.asarray(p.vertices, dtype=float) for p in pieces]),
-                           np.vstack([np.asarray(p.faces, dtype=np.int64) + o for p, o in zip(pieces, offsets)]),
-                           process=False)
-
-
-def read_mesh_file(path: str | Path) -> trimesh.Trimesh:
-    """Read a mesh file (OBJ, STL, PLY, OFF, GLB/GLTF) as one triangle mesh in the file's
-    coordinates, unprocessed. A glTF scene is flattened: every triangle mesh placed by its
-    node transforms; points and lines are dropped.
-
-    Raises MeshError for a missing, empty or unreadable file, or one without triangles.
-    """
-    path = Path(path)
-    _check_file(path)
-    suffix = path.suffix.lower()
-    if suffix not in MESH_SUFFIXES:
-        raise MeshError(path, f"unsupported format {suffix!r} (expected one of {', '.join(SUPPORTED_SUFFIXES)})")
-    try:
-        if suffix in (".glb", ".gltf"):
-            scene = trimesh.load_scene(str(path), process=False)
-            parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
-            loaded = concatenate(parts) if parts else None
-        else:
-            loaded = trimesh.load(str(path), force="mesh", process=False)
-    except (ValueError, TypeError, KeyError, IndexError, OSError, UnicodeDecodeError, AttributeError,
-            NotImplementedError, EOFError) as exc:
-        raise MeshError(path, f"not a readable {suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})") from None
-    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise MeshError(path, "not a mesh: no triangles found")
-    return loaded
-
-
-def load_object(path: str | Path, geometry: str = "visual") -> LoadedObject:
-    """Read a mesh, glTF scene, URDF or MJCF file as one triangle mesh, unprocessed.
-
-    geometry: for robot files, "visual" or "collision" (planning.robot_files).
-    Raises MeshError (one line naming the file) for folders, missing, empty,
-    unreadable or unsupported files, and robot files that reference missing
-    meshes or hold no geometry.
-    """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix in (".urdf", ".xml", ".mjcf"):
-        _check_file(path)
-        # Imported here: robot_files builds on this module (read_mesh_file), and MuJoCo is
-        # only needed for MJCF.
-        from planning import robot_files
-        if suffix == ".urdf":
-            geom = robot_files.load_urdf(path, geometry)
-        elif suffix == ".mjcf" or robot_files.is_mjcf(path):
-            geom = robot_files.load_mjcf(path, geometry)
-        else:
-            raise MeshError(path, "an .xml file that is not MJCF (its root element is not <mujoco>)")
-        return LoadedObject(geom.mesh, "m", geom.notes, (path, *geom.files))
-    mesh = read_mesh_file(path)
-    return LoadedObject(mesh, DECLARED_UNITS.get(suffix), (), (path,))
-
-
-def load_mesh(path: str | Path, geometry: str = "visual") -> trimesh.Trimesh:
-    """The triangle mesh of any supported file (see :func:`load_object`), unprocessed."""
-    return load_object(path, geometry).mesh
 
 
 @dataclass(frozen=True)

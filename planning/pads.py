@@ -41,7 +41,7 @@ predictor is about the load: :func:`pads_resist_load` decides, for each draw,
 whether forces as above balance the object's load. With the normal forces at
 their largest (more squeeze never hurts once the patches overlap along the
 axis, which seating guarantees) every bound is a half-plane in T_1, and
-:func:`planning.load.feasible_2d` decides the polygon exactly;
+:func:`planning.holding.feasible_2d` decides the polygon exactly;
 :func:`pads_resist_load_lp` is the reference LP with every force free.
 """
 
@@ -54,9 +54,9 @@ import numpy as np
 from scipy.optimize import linprog
 
 from planning.approach import JawGeometry
-from planning.contacts import RAY_HIT, RAY_START_INSIDE, cast_rays
-from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE
-from planning.load import FEASIBILITY_SLACK, feasible_2d
+from planning.contacts import cast_rays
+from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE, RAY_HIT, RAY_START_INSIDE
+from planning.holding import FEASIBILITY_SLACK, feasible_2d
 from planning.mesh import PreparedObject
 from planning.quality import tangent_basis
 

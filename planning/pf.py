@@ -11,7 +11,7 @@ from scipy.stats import norm
 from planning.approach import JawGeometry, clear_of
 from planning.contacts import jaw_contacts
 from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE, GraspSet, find_contacts
-from planning.load import load_cases, object_loads, resists_load
+from planning.holding import load_cases, object_loads, resists_load
 from planning.mesh import PreparedObject
 from planning.noise import Draws, NoiseModel, draws_for_grasps, perturbed_grasp_in_object
 from planning.pads import cast_pads, pad_grid, pads_resist_load, seat_pads

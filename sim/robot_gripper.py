@@ -17,7 +17,7 @@ What is read from the URDF:
   ``velocity`` the closing speed unless the profile sets them (robot files often carry
   placeholders: the Franka's says 20 N, the hand's datasheet 70 N continuous).
 * the collision geometry (meshes with scale and origin, or primitives, read by
-  planning.robot_files) of the hand link and of every link fixed to it (the palm), and
+  planning.files.robots) of the hand link and of every link fixed to it (the palm), and
   of each finger link and the links fixed to it, placed by the joints;
 * the links' masses (``<inertial><mass>``), summed per body.
 * the grasp centre: ``tcp_link``'s origin (a link fixed to the hand); without it, the
@@ -62,7 +62,7 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from planning.errors import MeshError
-from planning.robot_files import _origin, _urdf_piece
+from planning.files.robots import urdf_origin, urdf_piece
 from sim.gripper import GripperError, GripperSpec, Inertial, RobotHand
 
 log = logging.getLogger(__name__)
@@ -175,7 +175,7 @@ def _parse(path: Path) -> tuple[dict[str, ET.Element], list[_Joint], str]:
         where = f"joint {j.get('name')!r}"
         get = (lambda key, default: float(limit.get(key, default))) if limit is not None else (lambda key, default: default)
         joints.append(_Joint(j.get("name", "?"), j.get("type", "fixed"), parent.get("link"), child.get("link"),
-                             _origin(j.find("origin"), where, path), axis / norm if norm > 0 else axis,
+                             urdf_origin(j.find("origin"), where, path), axis / norm if norm > 0 else axis,
                              get("lower", 0.0), get("upper", 0.0), get("effort", 0.0), get("velocity", 0.0)))
     return links, joints, root.get("name", path.stem)
 
@@ -206,8 +206,8 @@ def _collision_meshes(path: Path, links: dict[str, ET.Element], poses: dict[str,
             geom = elem.find("geometry")
             if geom is None:
                 raise GripperError(f"{path}: {where}: no <geometry>")
-            piece = _urdf_piece(geom, where, path, [])
-            piece.apply_transform(pose @ _origin(elem.find("origin"), where, path))
+            piece = urdf_piece(geom, where, path, [])
+            piece.apply_transform(pose @ urdf_origin(elem.find("origin"), where, path))
             meshes.append(piece)
     return meshes
 

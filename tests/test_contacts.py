@@ -7,9 +7,8 @@ import pytest
 import trimesh
 
 from experiments.objects import pybullet_data_path
-from planning.contacts import (RAY_HIT, cast_rays, first_hits, first_hits_reference,
-                               jaw_contacts, mesh_contacts)
-from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE, AntipodalConfig, sample_antipodal
+from planning.contacts import cast_rays, first_hits, first_hits_reference, jaw_contacts, mesh_contacts
+from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE, RAY_HIT, AntipodalConfig, sample_antipodal
 from planning.mesh import PrepareConfig, prepare_file, prepare_mesh
 from planning.sdf import SdfConfig
 

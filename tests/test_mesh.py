@@ -11,7 +11,8 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from experiments.objects import pybullet_data_path
-from planning.mesh import (MeshError, PrepareConfig, clean, load_object, load_prepared, prepare_file,
+from planning.files.load import load_object
+from planning.mesh import (MeshError, PrepareConfig, clean, load_prepared, prepare_file,
                            prepare_mesh, save_prepared)
 from planning.sdf import SdfConfig
 

@@ -9,7 +9,7 @@ from scipy.spatial import ConvexHull
 
 from planning.approach import JawGeometry
 from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE, grasp_poses
-from planning.load import load_cases, object_loads
+from planning.holding import load_cases, object_loads
 from planning.mesh import PrepareConfig, prepare_mesh
 from planning.noise import NoiseModel, draws_for_grasps, perturbed_grasp_in_object
 from planning.pads import (cast_pads, lattice_directions, pad_grid, pads_resist_load, pads_resist_load_lp, seat,

@@ -83,7 +83,7 @@ def test_same_seed_same_labels(bunny):
 # -- every predictor on the same draws -----------------------------------------------------------
 
 from planning.contacts import mesh_contacts  # noqa: E402
-from planning.load import load_cases, object_loads, resists_load_lp  # noqa: E402
+from planning.holding import load_cases, object_loads, resists_load_lp  # noqa: E402
 from planning.noise import nominal_draws, perturbed_grasp_in_object  # noqa: E402
 from planning.pads import cast_pads, pad_grid, pads_resist_load_lp, seat_pads  # noqa: E402
 from planning.pf import PredictorConfig, evaluate_predictors, summarise_predictors  # noqa: E402

@@ -26,7 +26,8 @@ import numpy as np
 from experiments.db_build import ObjectSelection, select_objects
 from planning.corpus import generate
 from planning.database import DatabaseConfig, build_entry, write_part
-from planning.mesh import PrepareConfig, load_mesh, prepare_mesh
+from planning.files.load import load_mesh
+from planning.mesh import PrepareConfig, prepare_mesh
 from planning.sdf import SdfConfig
 from planning.shape.mvcnn import MVCNN, pooled_features
 from planning.shape.views import dequantise, render_views, render_views_reference

@@ -33,7 +33,7 @@ from experiments.label import LabelConfig, label_object  # noqa: E402
 from experiments.objects import load_manifest  # noqa: E402
 from planning.contacts import first_hits, first_hits_reference, jaw_contacts  # noqa: E402
 from planning.grasp import CONTACT_OK, AntipodalConfig, sample_antipodal  # noqa: E402
-from planning.load import load_cases, object_loads, resists_load, resists_load_lp  # noqa: E402
+from planning.holding import load_cases, object_loads, resists_load, resists_load_lp  # noqa: E402
 from planning.mesh import PrepareConfig, prepare_file, prepare_mesh  # noqa: E402
 from planning.noise import NoiseModel, draws_for_grasps, perturbed_grasp_in_object, stream_seed  # noqa: E402
 from planning.pads import cast_pads, pad_grid, pads_resist_load, pads_resist_load_lp, seat, seat_lp, seat_pads  # noqa: E402

@@ -11,7 +11,7 @@ from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_exec
                                     positive_int, relative, reporter)
 from experiments.config import apply_overrides, build, load_toml
 from experiments.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
-from planning.mesh import GEOMETRY_KINDS
+from planning.files.meshes import GEOMETRY_KINDS
 from planning.units import UNIT_CHOICES
 from sim.gripper import DEFAULT_GRIPPER, available_grippers
 

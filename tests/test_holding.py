@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
-from planning.load import feasible_2d, load_cases, object_loads, resists_load, resists_load_lp
+from planning.holding import feasible_2d, load_cases, object_loads, resists_load, resists_load_lp
 from planning.quality import GRAVITY, friction_cone, holding_force
 
 MASS = 0.16                      # kg, the box fixture at 1000 kg/m^3

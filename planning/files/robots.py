@@ -35,7 +35,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from planning.errors import MeshError
-from planning.mesh import GEOMETRY_KINDS, concatenate, read_mesh_file
+from planning.files.meshes import GEOMETRY_KINDS, LoadedObject, concatenate, read_mesh_file
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,7 @@ def _floats(text: str | None, count: int, default: float, where: str, path: Path
     return values
 
 
-def _origin(elem: ET.Element | None, where: str, path: Path) -> np.ndarray:
+def urdf_origin(elem: ET.Element | None, where: str, path: Path) -> np.ndarray:
     """The (4, 4) pose of a URDF <origin> (xyz m, rpy rad: fixed-axis roll, pitch, yaw)."""
     pose = np.eye(4)
     if elem is None:
@@ -144,7 +144,7 @@ def _resolve_urdf_file(filename: str, urdf: Path) -> Path:
     return p if p.is_absolute() else urdf.parent / p
 
 
-def _urdf_piece(geom: ET.Element, where: str, path: Path, files: list[Path]) -> trimesh.Trimesh:
+def urdf_piece(geom: ET.Element, where: str, path: Path, files: list[Path]) -> trimesh.Trimesh:
     """One <geometry> element as a mesh in its element's frame; mesh files read are appended to files."""
     shapes = [c for c in geom if c.tag in ("mesh", "box", "cylinder", "sphere", "capsule")]
     if len(shapes) != 1:
@@ -232,7 +232,7 @@ def load_urdf(path: str | Path, geometry: str = "visual") -> RobotGeometry:
         if parent is None or child is None:
             raise MeshError(path, f"joint {joint.get('name', '?')!r} needs <parent> and <child>")
         name = f"joint {joint.get('name', '?')!r}"
-        children.setdefault(parent.get("link"), []).append((child.get("link"), _origin(joint.find("origin"), name, path)))
+        children.setdefault(parent.get("link"), []).append((child.get("link"), urdf_origin(joint.find("origin"), name, path)))
         child_names.add(child.get("link"))
     roots = [name for name in links if name not in child_names]
     if len(roots) != 1:
@@ -264,8 +264,8 @@ def load_urdf(path: str | Path, geometry: str = "visual") -> RobotGeometry:
             geom = elem.find("geometry")
             if geom is None:
                 raise MeshError(path, f"{where}: no <geometry>")
-            piece = _urdf_piece(geom, where, path, files)
-            piece.apply_transform(poses[name] @ _origin(elem.find("origin"), where, path))
+            piece = urdf_piece(geom, where, path, files)
+            piece.apply_transform(poses[name] @ urdf_origin(elem.find("origin"), where, path))
             pieces.append(piece)
     mass = sum(float(m.get("value", 0.0)) for link in links.values()
                for m in link.findall("inertial/mass"))
@@ -402,3 +402,23 @@ def load_mjcf(path: str | Path, geometry: str = "visual") -> RobotGeometry:
     if len(bodies) > 1:
         notes.append(f"geoms of {len(bodies)} bodies merged in the frame of body {model.body(body).name!r}")
     return RobotGeometry(mesh, len(pieces), tuple(notes), tuple(dict.fromkeys(files)))
+
+
+def _load_urdf(path: Path, geometry: str) -> LoadedObject:
+    geom = load_urdf(path, geometry)
+    return LoadedObject(geom.mesh, "m", geom.notes, (path, *geom.files))
+
+
+def _load_mjcf(path: Path, geometry: str) -> LoadedObject:
+    geom = load_mjcf(path, geometry)
+    return LoadedObject(geom.mesh, "m", geom.notes, (path, *geom.files))
+
+
+def _load_xml(path: Path, geometry: str) -> LoadedObject:
+    if not is_mjcf(path):
+        raise MeshError(path, "an .xml file that is not MJCF (its root element is not <mujoco>)")
+    return _load_mjcf(path, geometry)
+
+
+# Both formats are metres by specification.
+LOADERS = {".urdf": _load_urdf, ".xml": _load_xml, ".mjcf": _load_mjcf}

@@ -1,4 +1,4 @@
-"""Load-aware wrench resistance (Dex-Net 2.0): can two contacts carry the object's load?
+"""Holding a load (Dex-Net 2.0's wrench resistance): can two contacts carry the object's weight and the lift?
 
 Force closure asks whether the contacts could resist *some* multiple of every
 wrench; a gripper squeezes with a bounded force, so a grasp in force closure
