@@ -38,7 +38,7 @@ from planning.pf import (DrawOutcomes, DrawPredictions, PFEstimate, PredictorCon
 from planning.quality import FrictionModel, grip_force_for
 from sim.config import SimConfig
 from sim.trial import lift_peak_acceleration
-from sim.gripper import DEFAULT_GRIPPER, load_gripper
+from sim.gripper_profiles import DEFAULT_GRIPPER, load_gripper
 
 log = logging.getLogger(__name__)
 # The chunk folders the label stage writes (label_objects last: it marks an object done).

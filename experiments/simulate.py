@@ -29,7 +29,8 @@ from experiments.store import RunStore
 from planning.mesh import load_prepared
 from sim.assets import collision_assets
 from sim.config import DecompositionConfig, SimConfig
-from sim.gripper import GripperError, load_gripper
+from sim.gripper import GripperError
+from sim.gripper_profiles import load_gripper
 from sim.session import ENGINES, SimTask, run_task
 from sim.trial import OUTCOMES, STAGES
 

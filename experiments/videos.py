@@ -31,7 +31,8 @@ from planning.mesh import load_prepared
 from planning.noise import draws_for_grasps, nominal_draws
 from sim.assets import collision_assets
 from sim.config import SimConfig
-from sim.gripper import check_width, load_gripper
+from sim.gripper import check_width
+from sim.gripper_profiles import load_gripper
 from sim.session import open_session
 from sim.video import Film, VideoConfig, film_trial, side_by_side, title_card, write_mp4
 

@@ -35,7 +35,8 @@ from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import SimConfig
 from sim.engine import Engine, invert
-from sim.gripper import GripperSpec, load_gripper
+from sim.gripper import GripperSpec
+from sim.gripper_profiles import load_gripper
 from sim.session import open_session
 from sim.trial import HELD, TrialOutcome, lift_peak_acceleration
 

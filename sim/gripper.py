@@ -17,7 +17,8 @@ so a closed grasp squeezes with ``grip_force`` per finger.
 The planning side must use the same jaw opening: ``PrepareConfig.gripper_width``
 and ``GraspSet.width`` equal ``max_opening`` (see :func:`check_width`).
 
-A profile can also come from a robot file (sim.robot_gripper): a TOML profile
+Profiles are found and read by sim.gripper_profiles: a box profile's TOML (read here,
+:func:`box_gripper`), or a robot file (sim.robot_gripper): a TOML profile
 with ``urdf = ...`` and the hand's link names, or a .urdf path. Its hand and
 fingers are then convex pieces of the links' collision geometry
 (``GripperSpec.robot``), and the planner checks the boxes that bound them.
@@ -29,7 +30,6 @@ option: flat pads (the profile's) or small rigid spheres on the jaw line.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -38,8 +38,6 @@ import numpy as np
 
 from planning.approach import DEFAULT_APPROACH_STANDOFF, Box, JawGeometry
 
-GRIPPER_DIR = Path(__file__).resolve().parent.parent / "assets" / "grippers"
-DEFAULT_GRIPPER = "pr2"
 # Openings that differ by less than this (m) are the same gripper.
 WIDTH_TOLERANCE = 1e-6
 
@@ -227,34 +225,9 @@ class GripperSpec:
                          0.5 * self.pad_size[2] - self.palm_clearance])
 
 
-def available_grippers(folder: Path = GRIPPER_DIR) -> list[str]:
-    """Names of the bundled gripper profiles."""
-    return sorted(p.stem for p in Path(folder).glob("*.toml"))
-
-
-def load_gripper(name_or_path: str | Path = DEFAULT_GRIPPER, folder: Path = GRIPPER_DIR) -> GripperSpec:
-    """A gripper spec by profile name (assets/grippers/<name>.toml), from a TOML file path, or from a
-    URDF file path (its hand and finger links: sim.robot_gripper). A TOML profile with a ``urdf`` key
-    is a robot-file profile (sim.robot_gripper.load_robot_profile).
-
-    Raises GripperError naming the file for a missing profile, bad TOML, an
-    unknown key or a bad value.
-    """
-    text = str(name_or_path)
-    if text.lower().endswith(".urdf"):
-        from sim.robot_gripper import gripper_from_urdf
-        return gripper_from_urdf(Path(text))
-    path = Path(text) if text.endswith(".toml") else Path(folder) / f"{text}.toml"
-    if not path.is_file():
-        raise GripperError(f"{path}: no such gripper profile (bundled: {', '.join(available_grippers(folder))})")
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise GripperError(f"{path}: not valid TOML ({exc})") from None
-    if "urdf" in data:
-        from sim.robot_gripper import load_robot_profile
-        return load_robot_profile(path, data)
+def box_gripper(path: Path, data: dict) -> GripperSpec:
+    """The spec of a box profile: the table ``data`` read from the TOML file ``path``.
+    Raises GripperError naming the file for an unknown key, a missing key or a bad value."""
     known = set(GripperSpec.__dataclass_fields__) - {"robot"}
     unknown = sorted(set(data) - known)
     if unknown:

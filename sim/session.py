@@ -27,7 +27,8 @@ from planning.quality import grip_force_for
 from sim.assets import CollisionAssets, collision_assets
 from sim.config import SimConfig
 from sim.engine import Engine
-from sim.gripper import GripperSpec, check_width, load_gripper
+from sim.gripper import GripperSpec, check_width
+from sim.gripper_profiles import load_gripper
 from sim.trial import FrameHook, TrialOutcome, run_trial
 
 ENGINES = ("mujoco", "pybullet")

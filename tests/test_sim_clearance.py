@@ -16,7 +16,7 @@ from planning.pf import evaluate_draws
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import DecompositionConfig, SimConfig
-from sim.gripper import load_gripper
+from sim.gripper_profiles import load_gripper
 from sim.session import open_session
 from sim.trial import OUTCOME_CODES, START_IN_COLLISION
 

@@ -16,7 +16,8 @@ from planning.mesh import PrepareConfig, prepare_mesh
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import SimConfig
-from sim.gripper import GripperError, load_gripper
+from sim.gripper import GripperError
+from sim.gripper_profiles import load_gripper
 from sim.session import open_session
 from sim.trial import DROPPED, HELD
 

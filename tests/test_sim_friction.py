@@ -16,7 +16,7 @@ import pytest
 from sim.assets import collision_assets
 from sim.calibration import calibration_cube, slide_distance
 from sim.config import SimConfig
-from sim.gripper import load_gripper
+from sim.gripper_profiles import load_gripper
 from sim.session import make_engine
 
 TOLERANCE_DEG = 3.0

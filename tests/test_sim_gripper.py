@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from sim.gripper import GripperError, available_grippers, check_width, load_gripper
+from sim.gripper import GripperError, check_width
+from sim.gripper_profiles import available_grippers, load_gripper
 
 
 def test_bundled_profiles_have_their_openings():

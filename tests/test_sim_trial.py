@@ -21,7 +21,8 @@ from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import ProtocolConfig, SimConfig
 from sim.engine import Engine, EngineState
-from sim.gripper import GripperError, load_gripper
+from sim.gripper import GripperError
+from sim.gripper_profiles import load_gripper
 from sim.session import SimTask, TrialBatch, open_session, run_task
 from sim.trial import DROPPED, HELD, MISSED, OUTCOMES, STAGES, START_IN_COLLISION, UNSTABLE, run_trial
 

@@ -14,7 +14,7 @@ from planning.mesh import PrepareConfig, prepare_mesh
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import SimConfig
-from sim.gripper import load_gripper
+from sim.gripper_profiles import load_gripper
 from sim.session import ENGINES, make_engine
 
 CONFIG = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "contact_settings.toml"

@@ -24,7 +24,7 @@ from planning.mesh import PrepareConfig, prepare_file
 from planning.noise import NoiseModel, draws_for_grasps
 from sim.assets import collision_assets
 from sim.config import SimConfig
-from sim.gripper import load_gripper
+from sim.gripper_profiles import load_gripper
 from sim.session import ENGINES, open_session
 from sim.trial import OUTCOMES
 

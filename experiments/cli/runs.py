@@ -13,7 +13,7 @@ from experiments.config import apply_overrides, build, load_toml
 from experiments.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
 from planning.files.meshes import GEOMETRY_KINDS
 from planning.units import UNIT_CHOICES
-from sim.gripper import DEFAULT_GRIPPER, available_grippers
+from sim.gripper_profiles import DEFAULT_GRIPPER, available_grippers
 
 
 def _print_failures(result) -> None:
