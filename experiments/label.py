@@ -35,7 +35,8 @@ from planning.mesh import PrepareConfig, PreparedObject, prepare_file, save_prep
 from planning.noise import NOISE_CONDITIONS, NoiseModel, draws_for_grasps, stream_seed
 from planning.pf import (DrawOutcomes, DrawPredictions, PFEstimate, PredictorConfig, evaluate_predictors,
                          gripper_clearance, summarise, summarise_predictors)
-from planning.quality import FrictionModel, grip_force_for
+from planning.grip import GripForce
+from planning.quality import FrictionModel
 from sim.config import SimConfig
 from sim.trial import lift_peak_acceleration
 from sim.gripper_profiles import DEFAULT_GRIPPER, load_gripper
@@ -65,10 +66,8 @@ class LabelConfig:
         the gripper frame convention ("center", "franka_hand"; "" = what the file says, or
         its format's default) and what to do with widths other than the gripper's opening
         ("exact": refuse; "opening": evaluate from the full opening).
-    grip_force_mode, grip_force_multiple, grip_force: the grip force the load-aware and pad
-        predictors assume, the simulators' rule (sim.config.SimConfig): "relative", the
-        multiple of m g / (2 mu_mean) capped at the gripper's maximum
-        (planning.quality.grip_force_for), or "absolute", grip_force N (None: the maximum).
+    grip: how hard the gripper squeezes (planning.grip.GripForce): the force the load-aware
+        and pad predictors assume, and the one the simulations of these labels squeeze with.
     predictors: every analytic predictor (planning.pf.PredictorConfig): the contact method
         ("mesh", exact, by default; "sdf", the paper's marcher), the soft-finger models, the
         load and pad predictors; its jaws, grip force cap and lift acceleration come from
@@ -84,9 +83,7 @@ class LabelConfig:
     noise_conditions: tuple[str, ...] = ("full",)
     grasp_frame: str = ""
     grasp_width_policy: str = "exact"
-    grip_force_mode: str = "relative"
-    grip_force_multiple: float = 1.5
-    grip_force: float | None = None
+    grip: GripForce = field(default_factory=GripForce)
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
     noise: NoiseModel = field(default_factory=NoiseModel)
@@ -100,10 +97,6 @@ class LabelConfig:
             raise ValueError(f"confidence must be in (0, 1), got {self.confidence}")
         if "paper" not in self.predictors.soft_fingers:
             raise ValueError("predictors.soft_fingers must include 'paper': P_F is the paper's model")
-        if self.grip_force_mode not in ("relative", "absolute"):
-            raise ValueError(f"grip_force_mode must be 'relative' or 'absolute', got {self.grip_force_mode!r}")
-        if not self.grip_force_multiple > 0 or (self.grip_force is not None and not self.grip_force > 0):
-            raise ValueError("grip_force_multiple and grip_force must be positive")
         unknown = sorted(set(self.noise_conditions) - set(NOISE_CONDITIONS))
         if self.grasp_frame and self.grasp_frame not in FRAMES:
             raise ValueError(f"grasp_frame must be one of {', '.join(FRAMES)} (or empty), got {self.grasp_frame!r}")
@@ -120,18 +113,16 @@ class LabelConfig:
 
     def for_simulation(self, settings: SimConfig) -> "LabelConfig":
         """This config planned for what ``settings`` simulates: the gripper's opening, its pad and palm
-        boxes swept over the approach, the grip-force rule (its maximum as the predictors' cap) and
-        the lift's acceleration. Raises GripperError for a bad gripper profile."""
+        boxes swept over the approach, and the lift's acceleration. Raises GripperError for a bad
+        gripper profile."""
         spec = load_gripper(settings.gripper)
         timing = settings.timing
         jaws = spec.jaw_geometry(timing.approach_standoff if timing.approach else 0.0)
         return dataclasses.replace(
-            self, gripper=settings.gripper, grip_force_mode=settings.grip_force_mode,
-            grip_force_multiple=settings.grip_force_multiple, grip_force=settings.grip_force,
+            self, gripper=settings.gripper,
             prepare=dataclasses.replace(self.prepare, gripper_width=spec.max_opening),
             sampler=dataclasses.replace(self.sampler, jaws=jaws),
-            predictors=dataclasses.replace(self.predictors, jaws=jaws, grip_force=spec.grip_force,
-                                           lift_acceleration=lift_peak_acceleration(timing)))
+            predictors=dataclasses.replace(self.predictors, jaws=jaws, lift_acceleration=lift_peak_acceleration(timing)))
 
     def noise_model(self, condition: str) -> NoiseModel:
         """The noise model of one of the run's noise conditions."""
@@ -139,11 +130,7 @@ class LabelConfig:
 
     def predictor_config(self, obj: PreparedObject) -> PredictorConfig:
         """The predictors' settings for one object: the grip force the simulators squeeze it with."""
-        cap = self.predictors.grip_force
-        if self.grip_force_mode == "relative":
-            force = grip_force_for(obj.mass.mass, self.noise.friction_mean, self.grip_force_multiple, cap)
-        else:
-            force = self.grip_force or cap
+        force = self.grip.newtons(obj.mass.mass, self.noise.friction_mean, load_gripper(self.gripper).grip_force)
         return dataclasses.replace(self.predictors, grip_force=force)
 
 

@@ -180,7 +180,7 @@ def simulation_tasks(store: RunStore, label: LabelConfig, config: SimulationConf
                         config=sim_config, object_id=name,
                         centers=grasp_set.centers, axes=grasp_set.axes, approaches=grasp_set.approaches,
                         width=grasp_set.width, grasp_ids=chosen, draw_ids=draw_ids, noise=label.noise_model(noise),
-                        seed=label.seed)
+                        seed=label.seed, grip=label.grip)
                     # The full-noise condition keeps the ids of runs that had one condition only.
                     suffix = "" if noise == "full" else f"__{noise}"
                     tasks.append(Task(f"{name}__{engine}__{variant}__{protocol}__{block:04d}{suffix}", simulate_block,

@@ -101,10 +101,9 @@ def load_sweep_config(path: str | Path | None, overrides: list[str]) -> tuple[Sw
                           "in a sweep; set simulation.settings.gripper instead")
     config = build(SweepConfig, mapping)
     settings = default_settings(config.simulation)
-    for key in ("gripper", "grip_force_mode", "grip_force_multiple", "grip_force"):
-        if key in planned and planned[key] != getattr(settings, key):
-            raise ConfigError(f"label.{key} ({planned[key]!r}) differs from simulation.settings.{key} "
-                              f"({getattr(settings, key)!r}); a sweep plans for what it simulates: set only the latter")
+    if "gripper" in planned and planned["gripper"] != settings.gripper:
+        raise ConfigError(f"label.gripper ({planned['gripper']!r}) differs from simulation.settings.gripper "
+                          f"({settings.gripper!r}); a sweep plans for what it simulates: set only the latter")
     config = dataclasses.replace(config, label=config.label.for_simulation(settings))
     variant_configs(config.simulation)       # every simulation variant must build, before any work starts
     return config, base
@@ -196,9 +195,6 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
             log.warning("the labels' clearance check swept an approach of %.0f mm, the simulation's is %.0f mm: "
                         "grasps the labels call clear may start in collision", 1e3 * label.sampler.jaws.approach_standoff,
                         1e3 * planned.sampler.jaws.approach_standoff)
-        rule = ("grip_force_mode", "grip_force_multiple", "grip_force")
-        if any(getattr(planned, k) != getattr(label, k) for k in rule):
-            log.warning("the labels' load predictors assumed another grip force than the simulation squeezes with")
         pinned["simulation"] = simulation.pinned()
     stages: dict[str, StageResult] = {}
     defaults = {"label": {"config": to_dict(LabelConfig())}, "selection": to_dict(SelectionConfig()),

@@ -154,7 +154,8 @@ def _film(run: Path, name: str, grasp_id: int, draw: int | None, engine: str, se
     assets = collision_assets(obj, cache_dir, settings.decomposition)
     friction = float(d.friction[0, 0])
     header = _header(run, match.iloc[0], draw, friction, noise)
-    with open_session(engine, obj, assets, settings, visual=True, friction_mean=label.noise.friction_mean) as session:
+    with open_session(engine, obj, assets, settings, visual=True, grip=label.grip,
+                      friction_mean=label.noise.friction_mean) as session:
         return film_trial(session, grasp, d.object_pose[0, 0], d.gripper_offset[0, 0], friction, video, header)
 
 

@@ -183,7 +183,7 @@ class PredictorConfig:
         kappa = (2/3) mu a at each draw's friction (the coupled model, the load
         predictor, the pads' least torsion and epsilon), as in both simulators.
     grip_force: the normal force each finger can press with (N); set it per
-        object as the simulators do (planning.quality.grip_force_for).
+        object as the simulators do (planning.grip.GripForce).
     lift_acceleration: the largest upward acceleration of the lift (m/s^2),
         added to gravity (a minimum-jerk lift of height h at peak speed v peaks
         at 5.77 h / T^2 with T = 1.875 h / v).

@@ -545,20 +545,3 @@ def _epsilon_face_pairs(facets: int) -> tuple[np.ndarray, np.ndarray]:
 # -- the load a grasp must carry (shared by the load-aware predictor and both simulators) -----------
 
 GRAVITY = 9.81  # m/s^2, world -z
-
-
-def holding_force(mass: float, friction: float, acceleration: float = 0.0) -> float:
-    """Grip force (N) per finger at which two opposed pads squeezing through the centre of mass
-    just carry the object's weight by friction: m (g + a) / (2 mu), with a (m/s^2) the largest
-    upward acceleration of the lift. Infinite at zero friction."""
-    if friction <= 0:
-        return float("inf")
-    return float(mass * (GRAVITY + acceleration) / (2.0 * friction))
-
-
-def grip_force_for(mass: float, friction_mean: float, multiple: float, max_force: float) -> float:
-    """The grip force (N) per finger a trial squeezes with when it is set relative to the object:
-    ``multiple`` times m g / (2 mu_mean), capped at the gripper's ``max_force``."""
-    if not (multiple > 0 and max_force > 0):
-        raise ValueError(f"grip force multiple and maximum must be positive, got {multiple}, {max_force}")
-    return float(min(max_force, multiple * holding_force(mass, friction_mean)))

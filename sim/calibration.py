@@ -11,7 +11,7 @@ friction and the grip force; sim.trial runs the protocol):
   its centre of mass from above ("top": gravity along the pads' length) or from
   the side ("side": gravity across the pads' width), and lifted by the lift
   protocol. Two pads squeezing with F each carry it while 2 mu F >= m (g + a),
-  a = the lift's peak acceleration (planning.quality.holding_force). The grip
+  a = the lift's peak acceleration (planning.grip.holding_force). The grip
   force is bisected for the smallest force that is held (sim.trial's success
   criterion), and the slip and rotation are measured at stated multiples of the
   prediction. The ratio threshold / prediction is the engine's calibration.
@@ -30,7 +30,7 @@ import trimesh
 
 from planning.grasp import Grasp, GraspSet
 from planning.mesh import PrepareConfig, PreparedObject, prepare_mesh
-from planning.quality import holding_force
+from planning.grip import holding_force
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import SimConfig
@@ -193,7 +193,7 @@ def calibrate(engines: tuple[str, ...] | list[str] = ("mujoco", "pybullet"),
 
     A box (BOX_SIZE, ``mass`` kg) is grasped through its centre of mass by ``config``'s gripper and
     lifted by the lift protocol of ``config.timing`` at object-finger friction ``friction``, the grip
-    force set directly (any grip_force_mode of the config is ignored). cache_dir: where the box's
+    force set directly. cache_dir: where the box's
     collision assets go (default: a temporary folder). Typed rows; nothing is printed.
     """
     lift = dataclasses.replace(config, protocol="lift")

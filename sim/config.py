@@ -14,7 +14,6 @@ from typing import Literal
 from planning.approach import DEFAULT_APPROACH_STANDOFF
 
 Protocol = Literal["lift", "shake", "pull"]
-GripForceMode = Literal["relative", "absolute"]
 Fingertips = Literal["pads", "spheres"]
 
 
@@ -239,11 +238,6 @@ class SimConfig:
     friction; each engine's torsional coefficient is (2/3) mu a, the
     "coupled" soft-finger model of planning.quality at the same radius;
     with MuJoCo's condim 6, rolling friction is a / 4 (m, see rolling_coefficient).
-    grip_force_mode: "relative" (default): each finger squeezes with
-    grip_force_multiple times m g / (2 mu_mean), the force at which two pads
-    through the centre of mass just carry the weight at the noise model's mean
-    friction (planning.quality.grip_force_for), capped at the gripper's
-    grip_force; "absolute": grip_force N per finger (None: the gripper's maximum).
     fingertips: "pads" (the profile's flat pads) or "spheres": each finger touches
     the object only with a rigid sphere of fingertip_radius (m) on the jaw line,
     its innermost point at the pad's face (the opening is the same), so each
@@ -254,9 +248,6 @@ class SimConfig:
     protocol: Protocol = "lift"
     gripper: str = "pr2"
     torsion_patch_radius: float = 0.005
-    grip_force_mode: GripForceMode = "relative"
-    grip_force_multiple: float = 1.5
-    grip_force: float | None = None
     fingertips: Fingertips = "pads"
     fingertip_radius: float = 0.004
     timing: ProtocolConfig = field(default_factory=ProtocolConfig)
@@ -269,12 +260,6 @@ class SimConfig:
             raise ValueError(f"protocol must be 'lift', 'shake' or 'pull', got {self.protocol!r}")
         if self.torsion_patch_radius < 0:
             raise ValueError(f"torsion_patch_radius must be non-negative, got {self.torsion_patch_radius}")
-        if self.grip_force_mode not in ("relative", "absolute"):
-            raise ValueError(f"grip_force_mode must be 'relative' or 'absolute', got {self.grip_force_mode!r}")
-        if not self.grip_force_multiple > 0:
-            raise ValueError(f"grip_force_multiple must be positive, got {self.grip_force_multiple}")
-        if self.grip_force is not None and not self.grip_force > 0:
-            raise ValueError(f"grip_force must be positive (N per finger), got {self.grip_force}")
         if self.fingertips not in ("pads", "spheres"):
             raise ValueError(f"fingertips must be 'pads' or 'spheres', got {self.fingertips!r}")
         if not self.fingertip_radius > 0:

@@ -23,7 +23,7 @@ from planning.approach import clear_of
 from planning.grasp import Grasp, GraspSet
 from planning.mesh import PreparedObject, load_prepared
 from planning.noise import Draws, NoiseModel, draws_for_grasps
-from planning.quality import grip_force_for
+from planning.grip import GripForce
 from sim.assets import CollisionAssets, collision_assets
 from sim.config import SimConfig
 from sim.engine import Engine
@@ -87,30 +87,29 @@ class TrialBatch:
                    start_overlap=grid(lambda o: o.start_overlap, float), phase=grid(lambda o: o.phase, object))
 
 
-def session_grip_force(config: SimConfig, spec: GripperSpec, mass: float, friction_mean: float | None) -> float:
-    """The grip force (N per finger) trials of an object of ``mass`` (kg) squeeze with under ``config``:
-    relative, grip_force_multiple m g / (2 friction_mean) capped at the gripper's maximum; or absolute."""
-    if config.grip_force_mode == "absolute":
-        return float(spec.grip_force if config.grip_force is None else config.grip_force)
-    if friction_mean is None:
-        raise ValueError("grip_force_mode 'relative' sets the grip force from the noise model's mean friction: "
-                         "pass friction_mean (or use grip_force_mode = 'absolute')")
-    return grip_force_for(mass, friction_mean, config.grip_force_multiple, spec.grip_force)
+def session_grip_force(grip: GripForce, spec: GripperSpec, mass: float, friction_mean: float | None) -> float:
+    """The grip force (N per finger) trials of an object of ``mass`` (kg) squeeze with under ``grip``
+    with this gripper; the relative rule needs the noise model's mean friction."""
+    if grip.mode == "relative" and friction_mean is None:
+        raise ValueError("a relative grip force is set from the noise model's mean friction: pass friction_mean "
+                         "(or use an absolute grip force)")
+    return grip.newtons(mass, friction_mean or 0.0, spec.grip_force)
 
 
 class Session:
     """One engine, one object, many trials. The gripper comes from config.gripper and must open to the
-    width the grasps were planned for (GripperError otherwise). friction_mean: the noise model's mean
-    friction, which a relative grip force (the default) is set from; ``grip_force`` is then the force
+    width the grasps were planned for (GripperError otherwise). grip: the grip-force rule (the label's);
+    friction_mean: the noise model's mean friction, which a relative grip force (the default) is set
+    from; ``grip_force`` is then the force
     every trial of this session squeezes with (N per finger)."""
 
     def __init__(self, engine: str, obj: PreparedObject, assets: CollisionAssets, config: SimConfig,
-                 visual: bool = False, friction_mean: float | None = None):
+                 visual: bool = False, grip: GripForce = GripForce(), friction_mean: float | None = None):
         self.spec = load_gripper(config.gripper)
         check_width(self.spec, obj.gripper_width, f"object {obj.name!r}")
         self.obj = obj
         self.config = config
-        self.grip_force = session_grip_force(config, self.spec, obj.mass.mass, friction_mean)
+        self.grip_force = session_grip_force(grip, self.spec, obj.mass.mass, friction_mean)
         # The start check uses the planner's geometry and function (planning.approach), on the boxes at
         # one pose: the label's per-draw clearance sweeps the same boxes over the whole approach.
         self._jaws = self.spec.jaw_geometry().at_pose()
@@ -135,9 +134,10 @@ class Session:
                          self.config, self.obj.mass.mass, force, self.start_clear, com=self.obj.mass.com,
                          on_tick=on_tick, stop_early=stop_early)
 
-    def run_draws(self, grasps: GraspSet, draws: Draws,
-                  progress: Callable[[int], None] | None = None) -> TrialBatch:
-        """Every grasp k (K) under each of its draws i (draws shape (K, M)); progress(1) after each trial."""
+    def run_draws(self, grasps: GraspSet, draws: Draws, progress: Callable[[int], None] | None = None,
+                  grip_force: float | None = None) -> TrialBatch:
+        """Every grasp k (K) under each of its draws i (draws shape (K, M)); progress(1) after each trial;
+        grip_force (N) overrides the session's."""
         k, m = draws.shape
         if k != len(grasps):
             raise ValueError(f"{len(grasps)} grasps but draws for {k}")
@@ -146,7 +146,7 @@ class Session:
             row = []
             for b in range(m):
                 row.append(self.run(grasps[a], draws.object_pose[a, b], draws.gripper_offset[a, b],
-                                    draws.friction[a, b]))
+                                    draws.friction[a, b], grip_force=grip_force))
                 if progress:
                     progress(1)
             rows.append(row)
@@ -158,9 +158,10 @@ class Session:
 
 @contextmanager
 def open_session(engine: str, obj: PreparedObject, assets: CollisionAssets, config: SimConfig,
-                 visual: bool = False, friction_mean: float | None = None) -> Iterator[Session]:
+                 visual: bool = False, grip: GripForce = GripForce(),
+                 friction_mean: float | None = None) -> Iterator[Session]:
     """A Session (see Session) that is closed on exit."""
-    session = Session(engine, obj, assets, config, visual, friction_mean)
+    session = Session(engine, obj, assets, config, visual, grip, friction_mean)
     try:
         yield session
     finally:
@@ -174,7 +175,7 @@ class SimTask:
     prepared: the folder written by planning.mesh.save_prepared; centers, axes,
     approaches (K, 3) and width (m): the grasps; grasp_ids (K,) and draw_ids
     (M,): which draws (with noise and seed, and object_id the name the label
-    run keyed the draws by).
+    run keyed the draws by); grip: the grip-force rule the trials squeeze by.
     """
 
     engine: str
@@ -190,6 +191,7 @@ class SimTask:
     draw_ids: np.ndarray
     noise: NoiseModel
     seed: int
+    grip: GripForce = GripForce()
 
     def grasps(self) -> GraspSet:
         return GraspSet(np.asarray(self.centers), np.asarray(self.axes), np.asarray(self.approaches), self.width)
@@ -204,17 +206,16 @@ _SESSIONS: "OrderedDict[tuple, Session]" = OrderedDict()
 _MAX_SESSIONS = 4
 
 
-def cached_session(engine: str, prepared: Path, cache_dir: Path, config: SimConfig,
-                   friction_mean: float | None = None) -> Session:
-    """This process's session for (engine, prepared folder, config, friction_mean), built on first use
-    (LRU of a few)."""
-    key = (engine, str(Path(prepared).resolve()), str(Path(cache_dir).resolve()), config, friction_mean)
+def cached_session(engine: str, prepared: Path, cache_dir: Path, config: SimConfig) -> Session:
+    """This process's session for (engine, prepared folder, config), built on first use (LRU of a few);
+    its trials squeeze with the force run_task gives them."""
+    key = (engine, str(Path(prepared).resolve()), str(Path(cache_dir).resolve()), config)
     if key in _SESSIONS:
         _SESSIONS.move_to_end(key)
         return _SESSIONS[key]
     obj = load_prepared(prepared)
     assets = collision_assets(obj, cache_dir, config.decomposition)
-    session = Session(engine, obj, assets, config, friction_mean=friction_mean)
+    session = Session(engine, obj, assets, config, grip=GripForce(mode="absolute"))
     _SESSIONS[key] = session
     while len(_SESSIONS) > _MAX_SESSIONS:
         _SESSIONS.popitem(last=False)[1].close()
@@ -223,5 +224,6 @@ def cached_session(engine: str, prepared: Path, cache_dir: Path, config: SimConf
 
 def run_task(task: SimTask) -> TrialBatch:
     """Run a SimTask in this process (reusing its cached session): a TrialBatch (K, M)."""
-    session = cached_session(task.engine, task.prepared, task.cache_dir, task.config, task.noise.friction_mean)
-    return session.run_draws(task.grasps(), task.draws())
+    session = cached_session(task.engine, task.prepared, task.cache_dir, task.config)
+    force = session_grip_force(task.grip, session.spec, session.obj.mass.mass, task.noise.friction_mean)
+    return session.run_draws(task.grasps(), task.draws(), grip_force=force)

@@ -8,7 +8,8 @@ from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
 from planning.holding import feasible_2d, load_cases, object_loads, resists_load, resists_load_lp
-from planning.quality import GRAVITY, friction_cone, holding_force
+from planning.grip import holding_force
+from planning.quality import GRAVITY, friction_cone
 
 MASS = 0.16                      # kg, the box fixture at 1000 kg/m^3
 # Contacts where an axis through the centre of the box fixture meets its 50 x 80 mm faces.

@@ -12,6 +12,7 @@ import trimesh
 from experiments.config import ConfigError
 from experiments.simulate import SimulationConfig, variant_configs
 from planning.grasp import GraspSet
+from planning.grip import GripForce
 from planning.mesh import PrepareConfig, prepare_mesh
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets
@@ -84,8 +85,7 @@ def test_spheres_hold_by_friction_with_enough_grip_and_drop_without(engine, stee
     assert slipped.outcome == DROPPED, slipped
     # Absolute grip at mu = 0.5: 2 F mu against 13.9 N, so 10 N per finger drops it and 20 N holds it.
     for force, expected in ((10.0, DROPPED), (20.0, HELD)):
-        config = SimConfig(fingertips="spheres", grip_force_mode="absolute", grip_force=force)
-        with open_session(engine, steel_box, assets, config, friction_mean=0.5) as s:
+        with open_session(engine, steel_box, assets, SPHERES, grip=GripForce(mode="absolute", force=force)) as s:
             assert s.run(GRASP, I4, I4, 0.5).outcome == expected, force
 
 

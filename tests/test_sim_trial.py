@@ -16,7 +16,7 @@ import trimesh
 from planning.grasp import GraspSet
 from planning.mesh import PrepareConfig, prepare_mesh
 from planning.noise import NoiseModel, draws_for_grasps
-from planning.quality import grip_force_for
+from planning.grip import GripForce
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import ProtocolConfig, SimConfig
@@ -66,7 +66,7 @@ def test_box_held_at_high_friction_and_dropped_at_low(session, steel_box):
     assert held.slip_max < 0.005 and held.rotation_max < math.radians(2) and np.isnan(held.time_of_loss)
     assert held.closed_gap == pytest.approx(0.040, abs=0.003)
     assert not held.approach_contact and held.push_distance < 1e-4 and held.start_overlap == 0.0
-    assert held.grip_force == pytest.approx(grip_force_for(steel_box.mass.mass, MU_MEAN, 1.5, 50.0))
+    assert held.grip_force == pytest.approx(GripForce(multiple=1.5).newtons(steel_box.mass.mass, MU_MEAN, 50.0))
     dropped = session.run(GRASPS[0], I4, I4, 0.05)
     assert dropped.outcome == DROPPED and dropped.stage == "closed", dropped
     assert 0.0 < dropped.time_of_loss < 1.0 and dropped.phase == "lift"
@@ -127,8 +127,8 @@ def test_pull_and_shake_protocols(steel_box, box_assets):
     # grip force (18.8 N) their 0.38 N m about the grasp axis turns the box in the pads (in PyBullet).
     for engine in ENGINES:
         for protocol in ("pull", "shake"):
-            with open_session(engine, steel_box, box_assets,
-                              SimConfig(protocol=protocol, grip_force_mode="absolute")) as s:
+            with open_session(engine, steel_box, box_assets, SimConfig(protocol=protocol),
+                              grip=GripForce(mode="absolute")) as s:
                 strong = s.run(GRASPS[0], I4, I4, 0.8)
                 weak = s.run(GRASPS[0], I4, I4, 0.05)
             assert strong.outcome == HELD, (engine, protocol, strong)
@@ -138,11 +138,12 @@ def test_pull_and_shake_protocols(steel_box, box_assets):
 
 def test_grip_force_modes(steel_box, box_assets):
     spec = load_gripper("pr2")
-    with open_session("mujoco", steel_box, box_assets, SimConfig(grip_force_mode="absolute")) as s:
+    with open_session("mujoco", steel_box, box_assets, SimConfig(), grip=GripForce(mode="absolute")) as s:
         assert s.grip_force == spec.grip_force
-    with open_session("mujoco", steel_box, box_assets, SimConfig(grip_force_mode="absolute", grip_force=7.0)) as s:
+    with open_session("mujoco", steel_box, box_assets, SimConfig(), grip=GripForce(mode="absolute", force=7.0)) as s:
         assert s.grip_force == 7.0 and s.run(GRASPS[0], I4, I4, 0.8).grip_force == 7.0
-    with open_session("mujoco", steel_box, box_assets, SimConfig(grip_force_multiple=3.0), friction_mean=0.2) as s:
+    with open_session("mujoco", steel_box, box_assets, SimConfig(), grip=GripForce(multiple=3.0),
+                      friction_mean=0.2) as s:
         # 3 * 1.28 * 9.81 / 0.4 = 94 N: capped at the gripper's 50 N.
         assert s.grip_force == spec.grip_force
     with pytest.raises(ValueError, match="friction_mean"):
@@ -198,8 +199,8 @@ def test_blow_up_is_unstable_not_held(steel_box, box_assets, tmp_path):
     text = (load_gripper.__globals__["GRIPPER_DIR"] / "pr2.toml").read_text()
     text = text.replace("grip_force = 50.0", "grip_force = 1.0e7").replace("finger_mass = 0.05", "finger_mass = 0.001")
     (tmp_path / "brute.toml").write_text(text)
-    config = SimConfig(gripper=str(tmp_path / "brute.toml"), grip_force_mode="absolute")
-    with open_session("mujoco", steel_box, box_assets, config) as s:
+    config = SimConfig(gripper=str(tmp_path / "brute.toml"))
+    with open_session("mujoco", steel_box, box_assets, config, grip=GripForce(mode="absolute")) as s:
         out = s.run(GRASPS[0], I4, I4, 0.8)
     assert out.outcome == UNSTABLE and "travel" in out.detail
 

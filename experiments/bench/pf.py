@@ -33,13 +33,14 @@ from experiments.label import LabelConfig, label_object  # noqa: E402
 from experiments.objects import load_manifest  # noqa: E402
 from planning.contacts import first_hits, first_hits_reference, jaw_contacts  # noqa: E402
 from planning.grasp import CONTACT_OK, AntipodalConfig, sample_antipodal  # noqa: E402
+from planning.grip import GripForce  # noqa: E402
 from planning.holding import load_cases, object_loads, resists_load, resists_load_lp  # noqa: E402
 from planning.mesh import PrepareConfig, prepare_file, prepare_mesh  # noqa: E402
 from planning.noise import NoiseModel, draws_for_grasps, perturbed_grasp_in_object, stream_seed  # noqa: E402
 from planning.pads import cast_pads, pad_grid, pads_resist_load, pads_resist_load_lp, seat, seat_lp, seat_pads  # noqa: E402
 from planning.pf import PredictorConfig, evaluate_draws, evaluate_predictors, summarise_predictors  # noqa: E402
 from planning.quality import (FrictionModel, ferrari_canny_coupled, ferrari_canny_l1, force_closure,  # noqa: E402
-                              force_closure_lp, grip_force_for, wrench_set)
+                              force_closure_lp, wrench_set)
 from planning.sdf import SdfConfig  # noqa: E402
 
 GRASPS, DRAWS, REFERENCE_DRAWS, EXACT_GRASPS, REPEATS = 250, 100, 300, 10, 3
@@ -66,7 +67,7 @@ def _grasps_and_draws(obj, noise=NoiseModel()):  # noqa: B008 (frozen, never mut
 
 
 def _config_for(obj, noise=NoiseModel()):  # noqa: B008 (frozen, never mutated)
-    grip = grip_force_for(obj.mass.mass, noise.friction_mean, GRIP_MULTIPLE, MAX_GRIP)
+    grip = GripForce(multiple=GRIP_MULTIPLE).newtons(obj.mass.mass, noise.friction_mean, MAX_GRIP)
     return PredictorConfig(grip_force=grip, lift_acceleration=LIFT_ACCELERATION)
 
 
