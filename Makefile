@@ -30,7 +30,7 @@ RUN ?= results/demo
 report-screenshot: $(STAMP)
 	command -v chromium >/dev/null || { apt-get update -qq && apt-get install -y -qq chromium; } || \
 		{ echo "install Debian's chromium package (as root: apt-get install chromium)"; exit 1; }
-	$(BIN)/python -m experiments.browser $(RUN)
+	$(BIN)/python -m experiments.report.browser $(RUN)
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

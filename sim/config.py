@@ -1,7 +1,7 @@
 """Simulation settings: the trial protocol, the gripper profile, each engine's contact model, decomposition.
 
 Every dataclass here is frozen, picklable and buildable from a TOML table
-with ``experiments.config.build(SimConfig, table)``; the simulated label
+with ``experiments.run.config.build(SimConfig, table)``; the simulated label
 moves with these numbers, so they are all recorded in a run's manifest.
 """
 

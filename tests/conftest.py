@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from experiments.objects import pybullet_data_path
+from experiments.run.objects import pybullet_data_path
 from planning.mesh import PrepareConfig, prepare_file, prepare_mesh
 from planning.sdf import SdfConfig
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from experiments.config import ConfigError, apply_overrides, build, parse_override, to_dict
-from experiments.label import LabelConfig
+from experiments.pipeline.label import LabelConfig
+from experiments.run.config import ConfigError, apply_overrides, build, parse_override, to_dict
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from experiments.objects import pybullet_data_path
+from experiments.run.objects import pybullet_data_path
 from planning.contacts import cast_rays, first_hits, first_hits_reference, jaw_contacts, mesh_contacts
 from planning.grasp import CONTACT_MISSED, CONTACT_OK, CONTACT_START_INSIDE, RAY_HIT, AntipodalConfig, sample_antipodal
 from planning.mesh import PrepareConfig, prepare_file, prepare_mesh

@@ -9,9 +9,9 @@ import pandas as pd
 import pytest
 
 from experiments.cli import main
-from experiments.config import ConfigError, build
-from experiments.converge import ConvergeConfig, iterations_to, select_test_objects, summarise_curves
-from experiments.db_build import BuildConfig, build_database
+from experiments.run.config import ConfigError, build
+from experiments.studies.converge import ConvergeConfig, iterations_to, select_test_objects, summarise_curves
+from experiments.studies.database import BuildConfig, build_database
 from planning.database import GraspDatabase
 
 TINY_DB = {
@@ -194,9 +194,9 @@ def test_iterations_to_and_speedup_known_answers():
 
 @pytest.mark.parametrize("name", ["paper_fig8", "paper_fig9", "converge_small", "converge_bundled"])
 def test_bundled_configs_parse(name):
-    from experiments.db_build import DEFAULT_CATEGORIES
-    from experiments.objects import PROJECT_ROOT
-    from experiments.config import load_toml
+    from experiments.run.config import load_toml
+    from experiments.run.objects import PROJECT_ROOT
+    from experiments.studies.database import DEFAULT_CATEGORIES
     config = build(ConvergeConfig, load_toml(PROJECT_ROOT / "experiments" / "configs" / f"{name}.toml"))
     assert config.test.novel_categories == ("drill",) and "drill" not in DEFAULT_CATEGORIES
     if name.startswith("paper"):

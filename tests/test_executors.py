@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.executors import Executor, ExecutorConfig, Task
+from experiments.run.executors import Executor, ExecutorConfig, Task
 
 
 def square_plus_pid(x: int) -> tuple[int, int]:

@@ -10,10 +10,9 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from experiments.objects import pybullet_data_path
+from experiments.run.objects import pybullet_data_path
 from planning.files.load import load_object
-from planning.mesh import (MeshError, PrepareConfig, clean, load_prepared, prepare_file,
-                           prepare_mesh, save_prepared)
+from planning.mesh import (MeshError, PrepareConfig, clean, load_prepared, prepare_file, prepare_mesh, save_prepared)
 from planning.sdf import SdfConfig
 
 COARSE = PrepareConfig(sdf=SdfConfig(resolution=32))

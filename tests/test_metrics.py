@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from experiments.metrics import (calibration, cluster_bootstrap, cohen_kappa, confusion, kendall, roc_auc,
-                                 spearman, top_k_success)
+from experiments.report.metrics import (calibration, cluster_bootstrap, cohen_kappa, confusion, kendall, roc_auc,
+                                        spearman, top_k_success)
 
 
 def _auc_by_pairs(scores, labels):
@@ -84,7 +84,7 @@ def _expanded(x, y, pos, neg, w):
 
 
 def test_weighted_statistics_equal_the_same_statistics_on_the_expanded_sample(rng):
-    from experiments.metrics import weighted_auc, weighted_kappa, weighted_mean, weighted_spearman
+    from experiments.report.metrics import weighted_auc, weighted_kappa, weighted_mean, weighted_spearman
     g = 40
     x = rng.integers(0, 6, g) / 6.0                          # ties
     y = x + rng.normal(0, 0.3, g)
@@ -104,7 +104,7 @@ def test_weighted_statistics_equal_the_same_statistics_on_the_expanded_sample(rn
 
 
 def test_object_bootstrap_resamples_objects_then_grasps_within_them():
-    from experiments.metrics import ObjectBootstrap
+    from experiments.report.metrics import ObjectBootstrap
     objects = np.repeat(["a", "b", "c", "d"], [3, 5, 2, 10])
     boot = ObjectBootstrap(objects, reps=300, seed=1)
     w = boot.weights
@@ -118,7 +118,7 @@ def test_object_bootstrap_resamples_objects_then_grasps_within_them():
 
 
 def test_object_clustered_intervals_widen_when_objects_are_few(rng):
-    from experiments.metrics import ObjectBootstrap, weighted_spearman
+    from experiments.report.metrics import ObjectBootstrap, weighted_spearman
     def sample(n_objects, per_object):
         # Each object shifts all its grasps' success: grasps inside an object are not independent.
         obj = np.repeat(np.arange(n_objects), per_object)

@@ -6,9 +6,9 @@ from __future__ import annotations
 import pytest
 import trimesh
 
-from experiments.config import ConfigError
-from experiments.objects import (ObjectSource, load_manifest, prepare_config_for, pybullet_data_path,
-                                 sources_from_paths)
+from experiments.run.config import ConfigError
+from experiments.run.objects import (ObjectSource, load_manifest, prepare_config_for, pybullet_data_path,
+                                     sources_from_paths)
 from planning.mesh import MeshError, PrepareConfig, prepare_file
 
 URDF = ('<robot name="r"><link name="a"><visual><geometry><mesh filename="meshes/body.stl"/></geometry></visual>'

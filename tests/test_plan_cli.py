@@ -12,10 +12,10 @@ import trimesh
 from scipy.stats import spearmanr
 
 from experiments.cli import main
-from experiments.config import build
-from experiments.db_build import BuildConfig, build_database
-from experiments.label import grasps_from_table
-from experiments.plan import PlannerConfig, database, plan_config
+from experiments.pipeline.label import grasps_from_table
+from experiments.pipeline.plan import PlannerConfig, database, plan_config
+from experiments.run.config import build
+from experiments.studies.database import BuildConfig, build_database
 from planning.mesh import load_prepared
 from planning.planner import plan_grasps
 

@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from experiments.config import build
-from experiments.db_build import BuildConfig, build_database
+from experiments.run.config import build
+from experiments.studies.database import BuildConfig, build_database
 from planning.bandits import BanditConfig, LazyClosureOracle, bandit_rng, run_bandit
 from planning.corpus import generate
 from planning.database import GraspDatabase
 from planning.features import grasp_features
 from planning.mesh import prepare_mesh
 from planning.pf import estimate_pf
-from planning.planner import (PLAN_POLICIES, Calibration, CalibrationConfig, PlanConfig, calibrate,
-                              candidate_grasps, plan_grasps)
+from planning.planner import (PLAN_POLICIES, Calibration, CalibrationConfig, PlanConfig, calibrate, candidate_grasps,
+                              plan_grasps)
 from planning.priors import KernelWeights, PriorStrength, kernel_matrix
 from planning.shape.model import shape_feature
 

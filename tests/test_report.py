@@ -10,10 +10,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from experiments import schema
-from experiments.report import (available_predictors, build_report, condition_effects, condition_summary, conclusion,
-                                decomposition, element_effects, engine_agreement, grasp_outcomes, load_tables,
-                                surprising_draws)
+from experiments.report.analysis import (available_predictors, condition_effects, condition_summary, decomposition,
+                                         element_effects, engine_agreement, grasp_outcomes, load_tables,
+                                         surprising_draws)
+from experiments.report.page import build_report
+from experiments.report.prose import conclusion
+from experiments.run import schema
 
 
 def _write_run(run, informative: bool, identical_engines: bool, clearance_matters: bool = False, seed: int = 0,
@@ -170,7 +172,7 @@ def test_report_writes_page_plots_and_csvs(tmp_path):
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="needs Debian's chromium (make report-screenshot)")
 def test_the_page_fits_a_1280_px_window_in_chromium(tmp_path):
-    from experiments.browser import layout_width, screenshot
+    from experiments.report.browser import layout_width, screenshot
     run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
     page = build_report(run, reps=50)
     assert layout_width(page, 1280) <= 1280
@@ -185,7 +187,7 @@ def test_the_page_fits_a_1280_px_window_in_chromium(tmp_path):
 def test_per_object_replays_have_their_own_full_width_section(tmp_path):
     import json
 
-    from experiments.videos import object_replays
+    from experiments.report.videos import object_replays
     run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
     folder = run / "report" / "videos"
     folder.mkdir(parents=True)

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from experiments.objects import pybullet_data_path
-from planning.grasp import AntipodalConfig, sample_antipodal
+from experiments.run.objects import pybullet_data_path
 from planning.files.load import load_object
+from planning.files.robots import load_mjcf, load_urdf
+from planning.grasp import AntipodalConfig, sample_antipodal
 from planning.mesh import MeshError, PrepareConfig, prepare_file
 from planning.noise import NoiseModel
 from planning.pf import estimate_pf
-from planning.files.robots import load_mjcf, load_urdf
 from planning.sdf import SdfConfig
 
 CONFIG = PrepareConfig(sdf=SdfConfig(resolution=32))

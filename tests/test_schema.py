@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import schema
+from experiments.run import schema
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "formats.md"
 
 
 def test_docs_formats_is_generated_from_the_schema():
-    assert DOC.read_text() == schema.markdown(), "regenerate: python -m experiments.schema > docs/formats.md"
+    assert DOC.read_text() == schema.markdown(), "regenerate: python -m experiments.run.schema > docs/formats.md"
 
 
 def test_every_column_has_a_known_type_and_tables_have_unique_columns():
@@ -43,7 +43,7 @@ def test_columns_are_cast_to_their_declared_types():
 
 
 def test_reading_a_missing_table_names_the_folder(tmp_path):
-    from experiments.store import RunFolderError
+    from experiments.run.store import RunFolderError
     with pytest.raises(RunFolderError, match="no trials.parquet"):
         schema.read(tmp_path, schema.TRIALS)
     assert list(schema.read(tmp_path, schema.TRIALS, required=False).columns) == schema.TRIALS.names

@@ -154,7 +154,7 @@ def test_calibrate_prints_the_threshold_ratio_within_the_band(capsys):
 
 @pytest.mark.slow                     # about 30 s: four trials filmed at 640 x 480
 def test_replay_of_an_object_films_its_best_and_worst_grasp_in_both_engines(simulated, tmp_path, capsys):
-    from experiments.videos import VIDEO, title_frames
+    from experiments.report.videos import VIDEO, title_frames
     run, cache = simulated
     video = tmp_path / "block.mp4"
     code = main(["replay", str(run), "--object", "block", "--out", str(video), "--cache", str(cache)])

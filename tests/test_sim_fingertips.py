@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from experiments.config import ConfigError
-from experiments.simulate import SimulationConfig, variant_configs
+from experiments.pipeline.simulate import SimulationConfig, variant_configs
+from experiments.run.config import ConfigError
 from planning.grasp import GraspSet
 from planning.grip import GripForce
 from planning.mesh import PrepareConfig, prepare_mesh

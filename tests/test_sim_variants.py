@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from experiments.config import apply_overrides, build, load_toml
+from experiments.run.config import apply_overrides, build, load_toml
 from planning.mesh import PrepareConfig, prepare_mesh
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets

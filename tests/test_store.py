@@ -11,9 +11,9 @@ import sys
 import pyarrow as pa
 import pytest
 
-from experiments.executors import Executor, ExecutorConfig, Task
-from experiments.stages import ConsoleReporter, run_stage
-from experiments.store import RunFolderError, RunLockedError, RunMismatchError, RunStore, read_manifest
+from experiments.run.executors import Executor, ExecutorConfig, Task
+from experiments.run.stages import ConsoleReporter, run_stage
+from experiments.run.store import RunFolderError, RunLockedError, RunMismatchError, RunStore, read_manifest
 
 
 def test_sections_are_pinned_and_new_ones_extend_the_manifest(tmp_path):
@@ -58,7 +58,7 @@ def test_a_second_writer_is_refused_while_the_first_holds_the_folder(tmp_path):
     folder = tmp_path / "r"
     with RunStore(folder, "run", {}):
         # Another process, as a second `dexsim` command would be.
-        code = ("import sys; from experiments.store import RunStore, RunLockedError\n"
+        code = ("import sys; from experiments.run.store import RunStore, RunLockedError\n"
                 f"try:\n    RunStore({str(folder)!r}, 'run', {{}})\nexcept RunLockedError as e:\n"
                 "    print(e); sys.exit(3)\n")
         res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -188,8 +188,8 @@ def test_broken_meshes_are_reported_and_the_rest_labelled(tmp_path, cache, capsy
 
 @pytest.mark.parametrize("name", ["demo", "correlation", "contact_settings", "gap"])
 def test_bundled_sweep_configs_load(name):
-    from experiments.simulate import variant_configs
-    from experiments.sweep import CONFIG_DIR, load_sweep_config, resolve_sources
+    from experiments.pipeline.simulate import variant_configs
+    from experiments.pipeline.sweep import CONFIG_DIR, load_sweep_config, resolve_sources
     config, base = load_sweep_config(CONFIG_DIR / f"{name}.toml", [])
     assert len(resolve_sources(config.objects, base)) >= 6
     assert config.label.gripper_collisions and config.label.prepare.gripper_width == 0.10
@@ -197,7 +197,7 @@ def test_bundled_sweep_configs_load(name):
 
 
 def test_a_failing_simulation_task_becomes_a_failure_row(meshes, cache, tmp_path, monkeypatch):
-    import experiments.simulate as simulate
+    import experiments.pipeline.simulate as simulate
     real = simulate.run_task
 
     def flaky_run_task(task):
@@ -223,9 +223,9 @@ def test_a_failing_simulation_task_becomes_a_failure_row(meshes, cache, tmp_path
 
 
 def test_bandit_selection_executes_the_bandits_picks(meshes, cache, tmp_path):
-    from experiments.label import grasps_from_table
-    from experiments.selection import bandit_picks
-    from experiments.sweep import load_sweep_config
+    from experiments.pipeline.label import grasps_from_table
+    from experiments.pipeline.selection import bandit_picks
+    from experiments.pipeline.sweep import load_sweep_config
     from planning.mesh import load_prepared
     config = _config(tmp_path, meshes, cache)
     run = tmp_path / "run"

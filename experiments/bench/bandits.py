@@ -23,7 +23,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from experiments.objects import load_manifest  # noqa: E402
+from experiments.run.objects import load_manifest  # noqa: E402
 from planning.bandits import (BanditConfig, LazyClosureOracle, TableOracle, bandit_rng, run_bandit,  # noqa: E402
                               run_bandit_reference)
 from planning.features import grasp_features  # noqa: E402

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.db_build import ObjectSelection, select_objects
+from experiments.studies.database import ObjectSelection, select_objects
 from planning.corpus import generate
 from planning.database import DatabaseConfig, build_entry, write_part
 from planning.files.load import load_mesh

@@ -29,8 +29,8 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 
-from experiments.label import LabelConfig, label_object  # noqa: E402
-from experiments.objects import load_manifest  # noqa: E402
+from experiments.pipeline.label import LabelConfig, label_object  # noqa: E402
+from experiments.run.objects import load_manifest  # noqa: E402
 from planning.contacts import first_hits, first_hits_reference, jaw_contacts  # noqa: E402
 from planning.grasp import CONTACT_OK, AntipodalConfig, sample_antipodal  # noqa: E402
 from planning.grip import GripForce  # noqa: E402

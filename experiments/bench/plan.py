@@ -26,7 +26,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from experiments.objects import load_manifest  # noqa: E402
+from experiments.run.objects import load_manifest  # noqa: E402
 from planning.database import GraspDatabase  # noqa: E402
 from planning.mesh import MeshError, prepare_file  # noqa: E402
 from planning.planner import CalibrationConfig, PlanConfig, calibrate, candidate_grasps, plan_grasps  # noqa: E402

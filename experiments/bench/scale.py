@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from experiments.sweep import load_sweep_config, resolve_sources, run_sweep
+from experiments.pipeline.sweep import load_sweep_config, resolve_sources, run_sweep
 
 OBJECTS = ("bunny", "mug", "toy_cube", "duck", "torus", "random_001", "teddy", "soccerball")
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.objects import load_manifest
+from experiments.run.objects import load_manifest
 from planning.grasp import AntipodalConfig, sample_antipodal
 from planning.mesh import PrepareConfig, prepare_file
 from planning.noise import NoiseModel, draws_for_grasps

@@ -12,7 +12,7 @@ import argparse
 
 from experiments.cli import calibrate, database, runs
 from experiments.cli.common import EXIT_CODES_HELP, EXIT_FAILURES, EXIT_INTERRUPTED, EXIT_USAGE, error, setup_logging
-from experiments.errors import UsageError
+from experiments.run.errors import UsageError
 from planning.errors import InputError
 from sim.gripper import GripperError
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.cli.common import EXIT_OK, add_output_options, add_set_option, positive_float
-from experiments.config import apply_overrides, build, load_toml
+from experiments.run.config import apply_overrides, build, load_toml
 
 # The targets: the measured holding threshold within this band of the prediction, and
 # the slip at 3x the prediction under this many metres.

@@ -7,8 +7,8 @@ import logging
 import sys
 from pathlib import Path
 
-from experiments.executors import ExecutorConfig
-from experiments.stages import ConsoleReporter
+from experiments.run.executors import ExecutorConfig
+from experiments.run.stages import ConsoleReporter
 
 # Exit codes of every dexsim command.
 EXIT_OK = 0           # everything asked for was done

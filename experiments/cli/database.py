@@ -8,11 +8,11 @@ from pathlib import Path
 
 from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_output_options, add_set_option, error,
                                     positive_int, relative, reporter)
-from experiments.config import apply_overrides, build, load_toml
+from experiments.run.config import apply_overrides, build, load_toml
 
 
 def cmd_build(args) -> int:
-    from experiments.db_build import build_config, build_database
+    from experiments.studies.database import build_config, build_database
     from planning.database import DATABASE_FILE
     overrides = list(args.set) + ([f"executor.workers={args.workers}"] if args.workers is not None else [])
     config = build_config(apply_overrides(load_toml(args.config) if args.config else {}, overrides))
@@ -34,7 +34,7 @@ def cmd_build(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from experiments.converge import open_database
+    from experiments.studies.converge import open_database
     with open_database(args.db) as db:
         counts = collections.Counter(db.categories)
         report = json.loads(db.attrs.get("shape_report", "{}"))
@@ -50,7 +50,7 @@ def cmd_info(args) -> int:
 
 
 def cmd_neighbours(args) -> int:
-    from experiments.converge import open_database
+    from experiments.studies.converge import open_database
     with open_database(args.db) as db:
         try:
             rows = db.neighbours(args.name, args.n, among=db.names[:args.among_first] if args.among_first else None)
@@ -64,7 +64,7 @@ def cmd_neighbours(args) -> int:
 
 
 def cmd_converge(args) -> int:
-    from experiments.converge import GROUPS, ConvergeConfig, method_label, run_converge
+    from experiments.studies.converge import GROUPS, ConvergeConfig, method_label, run_converge
     overrides = list(args.set) + ([f"executor.workers={args.workers}"] if args.workers is not None else [])
     mapping = apply_overrides(load_toml(args.config), overrides)
     if args.objects:

@@ -9,8 +9,8 @@ from pathlib import Path
 from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_executor_options, add_output_options,
                                     add_set_option, error, executor_config, non_negative_int, positive_float,
                                     positive_int, relative, reporter)
-from experiments.config import apply_overrides, build, load_toml
-from experiments.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
+from experiments.run.config import apply_overrides, build, load_toml
+from experiments.run.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
 from planning.files.meshes import GEOMETRY_KINDS
 from planning.units import UNIT_CHOICES
 from sim.gripper_profiles import DEFAULT_GRIPPER, available_grippers
@@ -31,7 +31,7 @@ def _exit_code(result) -> int:
 # -- label --------------------------------------------------------------------------------------------
 
 def _label_config(args):
-    from experiments.label import resolve_label_config
+    from experiments.pipeline.label import resolve_label_config
     mapping = load_toml(args.config) if args.config else {}
     explicit = []
     if args.grasps is not None:
@@ -48,7 +48,7 @@ def _label_config(args):
 
 
 def _print_label_summary(folder: Path) -> None:
-    from experiments import schema
+    from experiments.run import schema
     objects = schema.read(folder, schema.OBJECTS, required=False)
     ok = objects[objects.status == "ok"].copy()
     if len(ok):
@@ -64,7 +64,7 @@ def _print_label_summary(folder: Path) -> None:
 
 
 def cmd_label(args) -> int:
-    from experiments.sweep import execute
+    from experiments.pipeline.chain import execute
     if not args.meshes and not args.manifest:
         error(f"give mesh files or folders, or --manifest FILE (the bundled one is {BUNDLED_MANIFEST})")
         return EXIT_USAGE
@@ -86,16 +86,17 @@ def _sim_settings(args) -> dict:
 
 
 def cmd_simulate(args) -> int:
-    from experiments.selection import SelectionConfig
-    from experiments.simulate import SimulationConfig
-    from experiments.sweep import execute, label_of_run, simulate_run
+    from experiments.pipeline.chain import execute, simulate_run
+    from experiments.pipeline.pinned import label_of_run
+    from experiments.pipeline.selection import SelectionConfig
+    from experiments.pipeline.simulate import SimulationConfig
     from sim.config import SimConfig
     from sim.session import ENGINES
     settings = _sim_settings(args)
     if args.grasps:
         # Another planner's grasps on a mesh: label them (the same draws and predictors as dexsim's
         # own candidates), then simulate every one of them.
-        from experiments.label import LabelConfig
+        from experiments.pipeline.label import LabelConfig
         if args.out is None:
             error("--grasps FILE needs --out RUN (the run folder to write)")
             return EXIT_USAGE
@@ -125,7 +126,7 @@ def cmd_simulate(args) -> int:
     _print_failures(result)
     _print_trial_summary(result.folder)
     if args.videos:
-        from experiments.videos import surprising_videos
+        from experiments.report.videos import surprising_videos
         for caption, path in surprising_videos(result.folder, args.videos, args.cache):
             print(f"video: {relative(path)} ({caption})")
     print(f"trials written to {relative(result.folder / 'trials.parquet')}")
@@ -133,11 +134,11 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_plan(args) -> int:
-    from experiments.plan import PlannerConfig, label_for_database
-    from experiments import schema
-    from experiments.label import LabelConfig
-    from experiments.selection import SelectionConfig
-    from experiments.sweep import execute
+    from experiments.pipeline.chain import execute
+    from experiments.pipeline.label import LabelConfig
+    from experiments.pipeline.plan import PlannerConfig, label_for_database
+    from experiments.pipeline.selection import SelectionConfig
+    from experiments.run import schema
     planner = PlannerConfig(database=str(args.db), policy=args.policy, n_iterations=args.iterations,
                             budgets=tuple(b for b in args.budgets if b <= args.iterations),
                             n_neighbours=args.neighbours, top=args.top)
@@ -163,14 +164,14 @@ def cmd_plan(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from experiments.export import export_run
+    from experiments.report.export import export_run
     for path in export_run(args.run, args.out, args.format, args.frame, args.objects, args.selected):
         print(f"grasps written to {relative(path)}")
     return EXIT_OK
 
 
 def _print_trial_summary(folder: Path) -> None:
-    from experiments import schema
+    from experiments.run import schema
     trials = schema.read(folder, schema.TRIALS, required=False)
     if trials.empty:
         return
@@ -183,7 +184,8 @@ def _print_trial_summary(folder: Path) -> None:
 # -- sweep, demo, report ----------------------------------------------------------------------------------
 
 def _sweep(config_path: Path | None, overrides: list[str], out: Path | None, args, best_and_worst: bool):
-    from experiments.sweep import load_sweep_config, report_run, resolve_sources, run_sweep
+    from experiments.pipeline.sweep import load_sweep_config, resolve_sources, run_sweep
+    from experiments.report.build import report_run
     config, base = load_sweep_config(config_path, overrides)
     sources = resolve_sources(config.objects, base)
     out = out or Path("results") / (Path(config_path).stem if config_path else "sweep")
@@ -221,8 +223,8 @@ def _print_headline(page: Path) -> None:
 def cmd_demo(args) -> int:
     """The main job on the bundled objects: a small database (built once), a sweep in both engines with
     the planners' picks, videos, the report."""
-    from experiments.db_build import build_config, build_database
-    from experiments.sweep import CONFIG_DIR, DEMO_CONFIG, load_sweep_config
+    from experiments.pipeline.sweep import CONFIG_DIR, DEMO_CONFIG, load_sweep_config
+    from experiments.studies.database import build_config, build_database
     config, _ = load_sweep_config(DEMO_CONFIG, [])
     built = build_database(build_config(load_toml(CONFIG_DIR / "demo_db.toml")), config.plan.database,
                            reporter(args), progress=not args.quiet)
@@ -240,7 +242,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from experiments.sweep import report_run
+    from experiments.report.build import report_run
     page = report_run(args.run, bootstrap=args.bootstrap, videos=args.videos)
     print(f"report: {relative(page)}")
     return EXIT_OK
@@ -249,7 +251,7 @@ def cmd_report(args) -> int:
 # -- replay, objects -------------------------------------------------------------------------------------
 
 def cmd_replay(args) -> int:
-    from experiments.videos import object_replay, replay
+    from experiments.report.videos import object_replay, replay
     from sim.config import SimConfig
     settings = build(SimConfig, _sim_settings(args)) if (args.config or args.set) else None
     if args.grasp is None:
@@ -274,7 +276,7 @@ def cmd_objects(args) -> int:
 # -- parsers -------------------------------------------------------------------------------------------
 
 def _add_sim_options(p: argparse.ArgumentParser) -> None:
-    from experiments.simulate import DEFAULT_CACHE_DIR
+    from experiments.pipeline.simulate import DEFAULT_CACHE_DIR
     p.add_argument("--config", type=Path, help="TOML with simulation settings (sim.config.SimConfig)")
     add_set_option(p, "protocol=shake --set mujoco.condim=6")
     p.add_argument("--cache", type=Path, default=Path(DEFAULT_CACHE_DIR),
@@ -307,7 +309,7 @@ def register(sub) -> None:
     p.add_argument("--gripper", help="plan for this gripper profile (assets/grippers: "
                                      f"{', '.join(available_grippers())}; default pr2; or a TOML or URDF path): "
                                      "its opening and its body's boxes")
-    p.add_argument("--config", type=Path, help="TOML file with label settings (experiments.label.LabelConfig)")
+    p.add_argument("--config", type=Path, help="TOML file with label settings (experiments.pipeline.label.LabelConfig)")
     add_set_option(p, "noise.object_rotation=0.2")
     add_executor_options(p)
     add_output_options(p)

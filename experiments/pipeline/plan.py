@@ -1,7 +1,7 @@
 """Dex-Net 1.0's planner in the run pipeline: `dexsim plan MESH... --db DB`, and the grasps each
 planning policy returns after a budget of iterations (the Fig. 9-in-physics selection).
 
-A plan run is a run (experiments.sweep) whose label stage samples and labels the candidates
+A plan run is a run (experiments.pipeline.sweep) whose label stage samples and labels the candidates
 the way the database's objects were (its seed, noise model, friction model and sampler, the
 paper's SDF contacts), so that the bandit's n-th pull of grasp k is label draw n of grasp k;
 its plan stage (one task per object) runs planning.planner.plan_grasps with the database's
@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from experiments import schema
-from experiments.config import ConfigError, to_dict
-from experiments.executors import Executor, Task, TaskResult
-from experiments.label import LabelConfig, grasps_from_table
-from experiments.stages import SILENT, Reporter, StageResult, run_stage
-from experiments.store import RunFolderError, RunStore, atomic_write_json
+from experiments.pipeline.label import LabelConfig, grasps_from_table
+from experiments.run import schema
+from experiments.run.config import ConfigError, to_dict
+from experiments.run.executors import Executor, Task, TaskResult
+from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
+from experiments.run.store import RunFolderError, RunStore, atomic_write_json
 from planning.planner import PLAN_POLICIES, PlanConfig, plan_grasps
 from planning.priors import KernelWeights, PriorStrength
 

@@ -26,7 +26,7 @@ Stages, each resumable (a rerun redoes only what is missing):
 3. ``chunks/runs/<object>__<method>.parquet``: every trial's returned grasp per iteration.
 4. ``curves.csv``, ``iterations.csv``, ``curves.png``, ``summary.json`` rebuilt from 2-3.
 
-Stages 2 and 3 run through the stage runner (experiments.stages) on one executor for the
+Stages 2 and 3 run through the stage runner (experiments.run.stages) on one executor for the
 whole run (``executor``); the folder is locked while the experiment writes it.
 """
 
@@ -45,15 +45,15 @@ import numpy as np
 import pyarrow as pa
 from tqdm import tqdm
 
-from experiments.config import ConfigError, build, to_dict
-from experiments.executors import Executor, ExecutorConfig, Task
-from experiments.stages import SILENT, Reporter, TaskFailure, run_stage
-from experiments.store import RunFolderError, RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
+from experiments.run.config import ConfigError, build, to_dict
+from experiments.run.executors import Executor, ExecutorConfig, Task
+from experiments.run.stages import SILENT, Reporter, TaskFailure, run_stage
+from experiments.run.store import RunFolderError, RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
 from planning.noise import stream_seed
 from planning.planner import CalibrationConfig, calibrate, nearest_neighbours, neighbour_sums
-from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, KernelWeights, PriorStrength, WeightGrid, kernel_matrix,
-                             strength_prior)
+from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, KernelWeights, PriorStrength,
+                             WeightGrid, kernel_matrix, strength_prior)
 
 BASELINES = ("uniform", "thompson", "bayes_ucb")
 log = logging.getLogger(__name__)
@@ -194,7 +194,7 @@ def method_label(method: str) -> str:
 
 def _file_objects(split: SplitConfig) -> list[HeldOutObject]:
     """The mesh files of test.paths (files, folders, manifests), with unique names."""
-    from experiments.objects import load_manifest, sources_from_paths, unique_names
+    from experiments.run.objects import load_manifest, sources_from_paths, unique_names
     sources = []
     for raw in split.paths:
         p = Path(raw)

@@ -1,5 +1,5 @@
-"""`dexsim report RUN`: why does analytic P_F predict a simulated hold as well (or as badly) as it
-does? An HTML page that states its conclusion first, PNG plots, and every number as CSV.
+"""Why does analytic P_F predict a simulated hold as well (or as badly) as it does? The numbers
+behind `dexsim report RUN`, computed from a run's tables.
 
 A *simulated condition* is (noise condition, engine, contact/gripper variant, protocol); the
 *main* conditions use the full noise model, the default variant and the first protocol. Every
@@ -8,15 +8,13 @@ the same with clearance, load-aware, pad contacts, ...) is scored against the si
 outcome of the very same draws: ROC-AUC of its per-grasp probability for a per-trial hold,
 Spearman of its per-grasp probability with the per-grasp success rate, and Cohen's kappa of
 its per-draw verdict against held. Intervals are 95 % from a bootstrap over objects, and over
-grasps inside the resampled objects (experiments.metrics.ObjectBootstrap). Metrics condition
+grasps inside the resampled objects (experiments.report.metrics.ObjectBootstrap). Metrics condition
 only on what the planner knows, never on the simulator's outcome. A trial succeeds only when
 its outcome is "held".
 """
 
 from __future__ import annotations
 
-import html
-import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,12 +22,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from experiments import plots, schema
-from experiments.metrics import (Estimate, ObjectBootstrap, cohen_kappa, spearman, top_k_success, weighted_auc,
-                                 weighted_kappa, weighted_spearman)
-from experiments.store import RunFolderError, atomic_write_text
-
-log = logging.getLogger(__name__)
+from experiments.report.metrics import (Estimate, ObjectBootstrap, cohen_kappa, spearman, top_k_success, weighted_auc,
+                                        weighted_kappa, weighted_spearman)
+from experiments.run import schema
+from experiments.run.store import RunFolderError
 
 CONDITION = ["noise", "engine", "variant", "protocol"]
 TOP_K = (1, 5, 10)
@@ -426,327 +422,54 @@ def surprising_draws(trials: pd.DataFrame, n: int) -> pd.DataFrame:
     return pd.concat([high, low]).head(n)
 
 
-# -- the conclusion, in words computed from the numbers ---------------------------------------------------
+@dataclass
+class Analysis:
+    """Every table of a run's report (one home for what build_report writes and shows): the run's
+    tables, the predictors it can score, the per-grasp outcomes and each metric table; mains are the
+    main conditions, main_grasps the per-grasp rows in them."""
 
-def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
-    v, lo, hi = e_row[metric], e_row[f"{metric}_low"], e_row[f"{metric}_high"]
-    if not np.isfinite(v):
-        return "n/a"
-    return f"{v:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(lo) else f"{v:.2f}"
+    tables: RunTables
+    predictors: list[Predictor]
+    per_grasp: pd.DataFrame
+    decomposition: pd.DataFrame
+    summary: pd.DataFrame
+    agreement: pd.DataFrame
+    spread: pd.DataFrame
+    objects: pd.DataFrame
+    mains: list[tuple]
+    main_grasps: pd.DataFrame
+    calibration: pd.DataFrame
+    bins: pd.DataFrame
+    surprising: pd.DataFrame
+    budgets: pd.DataFrame
+    effects: pd.DataFrame
+    condition_deltas: pd.DataFrame
 
+    def csv_tables(self) -> dict[str, pd.DataFrame]:
+        """The tables written beside the page, by file name (without .csv)."""
+        return {"decomposition": self.decomposition, "summary": self.summary, "engine_agreement": self.agreement,
+                "contact_variants": self.spread, "per_object": self.objects, "calibration": self.calibration,
+                "outcomes_by_pf": self.bins, "surprising": self.surprising, "per_grasp": self.per_grasp,
+                "budgets": self.budgets, "element_effects": self.effects, "condition_effects": self.condition_deltas}
 
-def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFrame,
-               effects: pd.DataFrame | None = None, condition_deltas: pd.DataFrame | None = None) -> list[str]:
-    """Paragraphs stating what the numbers say: the best predictor per engine, what each modelling
-    element adds over the model it extends (and how much of the gap to a perfect predictor it
-    closes), how the noise conditions and variants move the baseline, and engine agreement.
-    Every number comes from the tables; nothing here is written by hand."""
-    if decomp.empty:
-        return ["No predictor could be scored: no simulated trial has an analytic label."]
-    labels = dict(zip(decomp.predictor, decomp.predictor_label))
-    mains = main_conditions(decomp)
-    paras = []
-    first = []
-    for key in mains:
-        sub = decomp.set_index(CONDITION).loc[[key]].reset_index()
-        sub = sub[np.isfinite(sub.auc)]
-        if sub.empty:
-            continue
-        best = sub.loc[sub.auc.idxmax()]
-        base = sub[sub.predictor == BASELINE]
-        s = summary.set_index(CONDITION).loc[key]
-        text = (f"In {key[1]} ({int(s.trials)} trials on {int(s.objects)} objects, simulated success "
-                f"{s.success_rate:.2f}), the best predictor of a hold is {best.predictor_label} "
-                f"(ROC-AUC {_fmt(best)}, per-grasp Spearman {_fmt(best, 'spearman')}, kappa {_fmt(best, 'kappa')})")
-        if len(base) and best.predictor != BASELINE:
-            b = base.iloc[0]
-            text += f"; {labels[BASELINE]} alone reaches {_fmt(b)}"
-            if np.isfinite(best.auc_low) and np.isfinite(b.auc_high):
-                text += (" (the intervals do not overlap)" if best.auc_low > b.auc_high else
-                         " (the intervals overlap: the difference is not resolved by these objects)")
-        first.append(text + ".")
-    if first:
-        paras.append(" ".join(first))
-    paras += _effects_paragraphs(effects, condition_deltas, decomp, mains)
-    if not agreement.empty:
-        main = agreement[(agreement.noise == mains[0][0]) & (agreement.variant == mains[0][2])
-                         & (agreement.protocol == mains[0][3])].set_index("draws")
-        if {"all draws", "clear start in both"} <= set(main.index):
-            a, c = main.loc["all draws"], main.loc["clear start in both"]
-            paras.append(f"The engines agree on {a.agreement:.1%} of all draws (kappa {a.kappa:.2f}) and on "
-                         f"{c.agreement:.1%} of the {int(c.n)} draws that started clear of the object in both "
-                         f"(kappa {c.kappa:.2f}); the second number is the one that measures physics, the first "
-                         "also counts the shared geometry check.")
-    return paras
+    def in_main_conditions(self, df: pd.DataFrame) -> pd.DataFrame:
+        """The rows of a table keyed by CONDITION that belong to the main conditions."""
+        indexed = df.set_index(CONDITION)
+        return indexed.loc[[k for k in self.mains if k in set(indexed.index)]].reset_index()
 
 
-def _delta(r, column: str = "delta_auc") -> str:
-    lo, hi = getattr(r, f"{column}_low"), getattr(r, f"{column}_high")
-    value = getattr(r, column)
-    return f"{value:+.2f} [{lo:+.2f}, {hi:+.2f}]" if np.isfinite(lo) else f"{value:+.2f}"
-
-
-def _resolved(r) -> bool:
-    """The paired interval excludes zero."""
-    return bool(np.isfinite(r.delta_auc_low) and (r.delta_auc_low > 0 or r.delta_auc_high < 0))
-
-
-def _effects_paragraphs(effects: pd.DataFrame | None, condition_deltas: pd.DataFrame | None,
-                        decomp: pd.DataFrame, mains: list[tuple]) -> list[str]:
-    """What each modelling element changes (largest first; those no interval resolves named together), and
-    how the noise conditions and variants move the baseline, all with paired intervals over objects."""
-    paras = []
-    if effects is not None and not effects.empty:
-        main = effects.set_index(CONDITION).loc[[k for k in mains if k in set(effects.set_index(CONDITION).index)]]
-        main = main.reset_index()
-        resolved, unresolved = [], []
-        for (element, base), rows in main.groupby(["element", "base_label"], sort=False):
-            parts = ", ".join(f"{_delta(r)} in {r.engine} ({r.gap_share:.0%} of the gap)" for r in rows.itertuples())
-            entry = (rows.delta_auc.mean(), f"{element} over {base}", f"{element} over {base}: {parts}")
-            (resolved if any(_resolved(r) for r in rows.itertuples()) else unresolved).append(entry)
-        if resolved:
-            resolved.sort(key=lambda x: -x[0])
-            paras.append("What each modelling element changes in the ROC-AUC (paired intervals over objects; "
-                         "the share of the gap to a perfect predictor it closes): "
-                         + "; ".join(t for _, _, t in resolved) + ".")
-        if unresolved:
-            names = [name for _, name, _ in sorted(unresolved, key=lambda x: -x[0])]
-            paras.append("No measurable change (every interval holds zero): " + "; ".join(names) + ".")
-    if condition_deltas is not None and not condition_deltas.empty:
-        labels = dict(zip(decomp.predictor, decomp.predictor_label))
-        parts = [f"{r.condition} {_delta(r)}" for r in condition_deltas.itertuples()]
-        paras.append(f"The AUC of {labels.get(BASELINE, BASELINE)} in the other simulated conditions, against the "
-                     "main condition of the same engine on the same grasps: " + "; ".join(parts) + ".")
-    return paras
-
-
-def budget_conclusion(budgets: pd.DataFrame) -> list[str]:
-    """A sentence per engine: each policy's simulated success at its smallest and largest budget."""
-    if budgets.empty:
-        return []
-    paras = []
-    for engine, b in budgets.groupby("engine", sort=True):
-        parts = []
-        for policy, p in b.groupby("policy", sort=False):
-            p = p.sort_values("budget")
-            first, last = p.iloc[0], p.iloc[-1]
-            parts.append(f"{policy} {first.success:.2f} after {first.budget} and {last.success:.2f} "
-                         f"[{last.success_low:.2f}, {last.success_high:.2f}] after {last.budget} iterations")
-        paras.append(f"The grasp each planner returns, held in {engine}: " + "; ".join(parts) + ".")
-    return paras
-
-
-# -- the page -------------------------------------------------------------------------------------------
-
-LABELS = {"success_rate": "simulated success", "success_rate_low": "low", "success_rate_high": "high",
-          "mean_pf": "mean P_F", "pf": "P_F", "grasps": "grasps", "trials": "trials", "objects": "objects",
-          "spearman": "Spearman (P_F, success)", "agreement": "agreement", "kappa": "kappa",
-          "n": "draws", "draws": "which draws", "condition": "condition", "engine": "engine", "variant": "variant",
-          "protocol": "protocol", "noise": "noise", "object": "object", "grasp_id": "grasp", "draw": "draw",
-          "outcome": "outcome", "slip": "slip (m)", "end_phase": "ended in", "spearman_vs_default":
-          "Spearman vs default", "mean_grasp_spread": "mean per-grasp spread", "reason": "reason",
-          "source": "file", "notes": "notes", "top1_precision": "top-1", "top5_precision": "top-5",
-          "top10_precision": "top-10", "stage": "stage", "task": "task", "attempts": "attempts", "error": "error"}
-
-
-def _table_html(df: pd.DataFrame, labels: dict | None = None) -> str:
-    if df.empty:
-        return "<p>none</p>"
-    shown = df.rename(columns={c: (labels or LABELS).get(c, c.replace("_", " ")) for c in df.columns})
-    return shown.to_html(index=False, float_format=lambda v: f"{v:.3f}", na_rep="n/a", border=0, classes="t",
-                         escape=True)
-
-
-def _cell(row, metric: str) -> str:
-    v, lo, hi = row[metric], row[f"{metric}_low"], row[f"{metric}_high"]
-    if not np.isfinite(v):
-        return "n/a"
-    ci = f"<br><small>{lo:.2f} to {hi:.2f}</small>" if np.isfinite(lo) else ""
-    return f"{v:.2f}{ci}"
-
-
-def effects_html(effects: pd.DataFrame, mains: list[tuple]) -> str:
-    """The main conditions' element effects: rows = element (over its base), columns = engine."""
-    if effects.empty:
-        return "<p>none</p>"
-    main = effects.set_index(CONDITION).loc[[k for k in mains if k in set(effects.set_index(CONDITION).index)]]
-    main = main.reset_index()
-    engines = list(dict.fromkeys(main.engine))
-    body = []
-    order = main.groupby(["element", "base_label"], sort=False).delta_auc.mean().sort_values(ascending=False)
-    for element, base in order.index:
-        cells = []
-        for e in engines:
-            r = main[(main.element == element) & (main.base_label == base) & (main.engine == e)]
-            cells.append("<td></td>" if r.empty else
-                         f"<td>{r.iloc[0].delta_auc:+.2f}<br><small>{r.iloc[0].delta_auc_low:+.2f} to "
-                         f"{r.iloc[0].delta_auc_high:+.2f}; {r.iloc[0].gap_share:.0%} of the gap</small></td>")
-        body.append(f"<tr><th class='row'>{html.escape(element)}<br><small>over {html.escape(base)}"
-                    f"</small></th>{''.join(cells)}</tr>")
-    head = "".join(f"<th>{html.escape(e)}</th>" for e in engines)
-    return f'<table class="t d"><tr><th>element</th>{head}</tr>{"".join(body)}</table>'
-
-
-def decomposition_html(decomp: pd.DataFrame, metric: str) -> str:
-    """One table per metric: rows = (noise condition, predictor), columns = engine x variant x protocol."""
-    if decomp.empty:
-        return "<p>none</p>"
-    cols = list(dict.fromkeys(zip(decomp.engine, decomp.variant, decomp.protocol)))
-    head = "".join(f"<th>{html.escape(' / '.join(x for x in (e, v if v != 'default' else '', p if p != 'lift' else '') if x))}</th>"
-                   for e, v, p in cols)
-    body = []
-    for noise, n_rows in decomp.groupby("noise", sort=False):
-        body.append(f'<tr class="group"><td colspan="{len(cols) + 1}">{html.escape(condition_label((noise, "", "default", "lift")) or "full noise")}'
-                    f"</td></tr>")
-        for label, p_rows in n_rows.groupby("predictor_label", sort=False):
-            cells = []
-            for e, v, p in cols:
-                m = p_rows[(p_rows.engine == e) & (p_rows.variant == v) & (p_rows.protocol == p)]
-                cells.append(f"<td>{_cell(m.iloc[0], metric) if len(m) else ''}</td>")
-            body.append(f"<tr><th class='row'>{html.escape(label)}</th>{''.join(cells)}</tr>")
-    return f'<table class="t d"><tr><th></th>{head}</tr>{"".join(body)}</table>'
-
-
-CSS = """body{font-family:system-ui,sans-serif;max-width:1180px;margin:1.5em auto;padding:0 1em;color:#222;
-line-height:1.45}h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.8em;border-bottom:1px solid #ddd}
-p.lead{font-size:1.05em;background:#f4f7fb;border-left:4px solid #1d3557;padding:.6em 1em}
-table.t{border-collapse:collapse;font-size:12px;margin:.5em 0 1.2em;max-width:100%}
-table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #e5e5e5;text-align:right;vertical-align:top}
-table.t th{background:#fafafa}table.t th.row{text-align:left;font-weight:normal}
-table.d td small{color:#777}tr.group td{text-align:left;font-weight:bold;background:#eef2f7}
-img{max-width:100%;height:auto;display:block;margin:.5em 0}figure{margin:0}
-.videos{display:flex;flex-wrap:wrap;gap:12px}.videos figure{width:380px}video{width:380px}
-.videos figure.wide{width:100%;max-width:1280px}.videos figure.wide video{width:100%}
-figcaption{font-size:12px;color:#444}"""
-
-
-def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path]] | None = None,
-                 slip_bound: float | None = None, rotation_bound: float | None = None,
-                 object_videos: list[tuple[str, Path]] | None = None) -> Path:
-    """Write ``<run>/report/`` (index.html, PNGs, CSVs) and return the page's path.
-
-    videos: replay videos to show, as (caption, mp4 path) pairs; object_videos: per-object replays
-    (experiments.videos.object_replays: best and worst grasp, both engines side by side), shown full
-    width in their own section. slip_bound (m), rotation_bound
-    (rad): the simulated success criterion, drawn on the slip plot.
-    """
-    run = Path(run)
-    t = load_tables(run)
-    out = run / "report"
-    out.mkdir(exist_ok=True)
+def analyse(t: RunTables, reps: int = 1000) -> Analysis:
+    """Every table of the report of a run's tables, intervals from ``reps`` bootstrap resamples."""
     predictors = available_predictors(t)
     per_grasp = grasp_outcomes(t, predictors)
-    decomp = decomposition(per_grasp, predictors, reps)
-    summary = condition_summary(per_grasp, reps)
-    agreement = engine_agreement(t.trials)
-    spread = variant_spread(per_grasp)
-    objects = per_object(per_grasp)
     mains = main_conditions(t.trials)
     main_grasps = per_grasp.set_index(CONDITION).loc[mains].reset_index()
-    calib = calibration_table(main_grasps, reps=reps)
-    bins = outcome_bins(t.trials.set_index(CONDITION).loc[mains].reset_index())
-    surprising = surprising_draws(t.trials, 12)
-    budgets = budget_table(t, per_grasp, reps)
-    effects = element_effects(per_grasp, predictors, reps)
-    condition_deltas = condition_effects(per_grasp, reps)
-    paragraphs = conclusion(decomp, agreement, summary, effects, condition_deltas) + budget_conclusion(budgets)
-
-    for name, df in (("decomposition", decomp), ("summary", summary), ("engine_agreement", agreement),
-                     ("contact_variants", spread), ("per_object", objects), ("calibration", calib),
-                     ("outcomes_by_pf", bins), ("surprising", surprising), ("per_grasp", per_grasp),
-                     ("budgets", budgets), ("element_effects", effects), ("condition_effects", condition_deltas)):
-        atomic_write_text(out / f"{name}.csv", df.to_csv(index=False))
-    atomic_write_text(out / "conclusion.txt", "\n\n".join(paragraphs) + "\n")
-
-    figures = [("Calibration of P_F in the main conditions", plots.calibration_plot(calib, out / "calibration.png")),
-               ("Outcomes by P_F bin", plots.outcome_bins_plot(bins, out / "outcomes_by_pf.png"))]
-    if not decomp.empty:
-        figures.insert(0, ("ROC-AUC of every predictor in every simulated condition",
-                           plots.predictor_auc_plot(decomp, out / "predictors.png")))
-    wide = main_grasps.pivot_table(index=["object", "grasp_id"], columns="engine", values="success")
-    if {"mujoco", "pybullet"} <= set(wide.columns):
-        wide = wide.join(main_grasps.groupby(["object", "grasp_id"]).pf.first())
-        engine_png = plots.engine_scatter(wide.dropna().reset_index(), out / "engines.png")
-    else:
-        engine_png = None
-    object_png = plots.per_object_plot(main_grasps, out / "per_object.png")
-    slip_png = plots.slip_plot(t.trials.set_index(CONDITION).loc[mains].reset_index(), out / "slip.png",
-                               slip_bound, rotation_bound)
-    variants_png = plots.variants_plot(spread, out / "contact_variants.png") if not spread.empty else None
-    budget_png = plots.budget_plot(budgets, out / "budgets.png") if len(budgets) else None
-
-    headline = decomp.set_index(CONDITION).loc[[k for k in mains if k in set(decomp.set_index(CONDITION).index)]] \
-        .reset_index() if not decomp.empty else decomp
-    headline_rows = "".join(
-        f"<tr><th class='row'>{html.escape(r.predictor_label)}</th>"
-        + "".join(f"<td>{_cell(h.iloc[0], m) if len(h) else ''}</td>" for m in ("auc", "spearman", "kappa")
-                  for h in [headline[(headline.predictor == r.predictor) & (headline.engine == e)]
-                            for e in [k[1] for k in mains]])
-        + "</tr>" for r in headline.drop_duplicates("predictor").itertuples())
-    engines = [k[1] for k in mains]
-    headline_html = ("<table class='t d'><tr><th></th>" + "".join(f"<th colspan='{len(engines)}'>{m}</th>" for m in
-                     ("ROC-AUC", "Spearman", "kappa")) + "</tr><tr><th></th>"
-                     + "".join(f"<th>{e}</th>" for _ in range(3) for e in engines) + f"</tr>{headline_rows}</table>")
-    shown_summary = summary[["condition", "objects", "grasps", "trials", "success_rate", "success_rate_low",
-                             "success_rate_high", "mean_pf", "top1_precision", "top5_precision"]]
-    video_items = "".join(
-        f'<figure><video controls preload="none" src="{html.escape(_rel(p, out))}"></video>'
-        f"<figcaption>{html.escape(caption)}</figcaption></figure>" for caption, p in (videos or []))
-    object_items = "".join(
-        f'<figure class="wide"><video controls preload="none" src="{html.escape(_rel(p, out))}"></video>'
-        f"<figcaption>{html.escape(caption)}</figcaption></figure>" for caption, p in (object_videos or []))
-    bad_objects = t.objects[t.objects.status != "ok"][["object", "source", "reason"]] if len(t.objects) else t.objects
-    noted = t.objects[(t.objects.status == "ok") & (t.objects.notes.fillna("") != "")][["object", "notes"]] \
-        if len(t.objects) else t.objects
-    n_objects, n_trials = t.trials.object.nunique(), len(t.trials)
-
-    def img(title, path):
-        return f"<figure><img src='{html.escape(path.name)}' alt='{html.escape(title)}'></figure>" if path else ""
-
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><meta name="viewport" content="width=device-width">
-<title>dexsim report: {html.escape(run.name)}</title><style>{CSS}</style></head><body>
-<h1>Does analytic P_F predict a simulated hold? Run <code>{html.escape(run.name)}</code></h1>
-{''.join(f'<p class="lead">{html.escape(p)}</p>' for p in paragraphs)}
-<p>{n_objects} objects, {per_grasp.groupby(['object', 'grasp_id']).ngroups} grasps, {n_trials} simulated trials in
-{len(summary)} conditions. A trial succeeds only when the object is held (docs/sim.md gives the criterion).
-Intervals are 95 % bootstraps over objects (and grasps inside them). Every number is also in the CSV files beside
-this page.</p>
-<h2>Main conditions: every predictor</h2>{headline_html}
-<h2>The gap, decomposed: what each modelling element changes in the ROC-AUC</h2>{effects_html(effects, mains)}
-<h2>ROC-AUC of each predictor for a per-trial hold, every condition</h2>{decomposition_html(decomp, "auc")}
-{img("predictors", figures[0][1]) if not decomp.empty else ""}
-<h2>Per-grasp Spearman of each predictor with the simulated success rate</h2>{decomposition_html(decomp, "spearman")}
-<h2>Cohen's kappa of each predictor's per-draw verdict against held</h2>{decomposition_html(decomp, "kappa")}
-<h2>Simulated conditions</h2>{_table_html(shown_summary)}
-<h2>Calibration and outcomes by P_F</h2>{img("calibration", out / "calibration.png")}
-{img("outcomes", out / "outcomes_by_pf.png")}
-{"<h2>Fig. 9 in physics: does the planner's choice hold, and how soon?</h2>" + img("budgets", budget_png) + _table_html(budgets) if budget_png else ""}
-<h2>Per object</h2>{img("per object", object_png)}{_table_html(_objects_wide(objects, mains))}
-<h2>PyBullet against MuJoCo on the same draws</h2>{img("engines", engine_png)}{_table_html(agreement)}
-<h2>Slip and rotation in the grip</h2>{img("slip", slip_png)}
-<h2>Contact settings</h2>{img("variants", variants_png) if variants_png else ""}{_table_html(spread)}
-<h2>Most surprising trials (distinct grasps)</h2>{_table_html(surprising[["object", "grasp_id", "draw", "engine", "pf", "outcome", "slip", "end_phase"]])}
-<div class="videos">{video_items or "<p>no videos rendered</p>"}</div>
-{"<h2>Per object: the best and the worst grasp by P_F (PyBullet left, MuJoCo right, the same draw)</h2>"
- + '<div class="videos">' + object_items + "</div>" if object_items else ""}
-<h2>Objects that could not be used</h2>{_table_html(bad_objects)}
-<h2>Objects with preprocessing notes</h2>{_table_html(noted)}
-<h2>Failed tasks</h2>{_table_html(t.failures)}
-</body></html>"""
-    atomic_write_text(out / "index.html", page)
-    return out / "index.html"
-
-
-def _objects_wide(objects: pd.DataFrame, mains: list[tuple]) -> pd.DataFrame:
-    """The per-object table of the main conditions, one row per object, a column group per engine."""
-    rows = objects.set_index(CONDITION).loc[[k for k in mains if k in set(objects.set_index(CONDITION).index)]]
-    rows = rows.reset_index()
-    wide = rows.pivot_table(index=["object", "grasps", "mean_pf"], columns="engine",
-                            values=["success_rate", "spearman"], sort=True)
-    wide.columns = [f"{'success' if m == 'success_rate' else 'Spearman'} ({e})" for m, e in wide.columns]
-    return wide.reset_index().rename(columns={"mean_pf": "mean P_F"})
-
-
-def _rel(path: Path, base: Path) -> str:
-    path = Path(path)
-    return str(path.relative_to(base)) if path.is_relative_to(base) else str(path)
+    main_trials = t.trials.set_index(CONDITION).loc[mains].reset_index()
+    return Analysis(
+        tables=t, predictors=predictors, per_grasp=per_grasp,
+        decomposition=decomposition(per_grasp, predictors, reps), summary=condition_summary(per_grasp, reps),
+        agreement=engine_agreement(t.trials), spread=variant_spread(per_grasp), objects=per_object(per_grasp),
+        mains=mains, main_grasps=main_grasps, calibration=calibration_table(main_grasps, reps=reps),
+        bins=outcome_bins(main_trials), surprising=surprising_draws(t.trials, 12),
+        budgets=budget_table(t, per_grasp, reps), effects=element_effects(per_grasp, predictors, reps),
+        condition_deltas=condition_effects(per_grasp, reps))

@@ -5,7 +5,7 @@ attempt becomes a failure row, and a resumed run skips what is done.
     with RunStore(out, "run", pinned) as store, Executor(config) as executor:
         result = run_stage(store, executor, "label", tasks, store_label, reporter)
 
-A pipeline describes each stage by its tasks (``experiments.executors.Task``: a module-level
+A pipeline describes each stage by its tasks (``experiments.run.executors.Task``: a module-level
 function, its arguments, a unique id, labels for failure rows, a size for progress) and by
 what to do with a result; whether a task is already done is, by default, whether its
 chunk exists. Failure rows (``chunks/failures/<stage>__<task>.parquet``, table
@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 import pyarrow as pa
 from tqdm import tqdm
 
-from experiments.executors import Executor, Task, TaskResult
-from experiments.store import RunStore
+from experiments.run.executors import Executor, Task, TaskResult
+from experiments.run.store import RunStore
 
 log = logging.getLogger(__name__)
 

@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.config import ConfigError, load_toml
+from experiments.run.config import ConfigError, load_toml
 from planning.files.meshes import GEOMETRY_KINDS, MESH_SUFFIXES
 from planning.files.robots import is_mjcf, referenced_files
 from planning.mesh import PrepareConfig
 from planning.units import UNIT_CHOICES
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
 BUNDLED_MANIFEST = PROJECT_ROOT / "assets" / "objects.toml"
 MANIFEST_KEYS = ("name", "path", "scale", "units", "geometry", "category", "grasps")
 

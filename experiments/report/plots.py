@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from experiments.store import atomic_write_bytes
+from experiments.run.store import atomic_write_bytes
 
 OUTCOME_COLOURS = {"held": "#2a9d8f", "dropped": "#e76f51", "missed": "#f4a261", "start_in_collision": "#8d99ae",
                    "unstable": "#6d597a"}

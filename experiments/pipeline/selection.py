@@ -18,15 +18,15 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import pyarrow as pa
 
-from experiments import schema
-from experiments.executors import Executor, Task, TaskResult
-from experiments.label import LabelConfig, grasps_from_table
-from experiments.stages import SILENT, Reporter, StageResult, run_stage
-from experiments.store import RunStore
+from experiments.pipeline.label import LabelConfig, grasps_from_table
+from experiments.run import schema
+from experiments.run.executors import Executor, Task, TaskResult
+from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
+from experiments.run.store import RunStore
 from planning.noise import stream_seed
 
 if TYPE_CHECKING:
-    from experiments.plan import PlannerConfig
+    from experiments.pipeline.plan import PlannerConfig
     from planning.planner import PlanConfig
 
 SelectionMode = Literal["all", "stratified", "bandit", "plan"]
@@ -121,7 +121,7 @@ def select_object(run: Path, name: str, config: SelectionConfig, label: LabelCon
                                     "budget": np.full(len(picks), -1), "trial": np.zeros(len(picks), dtype=int),
                                     "grasp_id": ids[picks], "rank": np.arange(len(picks))})
     if config.policies:
-        from experiments.plan import policy_picks
+        from experiments.pipeline.plan import policy_picks
         table = pa.concat_tables([table, policy_picks(run, name, database_path, plan, config.policies,
                                                       config.trials)])
     return table
@@ -133,7 +133,7 @@ def selection_stage(store: RunStore, executor: Executor, names: list[str], confi
     (its database), needed by the "plan" mode and by policies that use the database."""
     plan = None
     if config.policies:
-        from experiments.plan import PlannerConfig, plan_config
+        from experiments.pipeline.plan import PlannerConfig, plan_config
         planner = planner or PlannerConfig()
         plan = plan_config(planner, n_iterations=max(config.budgets), budgets=tuple(config.budgets))
     path = planner.database if planner is not None else ""

@@ -1,7 +1,7 @@
 """Looking at the report as a user does: headless Chromium (Debian's `chromium`) renders the page
 at a given width, measures how wide it lays out, and writes a screenshot.
 
-    python -m experiments.browser results/demo     # writes results/demo/report/screenshot.png
+    python -m experiments.report.browser results/demo     # writes results/demo/report/screenshot.png
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def screenshot(page: Path, png: Path, width: int = 1280, height: int = 6000, tim
 
 def main(argv: list[str]) -> int:
     if len(argv) != 1:
-        print("usage: python -m experiments.browser RUN_FOLDER", file=sys.stderr)
+        print("usage: python -m experiments.report.browser RUN_FOLDER", file=sys.stderr)
         return 2
     page = Path(argv[0]) / "report" / "index.html"
     if not page.is_file():

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import schema
-from experiments.label import grasps_from_table, labelled_objects
-from experiments.store import RunFolderError
+from experiments.pipeline.label import grasps_from_table, labelled_objects
+from experiments.run import schema
+from experiments.run.store import RunFolderError
 from planning.grasp_io import FORMATS, export_grasps
 from planning.mesh import load_prepared
 

@@ -13,7 +13,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from experiments.errors import UsageError
+from experiments.run.errors import UsageError
 
 T = TypeVar("T")
 

@@ -22,11 +22,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from experiments import schema
-from experiments.label import LabelConfig, grasps_from_table, labelled_objects
-from experiments.simulate import DEFAULT_CACHE_DIR, DEFAULT_VARIANT, variant_configs
-from experiments.store import RunFolderError
-from experiments.sweep import label_of_run, simulation_of_run
+from experiments.pipeline.label import LabelConfig, grasps_from_table, labelled_objects
+from experiments.pipeline.pinned import label_of_run, simulation_of_run
+from experiments.pipeline.simulate import DEFAULT_CACHE_DIR, DEFAULT_VARIANT, variant_configs
+from experiments.report.analysis import surprising_draws
+from experiments.run import schema
+from experiments.run.store import RunFolderError
 from planning.mesh import load_prepared
 from planning.noise import draws_for_grasps, nominal_draws
 from sim.assets import collision_assets
@@ -193,7 +194,6 @@ def render_trials(run: str | Path, picks: pd.DataFrame, out: str | Path, cache_d
 
 def surprising_videos(run: str | Path, count: int, cache_dir: str | Path = DEFAULT_CACHE_DIR) -> list[tuple[str, Path]]:
     """Render the report's most surprising trials (high P_F dropped, low P_F held); (caption, path) pairs."""
-    from experiments.report import surprising_draws
     run = Path(run)
     if count <= 0 or not (run / "trials.parquet").exists():
         return []

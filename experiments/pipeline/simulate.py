@@ -5,7 +5,7 @@ each grasp (so every trial pairs with the analytic label of the same draw).
 ``assets``: one task per (object, decomposition settings): CoACD (or the cached result).
 ``simulate``: one task per (object, engine, variant, protocol, block of grasps)
 (sim.session.SimTask). ``write_trial_tables`` joins the stored trials with the analytic
-draws and grasps: trials.parquet, grasp_trials.parquet, assets.parquet (experiments.schema).
+draws and grasps: trials.parquet, grasp_trials.parquet, assets.parquet (experiments.run.schema).
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from experiments import schema
-from experiments.config import ConfigError, apply_overrides, build, to_dict
-from experiments.executors import Executor, Task, TaskResult
-from experiments.label import LabelConfig, grasps_from_table
-from experiments.stages import SILENT, Reporter, StageResult, run_stage
-from experiments.store import RunStore
+from experiments.pipeline.label import LabelConfig, grasps_from_table
+from experiments.run import schema
+from experiments.run.config import ConfigError, apply_overrides, build, to_dict
+from experiments.run.executors import Executor, Task, TaskResult
+from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
+from experiments.run.store import RunStore
 from planning.mesh import load_prepared
 from sim.assets import collision_assets
 from sim.config import DecompositionConfig, SimConfig

@@ -28,11 +28,11 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from experiments.errors import UsageError
+from experiments.run.errors import UsageError
 
 log = logging.getLogger(__name__)
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
 TRACKED_PACKAGES = ("dexsim", "numpy", "scipy", "trimesh", "mesh2sdf", "coacd", "pybullet", "mujoco",
                     "pandas", "pyarrow", "h5py", "torch", "ray")
 MANIFEST = "manifest.json"

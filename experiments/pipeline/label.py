@@ -5,7 +5,7 @@ chunks (``label_grasps``, ``label_draws``, ``label_predictions`` and, last,
 ``label_objects``, whose presence marks the object done) and the prepared object under ``objects/<name>/prepared``.
 A mesh that cannot be used is a result too: an ``objects`` row with status "error" and a
 one-line reason. ``write_label_tables`` rebuilds objects.parquet, grasps.parquet, draws.parquet and
-predictions.parquet from the chunks (columns: experiments.schema).
+predictions.parquet from the chunks (columns: experiments.run.schema).
 """
 
 from __future__ import annotations
@@ -21,25 +21,25 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from experiments import schema
-from experiments.config import ConfigError
-from experiments.executors import Executor, Task, TaskResult
-from experiments.objects import ObjectSource, prepare_config_for
-from experiments.stages import SILENT, Reporter, StageResult, run_stage
-from experiments.store import RunStore
+from experiments.run import schema
+from experiments.run.config import ConfigError
+from experiments.run.executors import Executor, Task, TaskResult
+from experiments.run.objects import ObjectSource, prepare_config_for
+from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
+from experiments.run.store import RunStore
 from planning.contacts import jaw_contacts
-from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, sample_antipodal
 from planning.errors import InputError
+from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, sample_antipodal
 from planning.grasp_io import FRAMES, WIDTH_POLICIES, import_grasps
+from planning.grip import GripForce
 from planning.mesh import PrepareConfig, PreparedObject, prepare_file, save_prepared
 from planning.noise import NOISE_CONDITIONS, NoiseModel, draws_for_grasps, stream_seed
 from planning.pf import (DrawOutcomes, DrawPredictions, PFEstimate, PredictorConfig, evaluate_predictors,
                          gripper_clearance, summarise, summarise_predictors)
-from planning.grip import GripForce
 from planning.quality import FrictionModel
 from sim.config import SimConfig
-from sim.trial import lift_peak_acceleration
 from sim.gripper_profiles import DEFAULT_GRIPPER, load_gripper
+from sim.trial import lift_peak_acceleration
 
 log = logging.getLogger(__name__)
 # The chunk folders the label stage writes (label_objects last: it marks an object done).
@@ -137,7 +137,7 @@ class LabelConfig:
 def resolve_label_config(mapping: dict | None) -> LabelConfig:
     """A LabelConfig from a (TOML) mapping, planned for its gripper profile. Setting the jaw
     opening or the jaw boxes by hand is an error: they come from the profile."""
-    from experiments.config import build
+    from experiments.run.config import build
     mapping = mapping or {}
     if mapping.get("prepare", {}).get("gripper_width") is not None or mapping.get("sampler", {}).get("jaws"):
         raise ConfigError("label.prepare.gripper_width and label.sampler.jaws come from the gripper profile; "
@@ -388,7 +388,7 @@ def write_label_tables(store: RunStore, sources: list[ObjectSource], selected: s
 def labelled_objects(store_or_folder: RunStore | Path) -> list[str]:
     """Names of the objects a run labelled successfully, sorted."""
     folder = store_or_folder.folder if isinstance(store_or_folder, RunStore) else Path(store_or_folder)
-    from experiments.store import read_stage
+    from experiments.run.store import read_stage
     table = read_stage(folder, "label_objects", ["object"])
     if table is None:
         return []

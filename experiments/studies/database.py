@@ -29,14 +29,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from experiments.config import build, to_dict
-from experiments.executors import Executor, ExecutorConfig, Task
-from experiments.objects import ObjectSource, load_manifest, prepare_config_for, pybullet_data_path, unique_names
-from experiments.stages import SILENT, Reporter, TaskFailure, run_stage
-from experiments.store import RunStore, atomic_write_json, git_revision, package_versions
+from experiments.run.config import build, to_dict
+from experiments.run.executors import Executor, ExecutorConfig, Task
+from experiments.run.objects import ObjectSource, load_manifest, prepare_config_for, pybullet_data_path, unique_names
+from experiments.run.stages import SILENT, Reporter, TaskFailure, run_stage
+from experiments.run.store import RunStore, atomic_write_json, git_revision, package_versions
 from planning.corpus import CATEGORY_NAMES, generate, mesh_sha256, object_name
-from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomic_h5, build_entry,
-                               read_part_summary, write_database, write_failure_part, write_part)
+from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomic_h5, build_entry, read_part_summary,
+                               write_database, write_failure_part, write_part)
 from planning.files.load import load_object
 from planning.files.meshes import file_sha256
 from planning.mesh import MeshError, prepare_mesh
@@ -93,7 +93,7 @@ class BuildConfig:
 
 def build_config(mapping: dict | None = None) -> BuildConfig:
     """A BuildConfig from a (partial) nested mapping; every key not given keeps its default
-    (experiments.config.build merges a partial table over the field's own default)."""
+    (experiments.run.config.build merges a partial table over the field's own default)."""
     return build(BuildConfig, mapping or {})
 
 

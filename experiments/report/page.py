@@ -1,0 +1,228 @@
+"""`dexsim report RUN`: the HTML page (conclusion first), its PNG plots and every table as CSV,
+from the analysis of the run (experiments.report.analysis) and its prose (experiments.report.prose)."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from experiments.report import plots
+from experiments.report.analysis import CONDITION, Analysis, analyse, condition_label, load_tables
+from experiments.report.prose import budget_conclusion, conclusion
+from experiments.run.store import atomic_write_text
+
+LABELS = {"success_rate": "simulated success", "success_rate_low": "low", "success_rate_high": "high",
+          "mean_pf": "mean P_F", "pf": "P_F", "grasps": "grasps", "trials": "trials", "objects": "objects",
+          "spearman": "Spearman (P_F, success)", "agreement": "agreement", "kappa": "kappa",
+          "n": "draws", "draws": "which draws", "condition": "condition", "engine": "engine", "variant": "variant",
+          "protocol": "protocol", "noise": "noise", "object": "object", "grasp_id": "grasp", "draw": "draw",
+          "outcome": "outcome", "slip": "slip (m)", "end_phase": "ended in", "spearman_vs_default":
+          "Spearman vs default", "mean_grasp_spread": "mean per-grasp spread", "reason": "reason",
+          "source": "file", "notes": "notes", "top1_precision": "top-1", "top5_precision": "top-5",
+          "top10_precision": "top-10", "stage": "stage", "task": "task", "attempts": "attempts", "error": "error"}
+
+
+def _table_html(df: pd.DataFrame, labels: dict | None = None) -> str:
+    if df.empty:
+        return "<p>none</p>"
+    shown = df.rename(columns={c: (labels or LABELS).get(c, c.replace("_", " ")) for c in df.columns})
+    return shown.to_html(index=False, float_format=lambda v: f"{v:.3f}", na_rep="n/a", border=0, classes="t",
+                         escape=True)
+
+
+def _cell(row, metric: str) -> str:
+    v, lo, hi = row[metric], row[f"{metric}_low"], row[f"{metric}_high"]
+    if not np.isfinite(v):
+        return "n/a"
+    ci = f"<br><small>{lo:.2f} to {hi:.2f}</small>" if np.isfinite(lo) else ""
+    return f"{v:.2f}{ci}"
+
+
+def effects_html(effects: pd.DataFrame, mains: list[tuple]) -> str:
+    """The main conditions' element effects: rows = element (over its base), columns = engine."""
+    if effects.empty:
+        return "<p>none</p>"
+    main = effects.set_index(CONDITION).loc[[k for k in mains if k in set(effects.set_index(CONDITION).index)]]
+    main = main.reset_index()
+    engines = list(dict.fromkeys(main.engine))
+    body = []
+    order = main.groupby(["element", "base_label"], sort=False).delta_auc.mean().sort_values(ascending=False)
+    for element, base in order.index:
+        cells = []
+        for e in engines:
+            r = main[(main.element == element) & (main.base_label == base) & (main.engine == e)]
+            cells.append("<td></td>" if r.empty else
+                         f"<td>{r.iloc[0].delta_auc:+.2f}<br><small>{r.iloc[0].delta_auc_low:+.2f} to "
+                         f"{r.iloc[0].delta_auc_high:+.2f}; {r.iloc[0].gap_share:.0%} of the gap</small></td>")
+        body.append(f"<tr><th class='row'>{html.escape(element)}<br><small>over {html.escape(base)}"
+                    f"</small></th>{''.join(cells)}</tr>")
+    head = "".join(f"<th>{html.escape(e)}</th>" for e in engines)
+    return f'<table class="t d"><tr><th>element</th>{head}</tr>{"".join(body)}</table>'
+
+
+def decomposition_html(decomp: pd.DataFrame, metric: str) -> str:
+    """One table per metric: rows = (noise condition, predictor), columns = engine x variant x protocol."""
+    if decomp.empty:
+        return "<p>none</p>"
+    cols = list(dict.fromkeys(zip(decomp.engine, decomp.variant, decomp.protocol)))
+    head = "".join(f"<th>{html.escape(' / '.join(x for x in (e, v if v != 'default' else '', p if p != 'lift' else '') if x))}</th>"
+                   for e, v, p in cols)
+    body = []
+    for noise, n_rows in decomp.groupby("noise", sort=False):
+        body.append(f'<tr class="group"><td colspan="{len(cols) + 1}">{html.escape(condition_label((noise, "", "default", "lift")) or "full noise")}'
+                    f"</td></tr>")
+        for label, p_rows in n_rows.groupby("predictor_label", sort=False):
+            cells = []
+            for e, v, p in cols:
+                m = p_rows[(p_rows.engine == e) & (p_rows.variant == v) & (p_rows.protocol == p)]
+                cells.append(f"<td>{_cell(m.iloc[0], metric) if len(m) else ''}</td>")
+            body.append(f"<tr><th class='row'>{html.escape(label)}</th>{''.join(cells)}</tr>")
+    return f'<table class="t d"><tr><th></th>{head}</tr>{"".join(body)}</table>'
+
+
+CSS = """body{font-family:system-ui,sans-serif;max-width:1180px;margin:1.5em auto;padding:0 1em;color:#222;
+line-height:1.45}h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.8em;border-bottom:1px solid #ddd}
+p.lead{font-size:1.05em;background:#f4f7fb;border-left:4px solid #1d3557;padding:.6em 1em}
+table.t{border-collapse:collapse;font-size:12px;margin:.5em 0 1.2em;max-width:100%}
+table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #e5e5e5;text-align:right;vertical-align:top}
+table.t th{background:#fafafa}table.t th.row{text-align:left;font-weight:normal}
+table.d td small{color:#777}tr.group td{text-align:left;font-weight:bold;background:#eef2f7}
+img{max-width:100%;height:auto;display:block;margin:.5em 0}figure{margin:0}
+.videos{display:flex;flex-wrap:wrap;gap:12px}.videos figure{width:380px}video{width:380px}
+.videos figure.wide{width:100%;max-width:1280px}.videos figure.wide video{width:100%}
+figcaption{font-size:12px;color:#444}"""
+
+
+def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path]] | None = None,
+                 slip_bound: float | None = None, rotation_bound: float | None = None,
+                 object_videos: list[tuple[str, Path]] | None = None) -> Path:
+    """Write ``<run>/report/`` (index.html, PNGs, CSVs) and return the page's path.
+
+    videos: replay videos to show, as (caption, mp4 path) pairs; object_videos: per-object replays
+    (experiments.report.videos.object_replays: best and worst grasp, both engines side by side), shown full
+    width in their own section. slip_bound (m), rotation_bound
+    (rad): the simulated success criterion, drawn on the slip plot.
+    """
+    run = Path(run)
+    out = run / "report"
+    out.mkdir(exist_ok=True)
+    a = analyse(load_tables(run), reps)
+    paragraphs = (conclusion(a.decomposition, a.agreement, a.summary, a.effects, a.condition_deltas)
+                  + budget_conclusion(a.budgets))
+    for name, df in a.csv_tables().items():
+        atomic_write_text(out / f"{name}.csv", df.to_csv(index=False))
+    atomic_write_text(out / "conclusion.txt", "\n\n".join(paragraphs) + "\n")
+    figures = draw_figures(a, out, slip_bound, rotation_bound)
+    atomic_write_text(out / "index.html", page_html(run.name, a, paragraphs, figures, out, videos or [],
+                                                    object_videos or []))
+    return out / "index.html"
+
+
+def draw_figures(a: Analysis, out: Path, slip_bound: float | None, rotation_bound: float | None) -> dict[str, Path | None]:
+    """Every plot of the page as a PNG in ``out``, by name (None: nothing to draw)."""
+    figures: dict[str, Path | None] = {
+        "predictors": plots.predictor_auc_plot(a.decomposition, out / "predictors.png") if len(a.decomposition) else None,
+        "calibration": plots.calibration_plot(a.calibration, out / "calibration.png"),
+        "outcomes": plots.outcome_bins_plot(a.bins, out / "outcomes_by_pf.png")}
+    wide = a.main_grasps.pivot_table(index=["object", "grasp_id"], columns="engine", values="success")
+    figures["engines"] = None
+    if {"mujoco", "pybullet"} <= set(wide.columns):
+        wide = wide.join(a.main_grasps.groupby(["object", "grasp_id"]).pf.first())
+        figures["engines"] = plots.engine_scatter(wide.dropna().reset_index(), out / "engines.png")
+    figures["per object"] = plots.per_object_plot(a.main_grasps, out / "per_object.png")
+    figures["slip"] = plots.slip_plot(a.in_main_conditions(a.tables.trials), out / "slip.png", slip_bound,
+                                      rotation_bound)
+    figures["variants"] = plots.variants_plot(a.spread, out / "contact_variants.png") if len(a.spread) else None
+    figures["budgets"] = plots.budget_plot(a.budgets, out / "budgets.png") if len(a.budgets) else None
+    return figures
+
+
+def headline_html(a: Analysis) -> str:
+    """The main conditions' table: a row per predictor, ROC-AUC, Spearman and kappa per engine."""
+    headline = a.in_main_conditions(a.decomposition) if len(a.decomposition) else a.decomposition
+    engines = [k[1] for k in a.mains]
+    rows = "".join(
+        f"<tr><th class='row'>{html.escape(r.predictor_label)}</th>"
+        + "".join(f"<td>{_cell(h.iloc[0], m) if len(h) else ''}</td>" for m in ("auc", "spearman", "kappa")
+                  for h in [headline[(headline.predictor == r.predictor) & (headline.engine == e)] for e in engines])
+        + "</tr>" for r in headline.drop_duplicates("predictor").itertuples())
+    return ("<table class='t d'><tr><th></th>" + "".join(f"<th colspan='{len(engines)}'>{m}</th>" for m in
+            ("ROC-AUC", "Spearman", "kappa")) + "</tr><tr><th></th>"
+            + "".join(f"<th>{e}</th>" for _ in range(3) for e in engines) + f"</tr>{rows}</table>")
+
+
+def _videos_html(videos: list[tuple[str, Path]], out: Path, wide: bool = False) -> str:
+    figure = '<figure class="wide">' if wide else "<figure>"
+    return "".join(f'{figure}<video controls preload="none" src="{html.escape(_rel(p, out))}"></video>'
+                   f"<figcaption>{html.escape(caption)}</figcaption></figure>" for caption, p in videos)
+
+
+def page_html(name: str, a: Analysis, paragraphs: list[str], figures: dict[str, Path | None], out: Path,
+              videos: list[tuple[str, Path]], object_videos: list[tuple[str, Path]]) -> str:
+    """The report page of run ``name``: its conclusion first, then every table and figure."""
+    t = a.tables
+    shown_summary = a.summary[["condition", "objects", "grasps", "trials", "success_rate", "success_rate_low",
+                               "success_rate_high", "mean_pf", "top1_precision", "top5_precision"]]
+    bad_objects = t.objects[t.objects.status != "ok"][["object", "source", "reason"]] if len(t.objects) else t.objects
+    noted = t.objects[(t.objects.status == "ok") & (t.objects.notes.fillna("") != "")][["object", "notes"]] \
+        if len(t.objects) else t.objects
+    video_items = _videos_html(videos, out)
+    object_items = _videos_html(object_videos, out, wide=True)
+    grasps = a.per_grasp.groupby(["object", "grasp_id"]).ngroups
+
+    def img(key):
+        path = figures.get(key)
+        return f"<figure><img src='{html.escape(path.name)}' alt='{html.escape(key)}'></figure>" if path else ""
+
+    budgets = ("<h2>Fig. 9 in physics: does the planner's choice hold, and how soon?</h2>" + img("budgets")
+               + _table_html(a.budgets)) if figures.get("budgets") else ""
+    per_object = ("<h2>Per object: the best and the worst grasp by P_F (PyBullet left, MuJoCo right, the same draw)"
+                  f'</h2><div class="videos">{object_items}</div>') if object_items else ""
+    surprising = a.surprising[["object", "grasp_id", "draw", "engine", "pf", "outcome", "slip", "end_phase"]]
+    return f"""<!doctype html><html><head><meta charset="utf-8"><meta name="viewport" content="width=device-width">
+<title>dexsim report: {html.escape(name)}</title><style>{CSS}</style></head><body>
+<h1>Does analytic P_F predict a simulated hold? Run <code>{html.escape(name)}</code></h1>
+{''.join(f'<p class="lead">{html.escape(p)}</p>' for p in paragraphs)}
+<p>{t.trials.object.nunique()} objects, {grasps} grasps, {len(t.trials)} simulated trials in
+{len(a.summary)} conditions. A trial succeeds only when the object is held (docs/sim.md gives the criterion).
+Intervals are 95 % bootstraps over objects (and grasps inside them). Every number is also in the CSV files beside
+this page.</p>
+<h2>Main conditions: every predictor</h2>{headline_html(a)}
+<h2>The gap, decomposed: what each modelling element changes in the ROC-AUC</h2>{effects_html(a.effects, a.mains)}
+<h2>ROC-AUC of each predictor for a per-trial hold, every condition</h2>{decomposition_html(a.decomposition, "auc")}
+{img("predictors")}
+<h2>Per-grasp Spearman of each predictor with the simulated success rate</h2>{decomposition_html(a.decomposition, "spearman")}
+<h2>Cohen's kappa of each predictor's per-draw verdict against held</h2>{decomposition_html(a.decomposition, "kappa")}
+<h2>Simulated conditions</h2>{_table_html(shown_summary)}
+<h2>Calibration and outcomes by P_F</h2>{img("calibration")}
+{img("outcomes")}
+{budgets}
+<h2>Per object</h2>{img("per object")}{_table_html(_objects_wide(a.objects, a.mains))}
+<h2>PyBullet against MuJoCo on the same draws</h2>{img("engines")}{_table_html(a.agreement)}
+<h2>Slip and rotation in the grip</h2>{img("slip")}
+<h2>Contact settings</h2>{img("variants")}{_table_html(a.spread)}
+<h2>Most surprising trials (distinct grasps)</h2>{_table_html(surprising)}
+<div class="videos">{video_items or "<p>no videos rendered</p>"}</div>
+{per_object}
+<h2>Objects that could not be used</h2>{_table_html(bad_objects)}
+<h2>Objects with preprocessing notes</h2>{_table_html(noted)}
+<h2>Failed tasks</h2>{_table_html(t.failures)}
+</body></html>"""
+
+
+def _objects_wide(objects: pd.DataFrame, mains: list[tuple]) -> pd.DataFrame:
+    """The per-object table of the main conditions, one row per object, a column group per engine."""
+    rows = objects.set_index(CONDITION).loc[[k for k in mains if k in set(objects.set_index(CONDITION).index)]]
+    rows = rows.reset_index()
+    wide = rows.pivot_table(index=["object", "grasps", "mean_pf"], columns="engine",
+                            values=["success_rate", "spearman"], sort=True)
+    wide.columns = [f"{'success' if m == 'success_rate' else 'Spearman'} ({e})" for m, e in wide.columns]
+    return wide.reset_index().rename(columns={"mean_pf": "mean P_F"})
+
+
+def _rel(path: Path, base: Path) -> str:
+    path = Path(path)
+    return str(path.relative_to(base)) if path.is_relative_to(base) else str(path)

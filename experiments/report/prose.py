@@ -1,0 +1,116 @@
+"""The report's conclusion in words: every number comes from the analysis tables
+(experiments.report.analysis), nothing is written by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from experiments.report.analysis import BASELINE, CONDITION, main_conditions
+
+def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
+    v, lo, hi = e_row[metric], e_row[f"{metric}_low"], e_row[f"{metric}_high"]
+    if not np.isfinite(v):
+        return "n/a"
+    return f"{v:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(lo) else f"{v:.2f}"
+
+
+def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFrame,
+               effects: pd.DataFrame | None = None, condition_deltas: pd.DataFrame | None = None) -> list[str]:
+    """Paragraphs stating what the numbers say: the best predictor per engine, what each modelling
+    element adds over the model it extends (and how much of the gap to a perfect predictor it
+    closes), how the noise conditions and variants move the baseline, and engine agreement.
+    Every number comes from the tables; nothing here is written by hand."""
+    if decomp.empty:
+        return ["No predictor could be scored: no simulated trial has an analytic label."]
+    labels = dict(zip(decomp.predictor, decomp.predictor_label))
+    mains = main_conditions(decomp)
+    paras = []
+    first = []
+    for key in mains:
+        sub = decomp.set_index(CONDITION).loc[[key]].reset_index()
+        sub = sub[np.isfinite(sub.auc)]
+        if sub.empty:
+            continue
+        best = sub.loc[sub.auc.idxmax()]
+        base = sub[sub.predictor == BASELINE]
+        s = summary.set_index(CONDITION).loc[key]
+        text = (f"In {key[1]} ({int(s.trials)} trials on {int(s.objects)} objects, simulated success "
+                f"{s.success_rate:.2f}), the best predictor of a hold is {best.predictor_label} "
+                f"(ROC-AUC {_fmt(best)}, per-grasp Spearman {_fmt(best, 'spearman')}, kappa {_fmt(best, 'kappa')})")
+        if len(base) and best.predictor != BASELINE:
+            b = base.iloc[0]
+            text += f"; {labels[BASELINE]} alone reaches {_fmt(b)}"
+            if np.isfinite(best.auc_low) and np.isfinite(b.auc_high):
+                text += (" (the intervals do not overlap)" if best.auc_low > b.auc_high else
+                         " (the intervals overlap: the difference is not resolved by these objects)")
+        first.append(text + ".")
+    if first:
+        paras.append(" ".join(first))
+    paras += _effects_paragraphs(effects, condition_deltas, decomp, mains)
+    if not agreement.empty:
+        main = agreement[(agreement.noise == mains[0][0]) & (agreement.variant == mains[0][2])
+                         & (agreement.protocol == mains[0][3])].set_index("draws")
+        if {"all draws", "clear start in both"} <= set(main.index):
+            a, c = main.loc["all draws"], main.loc["clear start in both"]
+            paras.append(f"The engines agree on {a.agreement:.1%} of all draws (kappa {a.kappa:.2f}) and on "
+                         f"{c.agreement:.1%} of the {int(c.n)} draws that started clear of the object in both "
+                         f"(kappa {c.kappa:.2f}); the second number is the one that measures physics, the first "
+                         "also counts the shared geometry check.")
+    return paras
+
+
+def _delta(r, column: str = "delta_auc") -> str:
+    lo, hi = getattr(r, f"{column}_low"), getattr(r, f"{column}_high")
+    value = getattr(r, column)
+    return f"{value:+.2f} [{lo:+.2f}, {hi:+.2f}]" if np.isfinite(lo) else f"{value:+.2f}"
+
+
+def _resolved(r) -> bool:
+    """The paired interval excludes zero."""
+    return bool(np.isfinite(r.delta_auc_low) and (r.delta_auc_low > 0 or r.delta_auc_high < 0))
+
+
+def _effects_paragraphs(effects: pd.DataFrame | None, condition_deltas: pd.DataFrame | None,
+                        decomp: pd.DataFrame, mains: list[tuple]) -> list[str]:
+    """What each modelling element changes (largest first; those no interval resolves named together), and
+    how the noise conditions and variants move the baseline, all with paired intervals over objects."""
+    paras = []
+    if effects is not None and not effects.empty:
+        main = effects.set_index(CONDITION).loc[[k for k in mains if k in set(effects.set_index(CONDITION).index)]]
+        main = main.reset_index()
+        resolved, unresolved = [], []
+        for (element, base), rows in main.groupby(["element", "base_label"], sort=False):
+            parts = ", ".join(f"{_delta(r)} in {r.engine} ({r.gap_share:.0%} of the gap)" for r in rows.itertuples())
+            entry = (rows.delta_auc.mean(), f"{element} over {base}", f"{element} over {base}: {parts}")
+            (resolved if any(_resolved(r) for r in rows.itertuples()) else unresolved).append(entry)
+        if resolved:
+            resolved.sort(key=lambda x: -x[0])
+            paras.append("What each modelling element changes in the ROC-AUC (paired intervals over objects; "
+                         "the share of the gap to a perfect predictor it closes): "
+                         + "; ".join(t for _, _, t in resolved) + ".")
+        if unresolved:
+            names = [name for _, name, _ in sorted(unresolved, key=lambda x: -x[0])]
+            paras.append("No measurable change (every interval holds zero): " + "; ".join(names) + ".")
+    if condition_deltas is not None and not condition_deltas.empty:
+        labels = dict(zip(decomp.predictor, decomp.predictor_label))
+        parts = [f"{r.condition} {_delta(r)}" for r in condition_deltas.itertuples()]
+        paras.append(f"The AUC of {labels.get(BASELINE, BASELINE)} in the other simulated conditions, against the "
+                     "main condition of the same engine on the same grasps: " + "; ".join(parts) + ".")
+    return paras
+
+
+def budget_conclusion(budgets: pd.DataFrame) -> list[str]:
+    """A sentence per engine: each policy's simulated success at its smallest and largest budget."""
+    if budgets.empty:
+        return []
+    paras = []
+    for engine, b in budgets.groupby("engine", sort=True):
+        parts = []
+        for policy, p in b.groupby("policy", sort=False):
+            p = p.sort_values("budget")
+            first, last = p.iloc[0], p.iloc[-1]
+            parts.append(f"{policy} {first.success:.2f} after {first.budget} and {last.success:.2f} "
+                         f"[{last.success_low:.2f}, {last.success_high:.2f}] after {last.budget} iterations")
+        paras.append(f"The grasp each planner returns, held in {engine}: " + "; ".join(parts) + ".")
+    return paras
