@@ -16,6 +16,12 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("planning", "sim", "experiments")
 # Which top-level packages each package may import (DESIGN.md: experiments -> sim -> planning).
 ALLOWED = {"planning": {"planning"}, "sim": {"sim", "planning"}, "experiments": {"experiments", "sim", "planning"}}
+# The rooms of experiments/ and the rooms each may import: the run machinery at the bottom, the
+# pipeline's stages on it, the report and the studies above, the command line and benchmarks on top.
+ROOMS = {"run": {"run"}, "pipeline": {"pipeline", "run"}, "report": {"report", "pipeline", "run"},
+         "studies": {"studies", "pipeline", "run"},
+         "cli": {"cli", "studies", "report", "pipeline", "run"},
+         "bench": {"bench", "studies", "report", "pipeline", "run"}}
 
 
 def module_name(path: Path) -> str:
@@ -107,6 +113,17 @@ def layering_violations(edges: dict[str, set[str]]) -> list[tuple[str, str]]:
                   if b.split(".")[0] not in ALLOWED[a.split(".")[0]])
 
 
+def room(module: str) -> str | None:
+    """The room of an experiments module (experiments.<room>.<module>), None for anything else."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "experiments" and len(parts) > 2 else None
+
+
+def room_violations(edges: dict[str, set[str]]) -> list[tuple[str, str]]:
+    return sorted((a, b) for a, targets in edges.items() for b in targets
+                  if room(a) and room(b) and room(b) not in ROOMS[room(a)])
+
+
 def private_imports() -> list[tuple[str, str]]:
     """(module, name) for every underscore name imported from another project module."""
     modules = project_modules()
@@ -129,6 +146,10 @@ def main() -> None:
     bad = layering_violations(edges)
     print(f"{len(bad)} imports against the layering" + (":" if bad else ""))
     for a, b in bad:
+        print(f"  {a} -> {b}")
+    rooms = room_violations(edges)
+    print(f"{len(rooms)} imports against the rooms of experiments/" + (":" if rooms else ""))
+    for a, b in rooms:
         print(f"  {a} -> {b}")
     private = private_imports()
     print(f"{len(private)} private names imported across modules" + (":" if private else ""))
