@@ -114,5 +114,5 @@ def test_bad_fingertip_settings_are_refused_with_the_key(steel_box, assets):
                           friction_mean=0.5):
             pass
     with pytest.raises(ConfigError, match="fingertip_radius: gripper 'pr2': a fingertip sphere of radius 5 mm"):
-        variant_configs(SimulationConfig(settings={"fingertips": "spheres", "fingertip_radius": 0.005}))
-    assert len(variant_configs(SimulationConfig(settings={"fingertips": "spheres"}))) == 2
+        variant_configs(SimulationConfig(settings=SimConfig(fingertips="spheres", fingertip_radius=0.005)))
+    assert len(variant_configs(SimulationConfig(settings=SimConfig(fingertips="spheres")))) == 2

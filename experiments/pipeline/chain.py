@@ -27,7 +27,7 @@ from experiments.pipeline.pinned import RUN_KIND, label_of_run, label_section, p
 from experiments.pipeline.plan import PLAN_STAGES, PlannerConfig, plan_stage, write_plan_tables
 from experiments.pipeline.plan import to_pinned as plan_section
 from experiments.pipeline.selection import SelectionConfig, selected_grasps, selection_stage
-from experiments.pipeline.simulate import (SimulationConfig, assets_stage, default_settings, simulation_stage,
+from experiments.pipeline.simulate import (SimulationConfig, assets_stage, simulation_stage,
                                            simulation_tasks, write_trial_tables)
 from experiments.run import schema
 from experiments.run.config import ConfigError, build, to_dict
@@ -85,7 +85,7 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
     if selection is not None:
         pinned["selection"] = to_dict(selection)
     if simulation is not None:
-        settings = default_settings(simulation)
+        settings = simulation.settings
         if settings.gripper != label.gripper:
             raise ConfigError(f"the labels were planned for gripper {label.gripper!r} but the simulation uses "
                               f"{settings.gripper!r}; label again for that gripper")

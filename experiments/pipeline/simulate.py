@@ -52,19 +52,22 @@ class ContactVariant:
 
 @dataclass(frozen=True)
 class SimulationConfig:
-    """engines and protocols to run; draws: M per grasp (the first M label draws);
-    trials_per_task: grasps are grouped so that a task runs about this many trials;
-    settings: the simulator's own config table (sim.config.SimConfig);
-    variants: contact-settings variants beside the default; cache_dir: where collision
-    assets are cached (shared across runs; not part of the results)."""
+    """What a run simulates (docs/sim.md)."""
 
     engines: tuple[str, ...] = ("pybullet", "mujoco")
+    """The engines, each on the same draws (sim.session.ENGINES)."""
     protocols: tuple[str, ...] = ("lift",)
+    """The load protocols (sim.config.Protocol), each a condition of its own."""
     draws: int = 20
+    """M per grasp: the first M of the label's draws."""
     trials_per_task: int = 200
-    settings: dict = field(default_factory=dict)
+    """Grasps are grouped so that a task runs about this many trials."""
+    settings: SimConfig = field(default_factory=SimConfig)
+    """The simulator's settings (sim.config.SimConfig): the default variant's."""
     variants: tuple[ContactVariant, ...] = ()
+    """Contact-settings variants beside the default."""
     cache_dir: str = DEFAULT_CACHE_DIR
+    """Where collision assets are cached (shared across runs; not part of the results)."""
 
     def __post_init__(self) -> None:
         if self.draws < 1 or self.trials_per_task < 1:
@@ -92,7 +95,7 @@ def variant_configs(config: SimulationConfig) -> dict[tuple[str, str, str], SimC
             for variant in [None, *config.variants]:
                 if variant is not None and variant.engines and engine not in variant.engines:
                     continue
-                mapping = apply_overrides(dict(config.settings) | {"protocol": protocol},
+                mapping = apply_overrides(to_dict(config.settings) | {"protocol": protocol},
                                           list(variant.set) if variant else [])
                 name = variant.name if variant else DEFAULT_VARIANT
                 try:
@@ -105,11 +108,6 @@ def variant_configs(config: SimulationConfig) -> dict[tuple[str, str, str], SimC
                     except GripperError as exc:
                         raise ConfigError(f"simulation variant {name!r}: fingertip_radius: {exc}") from None
     return out
-
-
-def default_settings(config: SimulationConfig) -> SimConfig:
-    """The settings of the default variant (the gripper every condition shares)."""
-    return build(SimConfig, dict(config.settings))
 
 
 # -- assets -----------------------------------------------------------------------------------------

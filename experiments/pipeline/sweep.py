@@ -11,7 +11,7 @@ from experiments.pipeline.chain import RunResult, execute
 from experiments.pipeline.label import LabelConfig
 from experiments.pipeline.plan import PlannerConfig
 from experiments.pipeline.selection import SelectionConfig
-from experiments.pipeline.simulate import SimulationConfig, default_settings, variant_configs
+from experiments.pipeline.simulate import SimulationConfig, variant_configs
 from experiments.run.config import ConfigError, apply_overrides, build, load_toml
 from experiments.run.executors import ExecutorConfig
 from experiments.run.objects import ObjectSource, load_manifest, sources_from_paths
@@ -79,7 +79,7 @@ def load_sweep_config(path: str | Path | None, overrides: list[str]) -> tuple[Sw
         raise ConfigError("label.prepare.gripper_width and label.sampler.jaws come from the gripper profile "
                           "in a sweep; set simulation.settings.gripper instead")
     config = build(SweepConfig, mapping)
-    settings = default_settings(config.simulation)
+    settings = config.simulation.settings
     if "gripper" in planned and planned["gripper"] != settings.gripper:
         raise ConfigError(f"label.gripper ({planned['gripper']!r}) differs from simulation.settings.gripper "
                           f"({settings.gripper!r}); a sweep plans for what it simulates: set only the latter")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from experiments.pipeline.pinned import RUN_KIND, simulation_of_run
-from experiments.pipeline.simulate import SimulationConfig, default_settings
+from experiments.pipeline.simulate import SimulationConfig
 from experiments.report.page import build_report
 from experiments.report.videos import DEMO_OBJECTS, object_replays, surprising_videos
 from experiments.run import schema
@@ -19,7 +19,7 @@ def report_run(folder: str | Path, bootstrap: int = 1000, videos: int = 0, best_
     then write its report; the folder is locked meanwhile. Returns the page's path."""
     simulation = simulation_of_run(folder)
     cache = Path(cache_dir or (simulation.cache_dir if simulation else SimulationConfig().cache_dir)).resolve()
-    timing = default_settings(simulation).timing if simulation else None
+    timing = simulation.settings.timing if simulation else None
     with RunStore(folder, RUN_KIND, {}) as store:
         replays = []
         if simulation and (best_and_worst or object_videos):
