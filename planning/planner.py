@@ -20,7 +20,7 @@ and a :class:`PlanConfig`, and
    stage timings.
 
 The kernel weights and the strength rule's parameters are per database (psi's scale is
-set by its trained network): :func:`calibrate` chooses them on the database's own objects
+set by its trained network): :func:`fit_prior` chooses them on the database's own objects
 (the grid search of Section IV-C and the empirical-Bayes fit of the cap, or of the scale
 for the "scaled" rule) and
 ``PlanConfig(weights=..., strength=...)`` takes them. Nothing here looks at the object's
@@ -66,7 +66,7 @@ class PlanConfig:
     (each 0 .. T; 0 = the prior alone) at which the returned grasp is reported.
     n_neighbours: N_n prior objects; among: restrict them to these database objects
     (empty: all). weights: the kernel weights (choose them per database with
-    :func:`calibrate`); strength: the prior-strength rule. confidence: p of the lower
+    :func:`fit_prior`); strength: the prior-strength rule. confidence: p of the lower
     confidence bound that picks the returned grasp. seed, trial: the bandit's stream."""
 
     policy: PlanPolicy = "dexnet"
@@ -276,8 +276,8 @@ def plan_grasps(obj: PreparedObject, grasps: GraspSet, db, config: PlanConfig = 
 
 
 @dataclass(frozen=True)
-class CalibrationConfig:
-    """How :func:`calibrate` chooses a database's kernel weights and prior strength.
+class PriorFitConfig:
+    """How :func:`fit_prior` chooses a database's kernel weights and prior strength.
 
     validation_objects: database objects (round-robin over categories, seeded) the choices
     are scored on, each with the prior from its n_neighbours nearest other objects (among:
@@ -321,8 +321,8 @@ class CalibrationConfig:
 
 
 @dataclass(frozen=True)
-class Calibration:
-    """A database's kernel weights and prior strength (:func:`calibrate`): the fitted scale
+class PriorFit:
+    """A database's kernel weights and prior strength (:func:`fit_prior`): the fitted scale
     and cap (empirical Bayes), the strength they give the configured rule, and the report
     of how they were chosen (validation objects, the search's best combinations, both fits'
     likelihood curves; JSON-able)."""
@@ -340,7 +340,7 @@ class Calibration:
 
 
 def validation_names(db, count: int, seed: int) -> list[str]:
-    """Database objects for calibration, round-robin over categories, seeded."""
+    """Database objects for fitting the prior, round-robin over categories, seeded."""
     rng = np.random.default_rng(stream_seed(seed, "converge", "validation"))
     by_cat: dict[str, list[str]] = {}
     for name, cat in zip(db.names, db.categories):
@@ -354,7 +354,7 @@ def validation_names(db, count: int, seed: int) -> list[str]:
     return out
 
 
-def calibrate(db, config: CalibrationConfig = CalibrationConfig(), progress=None) -> Calibration:
+def fit_prior(db, config: PriorFitConfig = PriorFitConfig(), progress=None) -> PriorFit:
     """Choose a database's kernel weights (grid search, Section IV-C) and the parameters of its
     prior-strength rules (empirical Bayes: ``planning.priors.fit_prior_scale`` and
     ``fit_prior_cap``) on its own objects: each validation object gets the prior from its
@@ -403,4 +403,4 @@ def calibrate(db, config: CalibrationConfig = CalibrationConfig(), progress=None
         strength = dataclasses.replace(strength, scale=scale.best)
     elif strength.rule == "capped":
         strength = dataclasses.replace(strength, scale=1.0, cap=cap.cap, novelty_scale=cap.novelty_scale)
-    return Calibration(weights, strength, scale.best, cap.cap, cap.novelty_scale, report)
+    return PriorFit(weights, strength, scale.best, cap.cap, cap.novelty_scale, report)

@@ -415,7 +415,7 @@ def fit_prior_cap(validation: list[ValidationObject], weights: KernelWeights,
     labels, as :func:`fit_prior_scale` does for the scale (empirical Bayes). Every pair of
     the two grids is tried; novelty_scales (inf only: no dependence on distance) are only
     identifiable if the validation objects' neighbours lie at a range of distances (e.g.
-    with their own category held out, as ``planning.planner.calibrate`` does)."""
+    with their own category held out, as ``planning.planner.fit_prior`` does)."""
     terms = _strength_terms(validation, weights, max_grasps, seed)
     tried = [(float(c), float(d0), _mean_log_likelihood(terms, PriorStrength("capped", cap=c, novelty_scale=d0),
                                                          alpha0, beta0))

@@ -42,7 +42,7 @@ from sim.trial import HELD, TrialOutcome, lift_peak_acceleration
 
 # Start the cube this far into the pad (m) so that it is in contact from the first step.
 _PRESS = 2e-4
-# The grasp directions calibrate() knows: approach from above, or horizontally.
+# The grasp directions holding_thresholds() knows: approach from above, or horizontally.
 DIRECTIONS = ("top", "side")
 # The calibration box (m): 50 mm across the pads (x), 54 mm wide, 60 mm tall. Through its centre the open
 # pr2 palm clears it by 5 mm from above and 8 mm from the side; distinct sides fix its principal frame.
@@ -184,7 +184,7 @@ def holding_threshold(trial, predicted: float, search: ThresholdSearch) -> tuple
     return hi * predicted, runs, ""
 
 
-def calibrate(engines: tuple[str, ...] | list[str] = ("mujoco", "pybullet"),
+def holding_thresholds(engines: tuple[str, ...] | list[str] = ("mujoco", "pybullet"),
               directions: tuple[str, ...] | list[str] = DIRECTIONS,
               multiples: tuple[float, ...] | list[float] = (1.5, 3.0), friction: float = 0.5, mass: float = 1.0,
               config: SimConfig = SimConfig(protocol="lift"), cache_dir: str | Path | None = None,

@@ -126,7 +126,7 @@ class Session:
             grip_force: float | None = None) -> TrialOutcome:
         """One trial: object at object_pose (4, 4), gripper at grasp.pose() @ gripper_offset (4, 4) (it starts
         at the pregrasp pose behind it), object-finger friction ``friction``; grip_force (N) overrides the
-        session's (calibration sweeps it)."""
+        session's (the holding-threshold search sweeps it)."""
         check_width(self.spec, grasp.width, f"a grasp on {self.obj.name!r}")
         gripper_pose = grasp.pose() @ np.asarray(gripper_offset)
         force = self.grip_force if grip_force is None else float(grip_force)

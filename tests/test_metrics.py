@@ -5,14 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from experiments.report.metrics import (calibration, cluster_bootstrap, cohen_kappa, confusion, kendall, roc_auc,
-                                        spearman, top_k_success)
+from experiments.report.metrics import Estimate, cohen_kappa, roc_auc, spearman, top_k_success
 
 
 def _auc_by_pairs(scores, labels):
     pos, neg = scores[labels], scores[~labels]
     diff = pos[:, None] - neg[None, :]
     return ((diff > 0) + 0.5 * (diff == 0)).mean()
+
+
+def _grasp_bootstrap(statistic, x: np.ndarray, y: np.ndarray, reps: int = 400, seed: int = 0) -> Estimate:
+    """The naive interval: resample grasps as if independent (what ObjectBootstrap must not do)."""
+    rng = np.random.default_rng(seed)
+    samples = [statistic(x[pick], y[pick]) for pick in rng.integers(0, len(x), (reps, len(x)))]
+    lo, hi = np.percentile(samples, [2.5, 97.5])
+    return Estimate(statistic(x, y), float(lo), float(hi))
 
 
 def test_auc_matches_the_pairwise_definition(rng):
@@ -33,36 +40,10 @@ def test_kappa_known_values():
     assert cohen_kappa(x, y) == pytest.approx(0.4)
 
 
-def test_confusion_layout():
-    m = confusion(np.array([1, 1, 0, 0], bool), np.array([1, 0, 1, 0], bool))
-    assert m.tolist() == [[1, 1], [1, 1]]
-    assert confusion(np.array([1, 1, 1], bool), np.array([1, 1, 0], bool)).tolist() == [[0, 1], [0, 2]]
-
-
 def test_rank_correlations_and_degenerate_inputs():
     x = np.arange(10.0)
-    assert spearman(x, x ** 3) == pytest.approx(1.0) and kendall(x, -x) == pytest.approx(-1.0)
+    assert spearman(x, x ** 3) == pytest.approx(1.0) and spearman(x, -x) == pytest.approx(-1.0)
     assert np.isnan(spearman(x, np.ones(10)))
-
-
-def test_cluster_bootstrap_interval_covers_and_shrinks(rng):
-    def stat(a, b):
-        return spearman(a, b)
-    small = rng.normal(size=(40, 2)) @ [[1, 0.6], [0, 0.8]]
-    big = rng.normal(size=(1000, 2)) @ [[1, 0.6], [0, 0.8]]
-    e_small = cluster_bootstrap(stat, np.arange(40), (small[:, 0], small[:, 1]), reps=400)
-    e_big = cluster_bootstrap(stat, np.arange(1000), (big[:, 0], big[:, 1]), reps=400)
-    assert e_small.low < e_small.value < e_small.high
-    assert e_big.low < 0.6 < e_big.high
-    assert (e_big.high - e_big.low) < (e_small.high - e_small.low)
-
-
-def test_calibration_of_a_calibrated_predictor(rng):
-    pf = rng.random(20000)
-    success = (rng.random(20000) < pf).astype(float)
-    table = calibration(pf, success, bins=5)
-    assert table["count"].sum() == 20000
-    assert np.allclose(table["mean_success"], table["mean_pf"], atol=0.02)
 
 
 def test_top_k_success_per_group():
@@ -84,7 +65,7 @@ def _expanded(x, y, pos, neg, w):
 
 
 def test_weighted_statistics_equal_the_same_statistics_on_the_expanded_sample(rng):
-    from experiments.report.metrics import weighted_auc, weighted_kappa, weighted_mean, weighted_spearman
+    from experiments.report.metrics import weighted_auc, weighted_kappa, weighted_spearman
     g = 40
     x = rng.integers(0, 6, g) / 6.0                          # ties
     y = x + rng.normal(0, 0.3, g)
@@ -94,7 +75,6 @@ def test_weighted_statistics_equal_the_same_statistics_on_the_expanded_sample(rn
         idx, scores, labels = _expanded(x, y, pos, neg, w)
         assert weighted_spearman(x, y, w[None])[0] == pytest.approx(spearman(x[idx], y[idx]))
         assert weighted_auc(x, pos, neg, w[None])[0] == pytest.approx(roc_auc(scores, labels))
-        assert weighted_mean(y, w[None])[0] == pytest.approx(y[idx].mean())
         predicted = np.concatenate([[x[i] > 0.4] * 8 for i in idx])
         tp = np.where(x > 0.4, pos, 0)
         fn = np.where(x > 0.4, 0, pos)
@@ -131,7 +111,7 @@ def test_object_clustered_intervals_widen_when_objects_are_few(rng):
     e_many = ObjectBootstrap(many[0], reps=400, seed=2).estimate(weighted_spearman, many[1], many[2])
     assert (e_few.high - e_few.low) > 1.5 * (e_many.high - e_many.low)
     # Resampling grasps as if independent would call the 4-object interval far too narrow.
-    naive = cluster_bootstrap(spearman, np.arange(200), (few[1], few[2]), reps=400)
+    naive = _grasp_bootstrap(spearman, few[1], few[2])
     assert (e_few.high - e_few.low) > 2 * (naive.high - naive.low)
     two = ObjectBootstrap(np.repeat([0, 1], 20), reps=50).estimate(weighted_spearman, few[1][:40], few[2][:40])
     assert np.isnan(two.low)                                  # two objects: no honest interval

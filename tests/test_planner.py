@@ -18,7 +18,7 @@ from planning.database import GraspDatabase
 from planning.features import grasp_features
 from planning.mesh import prepare_mesh
 from planning.pf import estimate_pf
-from planning.planner import (PLAN_POLICIES, Calibration, CalibrationConfig, PlanConfig, calibrate, candidate_grasps,
+from planning.planner import (PLAN_POLICIES, PriorFit, PriorFitConfig, PlanConfig, fit_prior, candidate_grasps,
                               plan_grasps)
 from planning.priors import KernelWeights, PriorStrength, kernel_matrix
 from planning.shape.model import shape_feature
@@ -66,8 +66,8 @@ def _truth(db, obj, grasps):
     return est.pf
 
 
-def _calibrated(db, **overrides) -> PlanConfig:
-    cal = calibrate(db, build(CalibrationConfig, {"validation_objects": 6, "search_grasps": 16, "grid": GRID}))
+def _fitted(db, **overrides) -> PlanConfig:
+    cal = fit_prior(db, build(PriorFitConfig, {"validation_objects": 6, "search_grasps": 16, "grid": GRID}))
     return cal.apply(dataclasses.replace(PlanConfig(), **overrides))
 
 
@@ -75,7 +75,7 @@ def test_posterior_means_track_label_pf_on_an_unseen_mesh(mixed_db):
     with GraspDatabase.open(mixed_db) as db:
         obj, grasps = _unseen(db)
         assert obj.name not in db.names and "mug" not in db.categories
-        config = _calibrated(db, n_iterations=400, budgets=(0, 400))
+        config = _fitted(db, n_iterations=400, budgets=(0, 400))
         result = plan_grasps(obj, grasps, db, config)
         pf = _truth(db, obj, grasps)
     assert {n.category for n in result.neighbours} <= {"box", "can", "bottle"}
@@ -106,7 +106,7 @@ def test_single_shape_database_does_not_trap_the_planner(boxes_db):
     with GraspDatabase.open(boxes_db) as db:
         obj, grasps = _unseen(db, "mug", 501)
         pf = _truth(db, obj, grasps)
-        base = _calibrated(db, n_iterations=max(budgets), budgets=budgets)
+        base = _fitted(db, n_iterations=max(budgets), budgets=budgets)
         features = grasp_features(obj, grasps)
         psi = shape_feature(obj, db.shape_model)
         assert {n.category for n in plan_grasps(obj, grasps, db, dataclasses.replace(base, n_iterations=0, budgets=(0,)),
@@ -125,7 +125,7 @@ def test_single_shape_database_does_not_trap_the_planner(boxes_db):
 def test_budgets_return_the_grasp_each_policy_held(mixed_db):
     with GraspDatabase.open(mixed_db) as db:
         obj, grasps = _unseen(db, "torus", 502)
-        base = _calibrated(db, n_iterations=120, budgets=(0, 1, 7, 50, 120))
+        base = _fitted(db, n_iterations=120, budgets=(0, 1, 7, 50, 120))
         features = grasp_features(obj, grasps)
         psi = shape_feature(obj, db.shape_model)
         for policy in PLAN_POLICIES:
@@ -181,8 +181,8 @@ def test_policies_without_the_database_skip_it(mixed_db):
 
 def test_calibration_picks_a_scale_from_its_candidates(mixed_db):
     with GraspDatabase.open(mixed_db) as db:
-        cal = calibrate(db, build(CalibrationConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID}))
-    assert isinstance(cal, Calibration)
+        cal = fit_prior(db, build(PriorFitConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID}))
+    assert isinstance(cal, PriorFit)
     assert cal.fitted_scale in [t["scale"] for t in cal.report["scale_fit"]["tried"]]
     assert cal.fitted_cap in [t["cap"] for t in cal.report["cap_fit"]["tried"]]
     # The default rule is the capped one, and calibration sets its cap and novelty scale (scale 1).
@@ -193,7 +193,7 @@ def test_calibration_picks_a_scale_from_its_candidates(mixed_db):
     # Every validation object was also fitted with its own category held out of its neighbours.
     assert len(cal.report["validation"]) == 4 and cal.report["held_out_categories"] == 4
     with GraspDatabase.open(mixed_db) as db:
-        scaled = calibrate(db, build(CalibrationConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID,
+        scaled = fit_prior(db, build(PriorFitConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID,
                                                          "strength": {"rule": "scaled"}}))
     assert scaled.strength == PriorStrength("scaled", scale=scaled.fitted_scale)
     assert scaled.weights == cal.weights

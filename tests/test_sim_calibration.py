@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from sim.calibration import DIRECTIONS, ThresholdSearch, box_grasp, calibrate, calibration_box, close_trial
+from sim.calibration import DIRECTIONS, ThresholdSearch, box_grasp, holding_thresholds, calibration_box, close_trial
 from sim.trial import HELD
 
 # The band the measured threshold must fall in, as a ratio to the prediction with the lift's acceleration.
@@ -18,7 +18,7 @@ ENGINES = ("mujoco", "pybullet")
 
 @pytest.fixture(scope="module")
 def rows(tmp_path_factory):
-    return calibrate(ENGINES, DIRECTIONS, multiples=(BAND[0] - 0.05, BAND[1] + 0.05, 1.5, 3.0),
+    return holding_thresholds(ENGINES, DIRECTIONS, multiples=(BAND[0] - 0.05, BAND[1] + 0.05, 1.5, 3.0),
                      cache_dir=tmp_path_factory.mktemp("collision"), search=ThresholdSearch(resolution=0.01))
 
 

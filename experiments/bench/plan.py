@@ -6,7 +6,7 @@ of antipodal candidates, compute grasp features and the shape feature psi, find 
 nearest prior objects, build the CCBP priors and the kernel, and run Dex-Net 1.0 for
 1,000 iterations on the object's own label draws (force closure evaluated on demand).
 One row per object, one column per stage, the total against the 5 s target; the one-off
-calibration of the database (kernel-weight search and strength fit) is timed once,
+prior fit of the database (kernel-weight search and strength fit) is timed once,
 apart, as the CoACD decomposition of the simulators would be (the planner needs neither
 per object). One core: BLAS and torch threads are pinned to 1.
 
@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 from experiments.run.objects import load_manifest  # noqa: E402
 from planning.database import GraspDatabase  # noqa: E402
 from planning.mesh import MeshError, prepare_file  # noqa: E402
-from planning.planner import CalibrationConfig, PlanConfig, calibrate, candidate_grasps, plan_grasps  # noqa: E402
+from planning.planner import PriorFitConfig, PlanConfig, fit_prior, candidate_grasps, plan_grasps  # noqa: E402
 
 TARGET_SECONDS = 5.0
 STAGES = ("prepare", "sample", "features", "shape", "neighbours", "priors", "kernel", "closure", "bandit")
@@ -45,7 +45,7 @@ def main() -> None:
 
     with GraspDatabase.open(args.db) as db:
         start = time.perf_counter()
-        cal = calibrate(db, CalibrationConfig())
+        cal = fit_prior(db, PriorFitConfig())
         t_cal = time.perf_counter() - start
         config = cal.apply(PlanConfig(n_iterations=args.iterations, budgets=(args.iterations,)))
         # Loading the shape model and torch's first forward pass are one-off costs too.
@@ -55,7 +55,7 @@ def main() -> None:
         model.embed(np.zeros((1, len(views.elevations) * views.n_azimuth * len(views.radius_factors),
                               views.image_size, views.image_size), dtype=np.uint8))
         t_model = time.perf_counter() - start
-        print(f"database {db.path}: {len(db)} objects; one-off: calibration {t_cal:.1f} s "
+        print(f"database {db.path}: {len(db)} objects; one-off: prior fit {t_cal:.1f} s "
               f"(weights {cal.weights.as_dict()}, cap {cal.fitted_cap:g} pseudo-observations), "
               f"shape model load and warm-up {t_model:.2f} s")
         print(f"{args.iterations} iterations of Dex-Net 1.0 per object, one core; seconds per stage:\n")

@@ -16,10 +16,10 @@ MAX_SLIP_AT_3X = 0.005
 
 
 def cmd_calibrate(args) -> int:
-    from sim.calibration import calibrate
+    from sim.calibration import holding_thresholds
     from sim.config import SimConfig
     settings = build(SimConfig, apply_overrides(load_toml(args.config) if args.config else {}, list(args.set)))
-    rows = calibrate(engines=tuple(args.engines), directions=tuple(args.directions),
+    rows = holding_thresholds(engines=tuple(args.engines), directions=tuple(args.directions),
                      multiples=tuple(args.multiples), friction=args.friction, mass=args.mass, config=settings,
                      cache_dir=args.cache)
     first = rows[0]

@@ -5,7 +5,7 @@ A plan run is a run (experiments.pipeline.sweep) whose label stage samples and l
 the way the database's objects were (its seed, noise model, friction model and sampler, the
 paper's SDF contacts), so that the bandit's n-th pull of grasp k is label draw n of grasp k;
 its plan stage (one task per object) runs planning.planner.plan_grasps with the database's
-calibrated kernel weights and prior strength and stores, per grasp, the prior and posterior
+fitted kernel weights and prior strength and stores, per grasp, the prior and posterior
 beliefs, mean, lower confidence bound and rank, and per object the neighbours used and the
 grasp returned at each budget. The selection stage then executes the top-ranked grasps.
 """
@@ -33,7 +33,7 @@ from planning.priors import KernelWeights, PriorStrength
 
 log = logging.getLogger(__name__)
 
-CALIBRATION_FILE = "calibration.json"
+PRIOR_FIT_FILE = "prior_fit.json"
 # The chunk folders the plan stage writes ("plan" last: it marks an object planned).
 PLAN_STAGES = ("plan_neighbours", "plan_returned", "plan")
 
@@ -77,18 +77,18 @@ def database(path: str | Path):
     return _DATABASES[key]
 
 
-def calibration(path: str | Path) -> tuple[KernelWeights, PriorStrength]:
-    """The database's kernel weights and prior strength (planning.planner.calibrate), computed
-    once and cached in ``calibration.json`` beside the database file."""
-    from planning.planner import calibrate
+def fitted_prior(path: str | Path) -> tuple[KernelWeights, PriorStrength]:
+    """The database's kernel weights and prior strength (planning.planner.fit_prior), computed
+    once and cached in ``prior_fit.json`` beside the database file."""
+    from planning.planner import fit_prior
     db = database(path)
-    cache = Path(db.path).parent / CALIBRATION_FILE
+    cache = Path(db.path).parent / PRIOR_FIT_FILE
     if cache.exists():
         stored = json.loads(cache.read_text())
         if stored.get("database_sha") == _database_id(db):
             return KernelWeights(**stored["weights"]), PriorStrength(**stored["strength"])
-    log.info("calibrating %s (kernel weights and prior strength; once per database)", db.path)
-    cal = calibrate(db)
+    log.info("fitting the prior of %s (kernel weights and prior strength; once per database)", db.path)
+    cal = fit_prior(db)
     atomic_write_json(cache, {"database_sha": _database_id(db), "weights": cal.weights.as_dict(),
                               "strength": dataclasses.asdict(cal.strength), "report": cal.report})
     return cal.weights, cal.strength
@@ -119,8 +119,8 @@ def label_for_database(path: str | Path, label: LabelConfig) -> LabelConfig:
 
 def plan_config(planner: PlannerConfig, policy: str | None = None, trial: int = 0,
                 n_iterations: int | None = None, budgets: tuple[int, ...] | None = None) -> PlanConfig:
-    """The library's PlanConfig for a run's planner settings, with the database's calibration."""
-    weights, strength = calibration(planner.database)
+    """The library's PlanConfig for a run's planner settings, with the database's fitted prior."""
+    weights, strength = fitted_prior(planner.database)
     return PlanConfig(policy=policy or planner.policy, n_iterations=n_iterations or planner.n_iterations,
                       budgets=budgets if budgets is not None else planner.budgets,
                       n_neighbours=planner.n_neighbours, weights=weights, strength=strength, trial=trial)
@@ -196,6 +196,6 @@ def write_plan_tables(store: RunStore) -> None:
 
 
 def to_pinned(planner: PlannerConfig) -> dict:
-    """The plan section a run pins: the planner settings and the calibration they use."""
-    weights, strength = calibration(planner.database)
+    """The plan section a run pins: the planner settings and the fitted prior they use."""
+    weights, strength = fitted_prior(planner.database)
     return to_dict(planner) | {"weights": weights.as_dict(), "strength": dataclasses.asdict(strength)}

@@ -2,8 +2,9 @@
 
 Rank correlations come from scipy.stats; ROC-AUC is the Mann-Whitney
 statistic (ties count one half), Cohen's kappa the usual chance-corrected
-agreement. Intervals are percentile bootstraps over clusters (grasps, not
-draws, since draws of one grasp are not independent), seeded.
+agreement. Intervals are percentile bootstraps over objects, then grasps inside
+them (ObjectBootstrap: neither the draws of a grasp nor the grasps of an object are
+independent), seeded.
 """
 
 from __future__ import annotations
@@ -34,12 +35,6 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
     return float(stats.spearmanr(x, y).statistic)
 
 
-def kendall(x: np.ndarray, y: np.ndarray) -> float:
-    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
-        return float("nan")
-    return float(stats.kendalltau(x, y).statistic)
-
-
 def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
     """Probability that a random positive scores above a random negative (ties: 1/2)."""
     labels = np.asarray(labels, dtype=bool)
@@ -59,49 +54,6 @@ def cohen_kappa(a: np.ndarray, b: np.ndarray) -> float:
     observed = (a == b).mean()
     chance = a.mean() * b.mean() + (1 - a.mean()) * (1 - b.mean())
     return float("nan") if chance >= 1.0 else float((observed - chance) / (1 - chance))
-
-
-def confusion(predicted: np.ndarray, actual: np.ndarray) -> np.ndarray:
-    """2 x 2 counts [[TN, FP], [FN, TP]] with rows = actual, columns = predicted."""
-    p = np.asarray(predicted, dtype=bool)
-    a = np.asarray(actual, dtype=bool)
-    return np.array([[(~a & ~p).sum(), (~a & p).sum()], [(a & ~p).sum(), (a & p).sum()]])
-
-
-def cluster_bootstrap(statistic, clusters: np.ndarray, arrays: tuple[np.ndarray, ...],
-                      reps: int = 1000, seed: int = 0, level: float = 0.95) -> Estimate:
-    """statistic(*arrays) with a percentile interval from resampling whole clusters.
-
-    clusters: (n,) labels (e.g. grasp keys); arrays: equal-length (n,) inputs.
-    """
-    value = statistic(*arrays)
-    uniq, inverse = np.unique(clusters, return_inverse=True)
-    if len(uniq) < 3 or np.isnan(value):
-        return Estimate(value, float("nan"), float("nan"))
-    members = [np.flatnonzero(inverse == c) for c in range(len(uniq))]
-    rng = np.random.default_rng(seed)
-    samples = []
-    for _ in range(reps):
-        pick = np.concatenate([members[c] for c in rng.integers(0, len(uniq), len(uniq))])
-        s = statistic(*(a[pick] for a in arrays))
-        if not np.isnan(s):
-            samples.append(s)
-    if not samples:
-        return Estimate(value, float("nan"), float("nan"))
-    lo, hi = np.percentile(samples, [50 * (1 - level), 50 * (1 + level)])
-    return Estimate(float(value), float(lo), float(hi))
-
-
-def calibration(pf: np.ndarray, success: np.ndarray, bins: int = 10) -> dict[str, np.ndarray]:
-    """Reliability table: per P_F bin, the mean P_F, the mean success rate and the count."""
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    idx = np.clip(np.digitize(pf, edges[1:-1]), 0, bins - 1)
-    count = np.bincount(idx, minlength=bins)
-    with np.errstate(invalid="ignore"):
-        mean_pf = np.bincount(idx, weights=pf, minlength=bins) / count
-        mean_success = np.bincount(idx, weights=success, minlength=bins) / count
-    return {"bin_low": edges[:-1], "bin_high": edges[1:], "mean_pf": mean_pf,
-            "mean_success": mean_success, "count": count}
 
 
 def top_k_success(groups: np.ndarray, scores: np.ndarray, success: np.ndarray, k: int,
@@ -233,10 +185,3 @@ def weighted_kappa(tp: np.ndarray, fp: np.ndarray, fn: np.ndarray, tn: np.ndarra
         observed = (a + d) / n
         chance = ((a + b) * (a + c) + (c + d) * (b + d)) / n ** 2
         return np.where(chance < 1.0, (observed - chance) / (1.0 - chance), np.nan)
-
-
-def weighted_mean(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Mean (R,) of per-grasp values x (G,) in samples with multiplicities w (R, G)."""
-    w = np.atleast_2d(w).astype(float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return (w @ np.asarray(x, float)) / w.sum(axis=1)

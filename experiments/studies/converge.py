@@ -13,13 +13,13 @@ files of ``test.paths``. Each is prepared, sampled and labelled exactly as the d
 objects are (its config, seed and noise; mesh files at their true size unless
 ``test.rescale``), and embedded with the database's shape model. The prior objects are
 nested random subsets of the database. The kernel weights and the prior strength are
-chosen on database objects (``planning.planner.calibrate``: the grid search of Section
+chosen on database objects (``planning.planner.fit_prior``: the grid search of Section
 IV-C and the empirical-Bayes fits), and the priors are built exactly as the planner
 builds them (``planning.planner.neighbour_sums``, ``planning.priors.strength_prior``).
 
 Stages, each resumable (a rerun redoes only what is missing):
 
-1. ``weights.json``: the calibration (or the configured weights) and the fitted strengths.
+1. ``weights.json``: the fitted prior (or the configured weights) and the fitted strengths.
 2. ``objects/<name>/setup.npz``: per test object, the brute-force closure of draws
    0..truth_draws-1 of its candidates (the bandits' n-th pull of grasp k is draw n, as in
    ``dexsim label``), the kernel sums of its prior per prior size and the K x K kernel.
@@ -51,7 +51,7 @@ from experiments.run.stages import SILENT, Reporter, TaskFailure, run_stage
 from experiments.run.store import RunFolderError, RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
 from planning.noise import stream_seed
-from planning.planner import CalibrationConfig, calibrate, nearest_neighbours, neighbour_sums
+from planning.planner import PriorFitConfig, fit_prior, nearest_neighbours, neighbour_sums
 from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, KernelWeights, PriorStrength,
                              WeightGrid, kernel_matrix, strength_prior)
 
@@ -254,16 +254,16 @@ def prior_subsets(db, sizes: list[int], seed: int) -> tuple[dict[int, list[str]]
 
 def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWeights, dict]:
     """The kernel weights (the configured ones, or the grid search on validation objects) and
-    the fitted prior scale and cap (``planning.planner.calibrate``). A validation object's
+    the fitted prior scale and cap (``planning.planner.fit_prior``). A validation object's
     prior comes from its n_neighbours nearest among the largest prior subset, itself excluded.
     Returns the weights and the record for weights.json."""
     subsets, _ = prior_subsets(db, config.prior_sizes or [len(db.names)], config.seed)
     among = subsets[max(subsets)] if subsets else db.names
-    cal_config = CalibrationConfig(validation_objects=config.validation_objects, n_neighbours=config.n_neighbours,
+    cal_config = PriorFitConfig(validation_objects=config.validation_objects, n_neighbours=config.n_neighbours,
                                    among=tuple(among), search_weights=config.search_weights, weights=config.weights,
                                    grid=config.grid, search_grasps=config.search_grasps, scales=config.scales,
                                    caps=config.caps, novelty_scales=config.novelty_scales, seed=config.seed)
-    cal = calibrate(db, cal_config, progress=lambda it: tqdm(it, desc="weight search", unit="object",
+    cal = fit_prior(db, cal_config, progress=lambda it: tqdm(it, desc="weight search", unit="object",
                                                              disable=not progress))
     return cal.weights, {"weights": cal.weights.as_dict(), "prior_scale_fitted": cal.fitted_scale,
                          "prior_cap_fitted": cal.fitted_cap, "prior_novelty_scale_fitted": cal.fitted_novelty_scale,
