@@ -37,8 +37,8 @@ BUDGET_SECONDS, BUDGET_OBJECTS = 30 * 60, 1500
 
 def _sample(n: int):
     specs = select_objects(ObjectSelection(per_category=1, n_random=1000))
-    corpus = [s for s in specs if not s.path]
-    random = [s for s in specs if s.path]
+    corpus = [s for s in specs if s.generated]
+    random = [s for s in specs if not s.generated]
     rng = np.random.default_rng(0)
     # The default database is one third corpus, two thirds random_urdfs.
     n_corpus = max(1, n // 3)
@@ -47,7 +47,7 @@ def _sample(n: int):
 
 
 def _mesh(spec):
-    return load_mesh(spec.path) if spec.path else generate(spec.category, spec.index, spec.corpus_seed)
+    return generate(spec.category, spec.corpus_index, spec.corpus_seed) if spec.generated else load_mesh(spec.path)
 
 
 def bench(n_objects: int, resolutions: list[int]) -> None:
@@ -58,7 +58,7 @@ def bench(n_objects: int, resolutions: list[int]) -> None:
     net = MVCNN(22, base.views.image_size, base.net).eval()
     # torch initialises lazily on the first forward pass; keep that out of the timings.
     pooled_features(net, np.zeros((1, base.views.n_views, base.views.image_size, base.views.image_size), np.float32))
-    print(f"{len(specs)} objects ({sum(not s.path for s in specs)} corpus, {sum(bool(s.path) for s in specs)} "
+    print(f"{len(specs)} objects ({sum(s.generated for s in specs)} corpus, {sum(not s.generated for s in specs)} "
           f"random_urdfs), 250 grasps, {base.n_draws} draws, {base.views.n_views} views of "
           f"{base.views.image_size} px; one core; cores here: {os.cpu_count()}")
     header = ["stage"] + [f"res {r}" for r in resolutions]
@@ -70,7 +70,7 @@ def bench(n_objects: int, resolutions: list[int]) -> None:
             t = time.perf_counter()
             mesh = _mesh(spec)
             times.setdefault("mesh", []).append(time.perf_counter() - t)
-            scale = spec.scale if spec.path else 1.0
+            scale = spec.scale
             coarse = PrepareConfig(scale=scale, sdf=SdfConfig(resolution=8, padding=1))
             t = time.perf_counter()
             prepare_mesh(mesh, spec.name, coarse)

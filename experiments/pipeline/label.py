@@ -24,7 +24,7 @@ import pyarrow as pa
 from experiments.run import schema
 from experiments.run.config import ConfigError
 from experiments.run.executors import Executor, Task, TaskResult
-from experiments.run.objects import ObjectSource, prepare_config_for
+from experiments.run.objects import ObjectSource, prepare_source
 from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.run.store import RunStore
 from planning.contacts import jaw_contacts
@@ -32,7 +32,7 @@ from planning.errors import InputError
 from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, sample_antipodal
 from planning.grasp_io import FRAMES, WIDTH_POLICIES, import_grasps
 from planning.grip import GripForce
-from planning.mesh import PrepareConfig, PreparedObject, prepare_file, save_prepared
+from planning.mesh import PrepareConfig, PreparedObject, save_prepared
 from planning.noise import NOISE_CONDITIONS, NoiseModel, draws_for_grasps, stream_seed
 from planning.pf import (DrawOutcomes, DrawPredictions, PFEstimate, PredictorConfig, evaluate_predictors,
                          gripper_clearance, summarise, summarise_predictors)
@@ -180,7 +180,7 @@ class ObjectLabels:
 def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
     """Prepare one mesh and label its candidates. Raises MeshError for unusable input."""
     start = time.perf_counter()
-    obj = prepare_file(source.path, source.name, prepare_config_for(source, config.prepare))
+    obj = prepare_source(source, config.prepare)
     if source.grasps:
         # Another planner's grasps, in the file's row order: grasp_id k is row k, and keys the draws.
         imported = import_grasps(source.grasps, obj, config.grasp_frame or None, config.grasp_width_policy)
@@ -300,7 +300,7 @@ def prediction_table(labels: ObjectLabels) -> pa.Table:
 def object_row(source: ObjectSource, labels: ObjectLabels | None = None, error: str = "") -> dict:
     """The object's row of objects.parquet (mass properties, P_F summary), or an error row."""
     row = {k: None for k in schema.OBJECTS.names}
-    row |= {"object": source.name, "source": str(source.path), "category": source.category,
+    row |= {"object": source.name, "source": source.location, "category": source.category,
             "status": "ok" if labels else "error", "reason": error, "notes": ""}
     if labels is None:
         return row
@@ -326,7 +326,7 @@ def label_task(source: ObjectSource, config: LabelConfig) -> dict:
         labels = label_object(source, config)
     except InputError as exc:
         # A problem with the mesh is said of the mesh; one with its grasps file names that file.
-        return {"row": object_row(source, error=exc.problem if exc.source == str(source.path) else str(exc))}
+        return {"row": object_row(source, error=exc.problem if exc.source == source.location else str(exc))}
     return {"row": object_row(source, labels), "grasps": grasp_table(labels), "draws": draw_table(labels),
             "predictions": prediction_table(labels), "prepared": labels.obj, "seconds": labels.seconds}
 

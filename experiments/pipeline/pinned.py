@@ -15,10 +15,16 @@ from experiments.run.store import RunFolderError, read_manifest
 RUN_KIND = "run"
 
 
+def _source_record(s: ObjectSource) -> dict:
+    record = {"name": s.name, "path": str(s.path) if s.path is not None else "", "scale": s.scale,
+              "category": s.category, "units": s.units, "geometry": s.geometry, "grasps": s.grasps}
+    # Only a corpus object records its index and seed: a file's record reads as it always did.
+    return record | ({"corpus_index": s.corpus_index, "corpus_seed": s.corpus_seed} if s.generated else {})
+
+
 def label_section(config: LabelConfig, sources: list[ObjectSource]) -> dict:
-    return {"config": to_dict(config), "sources": [{"name": s.name, "path": str(s.path), "scale": s.scale,
-                                                    "category": s.category, "units": s.units,
-                                                    "geometry": s.geometry, "grasps": s.grasps} for s in sources]}
+    """The label section a run pins: the config and every source."""
+    return {"config": to_dict(config), "sources": [_source_record(s) for s in sources]}
 
 
 def label_of_run(folder: str | Path) -> tuple[LabelConfig, list[ObjectSource]]:
@@ -31,7 +37,7 @@ def label_of_run(folder: str | Path) -> tuple[LabelConfig, list[ObjectSource]]:
         config = build(LabelConfig, section["config"])
     except ConfigError as exc:
         raise RunFolderError(f"{folder}/manifest.json: {exc}") from None
-    return config, [ObjectSource(**(s | {"path": Path(s["path"])})) for s in section["sources"]]
+    return config, [ObjectSource(**(s | {"path": Path(s["path"]) if s["path"] else None})) for s in section["sources"]]
 
 
 def planner_of_run(folder: str | Path) -> PlannerConfig | None:

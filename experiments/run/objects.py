@@ -1,4 +1,5 @@
-"""Where objects come from: files and folders on the command line, or TOML manifests such as assets/objects.toml.
+"""Where objects come from: files and folders on the command line, TOML manifests such as
+assets/objects.toml, or the procedural corpus (planning.corpus); and how each becomes a prepared object.
 
 A source is a mesh file (OBJ, STL, PLY, OFF), a glTF scene (GLB, GLTF) or a
 robot file (URDF, MJCF .xml/.mjcf). A folder contributes every such file in
@@ -17,9 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from experiments.run.config import ConfigError, load_toml
-from planning.files.meshes import GEOMETRY_KINDS, MESH_SUFFIXES
+from planning.corpus import CATEGORY_NAMES, generate, mesh_sha256, object_name
+from planning.files.meshes import GEOMETRY_KINDS, MESH_SUFFIXES, file_sha256
 from planning.files.robots import is_mjcf, referenced_files
-from planning.mesh import PrepareConfig
+from planning.mesh import PrepareConfig, PreparedObject, prepare_file, prepare_mesh
 from planning.units import UNIT_CHOICES
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -29,20 +31,32 @@ MANIFEST_KEYS = ("name", "path", "scale", "units", "geometry", "category", "gras
 
 @dataclass(frozen=True)
 class ObjectSource:
-    """An object to prepare: a unique name, its file, the factor from file units to metres
-    (scale), its unit ("" = the run's prepare.units), robot-file geometry ("" = the run's
-    prepare.geometry), a category, and a grasps file (planning.grasp_io) whose grasps are
-    labelled instead of sampled ("" = sample antipodal candidates)."""
+    """An object to prepare (the one record for runs, the database build and the convergence study)."""
 
     name: str
-    path: Path
+    """Unique in its run."""
+    path: Path | None = None
+    """Its file; None for a procedural corpus object (corpus_index, corpus_seed)."""
     scale: float = 1.0
+    """The factor from file units to metres."""
     category: str = ""
+    """A category (for a corpus object, its corpus category)."""
     units: str = ""
+    """Its unit ("" = the run's prepare.units)."""
     geometry: str = ""
+    """Robot-file geometry ("" = the run's prepare.geometry)."""
     grasps: str = ""
+    """A grasps file (planning.grasp_io) whose grasps are labelled instead of sampled ("" = sample
+    antipodal candidates)."""
+    corpus_index: int = -1
+    """A corpus object's index in its category (planning.corpus.generate)."""
+    corpus_seed: int = 0
+    """A corpus object's corpus seed."""
 
     def __post_init__(self) -> None:
+        if self.path is None and (self.category not in CATEGORY_NAMES or self.corpus_index < 0):
+            raise ConfigError(f"{self.name}: an object without a file must be a corpus object (a category of "
+                              f"{', '.join(CATEGORY_NAMES)} and an index >= 0)")
         if not (isinstance(self.scale, (int, float)) and np.isfinite(self.scale) and self.scale > 0):
             raise ConfigError(f"{self.path}: scale must be a positive number (file units to metres), "
                               f"got {self.scale!r}")
@@ -51,6 +65,42 @@ class ObjectSource:
         if self.geometry and self.geometry not in GEOMETRY_KINDS:
             raise ConfigError(f"{self.path}: geometry must be one of {', '.join(GEOMETRY_KINDS)}, "
                               f"got {self.geometry!r}")
+
+
+    @property
+    def generated(self) -> bool:
+        """A procedural corpus object (no file)."""
+        return self.path is None
+
+    @property
+    def location(self) -> str:
+        """Where it comes from, as the tables say it: the file, or corpus:<category>/<index>?seed=<seed>."""
+        return str(self.path) if self.path is not None else \
+            f"corpus:{self.category}/{self.corpus_index}?seed={self.corpus_seed}"
+
+
+def corpus_source(category: str, index: int, seed: int = 0, name: str = "") -> ObjectSource:
+    """Corpus object ``index`` of ``category`` at corpus ``seed`` (named as planning.corpus names it)."""
+    return ObjectSource(name or object_name(category, index), None, category=category, corpus_index=index,
+                        corpus_seed=seed)
+
+
+def source_digest(source: ObjectSource) -> str:
+    """sha256 of what an object is made from: its file ("" for a missing file), or the generated
+    corpus mesh."""
+    if source.generated:
+        return mesh_sha256(generate(source.category, source.corpus_index, source.corpus_seed))
+    return file_sha256(source.path) if Path(source.path).is_file() else ""
+
+
+def prepare_source(source: ObjectSource, base: PrepareConfig) -> PreparedObject:
+    """The prepared object of a source: its file read and prepared with the source's scale, units and
+    geometry (planning.mesh.prepare_file), or its corpus mesh generated and prepared. Raises MeshError."""
+    config = prepare_config_for(source, base)
+    if source.generated:
+        mesh = generate(source.category, source.corpus_index, source.corpus_seed)
+        return prepare_mesh(mesh, source.name, config, source=source.location, source_sha256=mesh_sha256(mesh))
+    return prepare_file(source.path, source.name, config)
 
 
 def prepare_config_for(source: ObjectSource, base: PrepareConfig) -> PrepareConfig:

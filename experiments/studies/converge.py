@@ -47,6 +47,8 @@ from tqdm import tqdm
 
 from experiments.run.config import ConfigError, build, to_dict
 from experiments.run.executors import Executor, ExecutorConfig, Task
+from experiments.run.objects import (ObjectSource, corpus_source, load_manifest, prepare_source, sources_from_paths,
+                                     unique_names)
 from experiments.run.stages import SILENT, Reporter, TaskFailure, run_stage
 from experiments.run.store import RunFolderError, RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
@@ -162,26 +164,29 @@ class ConvergeConfig:
 
 
 @dataclass(frozen=True)
-class HeldOutObject:
-    """A test object: a corpus object (category, index, corpus seed) or a mesh file (path,
-    scale: file units to metres). kind: "known" (its category is in the database), "novel"
-    (a corpus category the database does not hold) or "file"."""
+class TestObject:
+    """A test object: where it comes from (a corpus object or a file) and how it stands to the database."""
 
-    name: str
-    category: str
+    source: ObjectSource
     kind: str
-    index: int = -1
-    corpus_seed: int = 0
-    path: str = ""
-    scale: float = 1.0
+    """"known" (its category is in the database), "novel" (a corpus category the database does
+    not hold) or "file"."""
+
+    @property
+    def name(self) -> str:
+        return self.source.name
+
+    @property
+    def category(self) -> str:
+        return self.source.category
+
+    @property
+    def corpus_seed(self) -> int:
+        return self.source.corpus_seed
 
     @property
     def novel(self) -> bool:
         return self.kind == "novel"
-
-    @property
-    def source(self) -> str:
-        return self.path or f"corpus:{self.category}/{self.index}?seed={self.corpus_seed}"
 
 
 def method_label(method: str) -> str:
@@ -192,9 +197,8 @@ def method_label(method: str) -> str:
     return {"uniform": "uniform allocation", "thompson": "Thompson sampling", "bayes_ucb": "Bayes-UCB"}[method]
 
 
-def _file_objects(split: SplitConfig) -> list[HeldOutObject]:
+def _file_objects(split: SplitConfig) -> list[TestObject]:
     """The mesh files of test.paths (files, folders, manifests), with unique names."""
-    from experiments.run.objects import load_manifest, sources_from_paths, unique_names
     sources = []
     for raw in split.paths:
         p = Path(raw)
@@ -207,11 +211,10 @@ def _file_objects(split: SplitConfig) -> list[HeldOutObject]:
         if not found:
             raise ConfigError(f"test.paths: {raw}: no mesh files in this folder")
         sources += found
-    return [HeldOutObject(s.name, s.category or "file", "file", path=str(s.path), scale=s.scale)
-            for s in unique_names(sources)]
+    return [TestObject(dataclasses.replace(s, category=s.category or "file"), "file") for s in unique_names(sources)]
 
 
-def select_test_objects(db, split: SplitConfig) -> list[HeldOutObject]:
+def select_test_objects(db, split: SplitConfig) -> list[TestObject]:
     """The test objects of a split against a database (names never in the database)."""
     from planning.corpus import CATEGORY_NAMES, object_name
     held = set(db.categories)
@@ -228,7 +231,8 @@ def select_test_objects(db, split: SplitConfig) -> list[HeldOutObject]:
     out = []
     for seed in split.corpus_seeds:
         suffix = f"_s{seed}" if seed else ""
-        out += [HeldOutObject(object_name(c, split.first_index + i) + suffix, c, kind, split.first_index + i, seed)
+        out += [TestObject(corpus_source(c, split.first_index + i, seed, object_name(c, split.first_index + i) + suffix),
+                           kind)
                 for c, kind in [*((c, "known") for c in known), *((c, "novel") for c in split.novel_categories)]
                 for i in range(novel_count if kind == "novel" else split.per_category)]
     out += _file_objects(split)
@@ -283,22 +287,14 @@ def method_strength(method: str, config: ConvergeConfig, fitted: dict) -> PriorS
     return PriorStrength("paper") if config.prior_scale == 1.0 else PriorStrength("scaled", scale=config.prior_scale)
 
 
-def _prepare_test_object(test: HeldOutObject, split: SplitConfig, dbc):
+def _prepare_test_object(test: TestObject, split: SplitConfig, dbc):
     """A test object prepared as the database's objects are (mesh files at their true size
     unless split.rescale)."""
-    from planning.corpus import generate
-    from planning.files.load import load_mesh
-    from planning.files.meshes import file_sha256
-    from planning.mesh import prepare_mesh
-    if test.path:
-        prep = dataclasses.replace(dbc.prepare, scale=dbc.prepare.scale * test.scale, rescale=split.rescale)
-        return prepare_mesh(load_mesh(test.path), test.name, prep, source=test.path,
-                            source_sha256=file_sha256(test.path))
-    mesh = generate(test.category, test.index, seed=test.corpus_seed)
-    return prepare_mesh(mesh, test.name, dbc.prepare, source=test.source)
+    base = dbc.prepare if test.source.generated else dataclasses.replace(dbc.prepare, rescale=split.rescale)
+    return prepare_source(test.source, base)
 
 
-def setup_object(db_path: str, test: HeldOutObject, config_json: str, weights_json: str, out_path: str) -> dict:
+def setup_object(db_path: str, test: TestObject, config_json: str, weights_json: str, out_path: str) -> dict:
     """Stage 2 for one test object (a pool task): prepare, sample, label by brute force,
     embed, build the prior sums and the kernel; writes out_path (npz) atomically."""
     from planning.database import GraspDatabase
@@ -601,7 +597,7 @@ def run_converge(config: ConvergeConfig, out: str | Path, reporter: Reporter = S
     return ConvergeResult(folder, iterations, targets, failures, notes, time.perf_counter() - start)
 
 
-def report_groups(tests: list[HeldOutObject], usable: set[str], seeds: tuple[int, ...]) -> dict[str, list[str]]:
+def report_groups(tests: list[TestObject], usable: set[str], seeds: tuple[int, ...]) -> dict[str, list[str]]:
     """Pooled groups (known categories, novel categories, mesh files), the same per corpus
     seed when there are several ("known categories, seed 1"), and one group per object."""
     kinds = {"known": GROUPS[0], "novel": GROUPS[1], "file": GROUPS[2]}
@@ -615,7 +611,7 @@ def report_groups(tests: list[HeldOutObject], usable: set[str], seeds: tuple[int
     return groups | {t.name: [t.name] for t in tests if t.name in usable}
 
 
-def _report(store: RunStore, config: ConvergeConfig, tests: list[HeldOutObject], setups: dict, fitted: dict,
+def _report(store: RunStore, config: ConvergeConfig, tests: list[TestObject], setups: dict, fitted: dict,
             notes: list[str], failures: list[TaskFailure], seconds: float) -> tuple[list[dict], dict]:
     folder = store.folder
     table = store.read_stage("runs", ["object", "method", "trial"])

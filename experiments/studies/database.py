@@ -31,15 +31,14 @@ from tqdm import tqdm
 
 from experiments.run.config import build, to_dict
 from experiments.run.executors import Executor, ExecutorConfig, Task
-from experiments.run.objects import ObjectSource, load_manifest, prepare_config_for, pybullet_data_path, unique_names
+from experiments.run.objects import (ObjectSource, corpus_source, load_manifest, prepare_source, pybullet_data_path,
+                                     source_digest, unique_names)
 from experiments.run.stages import SILENT, Reporter, TaskFailure, run_stage
 from experiments.run.store import RunStore, atomic_write_json, git_revision, package_versions
-from planning.corpus import CATEGORY_NAMES, generate, mesh_sha256, object_name
+from planning.corpus import CATEGORY_NAMES
 from planning.database import (DATABASE_FILE, DatabaseConfig, PartSummary, atomic_h5, build_entry, read_part_summary,
                                write_database, write_failure_part, write_part)
-from planning.files.load import load_object
-from planning.files.meshes import file_sha256
-from planning.mesh import MeshError, prepare_mesh
+from planning.mesh import MeshError
 from planning.noise import stream_seed
 from planning.shape.model import ShapeReport
 
@@ -97,66 +96,26 @@ def build_config(mapping: dict | None = None) -> BuildConfig:
     return build(BuildConfig, mapping or {})
 
 
-@dataclass(frozen=True)
-class ObjectSpec:
-    """One object to build: a corpus object (category, index, seed) or a file (path, scale, and
-    the units and robot-file geometry of its manifest entry; "" for the build's own)."""
-
-    name: str
-    category: str
-    index: int = -1
-    corpus_seed: int = 0
-    path: str = ""
-    scale: float = 1.0
-    units: str = ""
-    geometry: str = ""
-
-    @property
-    def source(self) -> str:
-        return self.path or f"corpus:{self.category}/{self.index}?seed={self.corpus_seed}"
-
-
-def select_objects(selection: ObjectSelection) -> list[ObjectSpec]:
+def select_objects(selection: ObjectSelection) -> list[ObjectSource]:
     """The objects of a selection, in build order (corpus by category, random, manifests)."""
-    specs = [ObjectSpec(object_name(c, i), c, i, selection.corpus_seed)
-             for c in selection.categories for i in range(selection.per_category)]
+    sources = [corpus_source(c, i, selection.corpus_seed) for c in selection.categories
+               for i in range(selection.per_category)]
     random_dir = pybullet_data_path() / "random_urdfs"
-    specs += [ObjectSpec(f"random_{i:03d}", RANDOM_CATEGORY, path=str(random_dir / f"{i:03d}" / f"{i:03d}.obj"),
-                         scale=selection.random_scale) for i in range(selection.n_random)]
-    sources = [s for m in selection.manifests for s in load_manifest(m)]
-    taken = [ObjectSource(s.name, Path(s.path or "."), s.scale, s.category) for s in specs]
-    renamed = unique_names(taken + sources)[len(specs):]
-    specs += [ObjectSpec(s.name, s.category or "uncategorised", path=str(s.path), scale=s.scale, units=s.units,
-                         geometry=s.geometry) for s in renamed]
-    return specs
+    sources += [ObjectSource(f"random_{i:03d}", random_dir / f"{i:03d}" / f"{i:03d}.obj", selection.random_scale,
+                             RANDOM_CATEGORY) for i in range(selection.n_random)]
+    listed = [s for m in selection.manifests for s in load_manifest(m)]
+    listed = [dataclasses.replace(s, category=s.category or "uncategorised") for s in listed]
+    return unique_names(sources + listed)
 
 
-def input_digest(spec: ObjectSpec) -> str:
-    """sha256 of what an object is built from: the mesh file, or the generated corpus mesh
-    ("" for a missing file). A part built from other input is stale and rebuilt."""
-    if spec.path:
-        return file_sha256(spec.path) if Path(spec.path).is_file() else ""
-    return mesh_sha256(generate(spec.category, spec.index, spec.corpus_seed))
-
-
-def _prepare(spec: ObjectSpec, config: DatabaseConfig, digest: str):
-    if not spec.path:
-        mesh = generate(spec.category, spec.index, spec.corpus_seed)
-        return prepare_mesh(mesh, spec.name, config.prepare, source=spec.source, source_sha256=digest)
-    source = ObjectSource(spec.name, Path(spec.path), spec.scale, spec.category, spec.units, spec.geometry)
-    prep = prepare_config_for(source, config.prepare)
-    loaded = load_object(spec.path, prep.geometry)
-    return prepare_mesh(loaded.mesh, spec.name, prep, source=spec.source, source_sha256=digest,
-                        declared_unit=loaded.declared_unit, notes=loaded.notes)
-
-
-def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str, digest: str) -> str:
+def build_object(source: ObjectSource, config: DatabaseConfig, part: str, digest: str) -> str:
     """Worker: build one object and write its part file. Returns "" or the reason it failed
     (a failed object gets a failure part: it is done, with its reason)."""
     start = time.perf_counter()
     try:
-        obj = _prepare(spec, config, digest)
-        entry = build_entry(obj, spec.category, config, {"prepare": time.perf_counter() - start})
+        # The part records the digest it was built from (source_digest), which _current compares.
+        obj = dataclasses.replace(prepare_source(source, config.prepare), source_sha256=digest)
+        entry = build_entry(obj, source.category, config, {"prepare": time.perf_counter() - start})
     except MeshError as exc:
         reason = exc.problem
     except (ValueError, IndexError, RuntimeError, np.linalg.LinAlgError) as exc:
@@ -166,7 +125,7 @@ def build_object(spec: ObjectSpec, config: DatabaseConfig, part: str, digest: st
     else:
         write_part(part, entry)
         return ""
-    write_failure_part(part, spec.name, spec.category, spec.source,
+    write_failure_part(part, source.name, source.category, source.location,
                        reason.splitlines()[0] if reason else "failed", digest)
     return reason
 
@@ -241,21 +200,21 @@ def build_database(config: BuildConfig, out: str | Path, reporter: Reporter = SI
         folder = store.folder
         parts_dir = folder / "parts"
         parts_dir.mkdir(exist_ok=True)
-        specs = select_objects(config.objects)
-        digests = {s.name: input_digest(s) for s in specs}
+        sources = select_objects(config.objects)
+        digests = {s.name: source_digest(s) for s in sources}
 
         def part(name: str) -> Path:
             return parts_dir / f"{name}.h5"
 
         tasks = [Task(s.name, build_object, (s, config.database, str(part(s.name)), digests[s.name]),
-                      labels={"object": s.name}) for s in specs]
+                      labels={"object": s.name}) for s in sources]
         for t in tasks:
             if not _current(part(t.id), digests[t.id]):
                 part(t.id).unlink(missing_ok=True)
         stage = run_stage(store, executor, "db build", tasks, lambda r: None, reporter, unit="object",
                           is_done=lambda t: part(t.id).exists())
         t1 = time.perf_counter()
-        summaries = [read_part_summary(part(s.name)) for s in specs if part(s.name).exists()]
+        summaries = [read_part_summary(part(s.name)) for s in sources if part(s.name).exists()]
         ok = [p for p in summaries if p.status == "ok"]
         failures = [p for p in summaries if p.status != "ok"]
         if not ok:
