@@ -35,12 +35,13 @@ the fast one is tested against.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal, Protocol, get_args
 
 import numpy as np
 from scipy.special import betaincinv, ndtri
 from scipy.stats import beta as beta_dist
 
+from planning.choices import check_choices
 from planning.grasp import GraspSet
 from planning.mesh import PreparedObject
 from planning.noise import NoiseModel, draws_for_grasps, stream_seed
@@ -48,7 +49,7 @@ from planning.pf import evaluate_draws
 from planning.quality import FrictionModel
 
 Policy = Literal["uniform", "thompson", "bayes_ucb"]
-POLICIES: tuple[str, ...] = ("uniform", "thompson", "bayes_ucb")
+POLICIES: tuple[str, ...] = get_args(Policy)
 
 # Slack for rounding in the pruning bound of beta_quantile_argmax.
 _BOUND_SLACK = 1e-12
@@ -68,8 +69,7 @@ class BanditConfig:
     confidence: float = 0.75
 
     def __post_init__(self) -> None:
-        if self.policy not in POLICIES:
-            raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
+        check_choices(self)
         if self.n_iterations < 0:
             raise ValueError(f"n_iterations must be non-negative, got {self.n_iterations}")
         if not (self.alpha0 > 0 and self.beta0 > 0):

@@ -6,10 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from planning.choices import check_choices
 from planning.quality import GRAVITY
 
 GripMode = Literal["relative", "absolute"]
-GRIP_MODES = ("relative", "absolute")
 
 
 def holding_force(mass: float, friction: float, acceleration: float = 0.0) -> float:
@@ -36,6 +36,7 @@ class GripForce:
     """The absolute rule's force, N per finger (None: the gripper's rated force)."""
 
     def __post_init__(self) -> None:
+        check_choices(self, "grip")
         if not self.multiple > 0:
             raise ValueError(f"grip.multiple must be positive, got {self.multiple}")
         if self.force is not None and not self.force > 0:

@@ -37,12 +37,13 @@ import json
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 from scipy.special import betaincinv
 
 from planning.bandits import BanditConfig, BanditTrace, Beliefs, LazyClosureOracle, bandit_rng, run_bandit
+from planning.choices import check_choices
 from planning.features import grasp_features
 from planning.grasp import AntipodalConfig, GraspSet, sample_antipodal
 from planning.mesh import PreparedObject
@@ -54,7 +55,7 @@ from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALE
 log = logging.getLogger(__name__)
 
 PlanPolicy = Literal["dexnet", "dexnet_no_prior", "thompson", "uniform", "bayes_ucb"]
-PLAN_POLICIES: tuple[str, ...] = ("dexnet", "dexnet_no_prior", "thompson", "uniform", "bayes_ucb")
+PLAN_POLICIES: tuple[str, ...] = get_args(PlanPolicy)
 
 
 @dataclass(frozen=True)
@@ -81,8 +82,7 @@ class PlanConfig:
     trial: int = 0
 
     def __post_init__(self) -> None:
-        if self.policy not in PLAN_POLICIES:
-            raise ValueError(f"policy must be one of {PLAN_POLICIES}, got {self.policy!r}")
+        check_choices(self)
         if self.n_iterations < 0:
             raise ValueError(f"n_iterations must be non-negative, got {self.n_iterations}")
         bad = [b for b in self.budgets if not 0 <= b <= self.n_iterations]

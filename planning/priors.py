@@ -41,6 +41,7 @@ from scipy.spatial.distance import cdist
 from scipy.stats import betabinom
 
 from planning.bandits import Beliefs
+from planning.choices import check_choices
 from planning.features import FEATURE_NAMES
 
 KERNEL_FEATURES = (*FEATURE_NAMES, "shape")
@@ -425,7 +426,6 @@ def fit_prior_cap(validation: list[ValidationObject], weights: KernelWeights,
 
 
 StrengthRule = Literal["paper", "scaled", "capped"]
-STRENGTH_RULES: tuple[str, ...] = ("paper", "scaled", "capped")
 
 
 @dataclass(frozen=True)
@@ -451,8 +451,7 @@ class PriorStrength:
     novelty_scale: float = float("inf")
 
     def __post_init__(self) -> None:
-        if self.rule not in STRENGTH_RULES:
-            raise ValueError(f"strength rule must be one of {STRENGTH_RULES}, got {self.rule!r}")
+        check_choices(self, "strength")
         if not (self.scale >= 0 and np.isfinite(self.scale)):
             raise ValueError(f"strength scale must be finite and non-negative, got {self.scale}")
         if not (self.cap > 0 and np.isfinite(self.cap)):

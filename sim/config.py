@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from planning.approach import DEFAULT_APPROACH_STANDOFF
+from planning.choices import check_choices
 
 Protocol = Literal["lift", "shake", "pull"]
 Fingertips = Literal["pads", "spheres"]
@@ -102,8 +103,7 @@ class ProtocolConfig:
             raise ValueError(f"protocol.approach_standoff must be non-negative, got {self.approach_standoff}")
         if not self.pull_multiple > 0:
             raise ValueError(f"protocol.pull_multiple must be positive, got {self.pull_multiple}")
-        if self.pull_frame not in ("gripper", "world"):
-            raise ValueError(f"protocol.pull_frame must be 'gripper' or 'world', got {self.pull_frame!r}")
+        check_choices(self, "protocol")
 
 
 @dataclass(frozen=True)
@@ -140,10 +140,7 @@ class MujocoSettings:
         _positive("mujoco", timestep=self.timestep, impratio=self.impratio, finger_kp=self.finger_kp)
         if self.condim not in (3, 4, 6):
             raise ValueError(f"mujoco.condim must be 3, 4 or 6, got {self.condim}")
-        if self.cone not in ("elliptic", "pyramidal"):
-            raise ValueError(f"mujoco.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
-        if self.solver not in ("Newton", "CG", "PGS"):
-            raise ValueError(f"mujoco.solver must be Newton, CG or PGS, got {self.solver!r}")
+        check_choices(self, "mujoco")
         if self.iterations < 1 or self.ls_iterations < 1 or self.noslip_iterations < 0:
             raise ValueError("mujoco iterations and ls_iterations must be >= 1, noslip_iterations >= 0")
 
@@ -256,12 +253,9 @@ class SimConfig:
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
 
     def __post_init__(self) -> None:
-        if self.protocol not in ("lift", "shake", "pull"):
-            raise ValueError(f"protocol must be 'lift', 'shake' or 'pull', got {self.protocol!r}")
+        check_choices(self)
         if self.torsion_patch_radius < 0:
             raise ValueError(f"torsion_patch_radius must be non-negative, got {self.torsion_patch_radius}")
-        if self.fingertips not in ("pads", "spheres"):
-            raise ValueError(f"fingertips must be 'pads' or 'spheres', got {self.fingertips!r}")
         if not self.fingertip_radius > 0:
             raise ValueError(f"fingertip_radius must be positive (m), got {self.fingertip_radius}")
 

@@ -32,17 +32,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
 from planning.approach import DEFAULT_APPROACH_STANDOFF, Box, JawGeometry
+from sim.config import Fingertips
 
 # Openings that differ by less than this (m) are the same gripper.
 WIDTH_TOLERANCE = 1e-6
 
 
-FINGERTIPS = ("pads", "spheres")
+FINGERTIPS: tuple[str, ...] = get_args(Fingertips)
 
 
 class GripperError(ValueError):

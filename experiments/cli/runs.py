@@ -9,11 +9,15 @@ from pathlib import Path
 from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_executor_options, add_output_options,
                                     add_set_option, error, executor_config, non_negative_int, positive_float,
                                     positive_int, relative, reporter)
+from experiments.pipeline.simulate import DEFAULT_CACHE_DIR
 from experiments.run.config import apply_overrides, build, load_toml
 from experiments.run.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
 from planning.files.meshes import GEOMETRY_KINDS
+from planning.grasp_io import FORMATS, FRAMES, WIDTH_POLICIES
+from planning.planner import PLAN_POLICIES
 from planning.units import UNIT_CHOICES
 from sim.gripper_profiles import DEFAULT_GRIPPER, available_grippers
+from sim.session import ENGINES
 
 
 def _print_failures(result) -> None:
@@ -273,19 +277,34 @@ def cmd_objects(args) -> int:
     return EXIT_OK
 
 
-# -- parsers -------------------------------------------------------------------------------------------
+# -- parsers: one function per command, the options two commands share declared once -----------------
 
 def _add_sim_options(p: argparse.ArgumentParser) -> None:
-    from experiments.pipeline.simulate import DEFAULT_CACHE_DIR
+    """The simulator's settings and the collision-asset cache (simulate, replay)."""
     p.add_argument("--config", type=Path, help="TOML with simulation settings (sim.config.SimConfig)")
     add_set_option(p, "protocol=shake --set mujoco.condim=6")
     p.add_argument("--cache", type=Path, default=Path(DEFAULT_CACHE_DIR),
                    help=f"collision-asset cache folder (default {DEFAULT_CACHE_DIR})")
 
 
-def register(sub) -> None:
-    from sim.session import ENGINES
+def _add_mesh_options(p: argparse.ArgumentParser, which: str, geometry: bool = True) -> None:
+    """How the mesh arguments are read: their scale, unit and (robot files) geometry."""
+    p.add_argument("--scale", type=positive_float, default=1.0,
+                   help=f"multiply {which}'s coordinates by this first (default 1)")
+    p.add_argument("--units", choices=UNIT_CHOICES,
+                   help=f"the unit of {which}'s coordinates (default auto: detected from the size, converted only "
+                        "when unambiguous, refused otherwise)")
+    if geometry:
+        p.add_argument("--geometry", choices=GEOMETRY_KINDS,
+                       help="robot files: visual (default) or collision geometry")
 
+
+def _gripper_help(what: str) -> str:
+    return (f"{what} (assets/grippers: {', '.join(available_grippers())}; default {DEFAULT_GRIPPER}; or a TOML "
+            "or URDF path): its opening and its body's boxes")
+
+
+def _register_label(sub) -> None:
     p = sub.add_parser("label", help="sample antipodal grasps on meshes and label P_F and epsilon",
                        description="Prepare each mesh (clean, principal frame, SDF), sample antipodal candidates "
                                    "and label their probability of force closure under pose and friction noise. "
@@ -293,28 +312,24 @@ def register(sub) -> None:
     p.add_argument("meshes", nargs="*", help="mesh files (OBJ, STL, PLY, OFF), glTF scenes (GLB, GLTF), robot "
                                              "files (URDF, MJCF), folders or TOML manifests of them")
     p.add_argument("--manifest", type=Path, help=f"TOML list of objects (bundled: {BUNDLED_MANIFEST})")
-    p.add_argument("--scale", type=positive_float, default=1.0,
-                   help="multiply the MESH arguments' coordinates by this first (default 1)")
-    p.add_argument("--units", choices=UNIT_CHOICES,
-                   help="the unit of the MESH arguments' coordinates (default auto: detected from the size, "
-                        "converted only when unambiguous, refused otherwise)")
+    _add_mesh_options(p, "the MESH arguments")
     p.add_argument("--rescale", action="store_true",
                    help="shrink objects whose smallest side exceeds 80 %% of the gripper's opening to fit it (the "
                         "paper's database practice; objects otherwise keep their true size)")
-    p.add_argument("--geometry", choices=GEOMETRY_KINDS, help="robot files: visual (default) or collision geometry")
     p.add_argument("--out", type=Path, default=Path("results/label"), help="run folder (default results/label)")
     p.add_argument("--grasps", type=positive_int, help="antipodal candidates per object (default 250)")
     p.add_argument("--draws", type=positive_int, help="Monte Carlo draws per grasp for P_F (default 100)")
     p.add_argument("--seed", type=int, help="run seed (default 0)")
-    p.add_argument("--gripper", help="plan for this gripper profile (assets/grippers: "
-                                     f"{', '.join(available_grippers())}; default pr2; or a TOML or URDF path): "
-                                     "its opening and its body's boxes")
-    p.add_argument("--config", type=Path, help="TOML file with label settings (experiments.pipeline.label.LabelConfig)")
+    p.add_argument("--gripper", help=_gripper_help("plan for this gripper profile"))
+    p.add_argument("--config", type=Path,
+                   help="TOML file with label settings (experiments.pipeline.label.LabelConfig)")
     add_set_option(p, "noise.object_rotation=0.2")
     add_executor_options(p)
     add_output_options(p)
     p.set_defaults(func=cmd_label)
 
+
+def _register_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="run a run's labelled grasps (or another planner's) in PyBullet and MuJoCo",
                        description="Simulate the labelled grasps of a run folder under their own label draws "
                                    "(0..M-1) and add the trials to it (or to a new folder with --out). With "
@@ -324,13 +339,12 @@ def register(sub) -> None:
                                           "the mesh file the grasps are for")
     p.add_argument("--grasps", type=Path, metavar="FILE",
                    help="grasps to evaluate (CSV, NPZ, JSON or ACRONYM HDF5; poses in the mesh file's frame)")
-    p.add_argument("--grasp-frame", choices=("center", "franka_hand"),
+    p.add_argument("--grasp-frame", choices=tuple(FRAMES),
                    help="the grasps' gripper frame (default: the file's own, else its format's: franka_hand for HDF5)")
-    p.add_argument("--width-policy", choices=("exact", "opening"), default="exact",
+    p.add_argument("--width-policy", choices=WIDTH_POLICIES, default=WIDTH_POLICIES[0],
                    help="grasps of another width than the gripper's opening: refuse (default) or evaluate them "
                         "from the full opening")
-    p.add_argument("--scale", type=positive_float, default=1.0, help="with --grasps: the mesh's scale to metres")
-    p.add_argument("--units", choices=UNIT_CHOICES, help="with --grasps: the mesh's unit (default: detected)")
+    _add_mesh_options(p, "the mesh (with --grasps)", geometry=False)
     p.add_argument("--engine", choices=[*ENGINES, "both"], default="both")
     p.add_argument("--draws", type=positive_int, default=10, help="draws per grasp (default 10)")
     p.add_argument("--out", type=Path, help="write into this new run folder instead of extending RUN")
@@ -346,6 +360,8 @@ def register(sub) -> None:
     add_output_options(p)
     p.set_defaults(func=cmd_simulate)
 
+
+def _register_plan(sub) -> None:
     p = sub.add_parser("plan", help="plan grasps for meshes with the prior-object database (Dex-Net 1.0)",
                        description="Prepare each mesh at its true size, sample candidates as the database's objects "
                                    "were, find the nearest prior objects by shape, build the CCBP priors, run the "
@@ -356,20 +372,21 @@ def register(sub) -> None:
     p.add_argument("meshes", nargs="+", help="mesh, glTF or robot files, folders or manifests of them")
     p.add_argument("--db", type=Path, required=True, help="the database folder or file (`dexsim db build`)")
     p.add_argument("--out", type=Path, default=Path("results/plan"), help="run folder (default results/plan)")
-    p.add_argument("--policy", choices=("dexnet", "dexnet_no_prior", "thompson", "uniform", "bayes_ucb"),
-                   default="dexnet", help="the planner (default dexnet: correlated Thompson sampling with priors)")
+    p.add_argument("--policy", choices=PLAN_POLICIES, default="dexnet",
+                   help="the planner (default dexnet: correlated Thompson sampling with priors)")
     p.add_argument("--iterations", type=positive_int, default=1000, help="force-closure evaluations (default 1000)")
     p.add_argument("--budgets", type=non_negative_int, nargs="+", default=[1, 10, 100, 1000],
                    help="also record the grasp returned after these many iterations")
     p.add_argument("--top", type=positive_int, default=10, help="grasps to rank and simulate (default 10)")
     p.add_argument("--neighbours", type=positive_int, default=10, help="prior objects (default 10)")
     p.add_argument("--gripper", help="the gripper (its opening must be the database's)")
-    p.add_argument("--scale", type=positive_float, default=1.0, help="multiply the meshes' coordinates by this")
-    p.add_argument("--units", choices=UNIT_CHOICES, help="the meshes' unit (default: detected)")
+    _add_mesh_options(p, "the meshes", geometry=False)
     add_executor_options(p)
     add_output_options(p)
     p.set_defaults(func=cmd_plan)
 
+
+def _register_export(sub) -> None:
     p = sub.add_parser("export", help="write a run's labelled grasps for other tools (CSV, NPZ, JSON, ACRONYM HDF5)",
                        description="Write the grasps of a run with their labels (P_F, interval, clearance, epsilon, "
                                    "simulated success per condition) in the mesh file's frame, in the layouts "
@@ -377,15 +394,17 @@ def register(sub) -> None:
     p.add_argument("run", type=Path, help="a run folder")
     p.add_argument("--out", type=Path, required=True,
                    help="a file (one object) or a folder (one file per object)")
-    p.add_argument("--format", choices=("csv", "npz", "json", "hdf5"),
+    p.add_argument("--format", choices=sorted(set(FORMATS.values())),
                    help="default: from the file's suffix; hdf5 for a folder")
-    p.add_argument("--frame", choices=("center", "franka_hand"),
+    p.add_argument("--frame", choices=tuple(FRAMES),
                    help="gripper frame convention (default center; franka_hand for HDF5, as ACRONYM)")
     p.add_argument("--objects", nargs="+", metavar="NAME", help="only these objects")
     p.add_argument("--selected", action="store_true", help="only the grasps the selection stage chose")
     add_output_options(p)
     p.set_defaults(func=cmd_export)
 
+
+def _register_sweep(sub) -> None:
     p = sub.add_parser("sweep", help="label, select, simulate in both engines, and report (the main job)",
                        description="Run the sweep a TOML config describes (see experiments/configs/): label "
                                    "candidates' P_F, execute the selected grasps in PyBullet and MuJoCo under the "
@@ -397,6 +416,8 @@ def register(sub) -> None:
     add_output_options(p)
     p.set_defaults(func=cmd_sweep)
 
+
+def _register_demo(sub) -> None:
     p = sub.add_parser("demo", help="run the main job on the bundled objects",
                        description="Sweep the bundled pybullet_data objects (experiments/configs/demo.toml): label "
                                    "P_F, execute a stratified sample of grasps in PyBullet and MuJoCo under the same "
@@ -405,6 +426,8 @@ def register(sub) -> None:
     add_output_options(p)
     p.set_defaults(func=cmd_demo)
 
+
+def _register_report(sub) -> None:
     p = sub.add_parser("report", help="write the correlation report of a simulated run",
                        description="Correlation of analytic P_F with simulated success for a run folder with "
                                    "simulated trials: HTML page, PNG plots and CSV tables in RUN/report/.")
@@ -416,6 +439,8 @@ def register(sub) -> None:
     add_output_options(p)
     p.set_defaults(func=cmd_report)
 
+
+def _register_replay(sub) -> None:
     p = sub.add_parser("replay", help="render one simulated trial (or an object's best and worst grasp) to an mp4",
                        description="Run one (object, grasp, draw) trial of a run folder with an off-screen camera. "
                                    "Without --grasp: the object's best and worst grasp by P_F on one draw, PyBullet "
@@ -431,8 +456,15 @@ def register(sub) -> None:
     add_output_options(p)
     p.set_defaults(func=cmd_replay)
 
+
+def _register_objects(sub) -> None:
     p = sub.add_parser("objects", help="list the bundled objects")
     p.add_argument("--manifest", type=Path, default=BUNDLED_MANIFEST)
     add_output_options(p)
     p.set_defaults(func=cmd_objects)
 
+
+def register(sub) -> None:
+    for command in (_register_label, _register_simulate, _register_plan, _register_export, _register_sweep,
+                    _register_demo, _register_report, _register_replay, _register_objects):
+        command(sub)

@@ -28,7 +28,8 @@ from experiments.run.config import ConfigError, to_dict
 from experiments.run.executors import Executor, Task, TaskResult
 from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.run.store import RunFolderError, RunStore, atomic_write_json
-from planning.planner import PLAN_POLICIES, PlanConfig, plan_grasps
+from planning.choices import check_choices
+from planning.planner import PlanConfig, PlanPolicy, plan_grasps
 from planning.priors import KernelWeights, PriorStrength
 
 log = logging.getLogger(__name__)
@@ -46,15 +47,14 @@ class PlannerConfig:
     objects. top: how many of the best-ranked grasps the selection stage executes."""
 
     database: str = "results/db"
-    policy: str = "dexnet"
+    policy: PlanPolicy = "dexnet"
     n_iterations: int = 1000
     budgets: tuple[int, ...] = (1, 10, 100, 1000)
     n_neighbours: int = 10
     top: int = 10
 
     def __post_init__(self) -> None:
-        if self.policy not in PLAN_POLICIES:
-            raise ValueError(f"policy must be one of {', '.join(PLAN_POLICIES)}, got {self.policy!r}")
+        check_choices(self, "plan")
         if self.n_iterations < 1 or self.top < 1 or self.n_neighbours < 1:
             raise ValueError("n_iterations, top and n_neighbours must be at least 1")
         if any(not 0 <= b <= self.n_iterations for b in self.budgets):

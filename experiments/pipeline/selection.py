@@ -23,6 +23,7 @@ from experiments.run import schema
 from experiments.run.executors import Executor, Task, TaskResult
 from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.run.store import RunStore
+from planning.choices import check_choices
 from planning.noise import stream_seed
 
 if TYPE_CHECKING:
@@ -52,8 +53,7 @@ class SelectionConfig:
     trials: int = 3
 
     def __post_init__(self) -> None:
-        if self.mode not in ("all", "stratified", "bandit", "plan"):
-            raise ValueError(f"selection mode must be all, stratified, bandit or plan, got {self.mode!r}")
+        check_choices(self, "selection")
         if self.grasps_per_object < 1 or self.bins < 1 or self.iterations < 0 or self.trials < 1:
             raise ValueError("grasps_per_object, bins and trials must be at least 1, iterations non-negative")
         from planning.planner import PLAN_POLICIES

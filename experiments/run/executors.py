@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable, Literal
+from planning.choices import check_choices
 
 ExecutorKind = Literal["serial", "pool", "ray"]
 log = logging.getLogger(__name__)
@@ -40,8 +41,7 @@ class ExecutorConfig:
     retries: int = 2
 
     def __post_init__(self) -> None:
-        if self.kind not in ("serial", "pool", "ray"):
-            raise ValueError(f"executor kind must be serial, pool or ray, got {self.kind!r}")
+        check_choices(self, "executor")
         if self.workers < 0 or self.retries < 0:
             raise ValueError("workers and retries must be non-negative")
 
