@@ -542,6 +542,32 @@ def _epsilon_face_pairs(facets: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(first), np.array(second)
 
 
+def random_contact_pairs(rng: np.random.Generator, count: int, spread: float = 2.0
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random contact pairs near the antipodal configuration, for holding a fast path to its exact
+    reference (tests, experiments.bench.pf): contacts (count, 2, 3) m, unit inward normals
+    (count, 2, 3) and friction (count,). The normals tilt off the contact axis by up to ``spread``
+    friction angles, and half of them within +-10 % of the friction angle, so many sit close to the
+    cone's boundary."""
+    c1 = rng.normal(size=(count, 3)) * 0.02
+    a = rng.normal(size=(count, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    c2 = c1 + a * rng.uniform(0.005, 0.1, count)[:, None]
+    mu = rng.uniform(0.05, 1.2, count)
+
+    def tilt(v, angle):
+        w = rng.normal(size=v.shape)
+        w -= (w * v).sum(1, keepdims=True) * v
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        return np.cos(angle)[:, None] * v + np.sin(angle)[:, None] * w
+
+    limit = np.arctan(mu)
+    near = rng.random(count) < 0.5
+    angles = [np.where(near, limit * rng.uniform(0.9, 1.1, count), limit * rng.uniform(0, spread, count))
+              for _ in range(2)]
+    return np.stack([c1, c2], 1), np.stack([tilt(a, angles[0]), tilt(-a, angles[1])], 1), mu
+
+
 # -- the load a grasp must carry (shared by the load-aware predictor and both simulators) -----------
 
 GRAVITY = 9.81  # m/s^2, world -z

@@ -68,8 +68,6 @@ from sim.gripper import GripperError, GripperSpec, Inertial, RobotHand
 log = logging.getLogger(__name__)
 
 PYBULLET_DATA = "pybullet_data:"
-PROFILE_KEYS = ("urdf", "name", "description", "hand_link", "finger_links", "tcp_link", "grip_force",
-                "closing_speed", "palm_mass", "finger_mass", "pad_tolerance", "slab_tolerance")
 # The gap (m) at the closed limit beyond which the fingers do not close fully.
 CLOSED_GAP_TOLERANCE = 1e-3
 # Slabs thinner than this (m) are merged into the next: a hull needs some depth.
@@ -77,6 +75,34 @@ MIN_SLAB = 1e-3
 # An estimated approach axis this close (degrees) to an axis of the hand link's frame is taken to be it.
 SNAP_DEGREES = 5.0
 GRIPPER_CACHE = Path(tempfile.gettempdir()) / "dexsim-grippers"
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """What a robot-file profile says beyond its URDF; None: read from the file (N, m/s, kg, m)."""
+
+    name: str | None = None
+    """The profile's name (default: the URDF's robot name)."""
+    description: str = ""
+    hand_link: str | None = None
+    """The link the two prismatic finger joints hang from (default: the one link that has two)."""
+    finger_links: tuple[str, str] | None = None
+    """The -x and the +x finger link (default: the hand link's two prismatic children)."""
+    tcp_link: str | None = None
+    """A link fixed to the hand whose origin is the grasp centre (default: the middle of the pads' faces)."""
+    grip_force: float | None = None
+    """N per finger (default: the finger joints' effort limit)."""
+    closing_speed: float | None = None
+    """m/s (default: the finger joints' velocity limit)."""
+    palm_mass: float | None = None
+    finger_mass: float | None = None
+    pad_tolerance: float = 5e-4
+    """A finger's contact face: its cross-section within this (m) of its innermost point."""
+    slab_tolerance: float = 2e-3
+    """How far (m) the convex slabs of a non-convex link may stray outside it."""
+
+
+PROFILE_KEYS = ("urdf", *RobotProfile.__dataclass_fields__)
 
 
 @dataclass(frozen=True)
@@ -124,34 +150,25 @@ def load_robot_profile(path: Path, data: dict) -> GripperSpec:
                 raise GripperError(f"{path}: {key} must be positive, got {options[key]}")
     urdf = resolve_urdf(str(data["urdf"]), path.parent)
     try:
-        return gripper_from_urdf(urdf, **options)
+        return gripper_from_urdf(urdf, RobotProfile(**options))
     except GripperError as exc:
         raise GripperError(f"{path}: {exc}") from None
 
 
-def gripper_from_urdf(urdf: str | Path, name: str | None = None, description: str = "",
-                      hand_link: str | None = None, finger_links: tuple[str, str] | None = None,
-                      tcp_link: str | None = None, grip_force: float | None = None,
-                      closing_speed: float | None = None, palm_mass: float | None = None,
-                      finger_mass: float | None = None, pad_tolerance: float = 5e-4,
-                      slab_tolerance: float = 2e-3) -> GripperSpec:
+def gripper_from_urdf(urdf: str | Path, profile: RobotProfile = RobotProfile()) -> GripperSpec:
     """A GripperSpec from a URDF's hand and two finger links (see the module docstring for what is read and
-    what is assumed). Keyword values override the file's (N, m/s, kg, m). Raises GripperError naming the file."""
+    what is assumed); the profile's values override the file's. Raises GripperError naming the file."""
     urdf = Path(urdf)
     if not urdf.is_file():
         raise GripperError(f"{urdf}: no such URDF file")
-    stamp = urdf.stat().st_mtime_ns
-    return _cached(str(urdf.resolve()), stamp, name, description, hand_link, finger_links, tcp_link, grip_force,
-                   closing_speed, palm_mass, finger_mass, pad_tolerance, slab_tolerance)
+    return _cached(str(urdf.resolve()), urdf.stat().st_mtime_ns, profile)
 
 
 @functools.lru_cache(maxsize=16)
-def _cached(urdf: str, stamp: int, name, description, hand_link, finger_links, tcp_link, grip_force,
-            closing_speed, palm_mass, finger_mass, pad_tolerance, slab_tolerance) -> GripperSpec:
+def _cached(urdf: str, stamp: int, profile: RobotProfile) -> GripperSpec:
     path = Path(urdf)
     try:
-        return _build(path, name, description, hand_link, finger_links, tcp_link, grip_force, closing_speed,
-                      palm_mass, finger_mass, pad_tolerance, slab_tolerance)
+        return _build(path, profile)
     except MeshError as exc:
         raise GripperError(f"{path}: {exc.problem}") from None
 
@@ -368,18 +385,17 @@ def _write_pieces(name: str, groups: dict[str, list[np.ndarray]]) -> dict[str, l
     return files
 
 
-def _build(path: Path, name, description, hand_link, finger_links, tcp_link, grip_force, closing_speed,
-           palm_mass, finger_mass, pad_tolerance, slab_tolerance) -> GripperSpec:
-    links, joints, robot_name = _parse(path)
+def _finger_joints(path: Path, joints: list[_Joint], profile: RobotProfile) -> list[_Joint]:
+    """The -x and the +x finger's prismatic joints, both children of one hand link, with opposite axes."""
     prismatic = [j for j in joints if j.kind == "prismatic"]
-    if finger_links is not None:
+    if profile.finger_links is not None:
         by_child = {j.child: j for j in prismatic}
-        missing = [f for f in finger_links if f not in by_child]
+        missing = [f for f in profile.finger_links if f not in by_child]
         if missing:
             raise GripperError(f"{path}: finger link {missing[0]!r} is not the child of a prismatic joint")
-        finger_joints = [by_child[f] for f in finger_links]
+        finger_joints = [by_child[f] for f in profile.finger_links]
     else:
-        parents = [j.parent for j in prismatic if hand_link is None or j.parent == hand_link]
+        parents = [j.parent for j in prismatic if profile.hand_link is None or j.parent == profile.hand_link]
         hands = sorted({p for p in parents if parents.count(p) == 2})
         if len(hands) != 1:
             raise GripperError(f"{path}: expected one link with two prismatic finger joints, found "
@@ -387,39 +403,39 @@ def _build(path: Path, name, description, hand_link, finger_links, tcp_link, gri
         first, second = [j for j in prismatic if j.parent == hands[0]]
         finger_joints = [second, first]               # the first joint in the file opens along +x
     hand = finger_joints[0].parent
-    if finger_joints[1].parent != hand or (hand_link is not None and hand != hand_link):
+    if finger_joints[1].parent != hand or (profile.hand_link is not None and hand != profile.hand_link):
         raise GripperError(f"{path}: the finger joints {finger_joints[0].name!r} and {finger_joints[1].name!r} "
-                           f"must both be children of the hand link{f' {hand_link!r}' if hand_link else ''}")
-    fingers = [j.child for j in finger_joints]
-    open_axis = [j.origin[:3, :3] @ j.axis for j in finger_joints]       # hand frame, the direction of +q
-    if open_axis[0] @ open_axis[1] > -0.999:
-        raise GripperError(f"{path}: the finger joints' axes are not opposite: {open_axis[0].round(3)} and "
-                           f"{open_axis[1].round(3)} (only parallel grippers are modelled)")
+                           f"must both be children of the hand link{f' {profile.hand_link!r}' if profile.hand_link else ''}")
+    axes = [j.origin[:3, :3] @ j.axis for j in finger_joints]       # hand frame, the direction of +q
+    if axes[0] @ axes[1] > -0.999:
+        raise GripperError(f"{path}: the finger joints' axes are not opposite: {axes[0].round(3)} and "
+                           f"{axes[1].round(3)} (only parallel grippers are modelled)")
+    return finger_joints
 
-    palm_links = _fixed_group(hand, joints, set(fingers))
-    finger_groups = [_fixed_group(f, joints, set()) for f in fingers]
-    palm_meshes = _collision_meshes(path, links, palm_links)
-    finger_meshes = [_collision_meshes(path, links, g) for g in finger_groups]
-    if not all(finger_meshes):
-        raise GripperError(f"{path}: finger links {fingers} need collision geometry")
 
-    def finger_pose(k: int, q: float) -> np.ndarray:
-        j = finger_joints[k]
-        slide = np.eye(4)
-        slide[:3, 3] = j.axis * q
-        return j.origin @ slide
+def _finger_pose(joint: _Joint, q: float) -> np.ndarray:
+    """The finger link's pose (4, 4) in the hand frame at joint position q (m)."""
+    slide = np.eye(4)
+    slide[:3, 3] = joint.axis * q
+    return joint.origin @ slide
 
-    # The gripper frame in the hand's: x the closing axis (the +x finger opens along it).
-    x = open_axis[1] / np.linalg.norm(open_axis[1])
+
+def _middle(points: np.ndarray) -> np.ndarray:
+    return 0.5 * (points.min(axis=0) + points.max(axis=0))
+
+
+def _gripper_axes(path: Path, finger_joints: list[_Joint], palm_meshes: list, finger_meshes: list[list]) -> np.ndarray:
+    """The gripper frame's axes in the hand's (3, 3 rows): x the closing axis (the +x finger opens along
+    it), z the approach."""
+    opens = finger_joints[1].origin[:3, :3] @ finger_joints[1].axis
+    x = opens / np.linalg.norm(opens)
     # The approach: from the middle of the hand's bounding box to the middle of the fingers' (a vertex mean
     # would lean towards where the meshes are finest), snapped to the hand frame's nearest axis within
     # SNAP_DEGREES (robot files align their hands with the link's frame; a mesh's asymmetry tilts the estimate).
-    def middle(points: np.ndarray) -> np.ndarray:
-        return 0.5 * (points.min(axis=0) + points.max(axis=0))
-
-    hand_centre = middle(np.concatenate([m.vertices for m in palm_meshes])) if palm_meshes else np.zeros(3)
-    finger_centre = middle(np.concatenate([np.asarray(m.vertices) @ finger_pose(k, 0)[:3, :3].T
-                                           + finger_pose(k, 0)[:3, 3] for k in (0, 1) for m in finger_meshes[k]]))
+    hand_centre = _middle(np.concatenate([m.vertices for m in palm_meshes])) if palm_meshes else np.zeros(3)
+    finger_centre = _middle(np.concatenate([np.asarray(m.vertices) @ _finger_pose(finger_joints[k], 0)[:3, :3].T
+                                            + _finger_pose(finger_joints[k], 0)[:3, 3]
+                                            for k in (0, 1) for m in finger_meshes[k]]))
     towards = finger_centre - hand_centre
     z = towards - (towards @ x) * x
     if np.linalg.norm(z) < 1e-6:
@@ -428,19 +444,20 @@ def _build(path: Path, name, description, hand_link, finger_links, tcp_link, gri
     nearest = np.eye(3)[int(np.argmax(np.abs(z)))] * np.sign(z[int(np.argmax(np.abs(z)))])
     if abs(nearest @ x) < 1e-9 and nearest @ z > np.cos(np.radians(SNAP_DEGREES)):
         z = nearest
-    rot = np.stack([x, np.cross(z, x), z])                          # rows: gripper axes in the hand frame
+    return np.stack([x, np.cross(z, x), z])
 
-    def finger_points(k: int, q: float) -> np.ndarray:
-        pose = finger_pose(k, q)
-        return np.concatenate([np.asarray(m.vertices) @ pose[:3, :3].T + pose[:3, 3] for m in finger_meshes[k]]) @ rot.T
 
-    def gap(q0: float, q1: float) -> tuple[float, float, float]:
-        inner0 = finger_points(0, q0)[:, 0].max()
-        inner1 = finger_points(1, q1)[:, 0].min()
-        return inner1 - inner0, inner0, inner1
+def _opening(path: Path, finger_joints: list[_Joint], finger_meshes: list[list],
+             rot: np.ndarray) -> tuple[float, float, float, list[float]]:
+    """The opening (m), the inner faces' x at it (gripper axes, hand origin), and the joint positions there."""
+    def inner(k: int, q: float) -> float:
+        pose = _finger_pose(finger_joints[k], q)
+        x = np.concatenate([np.asarray(m.vertices) @ pose[:3, :3].T + pose[:3, 3] for m in finger_meshes[k]]) @ rot.T
+        return float(x[:, 0].max() if k == 0 else x[:, 0].min())
 
     limits = [(j.lower, j.upper) for j in finger_joints]
-    gaps = [gap(limits[0][i], limits[1][i]) for i in (0, 1)]
+    gaps = [(inner(1, limits[1][i]) - inner(0, limits[0][i]), inner(0, limits[0][i]), inner(1, limits[1][i]))
+            for i in (0, 1)]
     open_i = int(np.argmax([g[0] for g in gaps]))
     opening, inner0, inner1 = gaps[open_i]
     closed = gaps[1 - open_i][0]
@@ -449,32 +466,73 @@ def _build(path: Path, name, description, hand_link, finger_links, tcp_link, gri
     if abs(closed) > CLOSED_GAP_TOLERANCE:
         raise GripperError(f"{path}: the fingers close to a gap of {closed * 1e3:.3g} mm, not to 0 (fingers that "
                            "do not close fully are not modelled)")
-    q_open = [limits[k][open_i] for k in (0, 1)]
+    return opening, inner0, inner1, [limits[k][open_i] for k in (0, 1)]
 
-    # Each finger's contact face: its cross-section within pad_tolerance of its innermost point.
+
+def _contact_faces(finger_joints, finger_meshes, rot, q_open, inner0, inner1, tolerance: float) -> np.ndarray:
+    """Both fingers' contact faces (P, 3): each finger's cross-section within ``tolerance`` of its
+    innermost point, in gripper axes about the hand origin."""
     faces = []
     for k, inner in ((0, inner0), (1, inner1)):
-        pose = finger_pose(k, q_open[k])
-        pts = []
+        pose = _finger_pose(finger_joints[k], q_open[k])
         for m in finger_meshes[k]:
             mg = m.copy()
             mg.apply_transform(pose)
             mg.vertices = np.asarray(mg.vertices) @ rot.T
-            lo, hi = (inner - pad_tolerance, inner + 1.0) if k == 0 else (inner - 1.0, inner + pad_tolerance)
-            pts.append(_clip(mg, 0, lo, hi))
-        faces.append(np.concatenate(pts))
-    face = np.concatenate(faces)
-    tcp_notes = []
+            lo, hi = (inner - tolerance, inner + 1.0) if k == 0 else (inner - 1.0, inner + tolerance)
+            faces.append(_clip(mg, 0, lo, hi))
+    return np.concatenate(faces)
+
+
+def _grasp_centre(path: Path, face: np.ndarray, rot: np.ndarray, hand: str, joints: list[_Joint], fingers: list[str],
+                  tcp_link: str | None, inner0: float, inner1: float) -> tuple[np.ndarray, str]:
+    """The grasp centre (3,) in gripper axes about the hand origin, midway between the faces along x,
+    and a note saying where it came from."""
     if tcp_link is not None:
         group = _fixed_group(hand, joints, set(fingers))
         if tcp_link not in group:
             raise GripperError(f"{path}: tcp_link {tcp_link!r} is not fixed to the hand link {hand!r}")
-        centre = rot @ group[tcp_link][:3, 3]
-        tcp_notes.append(f"grasp centre at {tcp_link!r}")
+        centre, note = rot @ group[tcp_link][:3, 3], f"grasp centre at {tcp_link!r}"
     else:
-        centre = 0.5 * (face.min(axis=0) + face.max(axis=0))
-        tcp_notes.append("grasp centre at the middle of the pads' faces")
+        centre, note = _middle(face), "grasp centre at the middle of the pads' faces"
     centre[0] = 0.5 * (inner0 + inner1)
+    return centre, note
+
+
+def _masses_and_drive(path: Path, links, palm_links, finger_group, finger_joints,
+                      profile: RobotProfile) -> tuple[dict[str, float], float, float]:
+    """The palm's and a finger's mass (kg), the grip force (N) and closing speed (m/s): the profile's, or the URDF's."""
+    masses = {"palm": profile.palm_mass if profile.palm_mass is not None else _mass(links, palm_links),
+              "finger": profile.finger_mass if profile.finger_mass is not None else _mass(links, finger_group)}
+    for key, value in masses.items():
+        if not value > 0:
+            raise GripperError(f"{path}: no {key} mass in the URDF (<inertial><mass>): give {key}_mass in the profile")
+    force = profile.grip_force if profile.grip_force is not None else min(j.effort for j in finger_joints)
+    speed = profile.closing_speed if profile.closing_speed is not None else min(j.velocity for j in finger_joints)
+    if not (force > 0 and speed > 0):
+        raise GripperError(f"{path}: the finger joints give no effort or velocity limit: give grip_force and "
+                           "closing_speed in the profile")
+    return masses, float(force), float(speed)
+
+
+def _build(path: Path, profile: RobotProfile) -> GripperSpec:
+    """Read the URDF, find the fingers and the gripper frame, measure the opening and the pads, and cut
+    the hand and the fingers into convex pieces for both engines (see the module docstring)."""
+    links, joints, robot_name = _parse(path)
+    finger_joints = _finger_joints(path, joints, profile)
+    hand = finger_joints[0].parent
+    fingers = [j.child for j in finger_joints]
+    palm_links = _fixed_group(hand, joints, set(fingers))
+    finger_groups = [_fixed_group(f, joints, set()) for f in fingers]
+    palm_meshes = _collision_meshes(path, links, palm_links)
+    finger_meshes = [_collision_meshes(path, links, g) for g in finger_groups]
+    if not all(finger_meshes):
+        raise GripperError(f"{path}: finger links {fingers} need collision geometry")
+
+    rot = _gripper_axes(path, finger_joints, palm_meshes, finger_meshes)
+    opening, inner0, inner1, q_open = _opening(path, finger_joints, finger_meshes, rot)
+    face = _contact_faces(finger_joints, finger_meshes, rot, q_open, inner0, inner1, profile.pad_tolerance)
+    centre, tcp_note = _grasp_centre(path, face, rot, hand, joints, fingers, profile.tcp_link, inner0, inner1)
     to_gripper = np.eye(4)
     to_gripper[:3, :3] = rot
     to_gripper[:3, 3] = -centre                                    # applied after the rotation
@@ -485,37 +543,23 @@ def _build(path: Path, name, description, hand_link, finger_links, tcp_link, gri
         raise GripperError(f"{path}: the grasp centre is not between the ends of the pads' faces "
                            f"({z_lo * 1e3:.3g} to {z_hi * 1e3:.3g} mm along the approach)")
 
-    def transform(meshes, pose):
-        return [m.copy().apply_transform(pose) for m in meshes]
-
-    palm_pieces = _pieces(palm_meshes, to_gripper, slab_tolerance)
-    finger_pieces = [_pieces(transform(finger_meshes[k], finger_pose(k, q_open[k])), to_gripper, slab_tolerance)
-                     for k in (0, 1)]
+    palm_pieces = _pieces(palm_meshes, to_gripper, profile.slab_tolerance)
+    finger_pieces = [_pieces([m.copy().apply_transform(_finger_pose(finger_joints[k], q_open[k]))
+                              for m in finger_meshes[k]], to_gripper, profile.slab_tolerance) for k in (0, 1)]
     if not palm_pieces:
         raise GripperError(f"{path}: the hand link {hand!r} has no collision geometry")
     # The pad's thickness: the finger's depth behind its face on the jaw line (z = 0).
     depth = [float(np.ptp(np.concatenate([_clip(p, 2, -2.5e-4, 2.5e-4) for p in finger_pieces[k]])[:, 0]))
              for k in (0, 1)]
-    pad_size = (min(depth), 2.0 * half_width, z_hi - z_lo)
-    palm_clearance = -z_lo
+    masses, force, speed = _masses_and_drive(path, links, palm_links, finger_groups[0], finger_joints, profile)
 
-    masses = {"palm": palm_mass if palm_mass is not None else _mass(links, palm_links),
-              "finger": finger_mass if finger_mass is not None else _mass(links, finger_groups[0])}
-    for key, value in masses.items():
-        if not value > 0:
-            raise GripperError(f"{path}: no {key} mass in the URDF (<inertial><mass>): give {key}_mass in the profile")
-    force = grip_force if grip_force is not None else min(finger_joints[0].effort, finger_joints[1].effort)
-    speed = closing_speed if closing_speed is not None else min(finger_joints[0].velocity, finger_joints[1].velocity)
-    if not (force > 0 and speed > 0):
-        raise GripperError(f"{path}: the finger joints give no effort or velocity limit: give grip_force and "
-                           "closing_speed in the profile")
-
-    profile_name = name or robot_name
-    spec0 = GripperSpec(name=profile_name, max_opening=float(opening), pad_size=pad_size,
+    profile_name = profile.name or robot_name
+    spec0 = GripperSpec(name=profile_name, max_opening=float(opening), pad_size=(min(depth), 2.0 * half_width,
+                                                                                z_hi - z_lo),
                         finger_mass=float(masses["finger"]), palm_thickness=float(np.ptp(np.concatenate(
                             [p.vertices for p in palm_pieces])[:, 2])), palm_mass=float(masses["palm"]),
-                        closing_speed=float(speed), grip_force=float(force), palm_clearance=float(palm_clearance),
-                        description=description or f"{robot_name} from {path.name}")
+                        closing_speed=speed, grip_force=force, palm_clearance=float(-z_lo),
+                        description=profile.description or f"{robot_name} from {path.name}")
     body = [spec0.pad_center(k) for k in (0, 1)]
     local = [[p.vertices - body[k] for p in finger_pieces[k]] for k in (0, 1)]
     palm_vertices = [np.asarray(p.vertices) for p in palm_pieces]
@@ -525,9 +569,9 @@ def _build(path: Path, name, description, hand_link, finger_links, tcp_link, gri
     finger_boxes = [_box(p.vertices + np.array([w2, 0.0, 0.0])) for p in finger_pieces[0]]
     finger_boxes += [_box(p.vertices * np.array([-1.0, 1.0, 1.0]) + np.array([w2, 0.0, 0.0])) for p in finger_pieces[1]]
     notes = [f"opening {opening * 1e3:.2f} mm from the limits of {finger_joints[0].name!r} and "
-             f"{finger_joints[1].name!r}", *tcp_notes,
-             f"grip force {force:g} N ({'profile' if grip_force is not None else 'joint effort'}), closing speed "
-             f"{speed:g} m/s ({'profile' if closing_speed is not None else 'joint velocity'})",
+             f"{finger_joints[1].name!r}", tcp_note,
+             f"grip force {force:g} N ({'profile' if profile.grip_force is not None else 'joint effort'}), closing "
+             f"speed {speed:g} m/s ({'profile' if profile.closing_speed is not None else 'joint velocity'})",
              f"masses: hand {masses['palm']:g} kg, finger {masses['finger']:g} kg; inertia from the pieces"]
     robot = RobotHand(
         palm_pieces=tuple(palm_vertices), palm_files=tuple(files["palm"]),

@@ -29,7 +29,7 @@ from sim.config import SimConfig
 from sim.engine import Engine
 from sim.gripper import GripperSpec, check_width
 from sim.gripper_profiles import load_gripper
-from sim.trial import FrameHook, TrialOutcome, run_trial
+from sim.trial import FrameHook, Rig, TrialOutcome, run_trial
 
 ENGINES = ("mujoco", "pybullet")
 
@@ -114,6 +114,7 @@ class Session:
         # one pose: the label's per-draw clearance sweeps the same boxes over the whole approach.
         self._jaws = self.spec.jaw_geometry().at_pose()
         self.engine = make_engine(engine, obj, assets, self.spec, config, visual)
+        self.rig = Rig(self.engine, self.spec, config, obj.mass.mass, obj.mass.com, self.start_clear)
 
     def start_clear(self, pose_in_object: np.ndarray) -> bool:
         """Whether the open gripper at a pose (4, 4) in the object's frame is no deeper than
@@ -130,9 +131,8 @@ class Session:
         check_width(self.spec, grasp.width, f"a grasp on {self.obj.name!r}")
         gripper_pose = grasp.pose() @ np.asarray(gripper_offset)
         force = self.grip_force if grip_force is None else float(grip_force)
-        return run_trial(self.engine, np.asarray(object_pose), gripper_pose, float(friction), self.spec,
-                         self.config, self.obj.mass.mass, force, self.start_clear, com=self.obj.mass.com,
-                         on_tick=on_tick, stop_early=stop_early)
+        return run_trial(self.rig, np.asarray(object_pose), gripper_pose, float(friction), force, on_tick=on_tick,
+                         stop_early=stop_early)
 
     def run_draws(self, grasps: GraspSet, draws: Draws, progress: Callable[[int], None] | None = None,
                   grip_force: float | None = None) -> TrialBatch:

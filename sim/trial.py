@@ -298,112 +298,134 @@ def pregrasp_pose(gripper_pose: np.ndarray, t: ProtocolConfig) -> np.ndarray:
     return _translated(gripper_pose, -t.approach_standoff * gripper_pose[:3, 2])
 
 
-def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float,
-              spec: GripperSpec, config: SimConfig, mass: float, grip_force: float, start_clear: StartCheck,
-              com: np.ndarray | None = None, on_tick: FrameHook | None = None,
-              stop_early: bool = True) -> TrialOutcome:
-    """Run one trial (see the module docstring) and classify it.
+@dataclass(frozen=True)
+class Rig:
+    """What every trial of a session shares: the engine's scene, the gripper, the settings, the
+    object's mass (kg, for the pull forces) and centre of mass (3,) in its frame (m, where the
+    push is measured), and the true-geometry check of a pregrasp pose (object frame)."""
 
-    object_pose, gripper_pose: (4, 4) world poses (gripper_pose: at the grasp;
-    the trial starts at its pregrasp pose); friction: object-finger coefficient;
-    mass: the object's mass (kg), for the pull forces; grip_force: N per finger;
-    start_clear: the true-geometry check of the pregrasp pose (object frame);
-    com: (3,) the centre of mass in the object frame (m), where the push is
-    measured (default the frame origin). on_tick is called with (engine, sim
-    time, phase, state) at the start and after every control period (for video).
-    stop_early=False simulates the whole schedule even after the outcome is
-    decided (replays show the fall).
-    """
-    t = config.timing
-    n = max(1, int(round(t.control_period / engine.timestep)))
-    dt = n * engine.timestep
-    start = pregrasp_pose(np.asarray(gripper_pose, dtype=float), t)
-    engine.reset(object_pose, start, friction, grip_force)
-    rec = _Trial(grip_force=float(grip_force))
-    s = engine.state()
-    rec.start_overlap = float(s.penetration)
-    if on_tick:
-        on_tick(engine, rec.clock, "start", s)
+    engine: Engine
+    spec: GripperSpec
+    config: SimConfig
+    mass: float
+    com: np.ndarray
+    start_clear: StartCheck
 
-    def tick(target: np.ndarray, phase: str) -> str:
+
+class _Run:
+    """One trial in progress: the rig, its record, the engine's latest state, and the control loop's step."""
+
+    def __init__(self, rig: Rig, grip_force: float, on_tick: FrameHook | None):
+        self.rig, self.t, self.on_tick = rig, rig.config.timing, on_tick
+        self.n = max(1, int(round(self.t.control_period / rig.engine.timestep)))
+        self.dt = self.n * rig.engine.timestep
+        self.rec = _Trial(grip_force=float(grip_force))
+        self.s: EngineState | None = None
+
+    def observe(self, phase: str) -> None:
+        self.s = self.rig.engine.state()
+        if self.on_tick:
+            self.on_tick(self.rig.engine, self.rec.clock, phase, self.s)
+
+    def tick(self, target: np.ndarray, phase: str) -> str:
         """Step one control period of ``phase`` with the palm driven to ``target``; the instability found
         ("" if none)."""
-        engine.step(n)
-        rec.clock += dt
-        nonlocal s
-        s = engine.state()
-        if on_tick:
-            on_tick(engine, rec.clock, phase, s)
-        return _instability(s, t, spec, target)
+        self.rig.engine.step(self.n)
+        self.rec.clock += self.dt
+        self.observe(phase)
+        return _instability(self.s, self.t, self.rig.spec, target)
 
-    if not start_clear(invert(object_pose) @ start):
-        return rec.done(START_IN_COLLISION, "start", f"the open gripper overlaps the object by more than "
-                                                      f"{t.start_penetration * 1e3:.2g} mm at the start")
-    if not s.finite:
-        return rec.done(UNSTABLE, "start", "non-finite state")
 
+def _start(run: _Run, object_pose: np.ndarray, start: np.ndarray, friction: float) -> TrialOutcome | None:
+    """Reset the scene to the pregrasp pose ``start``; the outcome if the trial ends there."""
+    run.rig.engine.reset(object_pose, start, friction, run.rec.grip_force)
+    run.observe("start")
+    run.rec.start_overlap = float(run.s.penetration)
+    if not run.rig.start_clear(invert(object_pose) @ start):
+        return run.rec.done(START_IN_COLLISION, "start", f"the open gripper overlaps the object by more than "
+                                                         f"{run.t.start_penetration * 1e3:.2g} mm at the start")
+    if not run.s.finite:
+        return run.rec.done(UNSTABLE, "start", "non-finite state")
+    return None
+
+
+def _approach(run: _Run, start: np.ndarray) -> TrialOutcome | None:
+    """Gravity off, fingers open, the palm moves in from ``start`` to the grasp pose (stage "reached");
+    the outcome if the trial ends here."""
+    engine, t, rec = run.rig.engine, run.t, run.rec
     engine.set_gravity(False)
     engine.set_fingers(False)
-    rec.approach_contact = bool(s.gripper_contact)
+    rec.approach_contact = bool(run.s.gripper_contact)
     if t.approach and t.approach_standoff > 0:
-        anchor = np.zeros(3) if com is None else np.asarray(com, dtype=float)
-        begin = s.object_pose.copy()
+        anchor = np.asarray(run.rig.com, dtype=float)
+        begin = run.s.object_pose.copy()
         travel = t.approach_standoff
-        steps = max(1, int(math.ceil(travel / (t.approach_speed * dt))))
+        steps = max(1, int(math.ceil(travel / (t.approach_speed * run.dt))))
         for k in range(1, steps + 1):
             target = _translated(start, (k / steps) * travel * start[:3, 2])
             engine.set_palm_target(target)
-            problem = tick(target, "approach")
+            problem = run.tick(target, "approach")
             if problem:
                 rec.push_distance = rec.push_rotation = math.nan
                 return rec.done(UNSTABLE, "approach", problem)
-            rec.approach_contact |= bool(s.gripper_contact)
+            rec.approach_contact |= bool(run.s.gripper_contact)
         before = begin[:3, :3] @ anchor + begin[:3, 3]
-        after = s.object_pose[:3, :3] @ anchor + s.object_pose[:3, 3]
+        after = run.s.object_pose[:3, :3] @ anchor + run.s.object_pose[:3, 3]
         rec.push_distance = float(np.linalg.norm(after - before))
-        rec.push_rotation = _rotation_angle(begin[:3, :3], s.object_pose[:3, :3])
+        rec.push_rotation = _rotation_angle(begin[:3, :3], run.s.object_pose[:3, :3])
         # Contact is sampled once per control period, and a brief knock between two samples leaves the
         # object drifting; with gravity off only the gripper can have moved it.
         rec.approach_contact |= rec.push_distance > PUSH_TOUCH or rec.push_rotation > PUSH_TOUCH_ANGLE
     rec.stage = "reached"
+    return None
 
-    engine.set_fingers(True)
-    stalled, last_gap = 0.0, s.opening
+
+def _close(run: _Run, gripper_pose: np.ndarray) -> TrialOutcome | None:
+    """The fingers close until they stall on the object (stage "closed"); the outcome if they miss it."""
+    t, rec = run.t, run.rec
+    run.rig.engine.set_fingers(True)
+    stalled, last_gap = 0.0, run.s.opening
     closed = False
     elapsed = 0.0
     while elapsed < t.close_timeout:
-        problem = tick(gripper_pose, "close")
-        elapsed += dt
+        problem = run.tick(gripper_pose, "close")
+        elapsed += run.dt
         if problem:
             return rec.done(UNSTABLE, "close", problem)
-        if s.opening < t.min_gap:
+        if run.s.opening < t.min_gap:
             break
-        stalled = stalled + dt if abs(s.opening - last_gap) < t.stall_speed * dt else 0.0
-        last_gap = s.opening
+        stalled = stalled + run.dt if abs(run.s.opening - last_gap) < t.stall_speed * run.dt else 0.0
+        last_gap = run.s.opening
         if stalled >= t.settle_time:
             closed = True
             break
-    rec.closed_gap = float(s.opening)
-    if not closed or s.opening < t.min_gap or not s.pad_contact.all():
-        why = ("the pads closed on each other" if s.opening < t.min_gap else
+    rec.closed_gap = float(run.s.opening)
+    if not closed or run.s.opening < t.min_gap or not run.s.pad_contact.all():
+        why = ("the pads closed on each other" if run.s.opening < t.min_gap else
                "the fingers were still moving" if not closed else
-               f"pad contact {s.pad_contact.astype(int).tolist()} after closing")
+               f"pad contact {run.s.pad_contact.astype(int).tolist()} after closing")
         return rec.done(MISSED, "close", why)
     rec.stage = "closed"
+    return None
 
-    rel0 = invert(s.palm_pose) @ s.object_pose
+
+def _load(run: _Run, stop_early: bool) -> TrialOutcome:
+    """The protocol's load, judged by the success criterion (see the module docstring)."""
+    engine, t, rec = run.rig.engine, run.t, run.rec
+    rel0 = invert(run.s.palm_pose) @ run.s.object_pose
     anchor = invert(rel0)[:3, 3]              # the object point at the grasp centre, in the object frame
     load_start = rec.clock
     rec.slip = rec.slip_angle = rec.slip_max = rec.rotation_max = 0.0
     lost_for = 0.0
     loss_time, loss_phase, loss_why, phase = math.nan, "", "", "close"
     still_for, last_slip, last_angle = 0.0, 0.0, 0.0
-    for cmd in schedule(config.protocol, s.palm_pose.copy(), t, mass * GRAVITY):
+    for cmd in schedule(run.rig.config.protocol, run.s.palm_pose.copy(), t, run.rig.mass * GRAVITY):
         engine.set_gravity(cmd.gravity)
         engine.set_palm_target(cmd.palm)
         engine.set_object_force(cmd.force)
-        problem = tick(cmd.palm, cmd.phase)
+        problem = run.tick(cmd.palm, cmd.phase)
         phase = cmd.phase
+        s = run.s
         if not math.isnan(loss_time):
             continue                      # decided; a replay keeps showing the fall
         if problem:
@@ -411,7 +433,7 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
         slip, angle = _slip(rel0, anchor, invert(s.palm_pose) @ s.object_pose)
         rec.slip, rec.slip_angle = slip, angle
         rec.slip_max, rec.rotation_max = max(rec.slip_max, slip), max(rec.rotation_max, angle)
-        lost_for = 0.0 if s.gripper_contact else lost_for + dt
+        lost_for = 0.0 if s.gripper_contact else lost_for + run.dt
         if lost_for >= t.loss_time or slip > t.max_slip or angle > t.max_rotation:
             loss_time = rec.clock - load_start - (lost_for if lost_for >= t.loss_time else 0.0)
             loss_phase = phase
@@ -425,8 +447,8 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
         # (and touches the gripper) stays held, so the rest of the hold decides nothing.
         # Rotation creeps when it would use up its bound as fast as slip at settle_speed would.
         spin_limit = t.settle_speed * t.max_rotation / t.max_slip
-        creeping = (abs(slip - last_slip) > t.settle_speed * dt or abs(angle - last_angle) > spin_limit * dt)
-        still_for = still_for + dt if phase == "hold" and s.gripper_contact and not creeping else 0.0
+        creeping = (abs(slip - last_slip) > t.settle_speed * run.dt or abs(angle - last_angle) > spin_limit * run.dt)
+        still_for = still_for + run.dt if phase == "hold" and s.gripper_contact and not creeping else 0.0
         last_slip, last_angle = slip, angle
         # Stopping is safe only where creeping at those rates for a whole hold cannot cross a bound.
         room = (slip + t.settle_speed * t.hold_time < t.max_slip and
@@ -437,3 +459,20 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
         return rec.done(DROPPED, loss_phase, loss_why, loss_time)
     rec.stage = "held"
     return rec.done(HELD, phase)
+
+
+def run_trial(rig: Rig, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float, grip_force: float,
+              on_tick: FrameHook | None = None, stop_early: bool = True) -> TrialOutcome:
+    """Run one trial (see the module docstring) on ``rig`` and classify it: start, approach, close, load.
+
+    object_pose, gripper_pose: (4, 4) world poses (gripper_pose: at the grasp; the trial starts at
+    its pregrasp pose); friction: object-finger coefficient; grip_force: N per finger. on_tick is
+    called with (engine, sim time, phase, state) at the start and after every control period (for
+    video). stop_early=False simulates the whole schedule even after the outcome is decided
+    (replays show the fall).
+    """
+    run = _Run(rig, grip_force, on_tick)
+    gripper_pose = np.asarray(gripper_pose, dtype=float)
+    start = pregrasp_pose(gripper_pose, run.t)
+    return (_start(run, object_pose, start, friction) or _approach(run, start) or _close(run, gripper_pose)
+            or _load(run, stop_early))

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from planning.holding import feasible_2d, load_cases, object_loads, resists_load, resists_load_lp
 from planning.grip import holding_force
-from planning.quality import GRAVITY, friction_cone
+from planning.quality import GRAVITY, friction_cone, random_contact_pairs
 
 MASS = 0.16                      # kg, the box fixture at 1000 kg/m^3
 # Contacts where an axis through the centre of the box fixture meets its 50 x 80 mm faces.
@@ -125,9 +125,8 @@ def _least_grip(contacts, normals, mu, kappa, force, torque, facets=8):
 
 def test_fast_path_matches_the_lp_near_the_threshold():
     rng = np.random.default_rng(11)
-    from tests.test_quality import _random_pairs
     count = 1500
-    contacts, normals, mu = _random_pairs(rng, count, spread=1.2)
+    contacts, normals, mu = random_contact_pairs(rng, count, spread=1.2)
     com = rng.normal(size=(count, 3)) * 0.02
     rotations = Rotation.random(count, random_state=5).as_matrix()
     force, torque = object_loads(0.3, com, np.swapaxes(rotations, 1, 2), load_cases(1.0, 0.0))

@@ -8,7 +8,7 @@ import pytest
 from planning.grasp import GraspSet, default_approaches, find_contacts
 from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_coupled, ferrari_canny_l1, force_closure,
                               force_closure_lp, friction_cone, friction_cone_facet_normals, origin_interior_lp,
-                              wrench_set)
+                              random_contact_pairs, wrench_set)
 
 PAPER = FrictionModel()
 LITERAL = FrictionModel(soft_finger="paper_literal")
@@ -132,32 +132,6 @@ def test_facet_normals_are_the_polar_cone():
         assert np.allclose(dots[:, (j + 1) % 8, j], 0, atol=1e-12)
 
 
-def _random_pairs(rng, count, spread):
-    """Contact pairs near the antipodal configuration; normal tilts are drawn up to
-    ``spread`` times the friction angle, so many sit close to the cone boundary."""
-    c1 = rng.normal(size=(count, 3)) * 0.02
-    a = rng.normal(size=(count, 3))
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    length = rng.uniform(0.005, 0.1, count)
-    c2 = c1 + a * length[:, None]
-    mu = rng.uniform(0.05, 1.2, count)
-
-    def tilt(v, angle):
-        w = rng.normal(size=v.shape)
-        w -= (w * v).sum(1, keepdims=True) * v
-        w /= np.linalg.norm(w, axis=1, keepdims=True)
-        return np.cos(angle)[:, None] * v + np.sin(angle)[:, None] * w
-
-    friction_angle = np.arctan(mu)
-    # Half the pairs tilt uniformly, half cluster within +-10 % of the friction angle.
-    near = rng.random(count) < 0.5
-    ang1 = np.where(near, friction_angle * rng.uniform(0.9, 1.1, count), friction_angle * rng.uniform(0, spread, count))
-    ang2 = np.where(near, friction_angle * rng.uniform(0.9, 1.1, count), friction_angle * rng.uniform(0, spread, count))
-    n1 = tilt(a, ang1)
-    n2 = tilt(-a, ang2)
-    return np.stack([c1, c2], 1), np.stack([n1, n2], 1), mu
-
-
 def _boundary_margin(contacts, normals, mu, model, rel=1e-6):
     """Whether a pair's answer flips when mu moves by a relative 1e-6: within rounding of the boundary."""
     lo = force_closure(contacts[None], normals[None], np.array([mu * (1 - rel)]), model)[0]
@@ -169,7 +143,7 @@ def _boundary_margin(contacts, normals, mu, model, rel=1e-6):
                          ids=SOFT_FINGER_MODELS)
 def test_fast_path_matches_lp_reference(model, count):
     rng = np.random.default_rng(2024)
-    contacts, normals, mu = _random_pairs(rng, count, spread=2.0)
+    contacts, normals, mu = random_contact_pairs(rng, count, spread=2.0)
     fast = force_closure(contacts, normals, mu, model)
     exact = np.array([force_closure_lp(c, n, m, model) for c, n, m in zip(contacts, normals, mu)])
     agreement = (fast == exact).mean()
@@ -182,7 +156,7 @@ def test_fast_path_matches_lp_reference(model, count):
 
 def test_line_test_is_sufficient_but_not_necessary_for_the_paper_model():
     rng = np.random.default_rng(7)
-    contacts, normals, mu = _random_pairs(rng, 3000, spread=2.0)
+    contacts, normals, mu = random_contact_pairs(rng, 3000, spread=2.0)
     a = contacts[:, 1] - contacts[:, 0]
     a /= np.linalg.norm(a, axis=1, keepdims=True)
     p1 = friction_cone_facet_normals(normals[:, 0], mu, 8)
@@ -195,7 +169,7 @@ def test_line_test_is_sufficient_but_not_necessary_for_the_paper_model():
 
 
 def test_force_closure_ignores_torque_reference_and_units(rng):
-    contacts, normals, mu = _random_pairs(rng, 200, spread=1.5)
+    contacts, normals, mu = random_contact_pairs(rng, 200, spread=1.5)
     for c, n, m in zip(contacts[:40], normals[:40], mu[:40]):
         a = origin_interior_lp(wrench_set(c, n, m, np.zeros(3), PAPER, 1.0))[0]
         b = origin_interior_lp(wrench_set(c, n, m, np.array([0.3, -0.2, 0.1]), PAPER, 25.0))[0]
@@ -213,7 +187,7 @@ def test_epsilon_is_zero_without_force_closure_and_positive_with_it(box):
 
 def test_coupled_fast_path_takes_a_torsion_arm_per_pair():
     rng = np.random.default_rng(31)
-    contacts, normals, mu = _random_pairs(rng, 1500, spread=1.5)
+    contacts, normals, mu = random_contact_pairs(rng, 1500, spread=1.5)
     kappa = 2.0 / 3.0 * mu * rng.uniform(0.001, 0.02, len(mu))
     fast = force_closure(contacts, normals, mu, COUPLED, torsion_arm=kappa)
     exact = np.array([force_closure_lp(c, n, m, COUPLED, torsion_arm=k) for c, n, m, k in
@@ -228,7 +202,7 @@ def test_the_literal_paper_set_is_the_paper_literal_model():
     # (f = n + mu t), torques f x rho and the torsion [0, n]: the same closure as
     # "paper_literal" (inward normals, rho x f, [0, -n_inward]).
     rng = np.random.default_rng(8)
-    contacts, normals, mu = _random_pairs(rng, 600, spread=2.0)
+    contacts, normals, mu = random_contact_pairs(rng, 600, spread=2.0)
     agree = []
     for c, n, m in zip(contacts, normals, mu):
         outward = -n
@@ -246,7 +220,7 @@ def test_one_sided_torsion_is_a_handedness_two_sided_and_coupled_are_not():
     # Mirroring a grasp (a reflection of space) turns the paper's [0, n] into [0, -n]:
     # the one-sided models give a grasp and its mirror image different answers.
     rng = np.random.default_rng(9)
-    contacts, normals, mu = _random_pairs(rng, 6000, spread=2.0)
+    contacts, normals, mu = random_contact_pairs(rng, 6000, spread=2.0)
     mirror = np.diag([-1.0, 1.0, 1.0])
     mc, mn = contacts @ mirror, normals @ mirror
     paper, literal = force_closure(contacts, normals, mu, PAPER), force_closure(contacts, normals, mu, LITERAL)
@@ -259,7 +233,7 @@ def test_one_sided_torsion_is_a_handedness_two_sided_and_coupled_are_not():
 
 def test_two_sided_torsion_admits_everything_the_others_do():
     rng = np.random.default_rng(10)
-    contacts, normals, mu = _random_pairs(rng, 6000, spread=2.0)
+    contacts, normals, mu = random_contact_pairs(rng, 6000, spread=2.0)
     two = force_closure(contacts, normals, mu, TWO_SIDED)
     for model in (PAPER, LITERAL, COUPLED):
         assert not (force_closure(contacts, normals, mu, model) & ~two).any()
@@ -295,7 +269,7 @@ def test_bounded_torsion_epsilon_matches_the_facet_reference(deg):
 @pytest.mark.parametrize("facets", [4, 8, 12])
 def test_vectorised_epsilon_matches_the_hull(facets):
     rng = np.random.default_rng(20 + facets)
-    contacts, normals, mu = _random_pairs(rng, 1200, spread=1.5)
+    contacts, normals, mu = random_contact_pairs(rng, 1200, spread=1.5)
     kappa = 2.0 / 3.0 * mu * rng.uniform(0.002, 0.01, len(mu))
     reference, scale = np.array([0.01, -0.005, 0.02]), 1.0 / 0.06
     model = FrictionModel(cone_facets=facets, soft_finger="coupled")

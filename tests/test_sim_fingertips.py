@@ -102,7 +102,7 @@ def test_pads_are_the_default_and_the_radius_does_not_touch_them(engine, steel_b
 
 
 def test_bad_fingertip_settings_are_refused_with_the_key(steel_box, assets):
-    with pytest.raises(ValueError, match="fingertips must be 'pads' or 'spheres', got 'knife'"):
+    with pytest.raises(ValueError, match="fingertips must be one of 'pads', 'spheres', got 'knife'"):
         SimConfig(fingertips="knife")
     with pytest.raises(ValueError, match="fingertip_radius must be positive"):
         SimConfig(fingertips="spheres", fingertip_radius=0.0)

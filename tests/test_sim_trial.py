@@ -24,7 +24,7 @@ from sim.engine import Engine, EngineState
 from sim.gripper import GripperError
 from sim.gripper_profiles import load_gripper
 from sim.session import SimTask, TrialBatch, open_session, run_task
-from sim.trial import DROPPED, HELD, MISSED, OUTCOMES, STAGES, START_IN_COLLISION, UNSTABLE, run_trial
+from sim.trial import DROPPED, HELD, MISSED, OUTCOMES, STAGES, START_IN_COLLISION, UNSTABLE, Rig, run_trial
 
 ENGINES = ["mujoco", "pybullet"]
 I4 = np.eye(4)
@@ -255,8 +255,12 @@ class _ScriptedEngine(Engine):
 _CONFIG = SimConfig(timing=ProtocolConfig(control_period=0.01))
 
 
+def _rig(engine: Engine, clear: bool = True) -> Rig:
+    return Rig(engine, load_gripper("pr2"), _CONFIG, 1.0, np.zeros(3), lambda pose: clear)
+
+
 def _scripted(engine: Engine):
-    return run_trial(engine, I4, I4, 0.5, load_gripper("pr2"), _CONFIG, 1.0, 10.0, lambda pose: True)
+    return run_trial(_rig(engine), I4, I4, 0.5, 10.0)
 
 
 @pytest.mark.parametrize("how", ["nan", "speed"])
@@ -284,8 +288,7 @@ def test_slip_beyond_the_bound_is_not_held_and_rotation_about_the_grasp_centre_i
 
 
 def test_start_check_decides_start_in_collision():
-    out = run_trial(_ScriptedEngine(10 ** 9), I4, I4, 0.5, load_gripper("pr2"), _CONFIG, 1.0, 10.0,
-                    lambda pose: False)
+    out = run_trial(_rig(_ScriptedEngine(10 ** 9), clear=False), I4, I4, 0.5, 10.0)
     assert out.outcome == START_IN_COLLISION and out.stage == "none"
 
 

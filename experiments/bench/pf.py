@@ -40,7 +40,7 @@ from planning.noise import NoiseModel, draws_for_grasps, perturbed_grasp_in_obje
 from planning.pads import cast_pads, pad_grid, pads_resist_load, pads_resist_load_lp, seat, seat_lp, seat_pads  # noqa: E402
 from planning.pf import PredictorConfig, evaluate_draws, evaluate_predictors, summarise_predictors  # noqa: E402
 from planning.quality import (FrictionModel, ferrari_canny_coupled, ferrari_canny_l1, force_closure,  # noqa: E402
-                              force_closure_lp, wrench_set)
+                              force_closure_lp, random_contact_pairs, wrench_set)
 from planning.sdf import SdfConfig  # noqa: E402
 
 GRASPS, DRAWS, REFERENCE_DRAWS, EXACT_GRASPS, REPEATS = 250, 100, 300, 10, 3
@@ -193,31 +193,9 @@ def _fast_against_reference(obj, grasps, draws, config) -> None:
               f"{ref_s / max(fast_s, 1e-9):8.0f}x  agreement {agree:.2%}")
 
 
-def _random_pairs(rng, count, spread=2.0):
-    """Contact pairs near the antipodal configuration (as tests/test_quality.py draws them):
-    normal tilts up to ``spread`` friction angles, half within 10 % of the friction angle."""
-    c1 = rng.normal(size=(count, 3)) * 0.02
-    a = rng.normal(size=(count, 3))
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    c2 = c1 + a * rng.uniform(0.005, 0.1, count)[:, None]
-    mu = rng.uniform(0.05, 1.2, count)
-
-    def tilt(v, angle):
-        w = rng.normal(size=v.shape)
-        w -= (w * v).sum(1, keepdims=True) * v
-        w /= np.linalg.norm(w, axis=1, keepdims=True)
-        return np.cos(angle)[:, None] * v + np.sin(angle)[:, None] * w
-
-    limit = np.arctan(mu)
-    near = rng.random(count) < 0.5
-    angles = [np.where(near, limit * rng.uniform(0.9, 1.1, count), limit * rng.uniform(0, spread, count))
-              for _ in range(2)]
-    return np.stack([c1, c2], 1), np.stack([tilt(a, angles[0]), tilt(-a, angles[1])], 1), mu
-
-
 def accuracy() -> None:
     rng = np.random.default_rng(2024)
-    contacts, normals, mu = _random_pairs(rng, 100_000)
+    contacts, normals, mu = random_contact_pairs(rng, 100_000)
     fc = {m: force_closure(contacts, normals, mu, FrictionModel(soft_finger=m))
           for m in ("paper", "paper_literal", "two_sided", "coupled")}
     print("random near-antipodal pairs (100,000; tests/test_quality.py's generator):")

@@ -6,8 +6,9 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import get_args
 
-from experiments.run.executors import ExecutorConfig
+from experiments.run.executors import ExecutorConfig, ExecutorKind
 from experiments.run.stages import ConsoleReporter
 
 # Exit codes of every dexsim command.
@@ -49,7 +50,7 @@ def add_output_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_executor_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--executor", choices=("serial", "pool", "ray"),
+    p.add_argument("--executor", choices=get_args(ExecutorKind),
                    help="where tasks run: this process, local worker processes (default), or Ray")
     p.add_argument("--workers", type=int, help="worker processes or Ray CPUs (default: all cores)")
 
