@@ -26,67 +26,69 @@ def _positive(owner: str, **values: float) -> None:
 
 @dataclass(frozen=True)
 class ProtocolConfig:
-    """Timing and thresholds of a trial (s, m, rad, m/s).
-
-    control_period: the engine-neutral loop's period; targets are updated and
-        outcomes checked once per period (20 ms: the same outcomes as 10 ms on
-        the bundled bunny, a quarter less wall time; time_of_loss resolves to it).
-    approach: True: the open gripper starts approach_standoff (m) behind the
-        grasp pose along its approach axis and moves in at approach_speed (m/s),
-        object free and gravity off, so contacts push the object; False: the
-        old protocol, the gripper is placed at the grasp pose (teleported).
-    close_timeout: closing gives up this long after it starts (fingers still moving).
-    settle_time: the fingers count as stalled after moving less than
-        stall_speed for this long; in the final hold, an object creeping
-        slower than settle_speed (m/s) for settle_time + loss_time is held.
-    lift_height, lift_speed: the palm rises this far at this speed (world +z).
-    hold_time: kept still after the lift (and after the shake).
-    shake_amplitude (m), shake_rotation (rad, about the closing axis),
-        shake_frequency (Hz), shake_cycles: the shake protocol's oscillation,
-        first along world x, then world y, then a twist.
-    pull_multiple: pull force as a multiple of the object's weight; pull_ramp,
-        pull_time: ramp-up and hold of each of the six pulls; pull_frame:
-        "gripper" (+-x closing axis, +-y, +-z approach) or "world".
-    loss_time: the object counts as lost after touching no part of the gripper this long.
-    max_slip (m), max_rotation (rad): the success bounds. Held requires that,
-        for the whole load phase, the object point that was at the grasp centre
-        when closing ended stays within max_slip of it in the palm frame, and the
-        object's rotation in the palm frame stays within max_rotation.
-    start_penetration: a gripper part deeper than this in the object at the
-        start (the pregrasp pose) is start_in_collision.
-    min_gap: a pad gap narrower than this after closing means the jaws closed on nothing.
-    max_speed, max_angular_speed, max_penetration, max_palm_error (palm
-        position off its target): past these the simulation is unstable.
-    """
+    """Timing and thresholds of a trial (s, m, rad, m/s)."""
 
     control_period: float = 0.02
+    """The engine-neutral loop's period: targets are updated and outcomes checked once per period (20 ms:
+    the same outcomes as 10 ms on the bundled bunny, a quarter less wall time; time_of_loss resolves to it)."""
     approach: bool = True
+    """True: the open gripper starts approach_standoff behind the grasp pose along its approach axis and
+    moves in at approach_speed, object free and gravity off, so contacts push the object; False: the old
+    protocol, the gripper is placed at the grasp pose (teleported)."""
     approach_standoff: float = DEFAULT_APPROACH_STANDOFF
+    """m behind the grasp pose the approach starts."""
     approach_speed: float = 0.10
+    """m/s."""
     close_timeout: float = 1.5
+    """Closing gives up this long after it starts (fingers still moving)."""
     settle_time: float = 0.05
+    """The fingers count as stalled after moving less than stall_speed for this long; in the final hold, an
+    object creeping slower than settle_speed for settle_time + loss_time is held."""
     stall_speed: float = 0.005
+    """m/s."""
     settle_speed: float = 0.001
+    """m/s."""
     lift_height: float = 0.10
+    """The palm rises this far (world +z), minimum-jerk ..."""
     lift_speed: float = 0.25
+    """... at this peak speed (m/s)."""
     hold_time: float = 0.8
+    """Kept still after the lift (and after the shake)."""
     shake_amplitude: float = 0.02
+    """The shake protocol's oscillation (m), first along world x, then world y, then a twist ..."""
     shake_rotation: float = 0.2
+    """... of this amplitude (rad, about the closing axis) ..."""
     shake_frequency: float = 2.0
+    """... at this frequency (Hz) ..."""
     shake_cycles: int = 2
+    """... for this many cycles each."""
     pull_multiple: float = 1.0
+    """The pull protocol's force as a multiple of the object's weight ..."""
     pull_ramp: float = 0.05
+    """... ramped up over this long ..."""
     pull_time: float = 0.2
+    """... and held this long, for each of the six pulls ..."""
     pull_frame: Literal["gripper", "world"] = "gripper"
+    """... along the gripper's axes (+-x the closing axis, +-y, +-z the approach) or the world's."""
     loss_time: float = 0.05
+    """The object counts as lost after touching no part of the gripper this long."""
     max_slip: float = 0.02
+    """The success bound on slip (m): held requires that, for the whole load phase, the object point that
+    was at the grasp centre when closing ended stays within max_slip of it in the palm frame ..."""
     max_rotation: float = math.radians(15.0)
+    """... and the object's rotation in the palm frame within this (rad)."""
     start_penetration: float = 0.001
+    """A gripper part deeper than this (m) in the object at the start (the pregrasp pose) is start_in_collision."""
     min_gap: float = 0.001
+    """A pad gap narrower than this (m) after closing means the jaws closed on nothing."""
     max_speed: float = 10.0
+    """Past this object speed (m/s) the simulation is unstable; likewise ..."""
     max_angular_speed: float = 200.0
+    """... the object's spin (rad/s) ..."""
     max_penetration: float = 0.01
+    """... a gripper-object overlap (m) ..."""
     max_palm_error: float = 0.05
+    """... and the palm off its target (m)."""
 
     def __post_init__(self) -> None:
         _positive("protocol", control_period=self.control_period, close_timeout=self.close_timeout,
@@ -108,33 +110,32 @@ class ProtocolConfig:
 
 @dataclass(frozen=True)
 class MujocoSettings:
-    """MuJoCo's contact model and solver.
-
-    cone: "elliptic" (exact friction cone) or "pyramidal"; condim 3 (sliding),
-    4 (+ torsional) or 6 (+ rolling); impratio > 1 makes friction stiffer than
-    the normal direction (less creep); noslip_iterations > 0 adds the
-    no-slip post-solver. solref/solimp: MuJoCo's contact softness for the
-    object's contacts (timeconst s, damping ratio; impedance).
-    weld_solref: the palm's weld to its mocap target. iterations and
-    ls_iterations: Newton stops early when converged; capping them lower (30/10)
-    left the solver unconverged on flat pad-face contacts, and the object
-    jumped out of a secure grasp.
-    finger_kp: stiffness (N/m) of the finger servo that follows the closing setpoint; the
-        force saturates at the grip force within grip_force / finger_kp of travel.
-    """
+    """MuJoCo's contact model and solver."""
 
     timestep: float = 0.002
+    """s."""
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
+    """"elliptic" (the exact friction cone) or "pyramidal"."""
     condim: int = 4
+    """3 (sliding), 4 (+ torsional) or 6 (+ rolling)."""
     impratio: float = 10.0
+    """> 1 makes friction stiffer than the normal direction (less creep)."""
     noslip_iterations: int = 0
+    """> 0 adds the no-slip post-solver."""
     solver: Literal["Newton", "CG", "PGS"] = "Newton"
     iterations: int = 100
+    """Newton stops early when converged; capping iterations and ls_iterations lower (30/10) left the
+    solver unconverged on flat pad-face contacts, and the object jumped out of a secure grasp."""
     ls_iterations: int = 50
     solref: tuple[float, float] = (0.004, 1.0)
+    """MuJoCo's contact softness for the object's contacts: time constant (s), damping ratio."""
     solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+    """MuJoCo's contact impedance (dmin, dmax, width) for the object's contacts."""
     weld_solref: tuple[float, float] = (0.01, 1.0)
+    """The palm's weld to its mocap target."""
     finger_kp: float = 20000.0
+    """Stiffness (N/m) of the finger servo that follows the closing setpoint; the force saturates at the
+    grip force within grip_force / finger_kp of travel."""
 
     def __post_init__(self) -> None:
         _positive("mujoco", timestep=self.timestep, impratio=self.impratio, finger_kp=self.finger_kp)
@@ -147,22 +148,21 @@ class MujocoSettings:
 
 @dataclass(frozen=True)
 class BulletSettings:
-    """PyBullet's contact model and solver.
-
-    timestep (s), solver_iterations; spinning friction gives torsional
-    resistance (set from the torsion patch, see SimConfig); erp and
-    contact_erp: Baumgarte error reduction; contact_stiffness/damping:
-    0 keeps Bullet's rigid contacts, > 0 makes them compliant.
-    palm_max_force: the most the palm constraint pushes with (N).
-    """
+    """PyBullet's contact model and solver; spinning friction gives torsional resistance (set from the
+    torsion patch, see SimConfig)."""
 
     timestep: float = 1.0 / 240.0
+    """s."""
     solver_iterations: int = 50
     erp: float = 0.2
+    """Baumgarte error reduction of the joints ..."""
     contact_erp: float = 0.2
+    """... and of the contacts."""
     contact_stiffness: float = 0.0
+    """0 keeps Bullet's rigid contacts; > 0 (with contact_damping) makes them compliant."""
     contact_damping: float = 0.0
     palm_max_force: float = 2000.0
+    """The most the palm constraint pushes with (N)."""
 
     def __post_init__(self) -> None:
         _positive("bullet", timestep=self.timestep, palm_max_force=self.palm_max_force)
@@ -174,40 +174,35 @@ class BulletSettings:
 
 @dataclass(frozen=True)
 class DecompositionConfig:
-    """CoACD settings and the caps applied to its output.
-
-    threshold: CoACD's concavity threshold (0.01-1; larger is coarser).
-    max_hulls: at most this many pieces; max_hull_vertices: at most this many
-    vertices per piece (enforced after CoACD too). preprocess_resolution: the
-    manifold pre-pass grid, used only for meshes that are not watertight
-    (watertight meshes skip it: 10-15x faster, details kept).
-    mcts_iterations, mcts_depth, mcts_nodes, resolution: CoACD's search budget.
-    time_limit: seconds before giving up on CoACD and using the convex hull.
-    seed: CoACD's random seed (fixed: the same mesh gives the same pieces).
-    max_outside_fraction, max_outside_distance (m): the bounds on how far the pieces
-        may stray outside the true object (their volume outside its surface as a
-        fraction of its volume; their vertices' largest distance outside it). The
-        distance bound is twice the trial's start_penetration: an added layer thinner
-        than that cannot turn a clear start into a collision by itself; 5 % of the
-        volume is an added layer of under 1 mm on a household object.
-    refinements: while the fit exceeds a bound, CoACD runs again at half the
-        threshold and twice the pieces, this many times at most (the best fit is
-        kept; one still outside the bounds is flagged in assets.json).
-    """
+    """CoACD settings and the caps applied to its output."""
 
     threshold: float = 0.08
+    """CoACD's concavity threshold (0.01-1; larger is coarser)."""
     max_hulls: int = 16
+    """At most this many pieces."""
     max_hull_vertices: int = 48
+    """At most this many vertices per piece (enforced after CoACD too)."""
     preprocess_resolution: int = 30
+    """The manifold pre-pass grid, used only for meshes that are not watertight (watertight meshes skip
+    it: 10-15x faster, details kept)."""
     mcts_iterations: int = 60
+    """CoACD's search budget: MCTS iterations, depth and nodes, and its sampling resolution."""
     mcts_depth: int = 2
     mcts_nodes: int = 15
     resolution: int = 1000
     time_limit: float = 120.0
+    """Seconds before giving up on CoACD and using the convex hull."""
     seed: int = 0
+    """CoACD's random seed (fixed: the same mesh gives the same pieces)."""
     max_outside_fraction: float = 0.05
+    """The bound on the pieces' volume outside the true surface, as a fraction of the object's volume
+    (5 % is an added layer of under 1 mm on a household object) ..."""
     max_outside_distance: float = 0.002
+    """... and on their vertices' largest distance outside it (m): twice the trial's start_penetration,
+    so an added layer thinner than that cannot turn a clear start into a collision by itself."""
     refinements: int = 2
+    """While the fit exceeds a bound, CoACD runs again at half the threshold and twice the pieces, this
+    many times at most (the best fit is kept; one still outside the bounds is flagged in assets.json)."""
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.threshold <= 1.0:
@@ -226,27 +221,24 @@ class DecompositionConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything that determines a simulated label.
-
-    protocol: "lift" (close with gravity off, then lift and hold), "shake"
-    (lift, then shake) or "pull" (close, then six pulls with gravity off).
-    gripper: a profile name in assets/grippers or a path to a TOML profile.
-    torsion_patch_radius: radius a (m) of the pressed disc behind torsional
-    friction; each engine's torsional coefficient is (2/3) mu a, the
-    "coupled" soft-finger model of planning.quality at the same radius;
-    with MuJoCo's condim 6, rolling friction is a / 4 (m, see rolling_coefficient).
-    fingertips: "pads" (the profile's flat pads) or "spheres": each finger touches
-    the object only with a rigid sphere of fingertip_radius (m) on the jaw line,
-    its innermost point at the pad's face (the opening is the same), so each
-    finger makes one point contact, as the analytic jaw-line model assumes
-    (with the same torsional friction); the pads are drawn, never touched.
-    """
+    """Everything that determines a simulated label."""
 
     protocol: Protocol = "lift"
+    """"lift" (close with gravity off, then lift and hold), "shake" (lift, then shake) or "pull" (close,
+    then six pulls with gravity off)."""
     gripper: str = "pr2"
+    """A profile name in assets/grippers, or a path to a TOML profile or a URDF (sim.gripper_profiles)."""
     torsion_patch_radius: float = 0.005
+    """Radius a (m) of the pressed disc behind torsional friction: each engine's torsional coefficient
+    is (2/3) mu a, the "coupled" soft-finger model of planning.quality at the same radius; with MuJoCo's
+    condim 6, rolling friction is a / 4 (m, see rolling_coefficient)."""
     fingertips: Fingertips = "pads"
+    """"pads" (the profile's flat pads) or "spheres": each finger touches the object only with a rigid
+    sphere of fingertip_radius on the jaw line, its innermost point at the pad's face (the opening is the
+    same), so each finger makes one point contact, as the analytic jaw-line model assumes (with the same
+    torsional friction); the pads are drawn, never touched."""
     fingertip_radius: float = 0.004
+    """m."""
     timing: ProtocolConfig = field(default_factory=ProtocolConfig)
     mujoco: MujocoSettings = field(default_factory=MujocoSettings)
     bullet: BulletSettings = field(default_factory=BulletSettings)
