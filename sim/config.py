@@ -77,6 +77,10 @@ class ProtocolConfig:
     was at the grasp centre when closing ended stays within max_slip of it in the palm frame ..."""
     max_rotation: float = math.radians(15.0)
     """... and the object's rotation in the palm frame within this (rad)."""
+    loose_rotation: float = math.radians(45.0)
+    """The loose criterion's rotation bound (rad), with the same slip bound: an object that swings in the
+    pads but stays put (trials record it beside the strict one, and whether the object stayed in the
+    gripper at all)."""
     start_penetration: float = 0.001
     """A gripper part deeper than this (m) in the object at the start (the pregrasp pose) is start_in_collision."""
     min_gap: float = 0.001
@@ -95,6 +99,7 @@ class ProtocolConfig:
                   settle_time=self.settle_time, stall_speed=self.stall_speed,
                   settle_speed=self.settle_speed, lift_speed=self.lift_speed,
                   loss_time=self.loss_time, max_slip=self.max_slip, max_rotation=self.max_rotation,
+                  loose_rotation=self.loose_rotation,
                   approach_speed=self.approach_speed, max_speed=self.max_speed,
                   max_angular_speed=self.max_angular_speed, max_penetration=self.max_penetration,
                   max_palm_error=self.max_palm_error,
@@ -105,6 +110,9 @@ class ProtocolConfig:
             raise ValueError(f"protocol.approach_standoff must be non-negative, got {self.approach_standoff}")
         if not self.pull_multiple > 0:
             raise ValueError(f"protocol.pull_multiple must be positive, got {self.pull_multiple}")
+        if self.loose_rotation < self.max_rotation:
+            raise ValueError(f"protocol.loose_rotation ({self.loose_rotation}) must not be tighter than "
+                             f"max_rotation ({self.max_rotation}): the criteria are nested")
         check_choices(self, "protocol")
 
 

@@ -53,7 +53,8 @@ class TrialBatch:
     outcome int8 codes (sim.trial.OUTCOMES[code]); stage int8 codes (sim.trial.STAGES[code]);
     slip, slip_max (m) and slip_angle, rotation_max (rad); time_of_loss (s, NaN unless dropped);
     closed_gap (m); sim_time (s); grip_force (N per finger); approach_contact bool;
-    push_distance (m) and push_rotation (rad); start_overlap (m); phase str (object array).
+    push_distance (m) and push_rotation (rad); start_overlap (m); phase str (object array); held_loose
+    and held_in_gripper bool (the nested criteria).
     """
 
     outcome: np.ndarray
@@ -71,6 +72,8 @@ class TrialBatch:
     push_rotation: np.ndarray
     start_overlap: np.ndarray
     phase: np.ndarray
+    held_loose: np.ndarray
+    held_in_gripper: np.ndarray
 
     @classmethod
     def from_outcomes(cls, outcomes: list[list[TrialOutcome]]) -> "TrialBatch":
@@ -84,7 +87,9 @@ class TrialBatch:
                    approach_contact=grid(lambda o: o.approach_contact, bool),
                    push_distance=grid(lambda o: o.push_distance, float),
                    push_rotation=grid(lambda o: o.push_rotation, float),
-                   start_overlap=grid(lambda o: o.start_overlap, float), phase=grid(lambda o: o.phase, object))
+                   start_overlap=grid(lambda o: o.start_overlap, float), phase=grid(lambda o: o.phase, object),
+                   held_loose=grid(lambda o: o.held_loose, bool),
+                   held_in_gripper=grid(lambda o: o.held_in_gripper, bool))
 
 
 def session_grip_force(grip: GripForce, spec: GripperSpec, mass: float, friction_mean: float | None) -> float:

@@ -38,6 +38,13 @@ A trial of grasp k under draw i:
    object that touches the gripper and has crept slower than
    ``settle_speed`` for ``settle_time + loss_time`` is held, and the trial
    stops there (``stop_early``).
+   **Nested criteria**, judged on the same trial: *loose* allows a rotation
+   up to ``loose_rotation`` (45 degrees) with the same slip bound; *in the
+   gripper* asks only that the object never leaves the gripper for
+   ``loss_time`` (any slip, any rotation). Strict implies loose implies in
+   the gripper; after a strict loss the trial goes on until the looser
+   criteria are decided (the object leaves the gripper, or settles in the
+   final hold with room under the loose bound, or the schedule ends).
 5. Throughout 2-4, non-finite state, speeds past the bounds, penetration
    past ``max_penetration``, fingers outside their travel, the palm off its
    target by ``max_palm_error``, or an engine warning: unstable (never held).
@@ -103,6 +110,8 @@ class TrialOutcome:
         on its own collision geometry (the convex pieces); start_in_collision
         is decided on the true geometry, so this shows what the decomposition adds.
     detail: why, for unstable, missed, start_in_collision and dropped.
+    held_loose: the loose criterion held (rotation up to loose_rotation, the same slip bound).
+    held_in_gripper: the object never left the gripper during the load (any slip or rotation).
     """
 
     outcome: str
@@ -121,6 +130,8 @@ class TrialOutcome:
     push_rotation: float
     start_overlap: float
     detail: str = ""
+    held_loose: bool = False
+    held_in_gripper: bool = False
 
     @property
     def code(self) -> int:
@@ -282,12 +293,14 @@ class _Trial:
     slip_max: float = math.nan
     rotation_max: float = math.nan
     closed_gap: float = math.nan
+    held_loose: bool = False
+    held_in_gripper: bool = False
 
     def done(self, outcome: str, phase: str, detail: str = "", time_of_loss: float = math.nan) -> TrialOutcome:
         return TrialOutcome(outcome, self.stage, self.slip, self.slip_angle, self.slip_max, self.rotation_max,
                             time_of_loss, phase, self.closed_gap, self.clock, self.grip_force,
                             self.approach_contact, self.push_distance, self.push_rotation, self.start_overlap,
-                            detail)
+                            detail, self.held_loose, self.held_in_gripper)
 
 
 def pregrasp_pose(gripper_pose: np.ndarray, t: ProtocolConfig) -> np.ndarray:
@@ -409,15 +422,32 @@ def _close(run: _Run, gripper_pose: np.ndarray) -> TrialOutcome | None:
     return None
 
 
+@dataclass
+class _Criteria:
+    """The load phase's running verdicts: when (s from the load's start) and why the strict criterion
+    was first broken (NaN: not yet), whether the loose one and staying in the gripper still hold."""
+
+    loss_time: float = math.nan
+    loss_phase: str = ""
+    loss_why: str = ""
+    loose: bool = True
+    in_gripper: bool = True
+
+    @property
+    def strict(self) -> bool:
+        return math.isnan(self.loss_time)
+
+
 def _load(run: _Run, stop_early: bool) -> TrialOutcome:
-    """The protocol's load, judged by the success criterion (see the module docstring)."""
+    """The protocol's load, judged by the nested success criteria (see the module docstring)."""
     engine, t, rec = run.rig.engine, run.t, run.rec
     rel0 = invert(run.s.palm_pose) @ run.s.object_pose
     anchor = invert(rel0)[:3, 3]              # the object point at the grasp centre, in the object frame
     load_start = rec.clock
     rec.slip = rec.slip_angle = rec.slip_max = rec.rotation_max = 0.0
+    verdict = _Criteria()
     lost_for = 0.0
-    loss_time, loss_phase, loss_why, phase = math.nan, "", "", "close"
+    phase = "close"
     still_for, last_slip, last_angle = 0.0, 0.0, 0.0
     for cmd in schedule(run.rig.config.protocol, run.s.palm_pose.copy(), t, run.rig.mass * GRAVITY):
         engine.set_gravity(cmd.gravity)
@@ -426,37 +456,47 @@ def _load(run: _Run, stop_early: bool) -> TrialOutcome:
         problem = run.tick(cmd.palm, cmd.phase)
         phase = cmd.phase
         s = run.s
-        if not math.isnan(loss_time):
-            continue                      # decided; a replay keeps showing the fall
+        if not verdict.in_gripper:
+            continue                      # all decided; a replay keeps showing the fall
         if problem:
-            return rec.done(UNSTABLE, phase, problem)
-        slip, angle = _slip(rel0, anchor, invert(s.palm_pose) @ s.object_pose)
-        rec.slip, rec.slip_angle = slip, angle
-        rec.slip_max, rec.rotation_max = max(rec.slip_max, slip), max(rec.rotation_max, angle)
-        lost_for = 0.0 if s.gripper_contact else lost_for + run.dt
-        if lost_for >= t.loss_time or slip > t.max_slip or angle > t.max_rotation:
-            loss_time = rec.clock - load_start - (lost_for if lost_for >= t.loss_time else 0.0)
-            loss_phase = phase
-            loss_why = (f"out of contact for {t.loss_time * 1e3:.3g} ms" if lost_for >= t.loss_time else
-                        f"slipped {slip * 1e3:.3g} mm (bound {t.max_slip * 1e3:.3g} mm)" if slip > t.max_slip
-                        else f"turned {math.degrees(angle):.3g} deg (bound {math.degrees(t.max_rotation):.3g} deg)")
-            if stop_early:
-                break
+            if verdict.strict:
+                return rec.done(UNSTABLE, phase, problem)
+            verdict.loose = verdict.in_gripper = False        # a blow-up after the loss decides nothing more
             continue
+        slip, angle = _slip(rel0, anchor, invert(s.palm_pose) @ s.object_pose)
+        lost_for = 0.0 if s.gripper_contact else lost_for + run.dt
+        lost = lost_for >= t.loss_time
+        if verdict.strict:
+            rec.slip, rec.slip_angle = slip, angle
+            rec.slip_max, rec.rotation_max = max(rec.slip_max, slip), max(rec.rotation_max, angle)
+            if lost or slip > t.max_slip or angle > t.max_rotation:
+                verdict.loss_time = rec.clock - load_start - (lost_for if lost else 0.0)
+                verdict.loss_phase = phase
+                verdict.loss_why = (f"out of contact for {t.loss_time * 1e3:.3g} ms" if lost else
+                                    f"slipped {slip * 1e3:.3g} mm (bound {t.max_slip * 1e3:.3g} mm)"
+                                    if slip > t.max_slip else
+                                    f"turned {math.degrees(angle):.3g} deg (bound {math.degrees(t.max_rotation):.3g} deg)")
+        verdict.loose &= not (lost or slip > t.max_slip or angle > t.loose_rotation)
+        verdict.in_gripper &= not lost
+        if not verdict.in_gripper and stop_early:
+            break
         # In the final hold nothing moves the palm any more: an object that has stopped creeping
-        # (and touches the gripper) stays held, so the rest of the hold decides nothing.
+        # (and touches the gripper) stays where it is, so the rest of the hold decides nothing.
         # Rotation creeps when it would use up its bound as fast as slip at settle_speed would.
         spin_limit = t.settle_speed * t.max_rotation / t.max_slip
         creeping = (abs(slip - last_slip) > t.settle_speed * run.dt or abs(angle - last_angle) > spin_limit * run.dt)
         still_for = still_for + run.dt if phase == "hold" and s.gripper_contact and not creeping else 0.0
         last_slip, last_angle = slip, angle
-        # Stopping is safe only where creeping at those rates for a whole hold cannot cross a bound.
-        room = (slip + t.settle_speed * t.hold_time < t.max_slip and
-                angle + spin_limit * t.hold_time < t.max_rotation)
+        # Stopping is safe only where creeping at those rates for a whole hold cannot cross a bound that
+        # is still open: the strict one while it holds, else the loose one while it holds.
+        bound = t.max_rotation if verdict.strict else t.loose_rotation
+        room = (not verdict.strict and not verdict.loose) or (
+            slip + t.settle_speed * t.hold_time < t.max_slip and angle + spin_limit * t.hold_time < bound)
         if stop_early and room and still_for >= t.settle_time + t.loss_time:
             break
-    if not math.isnan(loss_time):
-        return rec.done(DROPPED, loss_phase, loss_why, loss_time)
+    rec.held_loose, rec.held_in_gripper = verdict.loose, verdict.in_gripper
+    if not verdict.strict:
+        return rec.done(DROPPED, verdict.loss_phase, verdict.loss_why, verdict.loss_time)
     rec.stage = "held"
     return rec.done(HELD, phase)
 

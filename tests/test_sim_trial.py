@@ -213,8 +213,9 @@ class _ScriptedEngine(Engine):
     name = "scripted"
     timestep = 0.01
 
-    def __init__(self, after: int, how: str = "", slip: float = 0.0, turn: float = 0.0):
+    def __init__(self, after: int, how: str = "", slip: float = 0.0, turn: float = 0.0, release: int = 10 ** 9):
         self.after, self.how, self.slip, self.turn, self.steps = after, how, slip, turn, 0
+        self.release = release
         self.palm = np.eye(4)
 
     def reset(self, object_pose, gripper_pose, friction, grip_force):
@@ -243,7 +244,9 @@ class _ScriptedEngine(Engine):
             c, s = math.cos(self.turn), math.sin(self.turn)
             rel[1:3, 1:3] = [[c, -s], [s, c]]
             rel[1, 3] = self.slip
-        return EngineState(self.palm @ rel, velocity, self.palm.copy(), 0.04, np.array([True, True]), True, 0.0)
+        touching = self.steps <= self.release
+        return EngineState(self.palm @ rel, velocity, self.palm.copy(), 0.04, np.array([touching, touching]), touching,
+                           0.0)
 
     def fingerprint(self): return ""
 
@@ -272,11 +275,27 @@ def test_protocol_reports_runaway_states_as_unstable(how):
 
 
 def test_an_object_turning_30_degrees_in_the_grip_is_not_held():
-    # The scripted engine's closing ends after 60 ms; the object turns at 1.5 s, during the lift.
+    # The scripted engine closes at once; after the 0.6 s approach and the 0.75 s lift the object turns at 1.5 s,
+    # early in the final hold.
     turned = _scripted(_ScriptedEngine(150, turn=math.radians(30)))
     assert turned.outcome == DROPPED and "turned 30 deg" in turned.detail, turned
     assert turned.rotation_max == pytest.approx(math.radians(30)) and turned.slip_max == pytest.approx(0.0)
     assert _scripted(_ScriptedEngine(150, turn=math.radians(10))).outcome == HELD
+
+
+def test_the_nested_criteria_judge_the_same_trial():
+    # 10 deg: held by every criterion; 30 deg: dropped (strict), held loose (45 deg) and in the gripper;
+    # 60 deg: only in the gripper; let go of just after turning (no contact from step 155): held by none.
+    for turn, strict, loose, in_gripper, release in ((10, True, True, True, 10 ** 9), (30, False, True, True, 10 ** 9),
+                                                     (60, False, False, True, 10 ** 9), (30, False, False, False, 155)):
+        out = _scripted(_ScriptedEngine(150, turn=math.radians(turn), release=release))
+        assert (out.outcome == HELD, out.held_loose, out.held_in_gripper) == (strict, loose, in_gripper), (turn, out)
+    # A strict loss freezes the strict record (slip, rotation, time and phase of the loss) ...
+    turned = _scripted(_ScriptedEngine(150, turn=math.radians(30)))
+    assert turned.rotation_max == pytest.approx(math.radians(30)) and turned.phase == "hold"
+    # ... while the trial goes on until the looser criteria are decided: here until the object has settled
+    # in the final hold with room under the loose bound, 12 control periods after the turn.
+    assert turned.sim_time == pytest.approx(1.62)
 
 
 def test_slip_beyond_the_bound_is_not_held_and_rotation_about_the_grasp_centre_is_not_slip():

@@ -205,6 +205,8 @@ def simulate_block(task: SimTask, noise: str, variant: str, protocol: str) -> pa
         "engine": [task.engine] * (k * m), "variant": [variant] * (k * m), "protocol": [protocol] * (k * m),
         "outcome": outcome,
         "held": np.array([o == "held" for o in outcome]),
+        "held_loose": batch.held_loose.reshape(-1),
+        "held_in_gripper": batch.held_in_gripper.reshape(-1),
         "stage": [STAGES[c] for c in batch.stage.reshape(-1)],
         "slip": batch.slip.reshape(-1),
         "slip_angle": batch.slip_angle.reshape(-1),
@@ -255,7 +257,8 @@ def write_trial_tables(store: RunStore) -> None:
     store.write_table("trials", schema.TRIALS.from_frame(d))
     keys = ["object", "grasp_id", "noise", "engine", "variant", "protocol"]
     per = d.groupby(keys, sort=True).agg(
-        trials=("held", "size"), held=("held", "sum"), success_rate=("held", "mean"), pf=("pf", "first"),
+        trials=("held", "size"), held=("held", "sum"), held_loose=("held_loose", "sum"),
+        held_in_gripper=("held_in_gripper", "sum"), success_rate=("held", "mean"), pf=("pf", "first"),
         pf_clear=("pf_clear", "first"), epsilon=("grasp_epsilon", "first"), analytic_rate=("closure", "mean"),
         mean_slip=("slip", "mean")).reset_index()
     counts = pd.crosstab([d[c] for c in keys], d.outcome)

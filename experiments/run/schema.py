@@ -280,8 +280,12 @@ ASSETS = TableSpec("assets", "one per (object, decomposition settings): the coll
 TRIAL_COLUMNS = (
     OBJECT, GRASP_ID, NOISE, DRAW, *CONDITION,
     Column("outcome", "string", doc='"held", "dropped", "missed", "start_in_collision" or "unstable" (docs/sim.md)'),
-    Column("held", "bool", doc='outcome == "held": the simulated success (within the slip and rotation bounds for '
-                               'the whole load phase)'),
+    Column("held", "bool", doc='outcome == "held": the simulated success, the strict criterion (within the slip '
+                               'and rotation bounds for the whole load phase)'),
+    Column("held_loose", "bool", doc="the loose criterion: the same slip bound, rotation up to "
+                                     "timing.loose_rotation (45 degrees)"),
+    Column("held_in_gripper", "bool", doc="the object never left the gripper during the load (any slip, any "
+                                          "rotation)"),
     Column("stage", "string", doc='the furthest stage reached: "none", "reached" (approach done), "closed" (both '
                                   'pads on the object), "held" (under load)'),
     Column("slip", "float64", "m", "palm", doc="object centre's motion in the palm frame, end of closing to end of trial"),
@@ -322,7 +326,9 @@ GRASP_TRIALS = TableSpec("grasp_trials", "one per (grasp, noise condition, simul
                          ("object", "grasp_id", "noise", "engine", "variant", "protocol"), (
     OBJECT, GRASP_ID, NOISE, *CONDITION,
     Column("trials", "int64"),
-    Column("held", "int64", doc="trials held"),
+    Column("held", "int64", doc="trials held (strict)"),
+    Column("held_loose", "int64", doc="trials held under the loose criterion"),
+    Column("held_in_gripper", "int64", doc="trials whose object stayed in the gripper"),
     Column("success_rate", "float64", doc="held / trials"),
     Column("pf", "float64", doc="P_F under the same noise condition (predictions.parquet)"),
     Column("pf_clear", "float64"), Column("epsilon", "float64"),
