@@ -45,17 +45,32 @@ Layouts (docs/formats.md has the same):
   of ``grasps/transforms`` (``frame``, ``closing``, ``approach``, ``depth``),
   which ACRONYM's own readers ignore.
 
+Real trials. A file may also carry, per row, the object's pose when the
+grasp was tried (CSV ``object_x, object_y, object_z`` and ``object_qw ...
+object_qz`` or ``object_r00 ... object_r22``; NPZ/JSON ``object_poses``
+(N, 4, 4); HDF5 ``grasps/object_poses``): the grasp poses are then in that
+world frame, and the object's pose says how it stood to gravity. Real
+outcomes are per-grasp columns (``success``: one trial's outcome, 0/1;
+``success_rate`` with an optional ``trials`` count), and the object's mass
+a key (CSV ``# object_mass: 0.003``, NPZ/JSON ``object_mass``, HDF5
+``object/mass`` as ACRONYM writes it), in kg.
+
 Checks: wrong shapes, NaN or infinite values, rotations that are not
 orthonormal or are reflections, quaternions not of unit length, an object
 scale other than the prepared object's, widths other than the gripper's
 opening, and grasps whose centres lie far from the object (a frame or unit
 mistake) are each reported in one line naming the file and the rows, never
-accepted silently.
+accepted silently. Measured poses are a little off: rotations within
+MEASURED_TOLERANCE of orthonormal and quaternions within it of unit length
+are made exact (the nearest rotation) with a warning naming the rows and
+the largest correction; beyond it they are refused.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import logging
 import os
 import zipfile
 from dataclasses import dataclass, field
@@ -68,11 +83,15 @@ from planning.errors import GraspFileError
 from planning.grasp import GraspSet
 from planning.mesh import PreparedObject
 
+log = logging.getLogger(__name__)
+
 FORMATS = {".csv": "csv", ".npz": "npz", ".json": "json", ".h5": "hdf5", ".hdf5": "hdf5"}
 WIDTH_POLICIES = ("exact", "opening")
-# |R^T R - I| and | |q| - 1 | beyond these are malformed (float32 and 6-decimal text stay well inside).
+# |R^T R - I| and | |q| - 1 | up to these are exact (float32 and 6-decimal text stay well inside) ...
 _ORTHONORMAL_TOL = 1e-5
 _UNIT_TOL = 1e-5
+# ... up to this they are measured poses, made exact with a warning; beyond it, malformed.
+MEASURED_TOLERANCE = 0.05
 # Rows named in a message, at most.
 _SHOW_ROWS = 5
 _AXES = "xyz"
@@ -120,10 +139,13 @@ class GraspTable:
     """Grasps as a file holds them.
 
     poses: (N, 4, 4) gripper poses in the object file's frame (m), in ``frame``'s
-    convention; widths: (N,) m, or None when the file has none; columns:
-    {name: (N,)} per-grasp values (P_F, success, ids); object_file and
-    object_scale: the mesh and the file-units-to-metres factor the grasps
-    were made for, when the file says ("" and None otherwise).
+    convention, or in the world frame of object_poses when given; widths: (N,) m,
+    or None when the file has none; columns: {name: (N,)} per-grasp values (P_F,
+    success, ids); object_file and object_scale: the mesh and the
+    file-units-to-metres factor the grasps were made for, when the file says (""
+    and None otherwise); object_poses: (N, 4, 4) the object file frame's pose in
+    the world when each grasp was tried, or None; object_mass: kg, or None;
+    notes: what reading had to correct (measured rotations made exact).
     """
 
     poses: np.ndarray
@@ -132,6 +154,9 @@ class GraspTable:
     frame: GripperFrame = CENTER
     object_file: str = ""
     object_scale: float | None = None
+    object_poses: np.ndarray | None = None
+    object_mass: float | None = None
+    notes: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -140,11 +165,15 @@ class GraspTable:
 @dataclass(frozen=True)
 class ImportedGrasps:
     """Grasps read into an object's principal frame: the GraspSet (at the gripper's
-    opening), the file's per-grasp columns, and notes for the user."""
+    opening), the file's per-grasp columns, notes for the user, the object's
+    orientation in the world per grasp ((K, 3, 3) rotations of the principal frame;
+    None when the file gives no object poses) and the object's mass (kg, or None)."""
 
     grasps: GraspSet
     columns: dict[str, np.ndarray]
     notes: tuple[str, ...] = ()
+    object_world: np.ndarray | None = None
+    object_mass: float | None = None
 
 
 def _rows(mask: np.ndarray) -> str:
@@ -163,21 +192,13 @@ def check_table(table: GraspTable, source: str) -> None:
     n = len(poses)
     if n == 0:
         raise GraspFileError(source, "no grasps in the file")
-    bad = ~np.isfinite(poses).all(axis=(1, 2))
-    if bad.any():
-        raise GraspFileError(source, f"{int(bad.sum())} of {n} grasps have NaN or infinite values ({_rows(bad)})")
-    bottom = np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > 1e-6
-    if bottom.any():
-        raise GraspFileError(source, f"{int(bottom.sum())} of {n} poses do not end in the row 0 0 0 1 ({_rows(bottom)})")
-    rot = poses[:, :3, :3]
-    error = np.abs(np.einsum("nji,njk->nik", rot, rot) - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(rot)
-    bad = (error > _ORTHONORMAL_TOL) | (det < 0)
-    if bad.any():
-        worst = int(np.argmax(np.where(bad, error, -1.0)))
-        raise GraspFileError(source, f"{int(bad.sum())} of {n} grasp rotations are not orthonormal right-handed "
-                                     f"rotations ({_rows(bad)}; row {worst}: |R^T R - I| = {error[worst]:.2g}, "
-                                     f"det {det[worst]:.3g})")
+    _check_poses(poses, "grasp", source)
+    if table.object_poses is not None:
+        if np.shape(table.object_poses) != (n, 4, 4):
+            raise GraspFileError(source, f"object poses have shape {np.shape(table.object_poses)}, expected ({n}, 4, 4)")
+        _check_poses(np.asarray(table.object_poses), "object", source)
+    if table.object_mass is not None and not (np.isfinite(table.object_mass) and table.object_mass > 0):
+        raise GraspFileError(source, f"object_mass must be a positive number of kg, got {table.object_mass!r}")
     if table.widths is not None:
         widths = np.asarray(table.widths, dtype=float)
         if widths.shape != (n,):
@@ -188,6 +209,56 @@ def check_table(table: GraspTable, source: str) -> None:
     for name, values in table.columns.items():
         if np.shape(values) != (n,):
             raise GraspFileError(source, f"column {name!r} has shape {np.shape(values)}, expected ({n},)")
+
+
+def _check_poses(poses: np.ndarray, what: str, source: str) -> None:
+    """Finite poses (N, 4, 4) ending in 0 0 0 1 with proper rotations, or GraspFileError naming the rows."""
+    n = len(poses)
+    bad = ~np.isfinite(poses).all(axis=(1, 2))
+    if bad.any():
+        raise GraspFileError(source, f"{int(bad.sum())} of {n} {what} poses have NaN or infinite values ({_rows(bad)})")
+    bottom = np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > 1e-6
+    if bottom.any():
+        raise GraspFileError(source, f"{int(bottom.sum())} of {n} {what} poses do not end in the row 0 0 0 1 "
+                                     f"({_rows(bottom)})")
+    error, det = _rotation_error(poses[:, :3, :3])
+    bad = (error > _ORTHONORMAL_TOL) | (det < 0)
+    if bad.any():
+        worst = int(np.argmax(np.where(bad, error, -1.0)))
+        raise GraspFileError(source, f"{int(bad.sum())} of {n} {what} rotations are not orthonormal right-handed "
+                                     f"rotations ({_rows(bad)}; row {worst}: |R^T R - I| = {error[worst]:.2g}, "
+                                     f"det {det[worst]:.3g}; measured poses within {MEASURED_TOLERANCE:g} are made "
+                                     "exact, these are beyond it)")
+
+
+def _rotation_error(rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """max |R^T R - I| and det R of rotations (N, 3, 3)."""
+    return np.abs(np.einsum("nji,njk->nik", rot, rot) - np.eye(3)).max(axis=(1, 2)), np.linalg.det(rot)
+
+
+def nearest_rotations(rot: np.ndarray) -> np.ndarray:
+    """The proper rotations (N, 3, 3) nearest in the Frobenius norm to matrices (N, 3, 3) with a
+    positive determinant: U V^T of their singular value decomposition (the orthogonal polar factor)."""
+    u, _, vt = np.linalg.svd(rot)
+    return u @ vt
+
+
+def _repair_rotations(poses: np.ndarray | None, what: str) -> tuple[np.ndarray | None, str]:
+    """Measured poses: rotations within MEASURED_TOLERANCE of orthonormal (and proper) replaced by the
+    nearest rotation; a note naming the rows and the largest correction ("" if none needed it)."""
+    if poses is None or np.ndim(poses) != 3 or np.shape(poses)[1:] != (4, 4) or not np.isfinite(poses).all():
+        return poses, ""                          # check_table names the problem
+    error, det = _rotation_error(poses[:, :3, :3])
+    fix = (error > _ORTHONORMAL_TOL) & (error <= MEASURED_TOLERANCE) & (det > 0)
+    if not fix.any():
+        return poses, ""
+    out = np.array(poses, dtype=float)
+    exact = nearest_rotations(out[fix, :3, :3])
+    moved = np.abs(exact - out[fix, :3, :3]).max(axis=(1, 2))
+    out[fix, :3, :3] = exact
+    return out, (f"{int(fix.sum())} of {len(out)} {what} rotations were {error[fix].max():.2g} off orthonormal, as "
+                 f"measured poses are ({_rows(fix)}); each replaced by its nearest rotation (largest change of an "
+                 f"entry {moved.max():.2g})")
 
 
 def _third(closing: int, approach: int) -> int:
@@ -273,10 +344,19 @@ def to_grasp_set(table: GraspTable, obj: PreparedObject, source: str = "<memory>
                                              "full opening (width policy 'opening')")
             notes.append(f"{message}: evaluated from the full opening")
     poses = np.asarray(table.poses, dtype=float)
+    to_principal = np.asarray(obj.transform, dtype=float)
+    rot = to_principal[:3, :3] / obj.rescale               # the file-to-principal rotation, without the rescale
+    object_world = None
+    if table.object_poses is not None:
+        # Poses in the world of the real trials: the grasp relative to the object, and the principal
+        # frame's orientation in that world (how the object stood to gravity).
+        objects = np.asarray(table.object_poses, dtype=float)
+        poses = np.linalg.inv(objects) @ poses
+        object_world = objects[:, :3, :3] @ rot.T
+        notes.append(f"{n} grasps given in the world frame of their object poses: the object's orientation in "
+                     "each trial is kept (gravity as it was)")
     closing_f, approach_f = _orthonormal_axes(poses[:, :3, :3], table.frame)
     centres_f = poses[:, :3, 3] + table.frame.depth * approach_f
-    to_principal = np.asarray(obj.transform, dtype=float)
-    rot = to_principal[:3, :3] / obj.rescale
     centres = centres_f @ to_principal[:3, :3].T + to_principal[:3, 3]
     grasps = GraspSet(centres, closing_f @ rot.T, approach_f @ rot.T, float(width))
     far = obj.sdf(centres) > width
@@ -287,7 +367,7 @@ def to_grasp_set(table: GraspTable, obj: PreparedObject, source: str = "<memory>
     if far.any():
         notes.append(f"{int(far.sum())} of {n} grasp centres lie more than {width * 1e3:.0f} mm from the object "
                      f"({_rows(far)})")
-    return ImportedGrasps(grasps, dict(table.columns), tuple(notes))
+    return ImportedGrasps(grasps, dict(table.columns), (*table.notes, *notes), object_world, table.object_mass)
 
 
 # ---------------------------------------------------------------- files
@@ -329,17 +409,22 @@ def _pose_from(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     return poses
 
 
-def _rotations_from_quaternions(q: np.ndarray, source: Path) -> np.ndarray:
-    """(N, 3, 3) from unit quaternions (N, 4), scalar first; GraspFileError for bad ones."""
+def _rotations_from_quaternions(q: np.ndarray, source: Path, what: str = "grasp") -> tuple[np.ndarray, str]:
+    """(N, 3, 3) from unit quaternions (N, 4), scalar first, and a note naming the measured ones normalised
+    (within MEASURED_TOLERANCE of unit length; "" if none); GraspFileError for bad ones."""
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != 4:
-        raise GraspFileError(source, f"quaternions have shape {q.shape}, expected (N, 4)")
-    norm = np.linalg.norm(q, axis=1)
-    bad = ~np.isfinite(q).all(axis=1) | (np.abs(norm - 1.0) > _UNIT_TOL)
+        raise GraspFileError(source, f"{what} quaternions have shape {q.shape}, expected (N, 4)")
+    off = np.abs(np.linalg.norm(q, axis=1) - 1.0)
+    bad = ~np.isfinite(q).all(axis=1) | (off > MEASURED_TOLERANCE)
     if bad.any():
-        raise GraspFileError(source, f"{int(bad.sum())} of {len(q)} quaternions are not of unit length ({_rows(bad)}; "
-                                     "expected qw, qx, qy, qz with qw^2 + qx^2 + qy^2 + qz^2 = 1)")
-    return Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+        raise GraspFileError(source, f"{int(bad.sum())} of {len(q)} {what} quaternions are not of unit length "
+                                     f"({_rows(bad)}; expected qw, qx, qy, qz with qw^2 + qx^2 + qy^2 + qz^2 = 1, "
+                                     f"within {MEASURED_TOLERANCE:g} for measured poses)")
+    fix = off > _UNIT_TOL
+    note = (f"{int(fix.sum())} of {len(q)} {what} quaternions were up to {off[fix].max():.2g} off unit length, as "
+            f"measured poses are ({_rows(fix)}); normalised" if fix.any() else "")
+    return Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix(), note
 
 
 def _read_csv(path: Path, frame: GripperFrame | None) -> GraspTable:
@@ -359,28 +444,45 @@ def _read_csv(path: Path, frame: GripperFrame | None) -> GraspTable:
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise GraspFileError(path, f"not a readable CSV file ({exc})") from None
     cols = set(df.columns)
-    if not {"x", "y", "z"} <= cols:
-        raise GraspFileError(path, f"needs columns x, y, z and qw, qx, qy, qz (or r00 ... r22); found "
-                                   f"{', '.join(map(str, df.columns)) or 'none'}")
-    quat, mat = ["qw", "qx", "qy", "qz"], [f"r{i}{j}" for i in range(3) for j in range(3)]
+    notes = []
     try:
-        position = df[["x", "y", "z"]].to_numpy(dtype=float)
-        if set(quat) <= cols:
-            rotation = _rotations_from_quaternions(df[quat].to_numpy(dtype=float), path)
-            used = ["x", "y", "z", *quat]
-        elif set(mat) <= cols:
-            rotation = df[mat].to_numpy(dtype=float).reshape(-1, 3, 3)
-            used = ["x", "y", "z", *mat]
-        else:
-            raise GraspFileError(path, "needs an orientation: columns qw, qx, qy, qz or r00 ... r22")
+        poses, used = _csv_poses(df, "", path, notes)
+        object_poses = None
+        if "object_x" in cols:
+            object_poses, object_used = _csv_poses(df, "object_", path, notes)
+            used += object_used
         widths = df["width"].to_numpy(dtype=float) if "width" in cols else None
+        mass = float(meta["object_mass"]) if meta.get("object_mass") else None
+    except GraspFileError:
+        raise
     except ValueError as exc:
         raise GraspFileError(path, f"non-numeric pose values ({exc})") from None
     used += ["width"] if widths is not None else []
     columns = {str(c): df[c].to_numpy() for c in df.columns if c not in used}
-    return GraspTable(_pose_from(position, rotation), widths, columns,
-                      frame or _frame_from(meta, CENTER), meta.get("object_file", ""),
-                      float(meta["object_scale"]) if meta.get("object_scale") else None)
+    return GraspTable(poses, widths, columns, frame or _frame_from(meta, CENTER), meta.get("object_file", ""),
+                      float(meta["object_scale"]) if meta.get("object_scale") else None, object_poses, mass,
+                      tuple(notes))
+
+
+def _csv_poses(df, prefix: str, path: Path, notes: list[str]) -> tuple[np.ndarray, list[str]]:
+    """Poses (N, 4, 4) from a CSV's <prefix>x, y, z and <prefix>qw ... qz (or r00 ... r22) columns, and the
+    columns used; a note for measured quaternions normalised."""
+    what = "object" if prefix else "grasp"
+    xyz = [f"{prefix}{c}" for c in "xyz"]
+    quat = [f"{prefix}q{c}" for c in "wxyz"]
+    mat = [f"{prefix}r{i}{j}" for i in range(3) for j in range(3)]
+    cols = set(df.columns)
+    if not set(xyz) <= cols:
+        raise GraspFileError(path, f"needs columns {', '.join(xyz)} and {', '.join(quat)} (or {mat[0]} ... {mat[-1]}); "
+                                   f"found {', '.join(map(str, df.columns)) or 'none'}")
+    position = df[xyz].to_numpy(dtype=float)
+    if set(quat) <= cols:
+        rotation, note = _rotations_from_quaternions(df[quat].to_numpy(dtype=float), path, what)
+        notes += [note] if note else []
+        return _pose_from(position, rotation), [*xyz, *quat]
+    if set(mat) <= cols:
+        return _pose_from(position, df[mat].to_numpy(dtype=float).reshape(-1, 3, 3)), [*xyz, *mat]
+    raise GraspFileError(path, f"needs {what} orientations: columns {', '.join(quat)} or {mat[0]} ... {mat[-1]}")
 
 
 def _scalar(value):
@@ -394,8 +496,9 @@ def _read_npz(path: Path, frame: GripperFrame | None) -> GraspTable:
             arrays = {k: data[k] for k in data.files}
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise GraspFileError(path, f"not a readable NPZ file ({exc})") from None
-    meta_keys = ("frame", "closing", "approach", "depth", "object_file", "object_scale")
+    meta_keys = ("frame", "closing", "approach", "depth", "object_file", "object_scale", "object_mass")
     meta = {k: _scalar(arrays[k]) for k in meta_keys if k in arrays}
+    notes = []
     if "poses" in arrays:
         poses = np.asarray(arrays["poses"], dtype=float)
         used = {"poses"}
@@ -403,7 +506,8 @@ def _read_npz(path: Path, frame: GripperFrame | None) -> GraspTable:
         position = np.asarray(arrays["position"], dtype=float)
         if position.ndim != 2 or position.shape[1] != 3:
             raise GraspFileError(path, f"position has shape {position.shape}, expected (N, 3)")
-        rotation = _rotations_from_quaternions(arrays["quaternion"], path)
+        rotation, note = _rotations_from_quaternions(arrays["quaternion"], path)
+        notes += [note] if note else []
         if len(rotation) != len(position):
             raise GraspFileError(path, f"{len(position)} positions but {len(rotation)} quaternions")
         poses, used = _pose_from(position, rotation), {"position", "quaternion"}
@@ -411,10 +515,12 @@ def _read_npz(path: Path, frame: GripperFrame | None) -> GraspTable:
         raise GraspFileError(path, f"needs an array 'poses' (N, 4, 4), or 'position' and 'quaternion'; found "
                                    f"{', '.join(arrays) or 'none'}")
     widths = np.asarray(arrays["width"], dtype=float) if "width" in arrays else None
-    used |= {"width", *meta_keys}
+    object_poses = np.asarray(arrays["object_poses"], dtype=float) if "object_poses" in arrays else None
+    used |= {"width", "object_poses", *meta_keys}
     columns = {k: v for k, v in arrays.items() if k not in used}
     return GraspTable(poses, widths, columns, frame or _frame_from(meta, CENTER), str(meta.get("object_file", "")),
-                      float(meta["object_scale"]) if "object_scale" in meta else None)
+                      float(meta["object_scale"]) if "object_scale" in meta else None, object_poses,
+                      float(meta["object_mass"]) if "object_mass" in meta else None, tuple(notes))
 
 
 def _read_json(path: Path, frame: GripperFrame | None) -> GraspTable:
@@ -436,10 +542,13 @@ def _read_json(path: Path, frame: GripperFrame | None) -> GraspTable:
         poses = np.asarray(data["poses"], dtype=float)
         widths = np.asarray(data["width"], dtype=float) if data.get("width") is not None else None
         columns = {str(k): np.asarray(v) for k, v in (data.get("columns") or {}).items()}
+        object_poses = np.asarray(data["object_poses"], dtype=float) if data.get("object_poses") is not None else None
+        mass = float(data["object_mass"]) if data.get("object_mass") is not None else None
     except (ValueError, TypeError) as exc:
         raise GraspFileError(path, f"malformed grasp arrays ({exc})") from None
     return GraspTable(poses, widths, columns, frame or _frame_from(data, CENTER), str(data.get("object_file") or ""),
-                      float(data["object_scale"]) if data.get("object_scale") is not None else None)
+                      float(data["object_scale"]) if data.get("object_scale") is not None else None, object_poses,
+                      mass)
 
 
 def _read_hdf5(path: Path, frame: GripperFrame | None) -> GraspTable:
@@ -475,9 +584,12 @@ def _read_hdf5_groups(path: Path, frame: GripperFrame | None) -> GraspTable:
                 widths = np.full(len(poses), 2.0 * config[0])
         object_file = f["object/file"][()] if "object/file" in f else b""
         object_scale = float(np.ravel(f["object/scale"][()])[0]) if "object/scale" in f else None
+        mass = float(np.ravel(f["object/mass"][()])[0]) if "object/mass" in f else None
+        object_poses = np.asarray(f["grasps/object_poses"][()], dtype=float) if "grasps/object_poses" in f else None
     if isinstance(object_file, bytes):
         object_file = object_file.decode("utf-8", "replace")
-    return GraspTable(poses, widths, columns, frame or _frame_from(meta, FRANKA_HAND), str(object_file), object_scale)
+    return GraspTable(poses, widths, columns, frame or _frame_from(meta, FRANKA_HAND), str(object_file), object_scale,
+                      object_poses, mass)
 
 
 def read_grasps(path: str | Path, frame: GripperFrame | str | None = None, format: str | None = None) -> GraspTable:
@@ -500,7 +612,13 @@ def read_grasps(path: str | Path, frame: GripperFrame | str | None = None, forma
         if isinstance(exc, GraspFileError):
             raise
         raise GraspFileError(path, str(exc)) from None
+    poses, note = _repair_rotations(table.poses, "grasp")
+    object_poses, object_note = _repair_rotations(table.object_poses, "object")
+    notes = tuple(n for n in (*table.notes, note, object_note) if n)
+    table = dataclasses.replace(table, poses=poses, object_poses=object_poses, notes=notes)
     check_table(table, str(path))
+    for n in notes:
+        log.warning("%s: %s", path, n)
     return table
 
 
@@ -520,15 +638,22 @@ def _atomic(path: Path, write) -> None:
 def _write_csv(path: Path, table: GraspTable) -> None:
     import pandas as pd
 
-    q = Rotation.from_matrix(table.poses[:, :3, :3]).as_quat()      # x, y, z, w
-    cols = {"x": table.poses[:, 0, 3], "y": table.poses[:, 1, 3], "z": table.poses[:, 2, 3],
-            "qw": q[:, 3], "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2]}
+    def pose_columns(poses: np.ndarray, prefix: str) -> dict[str, np.ndarray]:
+        q = Rotation.from_matrix(poses[:, :3, :3]).as_quat()      # x, y, z, w
+        return {f"{prefix}{c}": poses[:, i, 3] for i, c in enumerate("xyz")} | {
+            f"{prefix}q{c}": q[:, (3, 0, 1, 2)[i]] for i, c in enumerate("wxyz")}
+
+    cols = pose_columns(table.poses, "")
     if table.widths is not None:
         cols["width"] = table.widths
+    if table.object_poses is not None:
+        cols |= pose_columns(table.object_poses, "object_")
     cols |= {k: np.asarray(v) for k, v in table.columns.items()}
     meta = table.frame.to_dict() | {"object_file": table.object_file}
     if table.object_scale is not None:
         meta["object_scale"] = repr(float(table.object_scale))
+    if table.object_mass is not None:
+        meta["object_mass"] = repr(float(table.object_mass))
     with open(path, "w", encoding="utf-8", newline="") as fh:
         for key, value in meta.items():
             fh.write(f"# {key}: {value}\n")
@@ -544,6 +669,10 @@ def _write_npz(path: Path, table: GraspTable) -> None:
         arrays["width"] = table.widths
     if table.object_scale is not None:
         arrays["object_scale"] = np.array(float(table.object_scale))
+    if table.object_poses is not None:
+        arrays["object_poses"] = table.object_poses
+    if table.object_mass is not None:
+        arrays["object_mass"] = np.array(float(table.object_mass))
     with open(path, "wb") as fh:
         np.savez(fh, **arrays)
 
@@ -552,7 +681,9 @@ def _write_json(path: Path, table: GraspTable) -> None:
     data = {"format": "dexsim-grasps", "version": 1, **table.frame.to_dict(),
             "object_file": table.object_file, "object_scale": table.object_scale,
             "poses": table.poses.tolist(), "width": None if table.widths is None else table.widths.tolist(),
-            "columns": {k: np.asarray(v).tolist() for k, v in table.columns.items()}}
+            "columns": {k: np.asarray(v).tolist() for k, v in table.columns.items()},
+            "object_poses": None if table.object_poses is None else np.asarray(table.object_poses).tolist(),
+            "object_mass": table.object_mass}
     path.write_text(json.dumps(data) + "\n", encoding="utf-8")
 
 
@@ -571,6 +702,10 @@ def _write_hdf5(path: Path, table: GraspTable) -> None:
         f.create_dataset("object/file", data=table.object_file)
         if table.object_scale is not None:
             f.create_dataset("object/scale", data=float(table.object_scale))
+        if table.object_poses is not None:
+            f.create_dataset("grasps/object_poses", data=table.object_poses)
+        if table.object_mass is not None:
+            f.create_dataset("object/mass", data=float(table.object_mass))
 
 
 def write_grasps(path: str | Path, table: GraspTable, format: str | None = None) -> None:
@@ -597,6 +732,50 @@ def export_grasps(path: str | Path, grasps: GraspSet, obj: PreparedObject,
     return table
 
 
+@dataclass(frozen=True)
+class RealOutcomes:
+    """Real robot outcomes of a file's grasps: trials (K,) per grasp (0: none) and successes (K,) among them."""
+
+    trials: np.ndarray
+    successes: np.ndarray
+
+    @property
+    def rate(self) -> np.ndarray:
+        """(K,) success rate, NaN for grasps without a trial."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.trials > 0, self.successes / self.trials, np.nan)
+
+
+_SUCCESS_WORDS = {"success": 1.0, "succeeded": 1.0, "held": 1.0, "true": 1.0, "yes": 1.0,
+                  "failure": 0.0, "failed": 0.0, "fail": 0.0, "dropped": 0.0, "false": 0.0, "no": 0.0}
+
+
+def real_outcomes(columns: dict[str, np.ndarray], source: str) -> RealOutcomes | None:
+    """The real outcomes among a file's per-grasp columns: ``success`` (each row one trial: 0/1, true/false,
+    or success/failure), or ``success_rate`` in [0, 1] with an optional ``trials`` count (default 1);
+    None when the file has neither. Raises GraspFileError naming the rows of a bad value."""
+    if "success" in columns:
+        raw = np.asarray(columns["success"])
+        if raw.dtype.kind in "OUS":
+            values = np.array([_SUCCESS_WORDS.get(str(v).strip().lower(), np.nan) for v in raw])
+        else:
+            values = raw.astype(float)
+        bad = ~np.isin(values, (0.0, 1.0))
+        if bad.any():
+            raise GraspFileError(source, f"{int(bad.sum())} of {len(values)} real outcomes in column 'success' are "
+                                         f"not 0/1, true/false or success/failure ({_rows(bad)})")
+        return RealOutcomes(np.ones(len(values), dtype=np.int64), values)
+    if "success_rate" in columns:
+        rate = np.asarray(columns["success_rate"], dtype=float)
+        trials = np.asarray(columns.get("trials", np.ones(len(rate))), dtype=float)
+        bad = ~np.isfinite(rate) | (rate < 0) | (rate > 1) | ~(trials >= 1) | (trials != np.round(trials))
+        if bad.any():
+            raise GraspFileError(source, f"{int(bad.sum())} of {len(rate)} rows have a success_rate outside [0, 1] "
+                                         f"or a trials count that is not a whole number >= 1 ({_rows(bad)})")
+        return RealOutcomes(trials.astype(np.int64), rate * trials)
+    return None
+
+
 def import_grasps(path: str | Path, obj: PreparedObject, frame: GripperFrame | str | None = None,
                   width_policy: str = "exact", format: str | None = None) -> ImportedGrasps:
     """Read a grasps file made for obj's mesh file and convert it to dexsim grasps of obj
@@ -607,4 +786,5 @@ def import_grasps(path: str | Path, obj: PreparedObject, frame: GripperFrame | s
 
 __all__ = ["GripperFrame", "CENTER", "FRANKA_HAND", "FRAMES", "gripper_frame", "GraspTable", "ImportedGrasps",
            "check_table", "from_grasp_set", "to_grasp_set", "read_grasps", "write_grasps", "export_grasps",
-           "import_grasps", "FORMATS", "WIDTH_POLICIES"]
+           "import_grasps", "FORMATS", "WIDTH_POLICIES", "MEASURED_TOLERANCE", "RealOutcomes", "real_outcomes",
+           "nearest_rotations"]

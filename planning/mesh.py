@@ -141,6 +141,13 @@ class MassProperties:
     inertia: np.ndarray
     method: str
 
+    def with_mass(self, mass: float) -> "MassProperties":
+        """The same geometry at another mass (kg): a uniform density of mass / volume, inertia scaled alike."""
+        if not (np.isfinite(mass) and mass > 0):
+            raise ValueError(f"mass must be a positive number of kg, got {mass!r}")
+        factor = float(mass) / self.mass
+        return MassProperties(self.volume, float(mass), self.com.copy(), self.inertia * factor, self.method)
+
 
 @dataclass
 class PreparedObject:

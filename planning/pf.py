@@ -308,22 +308,27 @@ class PredictorSummary:
     columns: dict[str, np.ndarray]
 
 
-def _world_to_object(draws: Draws) -> np.ndarray:
-    """(K, M, 3, 3): world vectors into each draw's perturbed object frame (R_obj^T)."""
-    return np.swapaxes(draws.object_pose[..., :3, :3], -1, -2)
+def _world_to_object(draws: Draws, object_world: np.ndarray | None = None) -> np.ndarray:
+    """(K, M, 3, 3): world vectors into each draw's perturbed object frame, (W_k R_obj)^T with W_k (K, 3, 3)
+    the object's nominal orientation in the world for grasp k (None: the identity)."""
+    rt = np.swapaxes(draws.object_pose[..., :3, :3], -1, -2)
+    return rt if object_world is None else rt @ np.swapaxes(np.asarray(object_world, dtype=float), -1, -2)[:, None]
 
 
 def evaluate_predictors(obj: PreparedObject, grasps: GraspSet, draws: Draws,
                         config: PredictorConfig = PredictorConfig(),
-                        nominal_friction: float | None = None) -> DrawPredictions:
+                        nominal_friction: float | None = None,
+                        object_world: np.ndarray | None = None) -> DrawPredictions:
     """Every analytic predictor of each grasp under each of its draws (K, M): force closure
     under each soft-finger model, the load-aware predictor, the pads, epsilon.
 
     grasps: K grasps; draws: shape (K, M) (planning.noise). All predictors see the
     same perturbed gripper frame T_obj^-1 G exp(nu) and friction; the loads use the
     object's mass and centre of mass with gravity along world -z at the draw's
-    object pose. nominal_friction: friction for the nominal epsilon (the noise
-    model's mean); None leaves it NaN.
+    object pose, W_k T_obj: object_world (K, 3, 3) is the object's nominal orientation
+    in the world for each grasp (how a real trial or a support held it; None: the
+    principal frame's z up). nominal_friction: friction for the nominal epsilon (the
+    noise model's mean); None leaves it NaN.
     """
     k, m = draws.shape
     rel = perturbed_grasp_in_object(grasps.poses(), draws).reshape(-1, 4, 4)
@@ -350,7 +355,8 @@ def evaluate_predictors(obj: PreparedObject, grasps: GraspSet, draws: Draws,
     cases = load_cases(config.lift_acceleration, config.disturbance_acceleration)
     load_held = None
     if config.load:
-        force, torque = object_loads(obj.mass.mass, obj.mass.com, _world_to_object(draws).reshape(-1, 3, 3), cases)
+        force, torque = object_loads(obj.mass.mass, obj.mass.com,
+                                     _world_to_object(draws, object_world).reshape(-1, 3, 3), cases)
         held = ok.copy()
         for c in range(len(cases)):
             rows = np.flatnonzero(held)
@@ -360,8 +366,8 @@ def evaluate_predictors(obj: PreparedObject, grasps: GraspSet, draws: Draws,
 
     pad_status = pad_seated = pad_tilt = pads_held = None
     if config.pads:
-        pad_status, pad_seated, pad_tilt, pads_held = _evaluate_pads(obj, grasps.width, rel, draws, mu, config,
-                                                                      cases)
+        pad_status, pad_seated, pad_tilt, pads_held = _evaluate_pads(
+            obj, grasps.width, rel, _world_to_object(draws, object_world).reshape(-1, 3, 3), mu, config, cases)
         pad_status, pad_seated = pad_status.reshape(k, m), pad_seated.reshape(k, m)
         pad_tilt, pads_held = pad_tilt.reshape(k, m), pads_held.reshape(k, m)
 
@@ -381,13 +387,12 @@ def evaluate_predictors(obj: PreparedObject, grasps: GraspSet, draws: Draws,
                            pad_status, pad_seated, pad_tilt, pads_held, epsilon, epsilon_nominal)
 
 
-def _evaluate_pads(obj: PreparedObject, width: float, rel: np.ndarray, draws: Draws, mu: np.ndarray,
+def _evaluate_pads(obj: PreparedObject, width: float, rel: np.ndarray, world_to_object: np.ndarray, mu: np.ndarray,
                    config: PredictorConfig, cases: np.ndarray):
-    """The pad predictor's per-draw arrays (N,): status, seated, tilt, held."""
+    """The pad predictor's per-draw arrays (N,): status, seated, tilt, held; world_to_object (N, 3, 3)."""
     n = len(rel)
     grid = pad_grid(config.jaws, config.pad_grid)
     max_slope = float(np.tan(config.max_seating_angle))
-    world_to_object = _world_to_object(draws).reshape(-1, 3, 3)
     status = np.empty(n, dtype=np.int8)
     seated = np.zeros(n, dtype=bool)
     tilt = np.full(n, np.nan)

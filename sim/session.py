@@ -101,6 +101,20 @@ def session_grip_force(grip: GripForce, spec: GripperSpec, mass: float, friction
     return grip.newtons(mass, friction_mean or 0.0, spec.grip_force)
 
 
+def in_world(grasp: Grasp, object_pose: np.ndarray, gripper_offset: np.ndarray,
+             world: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """A trial's object pose and gripper offset (4, 4) with the whole scene turned by ``world`` (3, 3, the
+    object's nominal orientation in the world; None: unchanged): the object at W object_pose and the gripper
+    at W G offset, written as G offset' so that Session.run and the camera take them as they are."""
+    object_pose, gripper_offset = np.asarray(object_pose, dtype=float), np.asarray(gripper_offset, dtype=float)
+    if world is None:
+        return object_pose, gripper_offset
+    turn = np.eye(4)
+    turn[:3, :3] = world
+    pose = grasp.pose()
+    return turn @ object_pose, np.linalg.inv(pose) @ turn @ pose @ gripper_offset
+
+
 class Session:
     """One engine, one object, many trials. The gripper comes from config.gripper and must open to the
     width the grasps were planned for (GripperError otherwise). grip: the grip-force rule (the label's);
@@ -129,20 +143,23 @@ class Session:
 
     def run(self, grasp: Grasp, object_pose: np.ndarray, gripper_offset: np.ndarray, friction: float,
             on_tick: FrameHook | None = None, stop_early: bool = True,
-            grip_force: float | None = None) -> TrialOutcome:
+            grip_force: float | None = None, world: np.ndarray | None = None) -> TrialOutcome:
         """One trial: object at object_pose (4, 4), gripper at grasp.pose() @ gripper_offset (4, 4) (it starts
         at the pregrasp pose behind it), object-finger friction ``friction``; grip_force (N) overrides the
-        session's (the holding-threshold search sweeps it)."""
+        session's (the holding-threshold search sweeps it); world (3, 3): the object's nominal orientation in
+        the world, which turns the whole scene (object and gripper alike) against gravity (None: z up)."""
         check_width(self.spec, grasp.width, f"a grasp on {self.obj.name!r}")
-        gripper_pose = grasp.pose() @ np.asarray(gripper_offset)
+        object_pose, gripper_offset = in_world(grasp, object_pose, gripper_offset, world)
+        gripper_pose = grasp.pose() @ gripper_offset
         force = self.grip_force if grip_force is None else float(grip_force)
-        return run_trial(self.rig, np.asarray(object_pose), gripper_pose, float(friction), force, on_tick=on_tick,
+        return run_trial(self.rig, object_pose, gripper_pose, float(friction), force, on_tick=on_tick,
                          stop_early=stop_early)
 
     def run_draws(self, grasps: GraspSet, draws: Draws, progress: Callable[[int], None] | None = None,
-                  grip_force: float | None = None) -> TrialBatch:
+                  grip_force: float | None = None, object_world: np.ndarray | None = None) -> TrialBatch:
         """Every grasp k (K) under each of its draws i (draws shape (K, M)); progress(1) after each trial;
-        grip_force (N) overrides the session's."""
+        grip_force (N) overrides the session's; object_world (K, 3, 3): each grasp's nominal object
+        orientation in the world (see run)."""
         k, m = draws.shape
         if k != len(grasps):
             raise ValueError(f"{len(grasps)} grasps but draws for {k}")
@@ -151,7 +168,8 @@ class Session:
             row = []
             for b in range(m):
                 row.append(self.run(grasps[a], draws.object_pose[a, b], draws.gripper_offset[a, b],
-                                    draws.friction[a, b], grip_force=grip_force))
+                                    draws.friction[a, b], grip_force=grip_force,
+                                    world=None if object_world is None else object_world[a]))
                 if progress:
                     progress(1)
             rows.append(row)
@@ -180,7 +198,8 @@ class SimTask:
     prepared: the folder written by planning.mesh.save_prepared; centers, axes,
     approaches (K, 3) and width (m): the grasps; grasp_ids (K,) and draw_ids
     (M,): which draws (with noise and seed, and object_id the name the label
-    run keyed the draws by); grip: the grip-force rule the trials squeeze by.
+    run keyed the draws by); grip: the grip-force rule the trials squeeze by; object_world (K, 3, 3):
+    each grasp's nominal object orientation in the world (None: z up).
     """
 
     engine: str
@@ -197,6 +216,7 @@ class SimTask:
     noise: NoiseModel
     seed: int
     grip: GripForce = GripForce()
+    object_world: np.ndarray | None = None
 
     def grasps(self) -> GraspSet:
         return GraspSet(np.asarray(self.centers), np.asarray(self.axes), np.asarray(self.approaches), self.width)
@@ -231,4 +251,4 @@ def run_task(task: SimTask) -> TrialBatch:
     """Run a SimTask in this process (reusing its cached session): a TrialBatch (K, M)."""
     session = cached_session(task.engine, task.prepared, task.cache_dir, task.config)
     force = session_grip_force(task.grip, session.spec, session.obj.mass.mass, task.noise.friction_mean)
-    return session.run_draws(task.grasps(), task.draws(), grip_force=force)
+    return session.run_draws(task.grasps(), task.draws(), grip_force=force, object_world=task.object_world)

@@ -161,11 +161,11 @@ def test_malformed_grasps_are_named_by_row(tmp_path, obj, grasps):
     nan = good.copy()
     nan[3, 0, 3] = np.nan
     stretched = good.copy()
-    stretched[[1, 4], :3, :3] *= 1.01
+    stretched[[1, 4], :3, :3] *= 1.2                      # beyond a measured pose's error
     mirrored = good.copy()
     mirrored[2, :3, 1] *= -1
     cases = [
-        (nan, "1 of 12 grasps have NaN or infinite values (row 3)"),
+        (nan, "1 of 12 grasp poses have NaN or infinite values (row 3)"),
         (stretched, "2 of 12 grasp rotations are not orthonormal right-handed rotations (rows 1, 4; row "),
         (mirrored, "1 of 12 grasp rotations are not orthonormal right-handed rotations (row 2; row 2: "),
         (good[:, :3, :], "grasp poses have shape (12, 3, 4), expected (N, 4, 4)"),
@@ -176,6 +176,86 @@ def test_malformed_grasps_are_named_by_row(tmp_path, obj, grasps):
         with pytest.raises(GraspFileError) as info:
             import_grasps(path, obj)
         assert str(info.value).startswith(f"{path}: ") and expected in str(info.value), str(info.value)
+
+
+def _disturbed(rot: np.ndarray, size: float, rng) -> np.ndarray:
+    """Rotations (N, 3, 3) with every entry moved by up to ``size``: measured, not exact."""
+    return rot + rng.uniform(-size, size, rot.shape)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".npz", ".json", ".h5"])
+def test_measured_rotations_are_made_exact_with_a_warning_naming_the_rows(tmp_path, obj, grasps, suffix, caplog):
+    rng = np.random.default_rng(0)
+    table = from_grasp_set(grasps, obj)
+    poses = table.poses.copy()
+    poses[[2, 7], :3, :3] = _disturbed(poses[[2, 7], :3, :3], 0.01, rng)
+    path = tmp_path / f"measured{suffix}"
+    if suffix == ".csv":                                   # rotation matrices as a measuring system logs them
+        import pandas as pd
+        cols = {c: poses[:, i, 3] for i, c in enumerate("xyz")}
+        cols |= {f"r{i}{j}": poses[:, i, j] for i in range(3) for j in range(3)}
+        pd.DataFrame(cols | {"width": table.widths}).to_csv(path, index=False)
+    else:
+        from planning import grasp_io
+        write = {".npz": "npz", ".json": "json", ".h5": "hdf5"}[suffix]
+        # Written as a measuring system would: without the writers' own check.
+        getattr(grasp_io, f"_write_{write}")(path, GraspTable(poses, table.widths, {}, table.frame, table.object_file,
+                                                               table.object_scale))
+    with caplog.at_level("WARNING"):
+        back = import_grasps(path, obj)
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert any("rotations were" in m and "rows 2, 7" in m for m in warned), warned
+    assert any("rotations were" in n for n in back.notes)
+    # The nearest rotation: the grasps move by about the disturbance, no more.
+    assert np.abs(back.grasps.axes - grasps.axes).max() < 0.03
+    assert np.abs(back.grasps.centers - grasps.centers).max() < 0.03 * 0.2
+
+
+def test_measured_quaternions_are_normalised_with_a_warning(tmp_path, obj, grasps, caplog):
+    import pandas as pd
+    poses = from_grasp_set(grasps, obj).poses
+    q = Rotation.from_matrix(poses[:, :3, :3]).as_quat()[:, [3, 0, 1, 2]]
+    q[4] *= 1.02
+    cols = {c: poses[:, i, 3] for i, c in enumerate("xyz")} | {f"q{c}": q[:, i] for i, c in enumerate("wxyz")}
+    pd.DataFrame(cols | {"width": np.full(len(q), 0.08)}).to_csv(tmp_path / "q.csv", index=False)
+    with caplog.at_level("WARNING"):
+        back = import_grasps(tmp_path / "q.csv", obj)
+    assert any("quaternions were up to 0.02 off unit length" in r.getMessage() and "row 4" in r.getMessage()
+               for r in caplog.records)
+    _same(back.grasps, grasps, tol=1e-6)
+    q[4] *= 1.2
+    pd.DataFrame(cols | {"qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
+                         "width": np.full(len(q), 0.08)}).to_csv(tmp_path / "q2.csv", index=False)
+    with pytest.raises(GraspFileError, match=r"1 of 12 grasp quaternions are not of unit length \(row 4"):
+        import_grasps(tmp_path / "q2.csv", obj)
+
+
+def test_a_rotation_beyond_the_measured_tolerance_is_refused(tmp_path, obj, grasps):
+    poses = from_grasp_set(grasps, obj).poses.copy()
+    poses[5, :3, :3] = _disturbed(poses[5, :3, :3][None], 0.2, np.random.default_rng(1))[0]
+    path = _write(tmp_path, "off.npz", poses, widths=np.full(len(poses), 0.08))
+    with pytest.raises(GraspFileError, match=r"1 of 12 grasp rotations are not orthonormal .*row 5.*within 0.05"):
+        import_grasps(path, obj)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".npz", ".json", ".h5"])
+def test_grasps_in_a_world_frame_with_object_poses_and_the_object_mass(tmp_path, obj, grasps, suffix):
+    """Real trials: the object stood somewhere in the robot's world, tilted; the grasps were measured in that
+    world. The grasps relative to the object come back, and so does the object's orientation to gravity."""
+    table = from_grasp_set(grasps, obj)
+    tilt = trimesh.transformations.compose_matrix(angles=[0.0, np.pi / 2, 0.4], translate=[0.5, -0.2, 0.8])
+    objects = np.repeat(tilt[None], len(grasps), axis=0)
+    world = GraspTable(objects @ table.poses, table.widths, {"success": np.arange(len(grasps)) % 2}, table.frame,
+                       table.object_file, table.object_scale, objects, 0.003)
+    path = tmp_path / f"trials{suffix}"
+    write_grasps(path, world)
+    back = import_grasps(path, obj)
+    _same(back.grasps, grasps, tol=1e-9)
+    assert back.object_mass == pytest.approx(0.003)
+    assert back.columns["success"].tolist() == (np.arange(len(grasps)) % 2).tolist()
+    # The principal frame's orientation in the world: the file frame's (tilt) after the principal one.
+    to_file = np.linalg.inv(obj.transform)[:3, :3] * obj.rescale
+    assert np.allclose(back.object_world, tilt[:3, :3] @ to_file, atol=1e-9)
 
 
 def test_widths_other_than_the_opening_are_refused_or_evaluated_from_the_opening(tmp_path, obj, grasps):
@@ -216,8 +296,8 @@ def test_bad_grasp_files_give_one_clear_line(tmp_path, obj):
         "missing.csv": (None, "no such file"),
         "grasps.txt": ("x", "unknown grasps format '.txt'"),
         "cols.csv": ("a,b\n1,2\n", "needs columns x, y, z and qw, qx, qy, qz"),
-        "noorient.csv": ("x,y,z\n0,0,0\n", "needs an orientation"),
-        "quat.csv": ("x,y,z,qw,qx,qy,qz\n0,0,0,0.9,0,0,0\n", "1 of 1 quaternions are not of unit length (row 0"),
+        "noorient.csv": ("x,y,z\n0,0,0\n", "needs grasp orientations"),
+        "quat.csv": ("x,y,z,qw,qx,qy,qz\n0,0,0,0.9,0,0,0\n", "1 of 1 grasp quaternions are not of unit length (row 0"),
         "words.csv": ("x,y,z,qw,qx,qy,qz\na,0,0,1,0,0,0\n", "non-numeric pose values"),
         "empty.json": ("", "not a readable JSON file"),
         "list.json": ("[1, 2]", "expected a JSON object"),

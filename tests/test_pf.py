@@ -134,6 +134,20 @@ def test_the_central_box_grasp_under_nominal_draws(box):
     assert not summarise_predictors(evaluate_predictors(box, grasp, draws, config)).columns["pf_load"][0]
 
 
+def test_the_objects_orientation_in_the_world_turns_the_load(box):
+    """Turned so that the closing axis is vertical, the box rests on the lower jaw: the weight presses it into
+    that jaw's normal, and the load is carried at a friction where, upright, it slides out."""
+    grasp = _box_grasp_across_x(box)
+    draws = nominal_draws(NoiseModel(friction_mean=0.05), (1, 2))
+    config = PredictorConfig(grip_force=box.mass.mass * GRAVITY)          # 10x too weak for friction alone
+    upright = summarise_predictors(evaluate_predictors(box, grasp, draws, config)).columns
+    x_up = np.array([[[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]])      # principal x -> world z
+    turned = summarise_predictors(evaluate_predictors(box, grasp, draws, config, object_world=x_up)).columns
+    assert upright["pf_load"][0] == upright["pf_pads"][0] == 0.0
+    assert turned["pf_load"][0] == turned["pf_pads"][0] == 1.0
+    assert turned["pf_paper"][0] == upright["pf_paper"][0]          # force closure has no gravity
+
+
 def test_predictors_match_their_references_draw_by_draw(bunny):
     grasps = sample_antipodal(bunny, AntipodalConfig(n_grasps=8), seed=2)
     draws = draws_for_grasps(NoiseModel(), 0, "bunny", np.arange(8), np.arange(12))

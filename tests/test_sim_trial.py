@@ -72,6 +72,15 @@ def test_box_held_at_high_friction_and_dropped_at_low(session, steel_box):
     assert 0.0 < dropped.time_of_loss < 1.0 and dropped.phase == "lift"
 
 
+def test_a_box_turned_to_rest_on_the_lower_finger_is_carried_at_low_friction(session):
+    # The top-down grasp, the whole scene turned 90 degrees about world y: the closing axis is vertical and
+    # the box sits on the lower pad, so the lift carries it at a friction that drops it upright.
+    x_up = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    assert session.run(GRASPS[0], I4, I4, 0.05).outcome == DROPPED
+    turned = session.run(GRASPS[0], I4, I4, 0.05, world=x_up)
+    assert turned.outcome == HELD and turned.slip_max < 0.005, turned
+
+
 def test_holding_depends_on_the_draws_friction(session):
     # The threshold is mu = 1.105 * 0.5 / 1.5 = 0.37 (the lift's acceleration included): 15 % on either side.
     assert session.run(GRASPS[0], I4, I4, 0.31).outcome == DROPPED

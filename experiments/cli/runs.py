@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from pathlib import Path
 
 from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_executor_options, add_output_options,
@@ -84,9 +85,12 @@ def cmd_label(args) -> int:
 
 # -- simulate -------------------------------------------------------------------------------------------
 
-def _sim_settings(args) -> dict:
-    mapping = load_toml(args.config) if args.config else {}
-    return apply_overrides(mapping, list(args.set))
+def _sim_settings(args, label_keys: bool = False) -> tuple[dict, dict]:
+    """The simulation settings of --config and --set; with label_keys, ``label.*`` keys (a label table of
+    --config, --set label.KEY=VALUE) make a second mapping, the label's."""
+    mapping = apply_overrides(load_toml(args.config) if args.config else {}, list(args.set))
+    label = mapping.pop("label", {}) if label_keys else {}
+    return mapping, label
 
 
 def cmd_simulate(args) -> int:
@@ -96,11 +100,11 @@ def cmd_simulate(args) -> int:
     from experiments.pipeline.simulate import SimulationConfig
     from sim.config import SimConfig
     from sim.session import ENGINES
-    settings = _sim_settings(args)
+    settings, label_mapping = _sim_settings(args, label_keys=bool(args.grasps))
     if args.grasps:
-        # Another planner's grasps on a mesh: label them (the same draws and predictors as dexsim's
-        # own candidates), then simulate every one of them.
-        from experiments.pipeline.label import LabelConfig
+        # Another planner's (or a robot's) grasps on a mesh: label them (the same draws and predictors as
+        # dexsim's own candidates, --set label.KEY=VALUE as any run), then simulate every one of them.
+        from experiments.pipeline.label import resolve_label_config
         if args.out is None:
             error("--grasps FILE needs --out RUN (the run folder to write)")
             return EXIT_USAGE
@@ -110,8 +114,10 @@ def cmd_simulate(args) -> int:
             return EXIT_USAGE
         sources = [dataclasses.replace(sources[0], grasps=str(args.grasps))]
         settings.setdefault("gripper", DEFAULT_GRIPPER)
-        label = LabelConfig(grasp_frame=args.grasp_frame or "", grasp_width_policy=args.width_policy,
-                            n_draws=max(100, args.draws)).for_simulation(build(SimConfig, settings))
+        label_mapping = {"grasp_frame": args.grasp_frame or "", "grasp_width_policy": args.width_policy,
+                         "n_draws": max(100, args.draws)} | label_mapping
+        label = resolve_label_config(label_mapping | {"gripper": settings["gripper"]}, "label.").for_simulation(
+            build(SimConfig, settings))
     else:
         label, sources = label_of_run(args.run)
     settings.setdefault("gripper", label.gripper)
@@ -133,8 +139,29 @@ def cmd_simulate(args) -> int:
         from experiments.report.videos import surprising_videos
         for caption, path in surprising_videos(result.folder, args.videos, args.cache):
             print(f"video: {relative(path)} ({caption})")
-    print(f"trials written to {relative(result.folder / 'trials.parquet')}")
+    if (result.folder / "trials.parquet").exists():
+        print(f"trials written to {relative(result.folder / 'trials.parquet')}")
+        _print_real_agreement(result.folder)
     return _exit_code(result)
+
+
+def _print_real_agreement(folder: Path) -> None:
+    """For grasps with real robot outcomes: each engine's and each predictor's agreement with them, and the
+    report (whose first section is the same table)."""
+    from experiments.report.analysis import analyse, load_tables
+    from experiments.report.build import report_run
+    analysis = analyse(load_tables(folder), reps=1000)
+    if analysis.real.empty:
+        return
+    real = analysis.real
+    print(f"against {int(real.real_trials.iloc[0])} real trials of {int(real.grasps.iloc[0])} grasps "
+          f"(real success {real.real_success.iloc[0]:.2f}; [95 % interval over the real grasps]):")
+    for r in real.itertuples():
+        def fmt(v, lo, hi):
+            return "n/a" if math.isnan(v) else f"{v:.2f}" + (f" [{lo:.2f}, {hi:.2f}]" if not math.isnan(lo) else "")
+        print(f"  {r.judge:45s} accuracy {fmt(r.accuracy, r.accuracy_low, r.accuracy_high):20s} "
+              f"ROC-AUC {fmt(r.auc, r.auc_low, r.auc_high)}")
+    print(f"report: {relative(report_run(folder))}")
 
 
 def cmd_plan(args) -> int:
@@ -257,7 +284,7 @@ def cmd_report(args) -> int:
 def cmd_replay(args) -> int:
     from experiments.report.videos import object_replay, replay
     from sim.config import SimConfig
-    settings = build(SimConfig, _sim_settings(args)) if (args.config or args.set) else None
+    settings = build(SimConfig, _sim_settings(args)[0]) if (args.config or args.set) else None
     if args.grasp is None:
         draw = 0 if args.draw is None else args.draw
         r = object_replay(args.run, args.object, args.out, args.cache, draw,

@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+from scipy.spatial.transform import Rotation
 
 from experiments.run import schema
-from experiments.run.config import ConfigError
+from experiments.run.config import ConfigError, build
 from experiments.run.executors import Executor, Task, TaskResult
 from experiments.run.objects import ObjectSource, prepare_source
 from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
@@ -30,7 +31,7 @@ from experiments.run.store import RunStore
 from planning.contacts import jaw_contacts
 from planning.errors import InputError
 from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, sample_antipodal
-from planning.grasp_io import FRAMES, WIDTH_POLICIES, import_grasps
+from planning.grasp_io import FRAMES, WIDTH_POLICIES, RealOutcomes, import_grasps, real_outcomes
 from planning.grip import GripForce
 from planning.mesh import PrepareConfig, PreparedObject, save_prepared
 from planning.noise import NOISE_CONDITIONS, NoiseModel, draws_for_grasps, stream_seed
@@ -134,15 +135,15 @@ class LabelConfig:
         return dataclasses.replace(self.predictors, grip_force=force)
 
 
-def resolve_label_config(mapping: dict | None) -> LabelConfig:
-    """A LabelConfig from a (TOML) mapping, planned for its gripper profile. Setting the jaw
-    opening or the jaw boxes by hand is an error: they come from the profile."""
-    from experiments.run.config import build
+def resolve_label_config(mapping: dict | None, where: str = "") -> LabelConfig:
+    """A LabelConfig from a (TOML) mapping, planned for its gripper profile; ``where`` prefixes the keys
+    an error names (e.g. "label."). Setting the jaw opening or the jaw boxes by hand is an error: they
+    come from the profile."""
     mapping = mapping or {}
     if mapping.get("prepare", {}).get("gripper_width") is not None or mapping.get("sampler", {}).get("jaws"):
         raise ConfigError("label.prepare.gripper_width and label.sampler.jaws come from the gripper profile; "
                           "set the gripper instead (--gripper, or label.gripper)")
-    config = build(LabelConfig, mapping)
+    config = build(LabelConfig, mapping, where)
     return config.for_gripper(config.gripper)
 
 
@@ -171,6 +172,10 @@ class ObjectLabels:
     conditions: dict[str, ConditionLabels]
     epsilon: np.ndarray
     seconds: float
+    world: np.ndarray | None = None
+    """(K, 3, 3): each grasp's nominal object orientation in the world (None: z up)."""
+    real: RealOutcomes | None = None
+    """Real robot outcomes of the grasps, from their grasps file."""
 
     @property
     def estimate(self) -> PFEstimate:
@@ -184,18 +189,24 @@ def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
     if source.grasps:
         # Another planner's grasps, in the file's row order: grasp_id k is row k, and keys the draws.
         imported = import_grasps(source.grasps, obj, config.grasp_frame or None, config.grasp_width_policy)
-        obj = dataclasses.replace(obj, notes=obj.notes + (f"{len(imported.grasps)} grasps from {source.grasps}",)
-                                  + imported.notes)
-        grasps = imported.grasps
-    else:
-        grasps = sample_antipodal(obj, config.sampler, seed=stream_seed(config.seed, source.name, "antipodal"))
+        notes = (f"{len(imported.grasps)} grasps from {source.grasps}", *imported.notes)
+        if imported.object_mass is not None:
+            notes += (f"mass {imported.object_mass * 1e3:.4g} g from the grasps file (the mesh at "
+                      f"{obj.mass.mass / obj.mass.volume:.4g} kg/m^3 would weigh {obj.mass.mass * 1e3:.4g} g)",)
+            obj = dataclasses.replace(obj, mass=obj.mass.with_mass(imported.object_mass))
+        obj = dataclasses.replace(obj, notes=obj.notes + notes)
+        real = real_outcomes(imported.columns, source.grasps)
+        return label_grasps(source, obj, imported.grasps, config, start, imported.object_world, real)
+    grasps = sample_antipodal(obj, config.sampler, seed=stream_seed(config.seed, source.name, "antipodal"))
     return label_grasps(source, obj, grasps, config, start)
 
 
 def label_grasps(source: ObjectSource, obj: PreparedObject, grasps: GraspSet, config: LabelConfig,
-                 start: float | None = None) -> ObjectLabels:
+                 start: float | None = None, world: np.ndarray | None = None,
+                 real: RealOutcomes | None = None) -> ObjectLabels:
     """Label given grasps of a prepared object: nominal contacts and epsilon, and for each noise
-    condition P_F over the config's draws (and the gripper clearance, if on)."""
+    condition P_F over the config's draws (and the gripper clearance, if on). world (K, 3, 3):
+    each grasp's nominal object orientation in the world (None: z up); real: their real outcomes."""
     start = time.perf_counter() if start is None else start
     method = config.predictors.contacts
     contacts = jaw_contacts(obj, grasps.centers, grasps.axes, grasps.width, method)
@@ -206,12 +217,13 @@ def label_grasps(source: ObjectSource, obj: PreparedObject, grasps: GraspSet, co
     for name in config.noise_conditions:
         draws = draws_for_grasps(config.noise_model(name), config.seed, obj.name, ids, np.arange(config.n_draws))
         clear = gripper_clearance(obj, grasps, draws, jaws) if jaws is not None else None
-        pred = evaluate_predictors(obj, grasps, draws, predictors, nominal_friction=config.noise.friction_mean)
+        pred = evaluate_predictors(obj, grasps, draws, predictors, nominal_friction=config.noise.friction_mean,
+                                   object_world=world)
         outcomes = DrawOutcomes(pred.closure["paper"], pred.status, draws.friction, clear)
         conditions[name] = ConditionLabels(summarise(outcomes, config.confidence), outcomes, pred,
                                            summarise_predictors(pred, clear).columns)
     epsilon = conditions["full"].summary["epsilon_coupled"]
-    return ObjectLabels(source, obj, grasps, contacts, conditions, epsilon, time.perf_counter() - start)
+    return ObjectLabels(source, obj, grasps, contacts, conditions, epsilon, time.perf_counter() - start, world, real)
 
 
 def _xyz(prefix: str, arr: np.ndarray) -> dict[str, np.ndarray]:
@@ -234,6 +246,12 @@ def grasp_table(labels: ObjectLabels) -> pa.Table:
              "pf_clear": e.pf_clear if e.pf_clear is not None else np.full(k, np.nan),
              "n_collision": e.n_collision if e.n_collision is not None else np.full(k, -1),
              "selected": np.zeros(k, dtype=bool)}
+    world = np.repeat([[1.0, 0.0, 0.0, 0.0]], k, axis=0) if labels.world is None else \
+        Rotation.from_matrix(labels.world).as_quat()[:, [3, 0, 1, 2]]
+    cols |= {f"world_q{c}": world[:, i] for i, c in enumerate("wxyz")}
+    real = labels.real
+    cols |= {"real_trials": real.trials if real else np.zeros(k, dtype=np.int64),
+             "real_successes": real.successes if real else np.zeros(k)}
     return schema.GRASPS.table(cols)
 
 
@@ -242,6 +260,17 @@ def grasps_from_table(rows: pd.DataFrame) -> GraspSet:
     center, axis, approach = (rows[[f"{p}_x", f"{p}_y", f"{p}_z"]].to_numpy(dtype=float)
                               for p in ("center", "axis", "approach"))
     return GraspSet(center, axis, approach, float(rows["width"].iloc[0]))
+
+
+def world_from_table(rows: pd.DataFrame) -> np.ndarray | None:
+    """The grasps' nominal object orientations in the world (K, 3, 3) from rows of a grasps table, or None
+    when every one is the identity (z up)."""
+    if "world_qw" not in rows:                # labelled before grasps had an orientation in the world
+        return None
+    q = rows[[f"world_q{c}" for c in "wxyz"]].to_numpy(dtype=float)
+    if np.allclose(q, [1.0, 0.0, 0.0, 0.0]):
+        return None
+    return Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
 
 
 def _draw_predictor_columns(pred: DrawPredictions, n: int) -> dict:

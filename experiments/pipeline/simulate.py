@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from experiments.pipeline.label import LabelConfig, grasps_from_table
+from experiments.pipeline.label import LabelConfig, grasps_from_table, world_from_table
 from experiments.run import schema
 from experiments.run.config import ConfigError, apply_overrides, build, to_dict
 from experiments.run.executors import Executor, Task, TaskResult
@@ -172,13 +172,14 @@ def simulation_tasks(store: RunStore, label: LabelConfig, config: SimulationConf
                 ids = np.asarray(selection[name])
                 for block, start in enumerate(range(0, len(ids), per_task)):
                     chosen = ids[start:start + per_task]
-                    grasp_set = grasps_from_table(df.loc[name].loc[chosen])
+                    rows = df.loc[name].loc[chosen]
+                    grasp_set = grasps_from_table(rows)
                     sim_task = SimTask(
                         engine=engine, prepared=store.object_dir(name) / "prepared", cache_dir=cache,
                         config=sim_config, object_id=name,
                         centers=grasp_set.centers, axes=grasp_set.axes, approaches=grasp_set.approaches,
                         width=grasp_set.width, grasp_ids=chosen, draw_ids=draw_ids, noise=label.noise_model(noise),
-                        seed=label.seed, grip=label.grip)
+                        seed=label.seed, grip=label.grip, object_world=world_from_table(rows))
                     # The full-noise condition keeps the ids of runs that had one condition only.
                     suffix = "" if noise == "full" else f"__{noise}"
                     tasks.append(Task(f"{name}__{engine}__{variant}__{protocol}__{block:04d}{suffix}", simulate_block,

@@ -422,6 +422,62 @@ def surprising_draws(trials: pd.DataFrame, n: int) -> pd.DataFrame:
     return pd.concat([high, low]).head(n)
 
 
+def _accuracy(score: np.ndarray, positives: np.ndarray, negatives: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Accuracy (R,) of the verdict score >= 0.5 against per-trial outcomes (see weighted_auc's inputs)."""
+    w = np.atleast_2d(w).astype(float)
+    right = np.where(np.asarray(score) >= 0.5, positives, negatives).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (w @ right) / (w @ (np.asarray(positives, float) + np.asarray(negatives, float)))
+
+
+def real_agreement(t: RunTables, per_grasp: pd.DataFrame, predictors: list[Predictor], reps: int = 1000,
+                   seed: int = 0) -> pd.DataFrame:
+    """Agreement with real robot outcomes (grasps files' success columns): one row per judge, each engine's
+    simulated success rate in its main condition and each predictor's probability, scored against the real
+    trials: ROC-AUC and accuracy (the verdict judge >= 0.5) with 95 % intervals from a bootstrap over the
+    real grasps, and the confusion counts (real trials). Empty for a run without real outcomes."""
+    if "real_trials" not in t.grasps or not (t.grasps.real_trials > 0).any():
+        return pd.DataFrame()
+    real = t.grasps.loc[t.grasps.real_trials > 0, ["object", "grasp_id", "real_trials", "real_successes"]]
+    judges = []
+    for key in main_conditions(t.trials):
+        g = per_grasp.set_index(CONDITION).loc[[key]].reset_index().merge(real, on=["object", "grasp_id"])
+        judges.append((f"{key[1]} (simulated success rate)", g, g.success.to_numpy(float)))
+        if len(judges) == 1:
+            judges += [(p.label, g, g[f"score_{p.key}"].to_numpy(float)) for p in predictors]
+    rows = []
+    for label, g, score in judges:
+        ok = np.isfinite(score)
+        g, score = g[ok], score[ok]
+        if g.empty:
+            continue
+        pos, n = g.real_successes.to_numpy(float), g.real_trials.to_numpy(float)
+        boot = ObjectBootstrap((g.object + "/" + g.grasp_id.astype(str)).to_numpy(), reps, seed)
+        auc, acc = (boot.estimate(f, score, pos, n - pos) for f in (weighted_auc, _accuracy))
+        says = score >= 0.5
+        rows.append({"judge": label, "grasps": len(g), "real_trials": int(n.sum()),
+                     "real_success": float(pos.sum() / n.sum()),
+                     "auc": auc.value, "auc_low": auc.low, "auc_high": auc.high,
+                     "accuracy": acc.value, "accuracy_low": acc.low, "accuracy_high": acc.high,
+                     "says held, held": float(pos[says].sum()), "says held, dropped": float((n - pos)[says].sum()),
+                     "says dropped, held": float(pos[~says].sum()),
+                     "says dropped, dropped": float((n - pos)[~says].sum())})
+    return pd.DataFrame(rows)
+
+
+def real_per_grasp(t: RunTables, per_grasp: pd.DataFrame) -> pd.DataFrame:
+    """The real grasps one row each: the real success rate beside each engine's simulated one and P_F."""
+    if "real_trials" not in t.grasps or not (t.grasps.real_trials > 0).any():
+        return pd.DataFrame()
+    real = t.grasps.loc[t.grasps.real_trials > 0, ["object", "grasp_id", "real_trials", "real_successes"]]
+    out = real.assign(real_success=real.real_successes / real.real_trials).drop(columns="real_successes")
+    for key in main_conditions(t.trials):
+        g = per_grasp.set_index(CONDITION).loc[[key]].reset_index()[["object", "grasp_id", "success", "pf"]]
+        out = out.merge(g.rename(columns={"success": f"{key[1]} success"}), on=["object", "grasp_id"], how="left",
+                        suffixes=("", "_dup")).drop(columns=["pf_dup"], errors="ignore")
+    return out
+
+
 @dataclass
 class Analysis:
     """Every table of a run's report (one home for what build_report writes and shows): the run's
@@ -444,13 +500,16 @@ class Analysis:
     budgets: pd.DataFrame
     effects: pd.DataFrame
     condition_deltas: pd.DataFrame
+    real: pd.DataFrame
+    real_grasps: pd.DataFrame
 
     def csv_tables(self) -> dict[str, pd.DataFrame]:
         """The tables written beside the page, by file name (without .csv)."""
         return {"decomposition": self.decomposition, "summary": self.summary, "engine_agreement": self.agreement,
                 "contact_variants": self.spread, "per_object": self.objects, "calibration": self.calibration,
                 "outcomes_by_pf": self.bins, "surprising": self.surprising, "per_grasp": self.per_grasp,
-                "budgets": self.budgets, "element_effects": self.effects, "condition_effects": self.condition_deltas}
+                "budgets": self.budgets, "element_effects": self.effects, "condition_effects": self.condition_deltas,
+                "real_agreement": self.real, "real_grasps": self.real_grasps}
 
     def in_main_conditions(self, df: pd.DataFrame) -> pd.DataFrame:
         """The rows of a table keyed by CONDITION that belong to the main conditions."""
@@ -472,4 +531,5 @@ def analyse(t: RunTables, reps: int = 1000) -> Analysis:
         mains=mains, main_grasps=main_grasps, calibration=calibration_table(main_grasps, reps=reps),
         bins=outcome_bins(main_trials), surprising=surprising_draws(t.trials, 12),
         budgets=budget_table(t, per_grasp, reps), effects=element_effects(per_grasp, predictors, reps),
-        condition_deltas=condition_effects(per_grasp, reps))
+        condition_deltas=condition_effects(per_grasp, reps), real=real_agreement(t, per_grasp, predictors, reps),
+        real_grasps=real_per_grasp(t, per_grasp))

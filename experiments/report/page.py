@@ -154,6 +154,16 @@ def headline_html(a: Analysis) -> str:
             + "".join(f"<th>{e}</th>" for _ in range(3) for e in engines) + f"</tr>{rows}</table>")
 
 
+def _real_html(real: pd.DataFrame) -> str:
+    """One row per judge: ROC-AUC and accuracy with intervals, then the confusion counts."""
+    counts = ["says held, held", "says held, dropped", "says dropped, held", "says dropped, dropped"]
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in ["ROC-AUC", "accuracy", *counts])
+    body = "".join(f"<tr><th class='row'>{html.escape(r.judge)}</th><td>{_cell(r, 'auc')}</td>"
+                   f"<td>{_cell(r, 'accuracy')}</td>" + "".join(f"<td>{r[c]:.0f}</td>" for c in counts) + "</tr>"
+                   for _, r in real.iterrows())
+    return f'<table class="t d"><tr><th>judge</th>{head}</tr>{body}</table>'
+
+
 def _videos_html(videos: list[tuple[str, Path]], out: Path, wide: bool = False) -> str:
     figure = '<figure class="wide">' if wide else "<figure>"
     return "".join(f'{figure}<video controls preload="none" src="{html.escape(_rel(p, out))}"></video>'
@@ -182,6 +192,13 @@ def page_html(name: str, a: Analysis, paragraphs: list[str], figures: dict[str, 
     per_object = ("<h2>Per object: the best and the worst grasp by P_F (PyBullet left, MuJoCo right, the same draw)"
                   f'</h2><div class="videos">{object_items}</div>') if object_items else ""
     surprising = a.surprising[["object", "grasp_id", "draw", "engine", "pf", "outcome", "slip", "end_phase"]]
+    real = ""
+    if len(a.real):
+        real = ("<h2>Real robot trials: each engine and each predictor against the real outcomes</h2>"
+                f"<p>{int(a.real.real_trials.iloc[0])} real trials of {int(a.real.grasps.iloc[0])} grasps (the grasps "
+                "file's success columns), real success rate "
+                f"{a.real.real_success.iloc[0]:.2f}. A judge says held when its value is at least 0.5; intervals are "
+                "95 % bootstraps over the real grasps.</p>" + _real_html(a.real) + _table_html(a.real_grasps))
     return f"""<!doctype html><html><head><meta charset="utf-8"><meta name="viewport" content="width=device-width">
 <title>dexsim report: {html.escape(name)}</title><style>{CSS}</style></head><body>
 <h1>Does analytic P_F predict a simulated hold? Run <code>{html.escape(name)}</code></h1>
@@ -190,6 +207,7 @@ def page_html(name: str, a: Analysis, paragraphs: list[str], figures: dict[str, 
 {len(a.summary)} conditions. A trial succeeds only when the object is held (docs/sim.md gives the criterion).
 Intervals are 95 % bootstraps over objects (and grasps inside them). Every number is also in the CSV files beside
 this page.</p>
+{real}
 <h2>Main conditions: every predictor</h2>{headline_html(a)}
 <h2>The gap, decomposed: what each modelling element changes in the ROC-AUC</h2>{effects_html(a.effects, a.mains)}
 <h2>ROC-AUC of each predictor for a per-trial hold, every condition</h2>{decomposition_html(a.decomposition, "auc")}

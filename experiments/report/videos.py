@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from experiments.pipeline.label import LabelConfig, grasps_from_table, labelled_objects
+from experiments.pipeline.label import LabelConfig, grasps_from_table, labelled_objects, world_from_table
 from experiments.pipeline.pinned import label_of_run, simulation_of_run
 from experiments.pipeline.simulate import DEFAULT_CACHE_DIR, DEFAULT_VARIANT, variant_configs
 from experiments.report.analysis import surprising_draws
@@ -34,7 +34,7 @@ from sim.assets import collision_assets
 from sim.config import SimConfig
 from sim.gripper import check_width
 from sim.gripper_profiles import load_gripper
-from sim.session import open_session
+from sim.session import in_world, open_session
 from sim.video import Film, VideoConfig, film_trial, side_by_side, title_card, write_mp4
 
 log = logging.getLogger(__name__)
@@ -155,9 +155,12 @@ def _film(run: Path, name: str, grasp_id: int, draw: int | None, engine: str, se
     assets = collision_assets(obj, cache_dir, settings.decomposition)
     friction = float(d.friction[0, 0])
     header = _header(run, match.iloc[0], draw, friction, noise)
+    world = world_from_table(match)
+    object_pose, offset = in_world(grasp, d.object_pose[0, 0], d.gripper_offset[0, 0],
+                                   None if world is None else world[0])
     with open_session(engine, obj, assets, settings, visual=True, grip=label.grip,
                       friction_mean=label.noise.friction_mean) as session:
-        return film_trial(session, grasp, d.object_pose[0, 0], d.gripper_offset[0, 0], friction, video, header)
+        return film_trial(session, grasp, object_pose, offset, friction, video, header)
 
 
 def replay(run: str | Path, name: str, grasp_id: int, draw: int | None, engine: str, out: str | Path,

@@ -169,6 +169,13 @@ GRASPS = TableSpec("grasps", "one per candidate grasp of every usable object", (
                                       "(NaN when the clearance check is off)"),
     Column("n_collision", "int64", doc="draws where the open gripper started inside the object (-1: not checked)"),
     Column("selected", "bool", doc="chosen for simulation by the selection stage (false when none ran)"),
+    *(Column(f"world_q{c}", "float64", frame="world", doc=("the object's orientation in the world when the grasp is "
+                                                          "tried, a unit quaternion (w, x, y, z) of the principal "
+                                                          "frame: from a grasps file's object poses, else 1, 0, 0, 0 "
+                                                          "(z up); gravity and the lift are along world z")
+              if c == "w" else "") for c in "wxyz"),
+    Column("real_trials", "int64", doc="real robot trials of this grasp in its grasps file (0: none)"),
+    Column("real_successes", "float64", doc="how many of them held (a success rate times its trials)"),
 ))
 
 # Every analytic predictor's verdict on one draw (planning.pf.evaluate_predictors); null where
@@ -426,12 +433,35 @@ the Franka hand's base, 0.1034 m behind the centre along z.
 | JSON | `{"format": "dexsim-grasps", "version": 1, "frame", "closing", "approach", "depth", "object_file", "object_scale", "poses", "width", "columns": {name: [...]}}`; ACRONYM's JSON (`transforms`, `quality_flex_object_in_gripper`) is read too |
 | HDF5 (ACRONYM) | `grasps/transforms` (N, 4, 4) in the franka_hand frame, `grasps/qualities/<group>/<name>` (N,) (dexsim's under `dexsim/`), `object/file`, `object/scale`, `gripper/type`, `gripper/configuration` (half the opening); dexsim adds `grasps/width` and the frame as attributes of `grasps/transforms` |
 
+Real robot trials. A file may also give each row's object pose when the
+grasp was tried (CSV `object_x, object_y, object_z` with `object_qw ...
+object_qz` or `object_r00 ... object_r22`; NPZ and JSON `object_poses`
+(N, 4, 4); HDF5 `grasps/object_poses`): the grasp poses are then in that
+world frame, the grasp is taken relative to the object, and the object's
+orientation (how it stood to gravity) is kept for the load predictors and
+both simulators (`world_q*` in grasps.parquet). Real outcomes are per-grasp
+columns: `success` (each row one trial: 0/1, true/false, success/failure)
+or `success_rate` with an optional `trials` count; the object's mass a key
+(CSV `# object_mass: 0.003`, NPZ/JSON `object_mass`, HDF5 `object/mass` as
+ACRONYM writes it; kg), which replaces the mesh's density-based mass.
+`dexsim simulate MESH --grasps FILE` then scores each engine and each
+predictor against the real outcomes (accuracy, the confusion counts,
+ROC-AUC, intervals over the real grasps), on the terminal and first in the
+report (`report/real_agreement.csv`, `report/real_grasps.csv`); `--set
+label.KEY=VALUE` sets the label as in any run (the noise measured on the
+robot, the grip force it used: `--set label.grip.mode=absolute --set
+label.grip.force=20`).
+
 Importing refuses, in one line naming the file and rows: malformed poses
 (shape, NaN, rotations that are not orthonormal right-handed), quaternions
 not of unit length, an `object_scale` other than the prepared object's,
 widths other than the gripper's opening (unless evaluated from the full
 opening, as dexsim's jaws always start), and files whose grasp centres are
-mostly more than one opening from the object (a frame or unit mistake)."""
+mostly more than one opening from the object (a frame or unit mistake).
+Measured poses are a little off: rotations within 0.05 of orthonormal
+(max |R^T R - I|) and quaternions within 0.05 of unit length are replaced
+by the nearest rotation, with a warning naming the rows and the largest
+correction; beyond that they are refused."""
 
 NOTES = {"objects": UNITS_AND_SIZE}
 
