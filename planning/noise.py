@@ -12,6 +12,13 @@ A draw perturbs three things:
 All sigmas are standard deviations. (The original Dex-Net code passed
 variances where scipy expects standard deviations; we do not.)
 
+The default model is Dex-Net 1.0's (5 mm and 0.1 rad for the object and the
+gripper alike, friction 0.5 +- 0.1), set for household objects some 5-30 cm
+across. On a small object it is large: 5 mm is a fifth of a 25 mm part, and
+the jaws then miss it in many draws. ``NoiseModel.too_large_for`` says so;
+the label warns and notes it on the object, and a robot's measured noise
+belongs in ``label.noise``.
+
 Common random numbers: draw i of grasp k on object o is a pure function of
 (seed, o, k, i). A counter-based generator (Philox) keyed by (seed, o, k)
 is positioned at counter 4 i, and each draw consumes exactly 16 uniform
@@ -52,6 +59,19 @@ class NoiseModel:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
         if self.friction_mean < 0:
             raise ValueError(f"friction_mean must be non-negative, got {self.friction_mean}")
+
+    def too_large_for(self, smallest_extent: float, pad_width: float) -> str:
+        """Why this model's pose noise is large against an object whose smallest side is ``smallest_extent``
+        and a pad ``pad_width`` wide (m): a translation noise (the object's or the gripper's) over a fifth of
+        the side or a quarter of the pad's width ("" when it is not)."""
+        sigma = max(self.object_translation, self.gripper_translation)
+        for size, share, what in ((smallest_extent, 5, "a fifth of the object's smallest side"),
+                                  (pad_width, 4, "a quarter of the pad's width")):
+            if sigma > size / share:
+                return (f"the pose noise ({sigma * 1e3:.3g} mm of translation) is over {what} ({size * 1e3:.3g} mm): "
+                        "the draws test the placement more than the grasp; give the noise you measured "
+                        "(label.noise.*)")
+        return ""
 
     def scaled(self, factor: float) -> "NoiseModel":
         """The same model with every standard deviation multiplied by factor."""

@@ -76,3 +76,12 @@ def test_object_and_gripper_perturbations_compose(rng):
 def test_negative_sigma_is_rejected():
     with pytest.raises(ValueError):
         NoiseModel(object_rotation=-0.1)
+
+
+def test_the_default_noise_is_said_to_be_large_on_a_small_object():
+    noise = NoiseModel()                                       # Dex-Net 1.0's: 5 mm and 0.1 rad
+    assert noise.too_large_for(0.10, 0.022) == ""              # a mug on PR2 pads
+    small = noise.too_large_for(0.020, 0.022)                  # a 20 mm part: 5 mm against 4 mm
+    assert "(5 mm of translation) is over a fifth of the object's smallest side (20 mm)" in small
+    assert "a quarter of the pad's width (18 mm)" in noise.too_large_for(0.1, 0.018)
+    assert NoiseModel(object_translation=0.001, gripper_translation=0.001).too_large_for(0.020, 0.018) == ""

@@ -186,6 +186,10 @@ def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
     """Prepare one mesh and label its candidates. Raises MeshError for unusable input."""
     start = time.perf_counter()
     obj = prepare_source(source, config.prepare)
+    large = config.noise.too_large_for(float(np.min(obj.extents)), config.sampler.jaws.pad_width)
+    if large:
+        log.warning("%s: %s", source.name, large)
+        obj = dataclasses.replace(obj, notes=obj.notes + (large,))
     if source.grasps:
         # Another planner's grasps, in the file's row order: grasp_id k is row k, and keys the draws.
         imported = import_grasps(source.grasps, obj, config.grasp_frame or None, config.grasp_width_policy)
