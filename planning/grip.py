@@ -1,5 +1,6 @@
-"""How hard the gripper squeezes: the grip-force rule, declared once (LabelConfig.grip) and
-turned into newtons here for the load predictors and both simulators alike."""
+"""How hard the gripper squeezes: the grip-force rules of a study, declared once (LabelConfig.grips,
+a study axis like the noise conditions) and turned into newtons here for the load predictors and both
+simulators alike."""
 
 from __future__ import annotations
 
@@ -41,6 +42,21 @@ class GripForce:
             raise ValueError(f"grip.multiple must be positive, got {self.multiple}")
         if self.force is not None and not self.force > 0:
             raise ValueError(f"grip.force must be positive (N per finger), got {self.force}")
+
+    @property
+    def name(self) -> str:
+        """The condition's name in tables and reports: "1.5x" (relative), "20N" (absolute) or "rated"."""
+        if self.mode == "relative":
+            return f"{self.multiple:g}x"
+        return "rated" if self.force is None else f"{self.force:g}N"
+
+    @staticmethod
+    def order(name: str) -> tuple[int, float]:
+        """Sort key of a grip condition's name: relative multiples (ascending), then the rated force, then
+        absolute forces (ascending). The first of a study's grips in this order is its main one."""
+        if name.endswith("x"):
+            return (0, float(name[:-1]))
+        return (1, 0.0) if name == "rated" else (2, float(name[:-1]))
 
     def newtons(self, mass: float, friction_mean: float, rated: float) -> float:
         """The force (N per finger) on an object of ``mass`` (kg) at the noise model's mean friction,

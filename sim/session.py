@@ -199,7 +199,8 @@ class SimTask:
     approaches (K, 3) and width (m): the grasps; grasp_ids (K,) and draw_ids
     (M,): which draws (with noise and seed, and object_id the name the label
     run keyed the draws by); grip: the grip-force rule the trials squeeze by; object_world (K, 3, 3):
-    each grasp's nominal object orientation in the world (None: z up).
+    each grasp's nominal object orientation in the world (None: z up); support: what holds the object
+    before the grasp (planning.support.SUPPORTS).
     """
 
     engine: str
@@ -217,6 +218,7 @@ class SimTask:
     seed: int
     grip: GripForce = GripForce()
     object_world: np.ndarray | None = None
+    support: str = "none"
 
     def grasps(self) -> GraspSet:
         return GraspSet(np.asarray(self.centers), np.asarray(self.axes), np.asarray(self.approaches), self.width)

@@ -59,7 +59,7 @@ def run(trials):
                                              "gripper_rotation", "friction_std")]
     args = ["simulate", str(trials / "box.stl"), "--grasps", str(trials / "trials.csv"), "--out",
             str(trials / "run"), "--draws", "2", "--engine", "mujoco", "--executor", "serial", "--quiet",
-            "--cache", str(trials / "cache"), "--set", "label.grip.mode=absolute", "--set", f"label.grip.force={GRIP}",
+            "--cache", str(trials / "cache"), "--set", f'label.grips=[{{mode = "absolute", force = {GRIP}}}]',
             *[x for s in noise for x in ("--set", s)]]
     return args
 

@@ -29,7 +29,8 @@ def _write_run(run, informative: bool, identical_engines: bool, clearance_matter
             pf = (g + 0.5) / 12
             p_clear = 1.0 - 0.5 * (g % 2)
             grasps.append({"object": obj, "grasp_id": g, "pf": pf, "epsilon": 0.1 * pf, "selected": True})
-            predictions.append({"object": obj, "grasp_id": g, "noise": "full", "n_draws": 8, "pf": pf,
+            predictions.append({"object": obj, "grasp_id": g, "noise": "full", "grip": "1.5x", "support": "none",
+                                "n_draws": 8, "pf": pf,
                                 "pf_ci_low": pf, "pf_ci_high": pf, "p_clear": p_clear, "pf_clear": pf * p_clear})
             for i in range(8):
                 closure = bool(rng.random() < pf)
@@ -38,7 +39,8 @@ def _write_run(run, informative: bool, identical_engines: bool, clearance_matter
                 for engine in ("mujoco", "pybullet"):
                     u = base if identical_engines else rng.random()
                     held = clear if clearance_matters else (bool(u < pf) if informative else bool(u < 0.5))
-                    trials.append({"object": obj, "grasp_id": g, "noise": "full", "draw": i, "engine": engine,
+                    trials.append({"object": obj, "grasp_id": g, "noise": "full", "grip": "1.5x", "support": "none",
+                                   "draw": i, "engine": engine,
                                    "variant": "default", "protocol": "lift",
                                    "outcome": "held" if held else ("dropped" if clear else "start_in_collision"),
                                    "held": held, "slip": 0.001 * i, "slip_angle": 0.01, "time_of_loss": np.nan,

@@ -38,6 +38,7 @@ from planning.noise import NOISE_CONDITIONS, NoiseModel, draws_for_grasps, strea
 from planning.pf import (DrawOutcomes, DrawPredictions, PFEstimate, PredictorConfig, evaluate_predictors,
                          gripper_clearance, summarise, summarise_predictors)
 from planning.quality import FrictionModel
+from planning.support import SUPPORTS
 from sim.config import SimConfig
 from sim.gripper_profiles import DEFAULT_GRIPPER, load_gripper
 from sim.trial import lift_peak_acceleration
@@ -67,8 +68,15 @@ class LabelConfig:
         the gripper frame convention ("center", "franka_hand"; "" = what the file says, or
         its format's default) and what to do with widths other than the gripper's opening
         ("exact": refuse; "opening": evaluate from the full opening).
-    grip: how hard the gripper squeezes (planning.grip.GripForce): the force the load-aware
-        and pad predictors assume, and the one the simulations of these labels squeeze with.
+    grips: how hard the gripper squeezes (planning.grip.GripForce), a study axis like the noise
+        conditions: each grip labels the load-aware and pad predictors on the same draws, and a
+        simulation of these labels squeezes by each (the main one, the report's headline, is the
+        smallest relative multiple, else the rated force: GripForce.order). TOML:
+        grips = [{mode = "relative", multiple = 1.5}, {mode = "absolute"}] (1.5x, the rated force).
+    supports: what holds the object before the grasp (planning.support.SUPPORTS), a study axis too:
+        "none" (Dex-Net 1.0's floating object, gravity off until the load) or "table" (the object
+        rests in its most probable stable pose on a table, gravity on throughout; the gripper and
+        its approach must clear the table).
     predictors: every analytic predictor (planning.pf.PredictorConfig): the contact method
         ("mesh", exact, by default; "sdf", the paper's marcher), the soft-finger models, the
         load and pad predictors; its jaws, grip force cap and lift acceleration come from
@@ -84,7 +92,8 @@ class LabelConfig:
     noise_conditions: tuple[str, ...] = ("full",)
     grasp_frame: str = ""
     grasp_width_policy: str = "exact"
-    grip: GripForce = field(default_factory=GripForce)
+    grips: tuple[GripForce, ...] = (GripForce(),)
+    supports: tuple[str, ...] = ("none",)
     prepare: PrepareConfig = field(default_factory=PrepareConfig)
     sampler: AntipodalConfig = field(default_factory=AntipodalConfig)
     noise: NoiseModel = field(default_factory=NoiseModel)
@@ -106,6 +115,11 @@ class LabelConfig:
         if unknown or "full" not in self.noise_conditions or len(set(self.noise_conditions)) < len(self.noise_conditions):
             raise ValueError(f"noise_conditions must hold 'full' and others of {', '.join(NOISE_CONDITIONS)}, "
                              f"each once; got {list(self.noise_conditions)}")
+        names = [g.name for g in self.grips]
+        if not names or len(set(names)) < len(names):
+            raise ValueError(f"grips must be one or more distinct grip-force rules, got {names}")
+        if not self.supports or set(self.supports) - set(SUPPORTS) or len(set(self.supports)) < len(self.supports):
+            raise ValueError(f"supports must be distinct names of {', '.join(SUPPORTS)}, got {list(self.supports)}")
 
     def for_gripper(self, gripper: str) -> "LabelConfig":
         """This config planned for the gripper profile ``gripper`` (a bundled name or a file), simulated
@@ -129,9 +143,27 @@ class LabelConfig:
         """The noise model of one of the run's noise conditions."""
         return self.noise.condition(condition)
 
-    def predictor_config(self, obj: PreparedObject) -> PredictorConfig:
-        """The predictors' settings for one object: the grip force the simulators squeeze it with."""
-        force = self.grip.newtons(obj.mass.mass, self.noise.friction_mean, load_gripper(self.gripper).grip_force)
+    @property
+    def conditions(self) -> list[tuple[str, str, str]]:
+        """Every (noise condition, grip name, support) the run labels, the main one ("full", the first grip,
+        the first support) first."""
+        return [(n, g.name, s) for n in self.noise_conditions for g in self.grips for s in self.supports]
+
+    @property
+    def main_condition(self) -> tuple[str, str, str]:
+        """The full noise model, the main grip (GripForce.order: the smallest relative multiple) and the
+        floating object (else the first support), as the report's headline takes them."""
+        support = "none" if "none" in self.supports else self.supports[0]
+        return ("full", min((g.name for g in self.grips), key=GripForce.order), support)
+
+    def grip(self, name: str) -> GripForce:
+        """The grip-force rule of a grip condition, by name."""
+        return next(g for g in self.grips if g.name == name)
+
+    def predictor_config(self, obj: PreparedObject, grip: GripForce) -> PredictorConfig:
+        """The predictors' settings for one object under a grip-force rule: the force the simulators squeeze
+        it with."""
+        force = grip.newtons(obj.mass.mass, self.noise.friction_mean, load_gripper(self.gripper).grip_force)
         return dataclasses.replace(self.predictors, grip_force=force)
 
 
@@ -162,24 +194,26 @@ class ConditionLabels:
 @dataclass
 class ObjectLabels:
     """One labelled object: its prepared form, K candidates, their nominal contacts and
-    nominal epsilon (K,), and the labels of each noise condition (``conditions["full"]`` is
-    the configured noise model's)."""
+    nominal epsilon (K,), and the labels of each condition (noise, grip, support): ``main`` is the
+    configured noise model's, the first grip's and the first support's."""
 
     source: ObjectSource
     obj: PreparedObject
     grasps: GraspSet
     contacts: Contacts
-    conditions: dict[str, ConditionLabels]
+    conditions: dict[tuple[str, str, str], ConditionLabels]
     epsilon: np.ndarray
     seconds: float
+    main: tuple[str, str, str] = ("full", "1.5x", "none")
     world: np.ndarray | None = None
-    """(K, 3, 3): each grasp's nominal object orientation in the world (None: z up)."""
+    """(K, 3, 3): each grasp's nominal object orientation in the world (None: z up); a table support
+    replaces it with the object's stable pose."""
     real: RealOutcomes | None = None
     """Real robot outcomes of the grasps, from their grasps file."""
 
     @property
     def estimate(self) -> PFEstimate:
-        return self.conditions["full"].estimate
+        return self.conditions[self.main].estimate
 
 
 def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
@@ -215,19 +249,22 @@ def label_grasps(source: ObjectSource, obj: PreparedObject, grasps: GraspSet, co
     method = config.predictors.contacts
     contacts = jaw_contacts(obj, grasps.centers, grasps.axes, grasps.width, method)
     jaws = config.sampler.jaws if config.gripper_collisions else None
-    predictors = config.predictor_config(obj)
     ids = np.arange(len(grasps))
     conditions = {}
-    for name in config.noise_conditions:
-        draws = draws_for_grasps(config.noise_model(name), config.seed, obj.name, ids, np.arange(config.n_draws))
+    for noise in config.noise_conditions:
+        draws = draws_for_grasps(config.noise_model(noise), config.seed, obj.name, ids, np.arange(config.n_draws))
         clear = gripper_clearance(obj, grasps, draws, jaws) if jaws is not None else None
-        pred = evaluate_predictors(obj, grasps, draws, predictors, nominal_friction=config.noise.friction_mean,
-                                   object_world=world)
-        outcomes = DrawOutcomes(pred.closure["paper"], pred.status, draws.friction, clear)
-        conditions[name] = ConditionLabels(summarise(outcomes, config.confidence), outcomes, pred,
-                                           summarise_predictors(pred, clear).columns)
-    epsilon = conditions["full"].summary["epsilon_coupled"]
-    return ObjectLabels(source, obj, grasps, contacts, conditions, epsilon, time.perf_counter() - start, world, real)
+        for grip in config.grips:
+            predictors = config.predictor_config(obj, grip)
+            for support in config.supports:
+                pred = evaluate_predictors(obj, grasps, draws, predictors, nominal_friction=config.noise.friction_mean,
+                                           object_world=world)
+                outcomes = DrawOutcomes(pred.closure["paper"], pred.status, draws.friction, clear)
+                conditions[(noise, grip.name, support)] = ConditionLabels(
+                    summarise(outcomes, config.confidence), outcomes, pred, summarise_predictors(pred, clear).columns)
+    epsilon = conditions[config.main_condition].summary["epsilon_coupled"]
+    return ObjectLabels(source, obj, grasps, contacts, conditions, epsilon, time.perf_counter() - start,
+                        config.main_condition, world, real)
 
 
 def _xyz(prefix: str, arr: np.ndarray) -> dict[str, np.ndarray]:
@@ -293,16 +330,16 @@ def _draw_predictor_columns(pred: DrawPredictions, n: int) -> dict:
 
 
 def draw_table(labels: ObjectLabels) -> pa.Table:
-    """The object's rows of draws.parquet: every draw of every noise condition, every predictor."""
+    """The object's rows of draws.parquet: every draw of every condition, every predictor."""
     parts = []
-    for noise, c in labels.conditions.items():
+    for (noise, grip, support), c in labels.conditions.items():
         out = c.outcomes
         k, m = out.closure.shape
         clear = out.gripper_clear.reshape(-1) if out.gripper_clear is not None else [None] * (k * m)
         parts.append(schema.DRAWS.table({
             "object": [labels.obj.name] * (k * m),
             "grasp_id": np.repeat(np.arange(k), m),
-            "noise": [noise] * (k * m),
+            "noise": [noise] * (k * m), "grip": [grip] * (k * m), "support": [support] * (k * m),
             "draw": np.tile(np.arange(m), k),
             "friction": out.friction.reshape(-1),
             "contact": [CONTACT_STATUS_NAMES[int(s)] for s in out.status.reshape(-1)],
@@ -314,13 +351,14 @@ def draw_table(labels: ObjectLabels) -> pa.Table:
 
 
 def prediction_table(labels: ObjectLabels) -> pa.Table:
-    """The object's rows of predictions.parquet: every analytic predictor per grasp and noise condition."""
+    """The object's rows of predictions.parquet: every analytic predictor per grasp and condition."""
     parts = []
     k = len(labels.grasps)
-    for noise, c in labels.conditions.items():
+    for (noise, grip, support), c in labels.conditions.items():
         e, out = c.estimate, c.outcomes
         checked = out.gripper_clear is not None
         cols = {"object": [labels.obj.name] * k, "grasp_id": np.arange(k), "noise": [noise] * k,
+                "grip": [grip] * k, "support": [support] * k,
                 "n_draws": np.full(k, e.n_draws), "pf": e.pf, "pf_ci_low": e.ci_low, "pf_ci_high": e.ci_high,
                 "p_clear": out.gripper_clear.mean(axis=1) if checked else np.full(k, np.nan),
                 "pf_clear": e.pf_clear if checked else np.full(k, np.nan)}

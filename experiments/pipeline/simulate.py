@@ -153,8 +153,8 @@ def assets_stage(store: RunStore, executor: Executor, names: list[str], config: 
 
 def simulation_tasks(store: RunStore, label: LabelConfig, config: SimulationConfig,
                      selection: dict[str, np.ndarray], skip: set[tuple[str, str]] = frozenset()) -> list[Task]:
-    """One task per (object, engine, variant, protocol, block of grasps), largest blocks first.
-    Objects in ``skip`` (object, decomposition key) have no collision assets and are left out."""
+    """One task per (object, label condition, engine, variant, protocol, block of grasps), largest blocks
+    first. Objects in ``skip`` (object, decomposition key) have no collision assets and are left out."""
     grasps = store.read_stage("label_grasps", ["object", "grasp_id"])
     if grasps is None:
         return []
@@ -165,7 +165,8 @@ def simulation_tasks(store: RunStore, label: LabelConfig, config: SimulationConf
     tasks = []
     for (engine, variant, protocol), sim_config in variant_configs(config).items():
         key = _decomposition_key(sim_config.decomposition)
-        for noise in label.noise_conditions:
+        for condition in label.conditions:
+            noise, grip, support = condition
             for name in sorted(selection):
                 if (name, key) in skip:
                     continue
@@ -179,11 +180,13 @@ def simulation_tasks(store: RunStore, label: LabelConfig, config: SimulationConf
                         config=sim_config, object_id=name,
                         centers=grasp_set.centers, axes=grasp_set.axes, approaches=grasp_set.approaches,
                         width=grasp_set.width, grasp_ids=chosen, draw_ids=draw_ids, noise=label.noise_model(noise),
-                        seed=label.seed, grip=label.grip, object_world=world_from_table(rows))
-                    # The full-noise condition keeps the ids of runs that had one condition only.
-                    suffix = "" if noise == "full" else f"__{noise}"
+                        seed=label.seed, grip=label.grip(grip), object_world=world_from_table(rows),
+                        support=support)
+                    # The main condition keeps the ids of runs that had one condition only; another names
+                    # what it changes.
+                    suffix = "".join(f"__{x}" for x, m in zip(condition, label.main_condition) if x != m)
                     tasks.append(Task(f"{name}__{engine}__{variant}__{protocol}__{block:04d}{suffix}", simulate_block,
-                                      (sim_task, noise, variant, protocol), size=len(chosen) * len(draw_ids),
+                                      (sim_task, condition, variant, protocol), size=len(chosen) * len(draw_ids),
                                       labels={"object": name, "engine": engine, "variant": variant,
                                               "protocol": protocol}))
     # Largest blocks first, so that the last tasks to finish are short ones.
@@ -191,7 +194,7 @@ def simulation_tasks(store: RunStore, label: LabelConfig, config: SimulationConf
     return tasks
 
 
-def simulate_block(task: SimTask, noise: str, variant: str, protocol: str) -> pa.Table:
+def simulate_block(task: SimTask, condition: tuple[str, str, str], variant: str, protocol: str) -> pa.Table:
     """Worker: run one block and return its rows (one per grasp and draw), with the
     parameters of each draw (its twists; friction comes with the analytic label)."""
     batch = run_task(task)
@@ -201,7 +204,7 @@ def simulate_block(task: SimTask, noise: str, variant: str, protocol: str) -> pa
     cols = {
         "object": [task.object_id] * (k * m),
         "grasp_id": np.repeat(np.asarray(task.grasp_ids), m),
-        "noise": [noise] * (k * m),
+        **{key: [value] * (k * m) for key, value in zip(schema.LABEL_KEY, condition)},
         "draw": np.tile(np.asarray(task.draw_ids), k),
         "engine": [task.engine] * (k * m), "variant": [variant] * (k * m), "protocol": [protocol] * (k * m),
         "outcome": outcome,
@@ -250,13 +253,13 @@ def write_trial_tables(store: RunStore) -> None:
     predictions = store.read_stage("label_predictions", list(schema.PREDICTIONS.key)).to_pandas()
     grasps = store.read_stage("label_grasps", ["object", "grasp_id"]).to_pandas()
     d = sim.to_pandas().merge(labels, on=list(schema.DRAWS.key), how="left", validate="many_to_one")
-    d = d.merge(predictions[["object", "grasp_id", "noise", "pf", "pf_clear"]], on=["object", "grasp_id", "noise"],
+    d = d.merge(predictions[list(schema.PREDICTIONS.key) + ["pf", "pf_clear"]], on=list(schema.PREDICTIONS.key),
                 how="left", validate="many_to_one")
     d = d.merge(grasps[["object", "grasp_id", "epsilon"]].rename(columns={"epsilon": "grasp_epsilon"}),
                 on=["object", "grasp_id"], how="left")
     d = d.rename(columns={"contact": "analytic_contact"})
     store.write_table("trials", schema.TRIALS.from_frame(d))
-    keys = ["object", "grasp_id", "noise", "engine", "variant", "protocol"]
+    keys = list(schema.GRASP_TRIALS.key)
     per = d.groupby(keys, sort=True).agg(
         trials=("held", "size"), held=("held", "sum"), held_loose=("held_loose", "sum"),
         held_in_gripper=("held_in_gripper", "sum"), success_rate=("held", "mean"), pf=("pf", "first"),

@@ -1,8 +1,11 @@
 """Why does analytic P_F predict a simulated hold as well (or as badly) as it does? The numbers
 behind `dexsim report RUN`, computed from a run's tables.
 
-A *simulated condition* is (noise condition, engine, contact/gripper variant, protocol); the
-*main* conditions use the full noise model, the default variant and the first protocol. Every
+A *simulated condition* is (noise condition, grip force, support, engine, contact/gripper variant,
+protocol, success criterion); the *main* conditions use the full noise model, the main grip
+(planning.grip.GripForce.order: the smallest relative multiple), the floating object, the default
+variant, the first protocol and the strict criterion, one per engine. Grip force, support and
+criterion are study axes: every predictor is scored under each, on the same draws. Every
 analytic *predictor* (PREDICTORS: clearance alone, force closure under each soft-finger model,
 the same with clearance, load-aware, pad contacts, ...) is scored against the simulated
 outcome of the very same draws: ROC-AUC of its per-grasp probability for a per-trial hold,
@@ -26,9 +29,21 @@ from experiments.report.metrics import (Estimate, ObjectBootstrap, cohen_kappa, 
                                         weighted_kappa, weighted_spearman)
 from experiments.run import schema
 from experiments.run.store import RunFolderError
+from planning.grip import GripForce
 
-CONDITION = ["noise", "engine", "variant", "protocol"]
+CONDITION = ["noise", "grip", "support", "engine", "variant", "protocol", "criterion"]
+# The nested success criteria (sim.trial): each a column of the trials table; "strict" is the main one.
+CRITERIA = {"strict": "held", "loose": "held_loose", "in gripper": "held_in_gripper"}
 TOP_K = (1, 5, 10)
+
+
+# A trial's condition: every part but the criterion (each criterion judges the same trial).
+TRIAL_CONDITION = CONDITION[:-1]
+
+
+def part(key: tuple, name: str):
+    """One part of a condition key (a tuple in CONDITION's order), by name."""
+    return key[CONDITION.index(name)]
 
 
 @dataclass(frozen=True)
@@ -111,28 +126,63 @@ def available_predictors(t: RunTables) -> list[Predictor]:
     return out
 
 
-def condition_label(key: tuple) -> str:
-    noise, engine, variant, protocol = key
-    parts = [engine, variant if variant != "default" else "", protocol if protocol != "lift" else "",
-             {"full": "", "pose_only": "pose noise only", "friction_only": "friction noise only",
-              "none": "no noise"}.get(noise, noise)]
-    return " / ".join(p for p in parts if p) or engine
+NOISE_LABELS = {"full": "", "pose_only": "pose noise only", "friction_only": "friction noise only", "none": "no noise"}
 
 
-def main_conditions(trials: pd.DataFrame) -> list[tuple]:
-    """The headline conditions: full noise (or the first there is), default variant, first protocol."""
-    noise = "full" if "full" in set(trials.noise) else sorted(trials.noise.unique())[0]
-    variant = "default" if "default" in set(trials.variant) else sorted(trials.variant.unique())[0]
-    protocol = sorted(trials.protocol.unique())[0]
-    return [(noise, e, variant, protocol) for e in sorted(trials.engine.unique())]
+def condition_label(key: tuple, main_grip: str = "") -> str:
+    """A condition in words: the engine, then whatever differs from the main conditions (the grip is named
+    unless it is ``main_grip``)."""
+    c = dict(zip(CONDITION, key))
+    parts = [c["engine"], c["variant"] if c["variant"] != "default" else "",
+             c["protocol"] if c["protocol"] != "lift" else "", NOISE_LABELS.get(c["noise"], c["noise"]),
+             f"grip {c['grip']}" if c["grip"] != main_grip else "", "on a table" if c["support"] == "table" else "",
+             f"{c['criterion']} criterion" if c["criterion"] != "strict" else ""]
+    return " / ".join(p for p in parts if p) or c["engine"]
+
+
+def _main(values, preferred: str, order=None) -> str:
+    values = set(values)
+    return preferred if preferred in values else sorted(values, key=order)[0]
+
+
+def main_grip(df: pd.DataFrame) -> str:
+    return _main(df.grip, "", GripForce.order)
+
+
+def main_conditions(df: pd.DataFrame) -> list[tuple]:
+    """The headline conditions, one per engine: the full noise model, the main grip, the floating object,
+    the default variant, the first protocol and the strict criterion (or the first there are)."""
+    fixed = {"noise": _main(df.noise, "full"), "grip": main_grip(df), "support": _main(df.support, "none"),
+             "variant": _main(df.variant, "default"), "protocol": _main(df.protocol, ""),
+             "criterion": _main(df.criterion, "strict") if "criterion" in df else "strict"}
+    return [tuple(e if name == "engine" else fixed[name] for name in CONDITION) for e in sorted(df.engine.unique())]
+
+
+def axis_conditions(df: pd.DataFrame, axis: str) -> list[tuple]:
+    """The main conditions with ``axis`` (grip, criterion, noise, support) set to each of its values in turn:
+    the conditions a finding is checked under, one axis at a time."""
+    values = sorted(set(df[axis]), key=GripForce.order if axis == "grip" else None)
+    if axis == "criterion":
+        values = [c for c in CRITERIA if c in values]
+    i = CONDITION.index(axis)
+    return [k[:i] + (v,) + k[i + 1:] for k in main_conditions(df) for v in values]
 
 
 # -- per-grasp tables -------------------------------------------------------------------------------------
 
+def _by_criterion(trials: pd.DataFrame) -> pd.DataFrame:
+    """The trials once per success criterion the table records (a ``criterion`` column; ``held`` is that
+    criterion's verdict); a criterion whose column is all null (trials from before it) is left out."""
+    parts = [trials.assign(criterion=name, held=trials[column].astype(bool))
+             for name, column in CRITERIA.items() if column in trials and trials[column].notna().any()]
+    return pd.concat(parts, ignore_index=True)
+
+
 def grasp_outcomes(t: RunTables, predictors: list[Predictor]) -> pd.DataFrame:
     """Per (condition, object, grasp): trials, held, success rate, P_F, epsilon, each predictor's
-    per-grasp probability (score_<key>) and its per-draw counts against held (tp_/fp_/fn_/tn_<key>)."""
-    d = t.trials.copy()
+    per-grasp probability (score_<key>) and its per-draw counts against held (tp_/fp_/fn_/tn_<key>);
+    every success criterion is a condition of its own."""
+    d = _by_criterion(t.trials)
     cols = {}
     for p in predictors:
         verdict = p.draw(d).fillna(False).to_numpy(bool)
@@ -144,13 +194,14 @@ def grasp_outcomes(t: RunTables, predictors: list[Predictor]) -> pd.DataFrame:
     agg |= {c: (c, "sum") for c in cols}
     g = d.groupby(CONDITION + ["object", "grasp_id"], sort=True).agg(**agg).reset_index()
     g["success"] = g.held / g.trials
-    scores = t.predictions[["object", "grasp_id", "noise"] + [p.grasp_column for p in predictors]]
+    key = list(schema.PREDICTIONS.key)
+    scores = t.predictions[key + [p.grasp_column for p in predictors]]
     scores = scores.loc[:, ~scores.columns.duplicated()]
-    g = g.merge(scores, on=["object", "grasp_id", "noise"], how="left", validate="many_to_one")
+    g = g.merge(scores, on=key, how="left", validate="many_to_one")
     for p in predictors:
         g[f"score_{p.key}"] = g[p.grasp_column]
     if "pf" not in g:
-        g = g.merge(t.predictions[["object", "grasp_id", "noise", "pf"]], on=["object", "grasp_id", "noise"])
+        g = g.merge(t.predictions[key + ["pf"]], on=key)
     return g
 
 
@@ -184,13 +235,14 @@ def decomposition(per_grasp: pd.DataFrame, predictors: list[Predictor], reps: in
                   seed: int = 0) -> pd.DataFrame:
     """One row per (predictor, simulated condition): ROC-AUC, Spearman and kappa with 95 % intervals
     from the bootstrap over objects, and the counts behind them."""
+    grip = main_grip(per_grasp)
     boots = _Bootstraps(reps, seed)
     rows = []
     for key, g in per_grasp.groupby(CONDITION, sort=True):
         boot = boots(g)
         for p in predictors:
             est = _estimates(boot, g, p)
-            row = dict(zip(CONDITION, key)) | {"condition": condition_label(key), "predictor": p.key,
+            row = dict(zip(CONDITION, key)) | {"condition": condition_label(key, grip), "predictor": p.key,
                                                "predictor_label": p.label, "objects": g.object.nunique(),
                                                "grasps": len(g), "trials": int(g.trials.sum())}
             for name, e in est.items():
@@ -241,11 +293,12 @@ def condition_effects(per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) 
     score = f"score_{BASELINE}"
     if score not in per_grasp:
         return pd.DataFrame(rows)
-    mains = {(k[1], k[3]): k for k in main_conditions(per_grasp)}
+    mains = {(part(k, "engine"), part(k, "protocol")): k for k in main_conditions(per_grasp)}
     indexed = per_grasp.set_index(CONDITION)
+    grip = main_grip(per_grasp)
     boots = _Bootstraps(reps, seed)
     for key, g in per_grasp.groupby(CONDITION, sort=True):
-        main = mains.get((key[1], key[3]))
+        main = mains.get((part(key, "engine"), part(key, "protocol")))
         if main is None or key == main:
             continue
         both = g.merge(indexed.loc[[main]].reset_index()[["object", "grasp_id", "held", "trials", score]],
@@ -258,21 +311,77 @@ def condition_effects(per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) 
         hm, nm = both.held_main.to_numpy(float), both.trials_main.to_numpy(float)
         d = boot.estimate(lambda x, y, w: weighted_auc(x, h, n - h, w) - weighted_auc(y, hm, nm - hm, w),
                           both[score].to_numpy(float), both[f"{score}_main"].to_numpy(float))
-        rows.append(dict(zip(CONDITION, key)) | {"condition": condition_label(key), "grasps": len(both),
+        rows.append(dict(zip(CONDITION, key)) | {"condition": condition_label(key, grip), "grasps": len(both),
                                                  "delta_auc": d.value, "delta_auc_low": d.low,
                                                  "delta_auc_high": d.high})
+    return pd.DataFrame(rows)
+
+
+# The protocol choices a finding rests on, checked one at a time: grip force, success criterion, support,
+# noise condition.
+AXES = ("grip", "criterion", "support", "noise")
+
+
+def robustness(per_grasp: pd.DataFrame, decomp: pd.DataFrame, reps: int = 1000, seed: int = 0) -> pd.DataFrame:
+    """Does the headline survive a change of protocol? For each engine, its main condition's best predictor
+    (the headline) against the baseline P_F, in the main condition with one axis (AXES) set to each of its
+    values: both ROC-AUCs and their paired difference with a 95 % interval over objects, and whether the
+    interval excludes zero. Axes with one value are left out."""
+    score = f"score_{BASELINE}"
+    if decomp.empty or score not in per_grasp:
+        return pd.DataFrame()
+    grip = main_grip(per_grasp)
+    boots = _Bootstraps(reps, seed)
+    indexed = per_grasp.set_index(CONDITION)
+    scored = decomp.set_index(CONDITION)
+    rows = []
+    for main in main_conditions(per_grasp):
+        if main not in scored.index:
+            continue
+        best = scored.loc[[main]].reset_index()
+        best = best[np.isfinite(best.auc) & (best.predictor != BASELINE)]
+        if best.empty:
+            continue
+        headline = best.loc[best.auc.idxmax()]
+        for axis in AXES:
+            if per_grasp[axis].nunique() < 2:
+                continue
+            i = CONDITION.index(axis)
+            for value in [k[i] for k in axis_conditions(per_grasp, axis) if part(k, "engine") == part(main, "engine")]:
+                key = main[:i] + (value,) + main[i + 1:]
+                if key not in indexed.index:
+                    continue
+                g = indexed.loc[[key]].reset_index()
+                a, b = g[f"score_{headline.predictor}"].to_numpy(float), g[score].to_numpy(float)
+                ok = np.isfinite(a) & np.isfinite(b)
+                sub = g[ok]
+                if sub.empty:
+                    continue
+                h, n = sub.held.to_numpy(float), sub.trials.to_numpy(float)
+                boot = boots(sub)
+                auc_a, auc_b = (boot.estimate(weighted_auc, x[ok], h, n - h) for x in (a, b))
+                d = _paired_auc_difference(boot, sub, a[ok], b[ok])
+                rows.append({"axis": axis, "value": value, "engine": part(main, "engine"),
+                             "condition": condition_label(key, grip), "predictor": headline.predictor,
+                             "predictor_label": headline.predictor_label, "held": float(h.sum() / n.sum()),
+                             "auc": auc_a.value, "auc_low": auc_a.low, "auc_high": auc_a.high,
+                             "baseline_auc": auc_b.value, "baseline_auc_low": auc_b.low,
+                             "baseline_auc_high": auc_b.high, "delta_auc": d.value, "delta_auc_low": d.low,
+                             "delta_auc_high": d.high,
+                             "resolved": bool(np.isfinite(d.low) and (d.low > 0 or d.high < 0))})
     return pd.DataFrame(rows)
 
 
 def condition_summary(per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) -> pd.DataFrame:
     """One row per simulated condition: trials, success rate, mean P_F (each with an interval over
     objects), top-k precision of P_F per object."""
+    grip = main_grip(per_grasp)
     boots = _Bootstraps(reps, seed)
     rows = []
     for key, g in per_grasp.groupby(CONDITION, sort=True):
         boot = boots(g)
         success = boot.estimate(lambda h, n, w: (w @ h) / (w @ n), g.held.to_numpy(float), g.trials.to_numpy(float))
-        row = dict(zip(CONDITION, key)) | {"condition": condition_label(key), "objects": g.object.nunique(),
+        row = dict(zip(CONDITION, key)) | {"condition": condition_label(key, grip), "objects": g.object.nunique(),
                                            "grasps": len(g), "trials": int(g.trials.sum()),
                                            "success_rate": success.value, "success_rate_low": success.low,
                                            "success_rate_high": success.high, "mean_pf": float(g.pf.mean())}
@@ -317,7 +426,7 @@ def outcome_bins(trials: pd.DataFrame, bins: int = 5) -> pd.DataFrame:
     """Fractions of each outcome per P_F bin, per condition (trials counted in each bin)."""
     edges = np.linspace(0.0, 1.0, bins + 1)
     d = trials.assign(bin=pd.cut(trials.pf, edges, include_lowest=True).astype(str))
-    counts = d.groupby(CONDITION + ["bin"], observed=True).outcome.value_counts().unstack(fill_value=0)
+    counts = d.groupby(TRIAL_CONDITION + ["bin"], observed=True).outcome.value_counts().unstack(fill_value=0)
     total = counts.sum(axis=1)
     out = counts.div(total, axis=0).reset_index()
     out["trials"] = total.to_numpy()
@@ -325,9 +434,10 @@ def outcome_bins(trials: pd.DataFrame, bins: int = 5) -> pd.DataFrame:
 
 
 def engine_agreement(trials: pd.DataFrame) -> pd.DataFrame:
-    """PyBullet against MuJoCo on the same (object, grasp, noise, draw) per variant and protocol:
+    """PyBullet against MuJoCo on the same (object, grasp, label condition, draw) per variant and protocol:
     on all draws, and on the draws that started clear of the object in both engines."""
-    index = ["noise", "variant", "protocol", "object", "grasp_id", "draw"]
+    shared = ["noise", "grip", "support", "variant", "protocol"]
+    index = shared + ["object", "grasp_id", "draw"]
     held = trials.pivot_table(index=index, columns="engine", values="held", aggfunc="first")
     clear = trials.assign(clear=trials.outcome != "start_in_collision").pivot_table(
         index=index, columns="engine", values="clear", aggfunc="first")
@@ -337,11 +447,11 @@ def engine_agreement(trials: pd.DataFrame) -> pd.DataFrame:
         for b in engines[i + 1:]:
             pair = held[[a, b]].dropna()
             both_clear = clear[[a, b]].reindex(pair.index).fillna(False).all(axis=1)
-            for (noise, variant, protocol), sub in pair.groupby(level=["noise", "variant", "protocol"]):
+            for key, sub in pair.groupby(level=shared):
                 for subset, mask in (("all draws", np.ones(len(sub), bool)),
                                      ("clear start in both", both_clear.loc[sub.index].to_numpy(bool))):
                     x, y = sub[a].to_numpy(bool)[mask], sub[b].to_numpy(bool)[mask]
-                    rows.append({"noise": noise, "variant": variant, "protocol": protocol, "draws": subset,
+                    rows.append(dict(zip(shared, key)) | {"draws": subset,
                                  "n": int(mask.sum()), "agreement": float((x == y).mean()) if len(x) else np.nan,
                                  "kappa": cohen_kappa(x, y), f"held in {a} only": int((x & ~y).sum()),
                                  f"held in {b} only": int((~x & y).sum()), "held in both": int((x & y).sum()),
@@ -350,17 +460,18 @@ def engine_agreement(trials: pd.DataFrame) -> pd.DataFrame:
 
 
 def variant_spread(per_grasp: pd.DataFrame) -> pd.DataFrame:
-    """Per engine, protocol and noise: success per variant, and how far each grasp's success rate
+    """Per condition but the variant: success per variant, and how far each grasp's success rate
     moves across variants (mean over grasps of the per-grasp standard deviation)."""
     rows = []
-    for (noise, engine, protocol), d in per_grasp.groupby(["noise", "engine", "protocol"], sort=True):
+    others = [c for c in CONDITION if c != "variant"]
+    for key, d in per_grasp.groupby(others, sort=True):
         if d.variant.nunique() < 2:
             continue
         per = d.pivot_table(index=["object", "grasp_id"], columns="variant", values="success")
         spread = float(per.std(axis=1, ddof=0).mean())
         base = per["default"] if "default" in per else per.iloc[:, 0]
         for variant in per.columns:
-            rows.append({"noise": noise, "engine": engine, "protocol": protocol, "variant": variant,
+            rows.append(dict(zip(others, key)) | {"variant": variant,
                          "success_rate": float(per[variant].mean()),
                          "spearman_vs_default": spearman(base.to_numpy(), per[variant].to_numpy()),
                          "mean_grasp_spread": spread})
@@ -400,7 +511,7 @@ def budget_table(t: RunTables, per_grasp: pd.DataFrame, reps: int = 1000, seed: 
                 continue
             boot = ObjectBootstrap(per_object.index.to_numpy(), reps, seed)
             e = boot.estimate(lambda x, w: (w @ x) / w.sum(axis=1), per_object.success.to_numpy(float))
-            rows.append({"policy": policy, "budget": int(budget), "engine": key[1], "objects": len(per_object),
+            rows.append({"policy": policy, "budget": int(budget), "engine": part(key, "engine"), "objects": len(per_object),
                          "trials": int(sub.trial.nunique()), "success": e.value, "success_low": e.low,
                          "success_high": e.high, "npf": float(per_object.npf.mean())})
     return pd.DataFrame(rows)
@@ -410,9 +521,8 @@ def surprising_draws(trials: pd.DataFrame, n: int) -> pd.DataFrame:
     """Up to n trials where P_F was most wrong, at most one per grasp (distinct grasps): held with
     the lowest P_F, dropped with the highest, in the main conditions. Only held and dropped
     outcomes qualify (a miss or a blow-up is not a surprise about P_F)."""
-    main = {k[1]: k for k in main_conditions(trials)}
-    keep = np.array([main.get(e) == (nz, e, v, p) for nz, e, v, p in
-                     zip(trials.noise, trials.engine, trials.variant, trials.protocol)], dtype=bool)
+    mains = {k[:-1] for k in main_conditions(trials)}
+    keep = np.array([k in mains for k in zip(*(trials[c] for c in TRIAL_CONDITION))], dtype=bool)
     d = trials[keep & trials.outcome.isin(["held", "dropped"]).to_numpy()].copy()
     d["surprise"] = np.where(d.held, 1.0 - d.pf, d.pf)
     d = d.sort_values(["surprise", "object", "grasp_id", "draw", "engine"], ascending=[False, True, True, True, True])
@@ -442,7 +552,7 @@ def real_agreement(t: RunTables, per_grasp: pd.DataFrame, predictors: list[Predi
     judges = []
     for key in main_conditions(t.trials):
         g = per_grasp.set_index(CONDITION).loc[[key]].reset_index().merge(real, on=["object", "grasp_id"])
-        judges.append((f"{key[1]} (simulated success rate)", g, g.success.to_numpy(float)))
+        judges.append((f"{part(key, 'engine')} (simulated success rate)", g, g.success.to_numpy(float)))
         if len(judges) == 1:
             judges += [(p.label, g, g[f"score_{p.key}"].to_numpy(float)) for p in predictors]
     rows = []
@@ -473,7 +583,8 @@ def real_per_grasp(t: RunTables, per_grasp: pd.DataFrame) -> pd.DataFrame:
     out = real.assign(real_success=real.real_successes / real.real_trials).drop(columns="real_successes")
     for key in main_conditions(t.trials):
         g = per_grasp.set_index(CONDITION).loc[[key]].reset_index()[["object", "grasp_id", "success", "pf"]]
-        out = out.merge(g.rename(columns={"success": f"{key[1]} success"}), on=["object", "grasp_id"], how="left",
+        out = out.merge(g.rename(columns={"success": f"{part(key, 'engine')} success"}), on=["object", "grasp_id"],
+                        how="left",
                         suffixes=("", "_dup")).drop(columns=["pf_dup"], errors="ignore")
     return out
 
@@ -502,6 +613,7 @@ class Analysis:
     condition_deltas: pd.DataFrame
     real: pd.DataFrame
     real_grasps: pd.DataFrame
+    robustness: pd.DataFrame
 
     def csv_tables(self) -> dict[str, pd.DataFrame]:
         """The tables written beside the page, by file name (without .csv)."""
@@ -509,12 +621,14 @@ class Analysis:
                 "contact_variants": self.spread, "per_object": self.objects, "calibration": self.calibration,
                 "outcomes_by_pf": self.bins, "surprising": self.surprising, "per_grasp": self.per_grasp,
                 "budgets": self.budgets, "element_effects": self.effects, "condition_effects": self.condition_deltas,
-                "real_agreement": self.real, "real_grasps": self.real_grasps}
+                "real_agreement": self.real, "real_grasps": self.real_grasps, "robustness": self.robustness}
 
     def in_main_conditions(self, df: pd.DataFrame) -> pd.DataFrame:
-        """The rows of a table keyed by CONDITION that belong to the main conditions."""
-        indexed = df.set_index(CONDITION)
-        return indexed.loc[[k for k in self.mains if k in set(indexed.index)]].reset_index()
+        """The rows of a table keyed by CONDITION (or, for trials, TRIAL_CONDITION) in the main conditions."""
+        keys = CONDITION if "criterion" in df else TRIAL_CONDITION
+        mains = [k if keys is CONDITION else k[:-1] for k in self.mains]
+        indexed = df.set_index(keys)
+        return indexed.loc[[k for k in mains if k in set(indexed.index)]].reset_index()
 
 
 def analyse(t: RunTables, reps: int = 1000) -> Analysis:
@@ -523,13 +637,14 @@ def analyse(t: RunTables, reps: int = 1000) -> Analysis:
     per_grasp = grasp_outcomes(t, predictors)
     mains = main_conditions(t.trials)
     main_grasps = per_grasp.set_index(CONDITION).loc[mains].reset_index()
-    main_trials = t.trials.set_index(CONDITION).loc[mains].reset_index()
+    main_trials = t.trials.set_index(TRIAL_CONDITION).loc[[k[:-1] for k in mains]].reset_index()
+    decomp = decomposition(per_grasp, predictors, reps)
     return Analysis(
         tables=t, predictors=predictors, per_grasp=per_grasp,
-        decomposition=decomposition(per_grasp, predictors, reps), summary=condition_summary(per_grasp, reps),
+        decomposition=decomp, summary=condition_summary(per_grasp, reps),
         agreement=engine_agreement(t.trials), spread=variant_spread(per_grasp), objects=per_object(per_grasp),
         mains=mains, main_grasps=main_grasps, calibration=calibration_table(main_grasps, reps=reps),
         bins=outcome_bins(main_trials), surprising=surprising_draws(t.trials, 12),
         budgets=budget_table(t, per_grasp, reps), effects=element_effects(per_grasp, predictors, reps),
         condition_deltas=condition_effects(per_grasp, reps), real=real_agreement(t, per_grasp, predictors, reps),
-        real_grasps=real_per_grasp(t, per_grasp))
+        real_grasps=real_per_grasp(t, per_grasp), robustness=robustness(per_grasp, decomp, reps))

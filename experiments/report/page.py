@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 
 from experiments.report import plots
-from experiments.report.analysis import CONDITION, Analysis, analyse, condition_label, load_tables
-from experiments.report.prose import budget_conclusion, conclusion
+from experiments.report.analysis import CONDITION, NOISE_LABELS, Analysis, analyse, load_tables, part
+from experiments.report.prose import budget_conclusion, conclusion, robustness_paragraphs
 from experiments.run.store import atomic_write_text
 
 LABELS = {"success_rate": "simulated success", "success_rate_low": "low", "success_rate_high": "high",
@@ -63,23 +63,59 @@ def effects_html(effects: pd.DataFrame, mains: list[tuple]) -> str:
     return f'<table class="t d"><tr><th>element</th>{head}</tr>{"".join(body)}</table>'
 
 
+ROW_GROUP = ["noise", "grip", "support", "criterion"]
+
+
+def _group_label(values: tuple) -> str:
+    """A row group of the condition tables in words: its noise, grip, support and criterion."""
+    c = dict(zip(ROW_GROUP, values))
+    parts = [NOISE_LABELS.get(c["noise"], c["noise"]) or "full noise", f"grip {c['grip']}",
+             "on a table" if c["support"] == "table" else "", f"{c['criterion']} criterion"]
+    return ", ".join(p for p in parts if p)
+
+
 def decomposition_html(decomp: pd.DataFrame, metric: str) -> str:
-    """One table per metric: rows = (noise condition, predictor), columns = engine x variant x protocol."""
+    """One table per metric: rows = (noise, grip, support, criterion; predictor), columns = engine x
+    variant x protocol."""
     if decomp.empty:
         return "<p>none</p>"
     cols = list(dict.fromkeys(zip(decomp.engine, decomp.variant, decomp.protocol)))
     head = "".join(f"<th>{html.escape(' / '.join(x for x in (e, v if v != 'default' else '', p if p != 'lift' else '') if x))}</th>"
                    for e, v, p in cols)
     body = []
-    for noise, n_rows in decomp.groupby("noise", sort=False):
-        body.append(f'<tr class="group"><td colspan="{len(cols) + 1}">{html.escape(condition_label((noise, "", "default", "lift")) or "full noise")}'
-                    f"</td></tr>")
+    for group, n_rows in decomp.groupby(ROW_GROUP, sort=False):
+        body.append(f'<tr class="group"><td colspan="{len(cols) + 1}">{html.escape(_group_label(group))}</td></tr>')
         for label, p_rows in n_rows.groupby("predictor_label", sort=False):
             cells = []
             for e, v, p in cols:
                 m = p_rows[(p_rows.engine == e) & (p_rows.variant == v) & (p_rows.protocol == p)]
                 cells.append(f"<td>{_cell(m.iloc[0], metric) if len(m) else ''}</td>")
             body.append(f"<tr><th class='row'>{html.escape(label)}</th>{''.join(cells)}</tr>")
+    return f'<table class="t d"><tr><th></th>{head}</tr>{"".join(body)}</table>'
+
+
+def robustness_html(robust: pd.DataFrame) -> str:
+    """The headline against P_F under each value of each protocol axis: rows = axis value, columns = engine."""
+    if robust.empty:
+        return "<p>one protocol only: nothing to vary</p>"
+    engines = sorted(robust.engine.unique())
+    head = "".join(f"<th>{html.escape(e)}</th>" for e in engines)
+    body = []
+    for axis, rows in robust.groupby("axis", sort=False):
+        body.append(f'<tr class="group"><td colspan="{len(engines) + 1}">{html.escape(axis)}</td></tr>')
+        for value, r in rows.groupby("value", sort=False):
+            cells = []
+            for e in engines:
+                m = r[r.engine == e]
+                if m.empty:
+                    cells.append("<td></td>")
+                    continue
+                x = m.iloc[0]
+                mark = "" if x.resolved else " (not resolved)"
+                cells.append(f"<td>{x.delta_auc:+.2f}{html.escape(mark)}<br><small>{x.delta_auc_low:+.2f} to "
+                             f"{x.delta_auc_high:+.2f}; {html.escape(x.predictor_label)} {x.auc:.2f}, P_F "
+                             f"{x.baseline_auc:.2f}; held {x.held:.2f}</small></td>")
+            body.append(f"<tr><th class='row'>{html.escape(str(value))}</th>{''.join(cells)}</tr>")
     return f'<table class="t d"><tr><th></th>{head}</tr>{"".join(body)}</table>'
 
 
@@ -111,7 +147,7 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
     out.mkdir(exist_ok=True)
     a = analyse(load_tables(run), reps)
     paragraphs = (conclusion(a.decomposition, a.agreement, a.summary, a.effects, a.condition_deltas)
-                  + budget_conclusion(a.budgets))
+                  + robustness_paragraphs(a.robustness) + budget_conclusion(a.budgets))
     for name, df in a.csv_tables().items():
         atomic_write_text(out / f"{name}.csv", df.to_csv(index=False))
     atomic_write_text(out / "conclusion.txt", "\n\n".join(paragraphs) + "\n")
@@ -143,7 +179,7 @@ def draw_figures(a: Analysis, out: Path, slip_bound: float | None, rotation_boun
 def headline_html(a: Analysis) -> str:
     """The main conditions' table: a row per predictor, ROC-AUC, Spearman and kappa per engine."""
     headline = a.in_main_conditions(a.decomposition) if len(a.decomposition) else a.decomposition
-    engines = [k[1] for k in a.mains]
+    engines = [part(k, "engine") for k in a.mains]
     rows = "".join(
         f"<tr><th class='row'>{html.escape(r.predictor_label)}</th>"
         + "".join(f"<td>{_cell(h.iloc[0], m) if len(h) else ''}</td>" for m in ("auc", "spearman", "kappa")
@@ -209,6 +245,8 @@ Intervals are 95 % bootstraps over objects (and grasps inside them). Every numbe
 this page.</p>
 {real}
 <h2>Main conditions: every predictor</h2>{headline_html(a)}
+<h2>Does the headline survive the protocol? The best predictor against P_F under each grip force, success
+criterion, support and noise condition</h2>{robustness_html(a.robustness)}
 <h2>The gap, decomposed: what each modelling element changes in the ROC-AUC</h2>{effects_html(a.effects, a.mains)}
 <h2>ROC-AUC of each predictor for a per-trial hold, every condition</h2>{decomposition_html(a.decomposition, "auc")}
 {img("predictors")}

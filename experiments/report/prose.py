@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from experiments.report.analysis import BASELINE, CONDITION, main_conditions
+from experiments.report.analysis import BASELINE, CONDITION, main_conditions, part
 
 def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
     v, lo, hi = e_row[metric], e_row[f"{metric}_low"], e_row[f"{metric}_high"]
@@ -35,7 +35,7 @@ def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFr
         best = sub.loc[sub.auc.idxmax()]
         base = sub[sub.predictor == BASELINE]
         s = summary.set_index(CONDITION).loc[key]
-        text = (f"In {key[1]} ({int(s.trials)} trials on {int(s.objects)} objects, simulated success "
+        text = (f"In {part(key, 'engine')} ({int(s.trials)} trials on {int(s.objects)} objects, simulated success "
                 f"{s.success_rate:.2f}), the best predictor of a hold is {best.predictor_label} "
                 f"(ROC-AUC {_fmt(best)}, per-grasp Spearman {_fmt(best, 'spearman')}, kappa {_fmt(best, 'kappa')})")
         if len(base) and best.predictor != BASELINE:
@@ -49,8 +49,8 @@ def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFr
         paras.append(" ".join(first))
     paras += _effects_paragraphs(effects, condition_deltas, decomp, mains)
     if not agreement.empty:
-        main = agreement[(agreement.noise == mains[0][0]) & (agreement.variant == mains[0][2])
-                         & (agreement.protocol == mains[0][3])].set_index("draws")
+        shared = ("noise", "grip", "support", "variant", "protocol")
+        main = agreement[np.logical_and.reduce([agreement[c] == part(mains[0], c) for c in shared])].set_index("draws")
         if {"all draws", "clear start in both"} <= set(main.index):
             a, c = main.loc["all draws"], main.loc["clear start in both"]
             paras.append(f"The engines agree on {a.agreement:.1%} of all draws (kappa {a.kappa:.2f}) and on "
@@ -113,4 +113,28 @@ def budget_conclusion(budgets: pd.DataFrame) -> list[str]:
             parts.append(f"{policy} {first.success:.2f} after {first.budget} and {last.success:.2f} "
                          f"[{last.success_low:.2f}, {last.success_high:.2f}] after {last.budget} iterations")
         paras.append(f"The grasp each planner returns, held in {engine}: " + "; ".join(parts) + ".")
+    return paras
+
+
+AXIS_NAMES = {"grip": "grip force", "criterion": "success criterion", "support": "support", "noise": "noise condition"}
+
+
+def robustness_paragraphs(robust: pd.DataFrame) -> list[str]:
+    """Per protocol axis, whether the headline (each engine's best predictor beating P_F) survives each of
+    its values: the paired difference at each, and where its interval holds zero."""
+    if robust.empty:
+        return []
+    paras = []
+    for axis, rows in robust.groupby("axis", sort=False):
+        parts = []
+        for engine, r in rows.groupby("engine", sort=True):
+            held = [f"{x.value} {_delta(x)} (held {x.held:.2f}; P_F {x.baseline_auc:.2f}, {x.predictor_label} "
+                    f"{x.auc:.2f})" for x in r.itertuples()]
+            fails = [x.value for x in r.itertuples() if not x.resolved]
+            verdict = ("it holds at every one" if not fails else
+                       f"it is not resolved at {', '.join(map(str, fails))}" if len(fails) < len(r) else
+                       "it is resolved at none")
+            parts.append(f"in {engine}, {r.predictor_label.iloc[0]} against P_F: " + "; ".join(held) + f": {verdict}")
+        paras.append(f"The headline under each {AXIS_NAMES.get(axis, axis)} (ROC-AUC difference with a paired 95 % "
+                     "interval over objects): " + ". ".join(parts) + ".")
     return paras

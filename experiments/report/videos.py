@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from experiments.pipeline.label import LabelConfig, grasps_from_table, labelled_objects, world_from_table
@@ -80,7 +81,8 @@ class ObjectReplay:
 
 
 def video_name(row) -> str:
-    return f"{row.object}_g{row.grasp_id}_d{row.draw}_{row.engine}_{row.variant}_{row.protocol}.mp4"
+    return (f"{row.object}_g{row.grasp_id}_d{row.draw}_{row.noise}_{row.grip}_{row.support}_{row.engine}_"
+            f"{row.variant}_{row.protocol}.mp4")
 
 
 def _condition(run: Path, engine: str, variant: str, protocol: str) -> SimConfig:
@@ -110,12 +112,16 @@ def _grasp_rows(run: Path, name: str) -> pd.DataFrame:
     return grasps[grasps.object == name].sort_values("grasp_id")
 
 
-def _header(run: Path, row: pd.Series, draw: int | None, friction: float, noise: str) -> list[str]:
+def _in_condition(table: pd.DataFrame, condition: tuple[str, str, str]) -> pd.Series:
+    return np.logical_and.reduce([table[k] == v for k, v in zip(schema.LABEL_KEY, condition)])
+
+
+def _header(run: Path, row: pd.Series, draw: int | None, friction: float, condition: tuple[str, str, str]) -> list[str]:
     """The frames' top lines: what is filmed; the grasp's predictors; this draw's friction and analytic label."""
     values = dict(row)
     predictions = schema.read(run, schema.PREDICTIONS, required=False)
     match = predictions[(predictions.object == row.object) & (predictions.grasp_id == row.grasp_id)
-                        & (predictions.noise == noise)]
+                        & _in_condition(predictions, condition)]
     if len(match):
         values |= {k: v for k, v in match.iloc[0].items() if k not in values or pd.isna(values[k])}
     what = f"{row.object}  |  grasp {int(row.grasp_id)}  |  " + (
@@ -126,7 +132,7 @@ def _header(run: Path, row: pd.Series, draw: int | None, friction: float, noise:
     if draw is not None:
         draws = schema.read(run, schema.DRAWS, required=False)
         d = draws[(draws.object == row.object) & (draws.grasp_id == row.grasp_id) & (draws.draw == draw)
-                  & (draws.noise == noise)]
+                  & _in_condition(draws, condition)]
         if len(d):
             closure = d.iloc[0].closure
             clear = d.iloc[0].gripper_clear
@@ -136,9 +142,13 @@ def _header(run: Path, row: pd.Series, draw: int | None, friction: float, noise:
 
 
 def _film(run: Path, name: str, grasp_id: int, draw: int | None, engine: str, settings: SimConfig | None,
-          cache_dir: str | Path, video: VideoConfig, noise: str = "full") -> Film:
+          cache_dir: str | Path, video: VideoConfig, condition: tuple[str, str, str] | None = None) -> Film:
     """Film one trial of the run (see replay)."""
     label, _ = label_of_run(run)
+    condition = condition or label.main_condition
+    if condition not in label.conditions:
+        raise RunFolderError(f"{run}: labelled under {label.conditions}, not under {condition}")
+    noise, grip, _ = condition
     rows = _grasp_rows(run, name)
     match = rows[rows.grasp_id == grasp_id]
     if match.empty:
@@ -154,31 +164,32 @@ def _film(run: Path, name: str, grasp_id: int, draw: int | None, engine: str, se
     obj = load_prepared(run / "objects" / name / "prepared")
     assets = collision_assets(obj, cache_dir, settings.decomposition)
     friction = float(d.friction[0, 0])
-    header = _header(run, match.iloc[0], draw, friction, noise)
+    header = _header(run, match.iloc[0], draw, friction, condition)
     world = world_from_table(match)
     object_pose, offset = in_world(grasp, d.object_pose[0, 0], d.gripper_offset[0, 0],
                                    None if world is None else world[0])
-    with open_session(engine, obj, assets, settings, visual=True, grip=label.grip,
+    with open_session(engine, obj, assets, settings, visual=True, grip=label.grip(grip),
                       friction_mean=label.noise.friction_mean) as session:
         return film_trial(session, grasp, object_pose, offset, friction, video, header)
 
 
 def replay(run: str | Path, name: str, grasp_id: int, draw: int | None, engine: str, out: str | Path,
            settings: SimConfig | None = None, cache_dir: str | Path = DEFAULT_CACHE_DIR,
-           video: VideoConfig = VIDEO, noise: str = "full") -> Replay:
+           video: VideoConfig = VIDEO, condition: tuple[str, str, str] | None = None) -> Replay:
     """Render one trial of a run to an mp4: grasp ``grasp_id`` of object ``name`` under label draw
-    ``draw`` of noise condition ``noise`` (None: the nominal pose and the mean friction). settings: the
+    ``draw`` (None: the nominal pose and the mean friction) of a label condition (noise, grip, support;
+    None: the run's main one). settings: the
     simulator's settings (default: the run's default condition for ``engine``). Raises RunFolderError for
     an object, grasp or condition the run does not have, GripperError for a gripper of another width."""
     run = Path(run)
-    film = _film(run, name, grasp_id, draw, engine, settings, cache_dir, video, noise)
+    film = _film(run, name, grasp_id, draw, engine, settings, cache_dir, video, condition)
     write_mp4(film.frames, out, video.fps)
     return Replay(Path(out), film.outcome.outcome, film.outcome.slip, film.outcome.phase, len(film.frames))
 
 
 def render_trials(run: str | Path, picks: pd.DataFrame, out: str | Path, cache_dir: str | Path = DEFAULT_CACHE_DIR,
                   video: VideoConfig = VIDEO) -> list[Replay]:
-    """Render each picked row (object, grasp_id, draw, engine, variant, protocol; noise if present) of the run's
+    """Render each picked row (object, grasp_id, draw, engine, variant, protocol and label condition) of the run's
     trials table into folder ``out``, in row order. Existing videos are kept (names are deterministic), so
     a rerun renders only what is missing; their outcome is then the table's."""
     run, out = Path(run), Path(out)
@@ -191,7 +202,7 @@ def render_trials(run: str | Path, picks: pd.DataFrame, out: str | Path, cache_d
             continue
         settings = _condition(run, row.engine, row.variant, row.protocol)
         rendered.append(replay(run, row.object, int(row.grasp_id), int(row.draw), row.engine, path, settings,
-                               cache_dir, video, getattr(row, "noise", "full")))
+                               cache_dir, video, tuple(getattr(row, k) for k in schema.LABEL_KEY)))
     return rendered
 
 

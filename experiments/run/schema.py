@@ -115,6 +115,14 @@ GRASP_ID = Column("grasp_id", "int64", doc="0..K-1; with the run seed and the ob
 DRAW = Column("draw", "int64", doc="draw index i: draw i of a grasp is a pure function of (seed, object, grasp_id, i)")
 NOISE = Column("noise", "string", doc='noise condition of the draws: "full" (the configured noise model), "pose_only", '
                                       '"friction_only" or "none"; all from the same random numbers')
+GRIP = Column("grip", "string", doc='grip condition: how hard each finger squeezes, "1.5x" (that multiple of the '
+                                    'holding force m g / (2 mu_mean), capped at the rated force), "rated" (the '
+                                    'gripper\'s rated force) or "20N"; the same draws under every grip')
+SUPPORT = Column("support", "string", doc='what holds the object before the grasp: "none" (floating, Dex-Net 1.0) '
+                                          'or "table" (resting in its stable pose, gravity on throughout)')
+# A label condition: the draws' noise, the grip force and the support; every table keyed by draws has all three.
+LABEL_CONDITION = (NOISE, GRIP, SUPPORT)
+LABEL_KEY = ("noise", "grip", "support")
 CONDITION = (Column("engine", "string", doc='"mujoco" or "pybullet"'),
              Column("variant", "string", doc='contact-settings variant ("default" or a configured name)'),
              Column("protocol", "string", doc='"lift", "shake" or "pull"'))
@@ -194,9 +202,9 @@ DRAW_PREDICTORS = (
                                      "(unitless; NaN: not evaluated)"),
 )
 
-DRAWS = TableSpec("draws", "one per (grasp, noise condition, label draw): the analytic label of every draw",
-                  ("object", "grasp_id", "noise", "draw"), (
-    OBJECT, GRASP_ID, NOISE, DRAW,
+DRAWS = TableSpec("draws", "one per (grasp, label condition, label draw): the analytic label of every draw",
+                  ("object", "grasp_id", *LABEL_KEY, "draw"), (
+    OBJECT, GRASP_ID, *LABEL_CONDITION, DRAW,
     Column("friction", "float64", doc="the draw's friction coefficient"),
     Column("contact", "string", doc='jaw closing under the draw: "ok", "missed", "start_inside"'),
     Column("closure", "bool", doc="analytic force closure under the draw, the paper's soft finger (P_F's draws)"),
@@ -217,9 +225,9 @@ GRASP_PREDICTORS = tuple(Column(f"pf_{name}", "float64", doc=f"fraction of the d
     Column("epsilon_robust", "float64", doc="mean bounded-torsion Ferrari-Canny epsilon over the draws (0 without "
                                             "closure; unitless)"),)
 
-PREDICTIONS = TableSpec("predictions", "one per (grasp, noise condition): every analytic predictor over the N label "
-                                       "draws", ("object", "grasp_id", "noise"), (
-    OBJECT, GRASP_ID, NOISE,
+PREDICTIONS = TableSpec("predictions", "one per (grasp, label condition): every analytic predictor over the N label "
+                                       "draws", ("object", "grasp_id", *LABEL_KEY), (
+    OBJECT, GRASP_ID, *LABEL_CONDITION,
     Column("n_draws", "int64", doc="label draws (N)"),
     Column("pf", "float64", doc="P_F: fraction of the draws in force closure (the paper's soft finger)"),
     Column("pf_ci_low", "float64", doc="Wilson score interval of P_F"),
@@ -285,7 +293,7 @@ ASSETS = TableSpec("assets", "one per (object, decomposition settings): the coll
 ))
 
 TRIAL_COLUMNS = (
-    OBJECT, GRASP_ID, NOISE, DRAW, *CONDITION,
+    OBJECT, GRASP_ID, *LABEL_CONDITION, DRAW, *CONDITION,
     Column("outcome", "string", doc='"held", "dropped", "missed", "start_in_collision" or "unstable" (docs/sim.md)'),
     Column("held", "bool", doc='outcome == "held": the simulated success, the strict criterion (within the slip '
                                'and rotation bounds for the whole load phase)'),
@@ -322,16 +330,16 @@ TRIAL_COLUMNS = (
 # What a simulation worker returns per trial (the rest is joined from the analytic tables).
 SIM_COLUMNS = TRIAL_COLUMNS[:TRIAL_COLUMNS.index(next(c for c in TRIAL_COLUMNS if c.name == "friction"))]
 
-TRIALS = TableSpec("trials", "one per simulated trial (object, grasp, noise condition, draw, engine, variant, "
+TRIALS = TableSpec("trials", "one per simulated trial (object, grasp, label condition, draw, engine, variant, "
                              "protocol), with the analytic label of the same draw",
-                   ("object", "grasp_id", "noise", "draw", "engine", "variant", "protocol"), TRIAL_COLUMNS)
+                   ("object", "grasp_id", *LABEL_KEY, "draw", "engine", "variant", "protocol"), TRIAL_COLUMNS)
 
 SIM_CHUNK = TableSpec("sim", "a simulation task's trials, before the analytic columns are joined",
                       TRIALS.key, SIM_COLUMNS)
 
-GRASP_TRIALS = TableSpec("grasp_trials", "one per (grasp, noise condition, simulated condition) that was simulated",
-                         ("object", "grasp_id", "noise", "engine", "variant", "protocol"), (
-    OBJECT, GRASP_ID, NOISE, *CONDITION,
+GRASP_TRIALS = TableSpec("grasp_trials", "one per (grasp, label condition, simulated condition) that was simulated",
+                         ("object", "grasp_id", *LABEL_KEY, "engine", "variant", "protocol"), (
+    OBJECT, GRASP_ID, *LABEL_CONDITION, *CONDITION,
     Column("trials", "int64"),
     Column("held", "int64", doc="trials held (strict)"),
     Column("held_loose", "int64", doc="trials held under the loose criterion"),
@@ -449,8 +457,8 @@ predictor against the real outcomes (accuracy, the confusion counts,
 ROC-AUC, intervals over the real grasps), on the terminal and first in the
 report (`report/real_agreement.csv`, `report/real_grasps.csv`); `--set
 label.KEY=VALUE` sets the label as in any run (the noise measured on the
-robot, the grip force it used: `--set label.grip.mode=absolute --set
-label.grip.force=20`).
+robot, the grip force it used: `--set 'label.grips=[{mode = "absolute",
+force = 20}]'`).
 
 Importing refuses, in one line naming the file and rows: malformed poses
 (shape, NaN, rotations that are not orthonormal right-handed), quaternions
