@@ -52,7 +52,7 @@ class TrialBatch:
     outcome int8 codes (sim.trial.OUTCOMES[code]); stage int8 codes (sim.trial.STAGES[code]);
     slip, slip_max (m) and slip_angle, rotation_max (rad); time_of_loss (s, NaN unless dropped);
     closed_gap (m); sim_time (s); grip_force (N per finger); approach_contact bool;
-    push_distance (m) and push_rotation (rad); start_overlap (m); phase str (object array).
+    push_distance (m) and push_rotation (rad); start_overlap (m); max_penetration (m); phase str (object array).
     """
 
     outcome: np.ndarray
@@ -69,6 +69,7 @@ class TrialBatch:
     push_distance: np.ndarray
     push_rotation: np.ndarray
     start_overlap: np.ndarray
+    max_penetration: np.ndarray
     phase: np.ndarray
 
     @classmethod
@@ -83,7 +84,8 @@ class TrialBatch:
                    approach_contact=grid(lambda o: o.approach_contact, bool),
                    push_distance=grid(lambda o: o.push_distance, float),
                    push_rotation=grid(lambda o: o.push_rotation, float),
-                   start_overlap=grid(lambda o: o.start_overlap, float), phase=grid(lambda o: o.phase, object))
+                   start_overlap=grid(lambda o: o.start_overlap, float),
+                   max_penetration=grid(lambda o: o.max_penetration, float), phase=grid(lambda o: o.phase, object))
 
 
 def session_grip_force(config: SimConfig, spec: GripperSpec, mass: float, friction_mean: float | None) -> float:

@@ -102,6 +102,9 @@ class TrialOutcome:
     start_overlap: the engine's deepest gripper-object overlap at the start (m),
         on its own collision geometry (the convex pieces); start_in_collision
         is decided on the true geometry, so this shows what the decomposition adds.
+    max_penetration: the deepest gripper-object penetration (m) at any control
+        period after the start (approach, close and load), as the engine
+        reports it (EngineState.penetration); 0 for trials that end at the start.
     detail: why, for unstable, missed, start_in_collision and dropped.
     """
 
@@ -120,6 +123,7 @@ class TrialOutcome:
     push_distance: float
     push_rotation: float
     start_overlap: float
+    max_penetration: float = 0.0
     detail: str = ""
 
     @property
@@ -282,12 +286,13 @@ class _Trial:
     slip_max: float = math.nan
     rotation_max: float = math.nan
     closed_gap: float = math.nan
+    max_penetration: float = 0.0
 
     def done(self, outcome: str, phase: str, detail: str = "", time_of_loss: float = math.nan) -> TrialOutcome:
         return TrialOutcome(outcome, self.stage, self.slip, self.slip_angle, self.slip_max, self.rotation_max,
                             time_of_loss, phase, self.closed_gap, self.clock, self.grip_force,
                             self.approach_contact, self.push_distance, self.push_rotation, self.start_overlap,
-                            detail)
+                            self.max_penetration, detail)
 
 
 def pregrasp_pose(gripper_pose: np.ndarray, t: ProtocolConfig) -> np.ndarray:
@@ -332,6 +337,7 @@ def run_trial(engine: Engine, object_pose: np.ndarray, gripper_pose: np.ndarray,
         rec.clock += dt
         nonlocal s
         s = engine.state()
+        rec.max_penetration = max(rec.max_penetration, float(s.penetration))
         if on_tick:
             on_tick(engine, rec.clock, phase, s)
         return _instability(s, t, spec, target)
