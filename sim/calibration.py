@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +31,7 @@ import trimesh
 
 from planning.grasp import Grasp, GraspSet
 from planning.mesh import PrepareConfig, PreparedObject, prepare_mesh
-from planning.quality import holding_force
+from planning.quality import GRAVITY, holding_force
 from planning.sdf import SdfConfig
 from sim.assets import collision_assets
 from sim.config import SimConfig
@@ -236,3 +237,277 @@ def close_trial(engine: str, grip_force: float, config: SimConfig = SimConfig(pr
         with open_session(engine, box, assets, config, friction_mean=0.5) as session:
             return session.run(box_grasp(direction, spec.max_opening), np.eye(4), np.eye(4), 0.5,
                                grip_force=grip_force)
+
+
+# -- The torque test: off-centre loads against the pads' pressure model (planning.limit_surface) ---------------
+#
+# Two pads squeeze a box whose centre of mass sits at lever arm d from the jaw line; with N = k m g / (2 mu)
+# per pad, each pad must carry m g / 2 along gravity and m g d / 2 about its normal. The largest d held is
+# bisected in each engine (the object's geometry is fixed; its centre of mass moves) and compared with the
+# closed form for uniform pressure over the seated patch (planning.limit_surface.largest_offset). The load is
+# static: the lift protocol with no lift (gravity on, the palm still for the hold), so no transient of the
+# lift's acceleration enters the comparison.
+
+# The off-centre box (m): across the pads (x), along its length (the lever arm: world y), its height (world z).
+TORQUE_BOX = (0.050, 0.200, 0.040)
+TORQUE_MASS = 0.4
+# The rated-force rows use a box whose holding force m g / (2 mu) is the gripper's rated force over this.
+RATED_MULTIPLE = 4.0
+# The rolled cylinder: radius, length (m) and sections (a regular polygon whose hull is itself, a vertex on
+# each jaw line), mass (kg).
+CYLINDER = (0.020, 0.060, 24)
+CYLINDER_MASS = 0.3
+# Light cubes squeezed at the rated force (kg), their side 70 % of the pad width.
+LIGHT_MASSES = (0.003, 0.010, 0.030)
+# Bisection resolution of the offset (m).
+OFFSET_RESOLUTION = 2e-4
+TORQUE_CASES = ("box top", "box side", "cylinder roll", "light")
+
+
+@dataclass(frozen=True)
+class TorqueRow:
+    """One engine and case of the torque test (SI units).
+
+    case: "box top" (gravity along the pads' length, the lever across their width), "box side" (gravity
+        across their width, the lever along their length), "cylinder roll" (a cylinder across the jaws, its
+        centre of mass towards one pad: the weight rolls it about its axis), "light" (a light cube at the
+        gripper's rated force, through its centre of mass).
+    multiple: the grip force over the holding force m g / (2 mu) (NaN for "light"); grip_force N per pad;
+    mass: kg; patch: the seated patch (s_y, s_z) m the closed form uses (NaN for the cylinder and "light");
+    reference: the closed form's largest offset (m; planning.limit_surface for the box, the line contacts'
+        radius (k - 1) for the cylinder; NaN for "light"); offset: the largest held, bisected to
+        OFFSET_RESOLUTION (NaN if not held through the centre of mass); ratio: offset / reference;
+    max_penetration: the deepest gripper-object penetration of the row's held trials (m; "light": its one trial);
+    outcome, closed_gap (m), width (m): "light" only, the trial's outcome, pad gap and the cube's side;
+    pass_through: "light" only, the pads closed past half the cube;
+    trials: run for this row; rated: the grip force is the gripper's rated force; detail: why a value is
+        missing or at the search's end.
+    """
+
+    engine: str
+    case: str
+    multiple: float
+    grip_force: float
+    mass: float
+    patch: tuple[float, float]
+    reference: float
+    offset: float
+    ratio: float
+    max_penetration: float
+    trials: int
+    rated: bool = False
+    outcome: str = ""
+    closed_gap: float = math.nan
+    width: float = math.nan
+    pass_through: bool = False
+    detail: str = ""
+
+
+def static_hold(config: SimConfig) -> SimConfig:
+    """``config`` with the lift protocol and no lift: gravity comes on and the palm stays put for the hold."""
+    return dataclasses.replace(config, protocol="lift", timing=dataclasses.replace(config.timing, lift_height=0.0))
+
+
+def _axes_pose(obj: PreparedObject, world_extents: tuple[float, float, float],
+               centre: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> np.ndarray:
+    """The object pose (4, 4) that lays its principal axes along world x, y, z with the given (distinct) extents
+    there, its frame's origin at ``centre``."""
+    rot = np.zeros((3, 3))
+    for row, extent in enumerate(world_extents):
+        i = int(np.argmin(np.abs(obj.extents - extent)))
+        if abs(obj.extents[i] - extent) > 1e-6:
+            raise ValueError(f"object extents {obj.extents} have no side of {extent} m")
+        rot[row, i] = 1.0
+    if np.linalg.det(rot) < 0:
+        rot[0] = -rot[0]
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = rot, centre
+    return pose
+
+
+def _cylinder_pose(obj: PreparedObject, sections: int) -> np.ndarray:
+    """The pose (4, 4) that lays the cylinder's axis (its distinct extent) along world y with a vertex of its
+    polygon on world +x (and so, with an even number of sections, on -x: both jaw lines)."""
+    axis = int(np.argmax(np.abs(obj.extents - np.median(obj.extents))))
+    a, b = [i for i in range(3) if i != axis]
+    v = np.asarray(obj.mesh.vertices)
+    phase = float(np.arctan2(v[:, b], v[:, a])[np.argmax(np.hypot(v[:, a], v[:, b]))])
+    ca, cb = np.cos(phase), np.sin(phase)
+    u = np.zeros(3)
+    u[a], u[b] = ca, cb                                    # the vertex direction -> world x
+    w = np.zeros(3)
+    w[axis] = 1.0                                          # the axis -> world y
+    rot = np.stack([u, w, np.cross(u, w)])                 # rows: object vectors that go to world x, y, z
+    pose = np.eye(4)
+    pose[:3, :3] = rot
+    return pose
+
+
+class _Shifted:
+    """Copies of one object with its centre of mass moved (its geometry, pieces and inertia unchanged), each
+    with a URDF of its own in ``folder`` beside links to the pieces (the MJCF body takes the mass properties
+    from the object)."""
+
+    def __init__(self, obj: PreparedObject, assets, folder: Path):
+        self.obj, self.assets, self.folder = obj, assets, Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for path in assets.piece_paths:
+            link = self.folder / path.name
+            if not link.exists():
+                try:
+                    link.symlink_to(path.resolve())
+                except OSError:
+                    shutil.copyfile(path, link)
+        self._count = 0
+
+    def at(self, com: np.ndarray, mass: float):
+        """(object, assets) of ``mass`` kg with the centre of mass at ``com`` (3,) in the object frame (m)."""
+        from sim.assets import object_urdf
+        mass_props = dataclasses.replace(self.obj.mass, com=np.asarray(com, dtype=float), mass=float(mass),
+                                         inertia=np.asarray(self.obj.mass.inertia) * (mass / self.obj.mass.mass))
+        obj = dataclasses.replace(self.obj, mass=mass_props)
+        self._count += 1
+        urdf = self.folder / f"object_com{self._count:04d}.urdf"
+        urdf.write_text(object_urdf(obj, [p.name for p in self.assets.piece_paths], None))
+        return obj, dataclasses.replace(self.assets, urdf_path=urdf)
+
+
+def _largest_held(held, hi: float, resolution: float) -> tuple[float, int, str]:
+    """The largest offset in [0, hi] (m) that ``held(offset) -> bool`` holds, by bisection; (offset or NaN,
+    trials, why)."""
+    if not held(0.0):
+        return math.nan, 1, "not held through the centre of mass"
+    if held(hi):
+        return hi, 2, f"held at the search's end ({hi * 1e3:.3g} mm)"
+    lo, runs = 0.0, 2
+    while hi - lo > resolution:
+        mid = 0.5 * (lo + hi)
+        runs += 1
+        if held(mid):
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi), runs, ""
+
+
+def box_patch(spec: GripperSpec, direction: str, size: tuple[float, float, float] = TORQUE_BOX) -> tuple[float, float]:
+    """The seated patch (s_y, s_z) m of the torque test's box on a pad of ``spec``, centred on the jaw line: the
+    pad's width (the box is wider) by the overlap of the pad's length with the box's height ("top") or with the
+    span either side of the jaw line the pad reaches on both sides, at most half the height ("side"), 5 mm
+    clear of the palm."""
+    _, width, length = spec.pad_size
+    front, back = length - spec.palm_clearance, spec.palm_clearance - 0.005
+    if direction == "top":
+        return min(width, size[1]), min(front, 0.5 * size[2]) + min(back, 0.5 * size[2])
+    half = min(front, back, 0.5 * size[2])
+    return min(width, size[2]), 2.0 * half
+
+
+def torque_calibrate(engines: tuple[str, ...] | list[str] = ("mujoco", "pybullet"),
+                     multiples: tuple[float, ...] | list[float] = (1.5, 3.0), rated: bool = True,
+                     friction: float = 0.5, config: SimConfig = SimConfig(),
+                     cache_dir: str | Path | None = None, cases: tuple[str, ...] = TORQUE_CASES,
+                     cylinder_multiples: tuple[float, ...] = (1.5, 2.0),
+                     resolution: float = OFFSET_RESOLUTION) -> list[TorqueRow]:
+    """The torque test, one row per (engine, case, multiple), engines outermost (see TorqueRow).
+
+    Boxes from the top and the side at ``multiples`` of the holding force (a TORQUE_MASS box) and, with
+    ``rated``, at the gripper's rated force (a box whose holding force is the rated force / RATED_MULTIPLE);
+    the cylinder rolled at ``cylinder_multiples``; the LIGHT_MASSES cubes at the rated force. Static hold
+    (static_hold) of ``config``; its grip-force mode is ignored (each trial sets its force). Nothing is printed.
+    """
+    from planning.limit_surface import largest_offset, line_contact_offset
+
+    hold = static_hold(config)
+    spec = load_gripper(hold.gripper)
+    rows: list[TorqueRow] = []
+    with tempfile.TemporaryDirectory(prefix="dexsim-torque-") as tmp:
+        cache = Path(cache_dir) if cache_dir else Path(tmp) / "collision"
+
+        def prepared(mesh, name, mass):
+            density = mass / float(mesh.volume)
+            return prepare_mesh(mesh, name, PrepareConfig(gripper_width=spec.max_opening, density=density,
+                                                          sdf=SdfConfig(resolution=32)))
+
+        box = prepared(trimesh.creation.box(TORQUE_BOX), "torque_box", TORQUE_MASS)
+        box_assets = collision_assets(box, cache, hold.decomposition)
+        radius, length, sections = CYLINDER
+        cyl = prepared(trimesh.creation.cylinder(radius=radius, height=length, sections=sections), "torque_cylinder",
+                       CYLINDER_MASS)
+        cyl_assets = collision_assets(cyl, cache, hold.decomposition)
+        loads = [(float(k), TORQUE_MASS) for k in multiples]
+        if rated:
+            loads.append((RATED_MULTIPLE, 2.0 * friction * spec.grip_force / (RATED_MULTIPLE * GRAVITY)))
+        for engine in engines:
+            shifted = {"box": _Shifted(box, box_assets, Path(tmp) / engine / "box"),
+                       "cyl": _Shifted(cyl, cyl_assets, Path(tmp) / engine / "cyl")}
+
+            def trial(kind, pose, com_world, mass, force, grasp):
+                """One static-hold trial of ``kind``'s object with its centre of mass at ``com_world`` (3,) m."""
+                obj, assets = shifted[kind].at(pose[:3, :3].T @ (np.asarray(com_world) - pose[:3, 3]), mass)
+                with open_session(engine, obj, assets, hold, friction_mean=friction) as session:
+                    return session.run(grasp, pose, np.eye(4), friction, grip_force=force)
+
+            for case in [c for c in cases if c in ("box top", "box side")]:
+                direction = case.split()[1]
+                # "top": the box centred on the grasp, fingers down; "side": fingers along world +y, the box's
+                # near face as far from the jaw line as the patch reaches, so the patch is centred on it.
+                patch = box_patch(spec, direction)
+                if direction == "top":
+                    pose = _axes_pose(box, TORQUE_BOX)
+                    approach, reach = [0.0, 0.0, -1.0], 0.5 * TORQUE_BOX[1] - 0.001
+                else:
+                    centre = 0.5 * TORQUE_BOX[1] - 0.5 * patch[1]        # the box's centre beyond the jaw line
+                    pose = _axes_pose(box, TORQUE_BOX, (0.0, centre, 0.0))
+                    approach, reach = [0.0, 1.0, 0.0], TORQUE_BOX[1] - patch[1] - 0.001
+                grasp = GraspSet(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), np.array([approach]),
+                                 spec.max_opening)[0]
+                axis = 1 if direction == "top" else 0
+                for k, mass in loads:
+                    force = k * holding_force(mass, friction)
+                    ref = largest_offset(k, patch, axis)
+                    pens: list[float] = []
+
+                    def held(d):
+                        out = trial("box", pose, (0.0, d, 0.0), mass, force, grasp)
+                        if out.outcome == HELD:
+                            pens.append(out.max_penetration)
+                        return out.outcome == HELD
+
+                    d, runs, why = _largest_held(held, min(reach, 3.0 * ref), resolution)
+                    rows.append(TorqueRow(engine, case, k, force, mass, patch, ref, d, d / ref,
+                                          max(pens, default=math.nan), runs,
+                                          rated=bool(abs(force - spec.grip_force) < 1e-9), detail=why))
+            if "cylinder roll" in cases:
+                pose = _cylinder_pose(cyl, sections)
+                grasp = box_grasp("top", spec.max_opening)
+                for k in cylinder_multiples:
+                    force = k * holding_force(CYLINDER_MASS, friction)
+                    ref = line_contact_offset(k, radius)
+                    pens = []
+
+                    def held(e):
+                        out = trial("cyl", pose, (e, 0.0, 0.0), CYLINDER_MASS, force, grasp)
+                        if out.outcome == HELD:
+                            pens.append(out.max_penetration)
+                        return out.outcome == HELD
+
+                    d, runs, why = _largest_held(held, 2.0 * ref, resolution)
+                    rows.append(TorqueRow(engine, "cylinder roll", float(k), force, CYLINDER_MASS,
+                                          (math.nan, math.nan), ref, d, d / ref, max(pens, default=math.nan), runs,
+                                          detail=why))
+            if "light" in cases:
+                side = 0.7 * spec.pad_size[1]
+                for mass in LIGHT_MASSES:
+                    mesh = trimesh.creation.box((side, side, 1.02 * side))
+                    cube = prepared(mesh, f"light_cube_{mass * 1e3:g}g", mass)
+                    assets = collision_assets(cube, cache, hold.decomposition)
+                    with open_session(engine, cube, assets, hold, friction_mean=friction) as session:
+                        out = session.run(box_grasp("top", spec.max_opening), np.eye(4), np.eye(4), friction,
+                                          grip_force=spec.grip_force)
+                    gap = out.closed_gap
+                    through = bool(out.detail == "the pads closed on each other" or (gap == gap and gap < 0.5 * side))
+                    rows.append(TorqueRow(engine, "light", math.nan, spec.grip_force, mass, (math.nan, math.nan),
+                                          math.nan, math.nan, math.nan, out.max_penetration, 1, True, out.outcome,
+                                          gap, side, through, out.detail))
+    return rows

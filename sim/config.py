@@ -16,6 +16,7 @@ from planning.approach import DEFAULT_APPROACH_STANDOFF
 Protocol = Literal["lift", "shake", "pull"]
 GripForceMode = Literal["relative", "absolute"]
 Fingertips = Literal["pads", "spheres"]
+PadModel = Literal["box", "grid"]
 
 
 def _positive(owner: str, **values: float) -> None:
@@ -122,6 +123,12 @@ class MujocoSettings:
     jumped out of a secure grasp.
     finger_kp: stiffness (N/m) of the finger servo that follows the closing setpoint; the
         force saturates at the grip force within grip_force / finger_kp of travel.
+    grid_solimp: the object's solimp with grid pads (sim.config.PadSettings): a low impedance at small
+        depth (dmin 0.3) makes each sphere's normal force follow its own depth, as an elastic foundation's
+        does; with dmin 0.95 MuJoCo's solver moves normal force onto the faster-sliding contacts of a pad
+        that slips (its convex relaxation's normal push), and a pad loaded past its torsion limit creeps
+        instead of breaking away. dmax 0.99 over width 0.5 mm keeps the pads from sinking into light
+        objects at full force.
     """
 
     timestep: float = 0.002
@@ -136,6 +143,7 @@ class MujocoSettings:
     solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
     weld_solref: tuple[float, float] = (0.01, 1.0)
     finger_kp: float = 20000.0
+    grid_solimp: tuple[float, float, float] = (0.3, 0.99, 0.0005)
 
     def __post_init__(self) -> None:
         _positive("mujoco", timestep=self.timestep, impratio=self.impratio, finger_kp=self.finger_kp)
@@ -158,6 +166,9 @@ class BulletSettings:
     contact_erp: Baumgarte error reduction; contact_stiffness/damping:
     0 keeps Bullet's rigid contacts, > 0 makes them compliant.
     palm_max_force: the most the palm constraint pushes with (N).
+    grid_timestep, grid_solver_iterations: the step (s) and solver iterations with grid pads: their many
+        coplanar compliant contacts share the load as their depths say only when the solver converges, and a
+        light object squeezed at full force between them is pushed through at 1/240 s.
     """
 
     timestep: float = 1.0 / 240.0
@@ -167,13 +178,69 @@ class BulletSettings:
     contact_stiffness: float = 0.0
     contact_damping: float = 0.0
     palm_max_force: float = 2000.0
+    grid_timestep: float = 1.0 / 480.0
+    grid_solver_iterations: int = 150
 
     def __post_init__(self) -> None:
-        _positive("bullet", timestep=self.timestep, palm_max_force=self.palm_max_force)
+        _positive("bullet", timestep=self.timestep, palm_max_force=self.palm_max_force,
+                  grid_timestep=self.grid_timestep)
+        if self.grid_solver_iterations < 1:
+            raise ValueError(f"bullet.grid_solver_iterations must be at least 1, got {self.grid_solver_iterations}")
         if self.solver_iterations < 1:
             raise ValueError(f"bullet.solver_iterations must be at least 1, got {self.solver_iterations}")
         if (self.contact_stiffness > 0) != (self.contact_damping > 0):
             raise ValueError("bullet.contact_stiffness and contact_damping are set together (both > 0) or not at all")
+
+
+@dataclass(frozen=True)
+class PadSettings:
+    """How a flat pad touches the object (fingertips = "pads", box profiles). planning.limit_surface states the
+    pressure model the pads are calibrated against: uniform pressure over the seated patch.
+
+    model: "box" (default, the model as it always was): the profile's pad box, touched wherever each
+        engine's box-face collider puts its points (MuJoCo: the four corners of the overlap, which resist
+        about twice the uniform patch's torque; Bullet: one to four points where its manifold collected
+        them). "grid": each pad's face is a lattice of small rigid spheres (below), their innermost points
+        on the face (the opening is unchanged), so each engine makes one contact per sphere the object
+        presses on, at a place the model chooses, every contact as stiff as the next: a discretised
+        elastic foundation, uniform pressure on a flat face (`dexsim calibrate --torque`).
+    columns: spheres across the pad's width, at the centres of equal strips (odd: one on the jaw line).
+    pitch: m, the rows' spacing along the pad's length, anchored on the jaw line (a row at z = 0 of the
+        gripper frame, where the planner puts the contact); every row whose spheres lie inside the pad box.
+    radius: the spheres' radius (m); None: half the smallest of the strip width, the pitch and the pad's
+        thickness.
+    torsion: the torsional friction arm of each sphere's contact, per unit mu: "none" (default: the lattice
+        resists torsion by its spread, as the uniform patch does) or "cell" (a pitch-sized uniform cell's own
+        torsion, mu times its mean distance from its centre, on top).
+    stiffness, damping: PyBullet's contact stiffness (N/m) and damping (N s/m) of each sphere's contact, the
+        foundation's spring per sphere (1.1e4 N/m: a 50 N squeeze sinks a 9-sphere patch 0.5 mm, the full
+        pad's 21 spheres on the torque test's box 0.2 mm). 0, 0: rigid contacts, whose force split over
+        coplanar points Bullet's solver leaves undetermined (one point ends up carrying the pad). MuJoCo uses
+        mujoco.grid_solimp.
+    """
+
+    model: PadModel = "box"
+    columns: int = 3
+    pitch: float = 0.0055
+    radius: float | None = None
+    torsion: Literal["none", "cell"] = "none"
+    stiffness: float = 1.1e4
+    damping: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.model not in ("box", "grid"):
+            raise ValueError(f"pads.model must be 'box' or 'grid', got {self.model!r}")
+        if int(self.columns) != self.columns or self.columns < 1:
+            raise ValueError(f"pads.columns must be a positive integer, got {self.columns}")
+        if not self.pitch > 0:
+            raise ValueError(f"pads.pitch must be positive (m), got {self.pitch}")
+        if self.radius is not None and not self.radius > 0:
+            raise ValueError(f"pads.radius must be positive (m) or None, got {self.radius}")
+
+        if self.torsion not in ("none", "cell"):
+            raise ValueError(f"pads.torsion must be 'none' or 'cell', got {self.torsion!r}")
+        if self.stiffness < 0 or self.damping < 0 or (self.stiffness > 0) != (self.damping > 0):
+            raise ValueError("pads.stiffness and pads.damping are set together (both > 0) or not at all")
 
 
 @dataclass(frozen=True)
@@ -249,6 +316,7 @@ class SimConfig:
     its innermost point at the pad's face (the opening is the same), so each
     finger makes one point contact, as the analytic jaw-line model assumes
     (with the same torsional friction); the pads are drawn, never touched.
+    pads: how flat pads touch (PadSettings: a grid of contacts by default, or the pad box).
     """
 
     protocol: Protocol = "lift"
@@ -259,6 +327,7 @@ class SimConfig:
     grip_force: float | None = None
     fingertips: Fingertips = "pads"
     fingertip_radius: float = 0.004
+    pads: PadSettings = field(default_factory=PadSettings)
     timing: ProtocolConfig = field(default_factory=ProtocolConfig)
     mujoco: MujocoSettings = field(default_factory=MujocoSettings)
     bullet: BulletSettings = field(default_factory=BulletSettings)

@@ -32,11 +32,14 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from planning.approach import DEFAULT_APPROACH_STANDOFF, Box, JawGeometry
+
+if TYPE_CHECKING:
+    from sim.config import PadSettings
 
 GRIPPER_DIR = Path(__file__).resolve().parent.parent / "assets" / "grippers"
 DEFAULT_GRIPPER = "pr2"
@@ -162,6 +165,59 @@ class GripperSpec:
         return [Part("palm" if i == 0 else f"palm_{i}", "mesh", np.zeros(3), np.zeros(3), v, f)
                 for i, (v, f) in enumerate(zip(self.robot.palm_pieces, self.robot.palm_files))]
 
+    def grid_radius(self, pads: "PadSettings") -> float:
+        """The radius (m) of a grid pad's spheres: pads.radius, or half the smallest of its strip width
+        (pad width / columns), its pitch and the pad's thickness."""
+        if pads.radius is not None:
+            return float(pads.radius)
+        return 0.5 * min(self.pad_size[1] / pads.columns, pads.pitch, self.pad_size[0])
+
+    def grid_points(self, pads: "PadSettings") -> np.ndarray:
+        """The grid pad's sphere centres (P, 2) as (y, z) in the gripper frame (m): pads.columns across the
+        width at the centres of equal strips, rows every pads.pitch along the length anchored on the jaw line
+        (z = 0), every row whose spheres lie inside the pad face."""
+        _, width, length = self.pad_size
+        r = self.grid_radius(pads)
+        n = int(pads.columns)
+        ys = (np.arange(n) - 0.5 * (n - 1)) * width / n
+        ys = ys[np.abs(ys) <= 0.5 * width - r + 1e-12]
+        zs = pads.pitch * np.arange(-int(length / pads.pitch) - 1, int(length / pads.pitch) + 2)
+        zs = zs[(zs >= -self.palm_clearance + r - 1e-12) & (zs <= length - self.palm_clearance - r + 1e-12)]
+        yy, zz = np.meshgrid(ys, zs, indexing="ij")
+        return np.stack([yy.ravel(), zz.ravel()], axis=1)
+
+    def grid_parts(self, finger: int, pads: "PadSettings") -> list[Part]:
+        """Finger ``finger``'s shapes with a grid pad (sim.config.PadSettings, model "grid"), in its body frame:
+        a sphere at each of grid_points, its innermost point on the pad face (x = -/+ max_opening / 2 when
+        open), and the pad box drawn only. Raises GripperError for spheres that would stick out of the pad
+        box (the planner's), none that fit, or a robot hand (its fingers are its own pieces)."""
+        if self.robot is not None:
+            raise GripperError(f"gripper {self.name!r}: a grid pad replaces a box pad; a robot hand's fingers are "
+                               "its own pieces (use pads.model = 'box')")
+        t = self.pad_size[0]
+        r = self.grid_radius(pads)
+        if r > 0.5 * t + 1e-12:
+            raise GripperError(f"gripper {self.name!r}: pad grid spheres of radius {r * 1e3:.3g} mm stick out of "
+                               f"the {t * 1e3:.3g} mm thick pad box")
+        points = self.grid_points(pads)
+        if not len(points):
+            raise GripperError(f"gripper {self.name!r}: no pad grid sphere of radius {r * 1e3:.3g} mm fits its pad")
+        sign = -1.0 if finger == 0 else 1.0
+        x = -sign * (0.5 * t - r)                                     # the inner face is at -sign t / 2
+        centre = self.pad_center(finger)
+        parts = [Part(f"pad{finger}_g{i}", "sphere", np.array([x, y - centre[1], z - centre[2]]), np.array([r]))
+                 for i, (y, z) in enumerate(points)]
+        parts.append(Part(f"pad{finger}", "box", np.zeros(3), 0.5 * np.asarray(self.pad_size, dtype=float),
+                          collides=False))
+        return parts
+
+    def grid_cell_arm(self, pads: "PadSettings") -> float:
+        """The torsion arm (m per unit mu) of one grid cell (a strip's width by the pitch) under uniform
+        pressure: its mean distance from its centre (planning.limit_surface), each sphere's torsion with
+        pads.torsion = "cell"."""
+        from planning.limit_surface import Patch
+        return Patch((self.pad_size[1] / pads.columns, pads.pitch)).torsion_arm()
+
     def finger_parts(self, finger: int, fingertips: str = "pads", radius: float = 0.004) -> list[Part]:
         """Finger ``finger``'s shapes (0: the -x jaw, 1: the +x jaw) in its body frame (the body sits at
         pad_center(finger) when open). fingertips "pads": the pad box (or the robot finger's pieces);
@@ -281,3 +337,19 @@ def check_width(spec: GripperSpec, width: float, what: str) -> None:
         raise GripperError(f"{what} was planned for a {float(width) * 1e3:.1f} mm opening but gripper "
                            f"{spec.name!r} opens {spec.max_opening * 1e3:.1f} mm; label it again with "
                            f"--gripper {spec.name} or simulate the gripper it was planned for")
+
+
+def uses_grid(spec: GripperSpec, fingertips: str, pads: "PadSettings") -> bool:
+    """Whether the engines build ``spec``'s fingers as grid pads: flat pads (fingertips "pads") of a box
+    profile with pads.model "grid"."""
+    return spec.robot is None and fingertips == "pads" and pads.model == "grid"
+
+
+def contact_torsion(spec: GripperSpec, config, friction: float) -> float:
+    """The torsional friction arm (m) every object-gripper contact gets at sliding friction ``friction``:
+    a grid pad's cell arm times mu (pads.torsion "cell"; 0 for "none"), otherwise the config's
+    (2/3) mu a (SimConfig.torsional_coefficient)."""
+    if uses_grid(spec, config.fingertips, config.pads):
+        return float(friction) * spec.grid_cell_arm(config.pads) if config.pads.torsion == "cell" else 0.0
+    return config.torsional_coefficient(friction)
+

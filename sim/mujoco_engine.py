@@ -12,6 +12,9 @@ higher priority, so MuJoCo takes their friction for every object contact:
 the object-finger coefficient is exactly the draw's (tested on a tilted
 pad). Torsional friction is (2/3) mu a (condim 4 or 6), rolling friction
 a / 4 with condim 6 (off otherwise). Elliptic cones and impratio > 1 by default.
+Grid pads (sim.config.PadSettings, model "grid"): each finger is a lattice of
+spheres, the object's contacts take mujoco.grid_solimp, no torsional (unless
+pads.torsion = "cell") or rolling friction.
 The palm's target ramps over each control period's steps (sim.engine.TargetRamp).
 
 The model is built through mujoco.MjSpec element handles (scene_spec), and
@@ -31,10 +34,10 @@ import trimesh
 from planning.mesh import PreparedObject
 from planning.quality import GRAVITY
 from sim.assets import OBJECT_RGBA, CollisionAssets, add_object_body
-from sim.config import MujocoSettings, SimConfig
+from sim.config import MujocoSettings, PadSettings, SimConfig
 from sim.engine import (BACKGROUND, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR, Engine,
                         EngineState, TargetRamp, View, floor_texture, quat_xyzw)
-from sim.gripper import GripperSpec, Inertial, Part
+from sim.gripper import GripperSpec, Inertial, Part, contact_torsion, uses_grid
 
 # Shadow maps larger than this fail in software EGL.
 _SHADOW_SIZE = 1024
@@ -110,9 +113,11 @@ def _add_scenery(s: mujoco.MjSpec) -> None:
 
 
 def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, settings: MujocoSettings,
-               visual: bool, fingertips: str = "pads", fingertip_radius: float = 0.004) -> mujoco.MjSpec:
+               visual: bool, fingertips: str = "pads", fingertip_radius: float = 0.004,
+               pads: PadSettings = PadSettings(model="box")) -> mujoco.MjSpec:
     """The MjSpec of one object and the gripper (mesh paths absolute), built from element handles; with
-    ``visual``, the visual mesh and the replays' scenery too (nothing of it collides)."""
+    ``visual``, the visual mesh and the replays' scenery too (nothing of it collides). ``pads``: how flat
+    pads touch (a grid of spheres, or the pad box)."""
     s = mujoco.MjSpec()
     s.modelname = f"dexsim-{obj.name}"
     s.compiler.degree = False
@@ -135,7 +140,9 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     g.contype, g.conaffinity, g.condim, g.priority = 0, 1, settings.condim, 1
     g.friction = [0.5, 0.0, 0.0]
     g.solref, g.rgba = list(settings.solref), list(OBJECT_RGBA)
-    g.solimp[:3] = settings.solimp            # dmin, dmax, width; midpoint and power keep MuJoCo's defaults
+    grid = uses_grid(spec, fingertips, pads)
+    # dmin, dmax, width; midpoint and power keep MuJoCo's defaults
+    g.solimp[:3] = settings.grid_solimp if grid else settings.solimp
     gripper_class = s.add_default("gripper", s.default)
     g = gripper_class.geom
     g.contype, g.conaffinity, g.condim = 1, 0, settings.condim
@@ -153,7 +160,7 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     box = mujoco.mjtGeom.mjGEOM_BOX
     # The profile's boxes with flat pads keep their geoms' own masses (the model as it always was); robot
     # hands and fingertip spheres give the bodies explicit inertials, so a drawn-only part weighs nothing.
-    plain = spec.robot is None and fingertips == "pads"
+    plain = spec.robot is None and fingertips == "pads" and not grid
     if plain:
         palm.add_geom(gripper_class, name="palm", type=box, pos=spec.palm_center,
                       size=np.asarray(spec.palm_size) / 2.0, mass=spec.palm_mass, rgba=_PALM_RGBA)
@@ -175,7 +182,8 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
                             mass=spec.finger_mass, rgba=_FINGER_RGBA)
             continue
         _set_inertial(finger, spec.finger_inertial(k))
-        for part in spec.finger_parts(k, fingertips, fingertip_radius):
+        parts = spec.grid_parts(k, pads) if grid else spec.finger_parts(k, fingertips, fingertip_radius)
+        for part in parts:
             _add_part(s, finger, gripper_class, part, _TIP_RGBA if part.kind == "sphere" else _FINGER_RGBA)
     # MuJoCo averages vertex normals across edges of up to 60 degrees (a box's corners): split the visual
     # mesh's vertices at sharp edges so that flat faces are drawn flat and curved ones smooth.
@@ -206,7 +214,8 @@ class MujocoEngine(Engine):
                  visual: bool = False):
         self.spec = spec
         self.config = config
-        self.mjspec = scene_spec(obj, assets, spec, config.mujoco, visual, config.fingertips, config.fingertip_radius)
+        self.mjspec = scene_spec(obj, assets, spec, config.mujoco, visual, config.fingertips, config.fingertip_radius,
+                                 config.pads)
         self.model = self.mjspec.compile()
         self.data = mujoco.MjData(self.model)
         self.timestep = float(self.model.opt.timestep)
@@ -227,7 +236,9 @@ class MujocoEngine(Engine):
         self._obj_qvel = m.jnt_dofadr[m.joint("object_free").id]
         self._palm_qpos = m.jnt_qposadr[m.joint("palm_free").id]
         self._finger_qpos = np.array([m.jnt_qposadr[m.joint(f"finger{k}").id] for k in (0, 1)])
-        self._rolling = config.rolling_coefficient() if config.mujoco.condim == 6 else 0.0
+        # A grid pad resists tilting by its spread of normal forces, not by rolling friction.
+        grid = uses_grid(spec, config.fingertips, config.pads)
+        self._rolling = config.rolling_coefficient() if config.mujoco.condim == 6 and not grid else 0.0
         self._target = TargetRamp()
         self._renderer = None
 
@@ -235,7 +246,7 @@ class MujocoEngine(Engine):
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         mu = float(friction)
-        m.geom_friction[self._object_geoms] = [mu, self.config.torsional_coefficient(mu), self._rolling]
+        m.geom_friction[self._object_geoms] = [mu, contact_torsion(self.spec, self.config, mu), self._rolling]
         m.actuator_forcerange[:] = [-float(grip_force), float(grip_force)]
         m.opt.gravity[:] = 0.0
         d.qpos[self._obj_qpos:self._obj_qpos + 3] = object_pose[:3, 3]

@@ -14,6 +14,13 @@ palm have lateral friction 1 and spinning 0; the object has lateral
 friction mu and spinning friction (2/3) mu a; so every object-gripper
 contact gets exactly mu and (2/3) mu a (tested on a tilted pad).
 
+Grid pads (sim.config.PadSettings, model "grid"): each finger is a lattice of
+spheres (more than 16 shapes ride on fixed child links of the finger) whose
+contacts are compliant (pads.stiffness, pads.damping), the step and solver
+iterations are bullet.grid_timestep / grid_solver_iterations, and the object
+collides as its pieces inset by the 1 mm margin Bullet grows them by, so the
+pads touch its true surface.
+
 Each trial starts from restoreState of the state saved after loading, with
 the object and gripper first parked apart so that no contact manifold (with
 its warm-start impulses and friction anchors) survives from one trial to the next.
@@ -36,12 +43,12 @@ import pybullet as pb
 import trimesh
 
 from planning.mesh import PreparedObject
-from sim.assets import CollisionAssets
+from sim.assets import CollisionAssets, object_urdf
 from sim.config import SimConfig
 from planning.quality import GRAVITY
 from sim.engine import (BACKGROUND, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR, Engine,
                         EngineState, TargetRamp, View, floor_texture, quat_xyzw)
-from sim.gripper import GripperSpec, Inertial, Part
+from sim.gripper import GripperSpec, Inertial, Part, contact_torsion, uses_grid
 from sim.robot_gripper import inset_convex
 
 # A contact point closer than this (m) counts as touching; Bullet also reports
@@ -52,6 +59,12 @@ TOUCH_DISTANCE = 5e-4
 # Penetration is reported against the true surfaces, as in MuJoCo.
 COLLISION_MARGIN = 1e-3
 
+
+# PyBullet's createCollisionShapeArray keeps at most this many shapes (MAX_COMPOUND_COLLISION_SHAPES); a
+# finger with more (a grid pad) carries the rest on fixed child links.
+_MAX_SHAPES = 16
+# The mass (kg) of each such child link, taken from its finger's.
+_CHILD_MASS = 1e-4
 
 _PALM_RGBA = [0.2, 0.2, 0.25, 1]
 _FINGER_RGBA = [0.3, 0.3, 0.35, 1]
@@ -86,6 +99,31 @@ def _bullet_file(part: Part) -> Path:
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.obj")
         trimesh.convex.convex_hull(points).export(tmp)
         tmp.replace(path)
+    return path
+
+
+def _inset_urdf(obj: PreparedObject, assets: CollisionAssets) -> Path:
+    """The object's URDF with its convex pieces inset by COLLISION_MARGIN (their OBJ files ``*_bullet.obj``
+    beside the pieces), written once into the URDF's folder under a name keyed by the URDF's text (its mass
+    properties): Bullet's margin grows them back to the true surface (the plain URDF's pieces touch 1 mm
+    outside it)."""
+    folder = Path(assets.urdf_path).parent
+    text = Path(assets.urdf_path).read_text()
+    path = folder / f"{Path(assets.urdf_path).stem}_bullet_{hashlib.sha256(text.encode()).hexdigest()[:12]}.urdf"
+    if path.exists():
+        return path
+    names = []
+    for piece, file in zip(assets.pieces, assets.piece_paths):
+        target = folder / f"{Path(file).stem}_bullet.obj"
+        if not target.exists():
+            points, _ = inset_convex(np.asarray(piece.vertices), COLLISION_MARGIN)
+            tmp = target.with_name(f".{target.stem}.{os.getpid()}.obj")
+            trimesh.convex.convex_hull(points).export(tmp)
+            tmp.replace(target)
+        names.append(target.name)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.urdf")
+    tmp.write_text(object_urdf(obj, names, None))
+    tmp.replace(path)
     return path
 
 
@@ -132,17 +170,24 @@ class PybulletEngine(Engine):
         self.spec = spec
         self.config = config
         s = config.bullet
-        self.timestep = s.timestep
+        grid = uses_grid(spec, config.fingertips, config.pads)
+        self.timestep = s.grid_timestep if grid else s.timestep
         self.client = pb.connect(pb.DIRECT)
         c = self.client
-        self._parameters = dict(fixedTimeStep=s.timestep, numSolverIterations=s.solver_iterations,
+        self._parameters = dict(fixedTimeStep=self.timestep,
+                                numSolverIterations=s.grid_solver_iterations if grid else s.solver_iterations,
                                 numSubSteps=0, erp=s.erp, contactERP=s.contact_erp, frictionERP=s.erp,
                                 deterministicOverlappingPairs=1)
         pb.setPhysicsEngineParameter(**self._parameters, physicsClientId=c)
         pb.setGravity(0, 0, 0, physicsClientId=c)
         flags = pb.URDF_USE_INERTIA_FROM_FILE
-        self.object = pb.loadURDF(str(assets.urdf_path), flags=flags, physicsClientId=c)
+        # With grid pads the object collides as its true shape: its pieces inset by Bullet's margin, which
+        # grows them back (a curved object otherwise touches the rows of spheres beside its contact line).
+        urdf = _inset_urdf(obj, assets) if grid else assets.urdf_path
+        self.object = pb.loadURDF(str(urdf), flags=flags, physicsClientId=c)
         info = pb.getDynamicsInfo(self.object, -1, physicsClientId=c)
+        # Reported distances are short of the true surfaces by the object's margin, unless its pieces are inset.
+        self._margin = 0.0 if grid else COLLISION_MARGIN
         # Bullet's base pose is its inertial frame (at the com, principal axes): keep the offset.
         self._inertial = _matrix(info[3], info[4])
         self._inertial_inv = np.linalg.inv(self._inertial)
@@ -150,22 +195,27 @@ class PybulletEngine(Engine):
         self._floor = self._build_floor() if visual else None
         self._palm_constraint = pb.createConstraint(self.gripper, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0],
                                                     [0, 0, 0], [0, 0, 0], physicsClientId=c)
-        self._gear = pb.createConstraint(self.gripper, 0, self.gripper, 1, pb.JOINT_GEAR, [1, 0, 0],
-                                         [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        self._gear = pb.createConstraint(self.gripper, self._joints[0], self.gripper, self._joints[1],
+                                         pb.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._grip_force = spec.grip_force
         pb.changeConstraint(self._gear, gearRatio=-1, maxForce=10.0 * spec.grip_force, erp=0.2, physicsClientId=c)
-        for link in (-1, 0, 1):
+        for link in self._links:
             pb.changeDynamics(self.gripper, link, lateralFriction=1.0, spinningFriction=0.0, rollingFriction=0.0,
                               physicsClientId=c)
             if s.contact_stiffness > 0:
                 pb.changeDynamics(self.gripper, link, contactStiffness=s.contact_stiffness,
                                   contactDamping=s.contact_damping, physicsClientId=c)
+        # Grid pads: every finger link's contacts are compliant springs of the pad's foundation.
+        if uses_grid(spec, config.fingertips, config.pads) and config.pads.stiffness > 0:
+            for link in self._links[1:]:
+                pb.changeDynamics(self.gripper, link, contactStiffness=config.pads.stiffness,
+                                  contactDamping=config.pads.damping, physicsClientId=c)
         # Sleeping would freeze a resting object (and its timer survives restoreState): never sleep.
         pb.changeDynamics(self.object, -1, rollingFriction=0.0, linearDamping=0.0, angularDamping=0.0,
                           activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
         pb.changeDynamics(self.gripper, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
                           physicsClientId=c)
-        for joint in (0, 1):
+        for joint in self._joints:
             pb.setJointMotorControl2(self.gripper, joint, pb.VELOCITY_CONTROL, targetVelocity=0, force=0,
                                      physicsClientId=c)
         self._park()
@@ -175,7 +225,11 @@ class PybulletEngine(Engine):
 
     def _build_gripper(self, visual: bool) -> int:
         c, spec, config = self.client, self.spec, self.config
-        if spec.robot is not None or config.fingertips != "pads":
+        # Which finger each link is (0, 1; the palm, link -1, is -1); _build_parts adds child links.
+        self._finger_of_link = {-1: -1, 0: 0, 1: 1}
+        # The fingers' prismatic joints (link indices).
+        self._joints = (0, 1)
+        if spec.robot is not None or config.fingertips != "pads" or uses_grid(spec, config.fingertips, config.pads):
             return self._build_parts(visual)
         pad_half = (np.asarray(spec.pad_size) / 2.0).tolist()
         palm_half = (np.asarray(spec.palm_size) / 2.0).tolist()
@@ -199,31 +253,71 @@ class PybulletEngine(Engine):
             physicsClientId=c)
 
     def _build_parts(self, visual: bool) -> int:
-        """The gripper from its parts (a robot hand's pieces, or fingertip spheres with the pads drawn only),
-        with explicit inertials: the same bodies, joints and masses as the plain build."""
+        """The gripper from its parts (a robot hand's pieces, fingertip spheres with the pads drawn only, or
+        grid pads), with explicit inertials: the same bodies, joints and masses as the plain build. A finger
+        with more than _MAX_SHAPES colliding parts carries the rest on fixed child links (drawn: its other parts)."""
         c, spec, config = self.client, self.spec, self.config
         palm_col, palm_vis = _shapes(c, spec.palm_parts(), visual)
-        fingers = [_shapes(c, spec.finger_parts(k, config.fingertips, config.fingertip_radius), visual)
-                   for k in (0, 1)]
+        grid = uses_grid(spec, config.fingertips, config.pads)
+        finger_parts = [spec.grid_parts(k, config.pads) if grid else
+                        spec.finger_parts(k, config.fingertips, config.fingertip_radius) for k in (0, 1)]
+        chunks = []
+        for parts in finger_parts:
+            colliding = [p for p in parts if p.collides]
+            drawn = [p for p in parts if not (grid and p.kind == "sphere")]     # a grid's spheres lie inside its pad
+            groups = [colliding[i:i + _MAX_SHAPES] for i in range(0, max(len(colliding), 1), _MAX_SHAPES)]
+            first = (_shape_array(c, groups[0], pb.createCollisionShapeArray, "collisionFramePositions", _bullet_file),
+                     _shape_array(c, drawn, pb.createVisualShapeArray, "visualFramePositions", lambda p: p.file)
+                     if visual else -1)
+            rest = [_shape_array(c, g, pb.createCollisionShapeArray, "collisionFramePositions", _bullet_file)
+                    for g in groups[1:]]
+            chunks.append((first, rest))
         # Bullet poses, and the palm constraint, refer to the base's inertial frame: it stays at the gripper
         # frame (as in the plain build), with the palm's inertia about it (its products dropped).
         palm_in = ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], _diagonal_about_origin(spec.palm_inertial()))
         finger_in = [_principal(spec.finger_inertial(k)) for k in (0, 1)]
+        # Links in Bullet's (depth-first) order: finger 0, its child links, finger 1, its child links.
+        links = dict(masses=[], shapes=[], visuals=[], positions=[], inertial_pos=[], inertial_orn=[], parents=[],
+                     types=[], axes=[])
+        child_inertia = [0.4 * _CHILD_MASS * 1e-6] * 3
+        joints = []
+        for k, axis in ((0, [1, 0, 0]), (1, [-1, 0, 0])):
+            (col, vis), rest = chunks[k]
+            index = len(links["masses"])
+            joints.append(index)
+            self._finger_of_link[index] = k
+            rows = [(spec.finger_inertial(k).mass - _CHILD_MASS * len(rest), col, vis, spec.pad_center(k).tolist(),
+                     finger_in[k][0], finger_in[k][1], 0, pb.JOINT_PRISMATIC, axis)]
+            rows += [(_CHILD_MASS, shape, -1, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0, 0, 0, 1], index + 1,
+                      pb.JOINT_FIXED, [0, 0, 0]) for shape in rest]
+            for j, row in enumerate(rows):
+                for key, value in zip(links, row):
+                    links[key].append(value)
+                self._finger_of_link[index + j] = k
+        self._joints = tuple(joints)
         body = pb.createMultiBody(
             baseMass=spec.palm_inertial().mass, baseCollisionShapeIndex=palm_col, baseVisualShapeIndex=palm_vis,
-            linkMasses=[spec.finger_inertial(k).mass for k in (0, 1)],
-            linkCollisionShapeIndices=[f[0] for f in fingers], linkVisualShapeIndices=[f[1] for f in fingers],
-            linkPositions=[spec.pad_center(0).tolist(), spec.pad_center(1).tolist()],
-            linkOrientations=[[0, 0, 0, 1]] * 2, linkInertialFramePositions=[f[0] for f in finger_in],
-            linkInertialFrameOrientations=[f[1] for f in finger_in], linkParentIndices=[0, 0],
-            linkJointTypes=[pb.JOINT_PRISMATIC] * 2, linkJointAxis=[[1, 0, 0], [-1, 0, 0]],
-            physicsClientId=c)
-        for link, principal in ((-1, palm_in), (0, finger_in[0]), (1, finger_in[1])):
-            pb.changeDynamics(body, link, localInertiaDiagonal=principal[2], physicsClientId=c)
+            linkMasses=links["masses"], linkCollisionShapeIndices=links["shapes"],
+            linkVisualShapeIndices=links["visuals"], linkPositions=links["positions"],
+            linkOrientations=[[0, 0, 0, 1]] * len(links["masses"]), linkInertialFramePositions=links["inertial_pos"],
+            linkInertialFrameOrientations=links["inertial_orn"], linkParentIndices=links["parents"],
+            linkJointTypes=links["types"], linkJointAxis=links["axes"], physicsClientId=c)
+        for link in self._finger_of_link:
+            if link in joints:
+                pb.changeDynamics(body, link, localInertiaDiagonal=finger_in[self._finger_of_link[link]][2],
+                                  physicsClientId=c)
+            elif link >= 0:
+                pb.changeDynamics(body, link, localInertiaDiagonal=child_inertia, physicsClientId=c)
+        pb.changeDynamics(body, -1, localInertiaDiagonal=palm_in[2], physicsClientId=c)
         if visual:
-            for link, rgba in ((-1, _PALM_RGBA), (0, _FINGER_RGBA), (1, _FINGER_RGBA)):
+            for link, rgba in ((-1, _PALM_RGBA), (self._joints[0], _FINGER_RGBA), (self._joints[1], _FINGER_RGBA)):
                 pb.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=c)
         return body
+
+    @property
+    def _links(self) -> list[int]:
+        """The gripper's link indices: the palm (-1), the fingers (0, 1) and their child links."""
+        return sorted(self._finger_of_link)
 
     def _build_floor(self) -> int:
         """The replays' checkered floor: a visual shape only (no collision shape, no mass), moved under the
@@ -263,14 +357,14 @@ class PybulletEngine(Engine):
         pb.changeConstraint(self._gear, gearRatio=-1, maxForce=10.0 * self._grip_force, erp=0.2, physicsClientId=c)
         mu = float(friction)
         pb.changeDynamics(self.object, -1, lateralFriction=mu,
-                          spinningFriction=self.config.torsional_coefficient(mu), physicsClientId=c)
+                          spinningFriction=contact_torsion(self.spec, self.config, mu), physicsClientId=c)
         pos, quat = _pos_quat(object_pose @ self._inertial)
         pb.resetBasePositionAndOrientation(self.object, pos, quat, physicsClientId=c)
         pb.resetBaseVelocity(self.object, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         pos, quat = _pos_quat(gripper_pose)
         pb.resetBasePositionAndOrientation(self.gripper, pos, quat, physicsClientId=c)
         pb.resetBaseVelocity(self.gripper, [0, 0, 0], [0, 0, 0], physicsClientId=c)
-        for joint in (0, 1):
+        for joint in self._joints:
             pb.resetJointState(self.gripper, joint, 0.0, 0.0, physicsClientId=c)
         self._target.jump(*_pos_quat(gripper_pose))
         self._move_palm_constraint(self._target.pos, self._target.quat)
@@ -291,7 +385,7 @@ class PybulletEngine(Engine):
 
     def set_fingers(self, closing):
         c, spec = self.client, self.spec
-        for joint in (0, 1):
+        for joint in self._joints:
             if closing:
                 pb.setJointMotorControl2(self.gripper, joint, pb.POSITION_CONTROL, targetPosition=spec.half_travel,
                                          maxVelocity=spec.closing_speed, force=self._grip_force, physicsClientId=c)
@@ -321,7 +415,7 @@ class PybulletEngine(Engine):
         obj_pose = _matrix(pos, quat) @ self._inertial_inv
         lin, ang = pb.getBaseVelocity(self.object, physicsClientId=c)
         palm = _matrix(*pb.getBasePositionAndOrientation(self.gripper, physicsClientId=c))
-        q = [s[0] for s in pb.getJointStates(self.gripper, [0, 1], physicsClientId=c)]
+        q = [s[0] for s in pb.getJointStates(self.gripper, list(self._joints), physicsClientId=c)]
         opening = self.spec.max_opening - float(q[0] + q[1])
         pads = np.zeros(2, dtype=bool)
         touching = False
@@ -330,9 +424,10 @@ class PybulletEngine(Engine):
             distance = point[8]
             if distance < TOUCH_DISTANCE:
                 touching = True
-                if point[3] in (0, 1):
-                    pads[point[3]] = True
-                penetration = max(penetration, -distance - COLLISION_MARGIN)
+                finger = self._finger_of_link.get(point[3], -1)
+                if finger >= 0:
+                    pads[finger] = True
+                penetration = max(penetration, -distance - self._margin)
         return EngineState(obj_pose, np.array([*lin, *ang]), palm, opening, pads, touching, penetration)
 
     def contacts(self):
@@ -340,16 +435,16 @@ class PybulletEngine(Engine):
         points = [p for p in pb.getContactPoints(self.gripper, self.object, physicsClientId=self.client)
                   if p[8] < TOUCH_DISTANCE]
         return (np.array([p[6] for p in points], dtype=float).reshape(-1, 3),
-                np.array([p[3] if p[3] in (0, 1) else -1 for p in points], dtype=int))
+                np.array([self._finger_of_link.get(p[3], -1) for p in points], dtype=int))
 
     def fingerprint(self):
         # Bullet reports back only some engine parameters, so those it was given are recorded too.
         c = self.client
         bodies = {name: [pb.getDynamicsInfo(body, link, physicsClientId=c) for link in links]
-                  for name, body, links in (("object", self.object, (-1,)), ("gripper", self.gripper, (-1, 0, 1)))}
+                  for name, body, links in (("object", self.object, (-1,)), ("gripper", self.gripper, self._links))}
         # The gripper's shapes: type, dimensions, mesh file, local frame (the first two fields are ids).
         shapes = [[list(d[2:]) for d in pb.getCollisionShapeData(self.gripper, link, physicsClientId=c)]
-                  for link in (-1, 0, 1)]
+                  for link in self._links]
         record = {"engine": pb.getPhysicsEngineParameters(physicsClientId=c), "set": self._parameters,
                   "bodies": bodies, "shapes": shapes, "grip_force": self._grip_force}
         return hashlib.sha256(json.dumps(record, sort_keys=True, default=repr).encode()).hexdigest()

@@ -13,6 +13,12 @@ from experiments.config import apply_overrides, build, load_toml
 # the slip at 3x the prediction under this many metres.
 RATIO_BAND = (0.9, 1.15)
 MAX_SLIP_AT_3X = 0.005
+# The torque test's targets (issue 16): the largest offset held within this band of the pads' closed form, the
+# two engines within TORQUE_ENGINE_BAND of each other, and a light object at the rated force sinking less than
+# LIGHT_MAX_PENETRATION into the pads, never through them.
+TORQUE_BAND = (0.85, 1.15)
+TORQUE_ENGINE_BAND = 0.15
+LIGHT_MAX_PENETRATION = 0.001
 
 
 def cmd_calibrate(args) -> int:
@@ -39,7 +45,49 @@ def cmd_calibrate(args) -> int:
         print(f"{r.engine:9s} {r.direction:9s} {r.threshold_force:8.2f} N {r.threshold_ratio:6.3f}  {at}  {verdict}")
     print(f"target: threshold ratio in [{RATIO_BAND[0]}, {RATIO_BAND[1]}], slip at 3x under "
           f"{MAX_SLIP_AT_3X * 1e3:g} mm; docs/sim.md explains the protocol")
+    if args.torque:
+        print()
+        print_torque(settings, tuple(args.engines), args.friction, args.cache)
     return EXIT_OK
+
+
+def print_torque(settings, engines: tuple[str, ...], friction: float, cache) -> None:
+    """The torque test's table: one line per case, the engines side by side, and the light objects."""
+    from sim.calibration import torque_calibrate
+    rows = torque_calibrate(engines=engines, friction=friction, config=settings, cache_dir=cache)
+    print(f"torque test (pads: {settings.pads.model}): the largest centre-of-mass offset held in a static hold, "
+          f"against uniform pressure over the seated patch (planning.limit_surface), friction {friction:g}")
+    keyed = {(r.case, r.multiple, r.rated, r.engine): r for r in rows if r.case != "light"}
+    cases = list(dict.fromkeys((r.case, r.multiple, r.rated) for r in rows if r.case != "light"))
+    head = f"{'case':14s} {'load':>11s} {'force':>7s} {'closed form':>11s}" + "".join(
+        f" {e + ' mm':>12s} {'ratio':>6s}" for e in engines) + f" {'engines':>8s} {'pen mm':>7s}  within target"
+    print(head)
+    for case, k, rated in cases:
+        line = f"{case:14s} {(f'rated {k:g}x' if rated else f'{k:g}x'):>11s}"
+        got = [keyed.get((case, k, rated, e)) for e in engines]
+        first = next(r for r in got if r is not None)
+        line += f" {first.grip_force:5.1f} N {first.reference * 1e3:8.2f} mm"
+        ok = True
+        for r in got:
+            line += f" {r.offset * 1e3:12.2f} {r.ratio:6.3f}" if r else f" {'-':>12s} {'-':>6s}"
+            ok &= r is not None and TORQUE_BAND[0] <= r.ratio <= TORQUE_BAND[1] and not r.detail
+        ratios = [r.offset for r in got if r is not None]
+        engine_ratio = ratios[0] / ratios[1] if len(ratios) == 2 else float("nan")
+        ok &= len(ratios) < 2 or abs(engine_ratio - 1.0) <= TORQUE_ENGINE_BAND
+        pen = max((r.max_penetration for r in got if r is not None), default=float("nan"))
+        details = "; ".join(f"{r.engine}: {r.detail}" for r in got if r is not None and r.detail)
+        note = f" ({details})" if details else ""
+        line += f" {engine_ratio:8.3f} {pen * 1e3:7.2f}  {'yes' if ok else 'no'}{note}"
+        print(line)
+    print(f"{'light cube':14s} {'mass':>6s} {'force':>7s} {'engine':>9s} {'outcome':>9s} {'pen mm':>7s} "
+          f"{'gap mm':>7s} {'side mm':>8s}  within target")
+    for r in (r for r in rows if r.case == "light"):
+        ok = r.outcome == "held" and not r.pass_through and r.max_penetration < LIGHT_MAX_PENETRATION
+        print(f"{'':14s} {r.mass * 1e3:4.0f} g {r.grip_force:5.1f} N {r.engine:>9s} {r.outcome:>9s} "
+              f"{r.max_penetration * 1e3:7.2f} {r.closed_gap * 1e3:7.2f} {r.width * 1e3:8.2f}  "
+              f"{'yes' if ok else 'no'}{(' (' + r.detail + ')') if r.detail else ''}")
+    print(f"target: ratio in [{TORQUE_BAND[0]}, {TORQUE_BAND[1]}], engines within {TORQUE_ENGINE_BAND:.0%} of each "
+          f"other, light cubes held with no pass-through and under {LIGHT_MAX_PENETRATION * 1e3:g} mm of penetration")
 
 
 def register(sub) -> None:
@@ -59,5 +107,8 @@ def register(sub) -> None:
     p.add_argument("--config", type=Path, help="TOML with simulation settings (sim.config.SimConfig)")
     add_set_option(p, "gripper=franka --set bullet.solver_iterations=150")
     p.add_argument("--cache", type=Path, help="collision-asset cache folder (default: a temporary one)")
+    p.add_argument("--torque", action="store_true",
+                   help="also the torque test: off-centre boxes (top and side, 1.5x, 3x and the rated force), a "
+                        "rolled cylinder and light cubes at the rated force, against the pads' closed form")
     add_output_options(p)
     p.set_defaults(func=cmd_calibrate)
