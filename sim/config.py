@@ -16,6 +16,7 @@ from planning.choices import check_choices
 
 Protocol = Literal["lift", "shake", "pull"]
 Fingertips = Literal["pads", "spheres"]
+PadModel = Literal["box", "grid"]
 
 
 def _positive(owner: str, **values: float) -> None:
@@ -144,6 +145,12 @@ class MujocoSettings:
     finger_kp: float = 20000.0
     """Stiffness (N/m) of the finger servo that follows the closing setpoint; the force saturates at the
     grip force within grip_force / finger_kp of travel."""
+    grid_solimp: tuple[float, float, float] = (0.3, 0.99, 0.0005)
+    """The object's solimp with grid pads (PadSettings): a low impedance at small depth (dmin 0.3) makes each
+    sphere's normal force follow its own depth, as an elastic foundation's does; with dmin 0.95 MuJoCo's solver
+    moves normal force onto the faster-sliding contacts of a pad that slips (its convex relaxation's normal
+    push), and a pad loaded past its torsion limit creeps instead of breaking away. dmax 0.99 over width
+    0.5 mm keeps the pads from sinking into light objects at full force."""
 
     def __post_init__(self) -> None:
         _positive("mujoco", timestep=self.timestep, impratio=self.impratio, finger_kp=self.finger_kp)
@@ -171,13 +178,64 @@ class BulletSettings:
     contact_damping: float = 0.0
     palm_max_force: float = 2000.0
     """The most the palm constraint pushes with (N)."""
+    grid_timestep: float = 1.0 / 480.0
+    """The step (s) with grid pads: a light object squeezed at full force between their many coplanar
+    compliant contacts is pushed through at 1/240 s ..."""
+    grid_solver_iterations: int = 150
+    """... and their contacts share the load as their depths say only when the solver converges."""
 
     def __post_init__(self) -> None:
-        _positive("bullet", timestep=self.timestep, palm_max_force=self.palm_max_force)
+        _positive("bullet", timestep=self.timestep, palm_max_force=self.palm_max_force,
+                  grid_timestep=self.grid_timestep)
+        if self.grid_solver_iterations < 1:
+            raise ValueError(f"bullet.grid_solver_iterations must be at least 1, got {self.grid_solver_iterations}")
         if self.solver_iterations < 1:
             raise ValueError(f"bullet.solver_iterations must be at least 1, got {self.solver_iterations}")
         if (self.contact_stiffness > 0) != (self.contact_damping > 0):
             raise ValueError("bullet.contact_stiffness and contact_damping are set together (both > 0) or not at all")
+
+
+@dataclass(frozen=True)
+class PadSettings:
+    """How a flat pad touches the object (fingertips = "pads", box profiles). planning.limit_surface states the
+    pressure model the pads are calibrated against: uniform pressure over the seated patch."""
+
+    model: PadModel = "box"
+    """"box" (the model as it always was): the profile's pad box, touched wherever each engine's box-face
+    collider puts its points (MuJoCo: the four corners of the overlap, which resist about twice the uniform
+    patch's torque; Bullet: one to four points where its manifold collected them). "grid": each pad's face
+    is a lattice of small rigid spheres, their innermost points on the face (the opening is unchanged), so
+    each engine makes one contact per sphere the object presses on, at a place the model chooses, every
+    contact as stiff as the next: a discretised elastic foundation, uniform pressure on a flat face
+    (`dexsim calibrate --torque`)."""
+    columns: int = 3
+    """Spheres across the pad's width, at the centres of equal strips (odd: one on the jaw line)."""
+    pitch: float = 0.0055
+    """m, the rows' spacing along the pad's length, anchored on the jaw line (a row at z = 0 of the gripper
+    frame, where the planner puts the contact); every row whose spheres lie inside the pad box."""
+    radius: float | None = None
+    """The spheres' radius (m); None: half the smallest of the strip width, the pitch and the pad's thickness."""
+    torsion: Literal["none", "cell"] = "none"
+    """The torsional friction arm of each sphere's contact, per unit mu: "none" (the lattice resists torsion
+    by its spread, as the uniform patch does) or "cell" (a pitch-sized uniform cell's own torsion, mu times
+    its mean distance from its centre, on top)."""
+    stiffness: float = 1.1e4
+    """PyBullet's contact stiffness (N/m) of each sphere's contact, the foundation's spring per sphere (a
+    50 N squeeze sinks a 9-sphere patch 0.5 mm, the full pad's 21 spheres on the torque test's box 0.2 mm) ..."""
+    damping: float = 5.0
+    """... and its damping (N s/m). 0, 0: rigid contacts, whose force split over coplanar points Bullet's
+    solver leaves undetermined (one point ends up carrying the pad). MuJoCo uses mujoco.grid_solimp."""
+
+    def __post_init__(self) -> None:
+        check_choices(self, "pads")
+        if int(self.columns) != self.columns or self.columns < 1:
+            raise ValueError(f"pads.columns must be a positive integer, got {self.columns}")
+        if not self.pitch > 0:
+            raise ValueError(f"pads.pitch must be positive (m), got {self.pitch}")
+        if self.radius is not None and not self.radius > 0:
+            raise ValueError(f"pads.radius must be positive (m) or None, got {self.radius}")
+        if self.stiffness < 0 or self.damping < 0 or (self.stiffness > 0) != (self.damping > 0):
+            raise ValueError("pads.stiffness and pads.damping are set together (both > 0) or not at all")
 
 
 @dataclass(frozen=True)
@@ -247,6 +305,8 @@ class SimConfig:
     torsional friction); the pads are drawn, never touched."""
     fingertip_radius: float = 0.004
     """m."""
+    pads: PadSettings = field(default_factory=PadSettings)
+    """How flat pads touch the object (PadSettings: the pad box, or a grid of contacts)."""
     timing: ProtocolConfig = field(default_factory=ProtocolConfig)
     mujoco: MujocoSettings = field(default_factory=MujocoSettings)
     bullet: BulletSettings = field(default_factory=BulletSettings)

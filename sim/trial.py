@@ -109,6 +109,9 @@ class TrialOutcome:
     start_overlap: the engine's deepest gripper-object overlap at the start (m),
         on its own collision geometry (the convex pieces); start_in_collision
         is decided on the true geometry, so this shows what the decomposition adds.
+    max_penetration: the deepest gripper-object penetration (m) at any control
+        period after the start (approach, close and load), as the engine
+        reports it (EngineState.penetration); 0 for trials that end at the start.
     detail: why, for unstable, missed, start_in_collision and dropped.
     held_loose: the loose criterion held (rotation up to loose_rotation, the same slip bound).
     held_in_gripper: the object never left the gripper during the load (any slip or rotation).
@@ -129,6 +132,7 @@ class TrialOutcome:
     push_distance: float
     push_rotation: float
     start_overlap: float
+    max_penetration: float = 0.0
     detail: str = ""
     held_loose: bool = False
     held_in_gripper: bool = False
@@ -293,6 +297,7 @@ class _Trial:
     slip_max: float = math.nan
     rotation_max: float = math.nan
     closed_gap: float = math.nan
+    max_penetration: float = 0.0
     held_loose: bool = False
     held_in_gripper: bool = False
 
@@ -300,7 +305,7 @@ class _Trial:
         return TrialOutcome(outcome, self.stage, self.slip, self.slip_angle, self.slip_max, self.rotation_max,
                             time_of_loss, phase, self.closed_gap, self.clock, self.grip_force,
                             self.approach_contact, self.push_distance, self.push_rotation, self.start_overlap,
-                            detail, self.held_loose, self.held_in_gripper)
+                            self.max_penetration, detail, self.held_loose, self.held_in_gripper)
 
 
 def pregrasp_pose(gripper_pose: np.ndarray, t: ProtocolConfig) -> np.ndarray:
@@ -346,6 +351,7 @@ class _Run:
         self.rig.engine.step(self.n)
         self.rec.clock += self.dt
         self.observe(phase)
+        self.rec.max_penetration = max(self.rec.max_penetration, float(self.s.penetration))
         return _instability(self.s, self.t, self.rig.spec, target)
 
 

@@ -312,6 +312,8 @@ TRIAL_COLUMNS = (
     Column("push_distance", "float64", "m", doc="how far the approach moved the object"),
     Column("push_rotation", "float64", "rad", doc="how far the approach turned the object"),
     Column("start_overlap", "float64", "m", doc="the engine's own gripper-object overlap at the start pose"),
+    Column("max_penetration", "float64", "m", doc="the deepest gripper-object penetration the engine reported at "
+                                                  "any control period after the start"),
     Column("time_of_loss", "float64", "s", doc="after the load phase began; NaN unless dropped"),
     Column("closed_gap", "float64", "m", doc="pad gap after closing (NaN if closing never finished)"),
     Column("end_phase", "string", doc='where the trial ended or the object was lost ("start", "close", "lift", "hold", ...)'),
