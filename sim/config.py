@@ -40,6 +40,9 @@ class ProtocolConfig:
     """m behind the grasp pose the approach starts."""
     approach_speed: float = 0.10
     """m/s."""
+    table_settle_time: float = 0.2
+    """On a table, the object settles this long (gravity on, the gripper still) before the approach, so
+    that what the approach moves it by is the gripper's doing."""
     close_timeout: float = 1.5
     """Closing gives up this long after it starts (fingers still moving)."""
     settle_time: float = 0.05
@@ -307,6 +310,8 @@ class SimConfig:
     """m."""
     pads: PadSettings = field(default_factory=PadSettings)
     """How flat pads touch the object (PadSettings: the pad box, or a grid of contacts)."""
+    table_friction: float = 0.5
+    """The object-table friction coefficient when the object rests on a table (label.supports "table")."""
     timing: ProtocolConfig = field(default_factory=ProtocolConfig)
     mujoco: MujocoSettings = field(default_factory=MujocoSettings)
     bullet: BulletSettings = field(default_factory=BulletSettings)
@@ -318,6 +323,8 @@ class SimConfig:
             raise ValueError(f"torsion_patch_radius must be non-negative, got {self.torsion_patch_radius}")
         if not self.fingertip_radius > 0:
             raise ValueError(f"fingertip_radius must be positive (m), got {self.fingertip_radius}")
+        if not self.table_friction >= 0:
+            raise ValueError(f"table_friction must be non-negative, got {self.table_friction}")
 
     def torsional_coefficient(self, friction: float) -> float:
         """Torsional friction (m): torque limit per newton of normal force at sliding friction ``friction``."""

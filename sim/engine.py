@@ -26,6 +26,9 @@ LIGHT_AMBIENT = 0.45
 LIGHT_DIFFUSE = 0.55
 LIGHT_SPECULAR = 0.05
 FOVY = 45.0                  # degrees, the vertical field of view
+# The table's half thickness (m), and where it waits in a trial without one (world z, m).
+TABLE_HALF_THICKNESS = 0.01
+PARKED = -10.0
 
 
 @dataclass(frozen=True)
@@ -98,10 +101,13 @@ class Engine(ABC):
     timestep: float
 
     @abstractmethod
-    def reset(self, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float, grip_force: float) -> None:
+    def reset(self, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float, grip_force: float,
+              table: float | None = None) -> None:
         """Start a trial: object at object_pose, gripper open at gripper_pose (palm target there too),
-        everything at rest, gravity off, no external force, object-finger friction ``friction``, and the
-        fingers' force limit ``grip_force`` (N per finger) for this trial."""
+        everything at rest, gravity off, no external force, object-finger friction ``friction``, the
+        fingers' force limit ``grip_force`` (N per finger) for this trial, and a table whose top is at
+        world z = ``table`` (m; None: no table). The table touches the object only (SimConfig.table_friction),
+        never the gripper."""
 
     @abstractmethod
     def set_gravity(self, on: bool) -> None:

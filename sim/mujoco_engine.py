@@ -35,8 +35,8 @@ from planning.mesh import PreparedObject
 from planning.quality import GRAVITY
 from sim.assets import OBJECT_RGBA, CollisionAssets, add_object_body
 from sim.config import MujocoSettings, PadSettings, SimConfig
-from sim.engine import (BACKGROUND, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR, Engine,
-                        EngineState, TargetRamp, View, floor_texture, quat_xyzw)
+from sim.engine import (BACKGROUND, PARKED, TABLE_HALF_THICKNESS, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE,
+                        LIGHT_SPECULAR, Engine, EngineState, TargetRamp, View, floor_texture, quat_xyzw)
 from sim.gripper import GripperSpec, Inertial, Part, contact_torsion, uses_grid
 
 # Shadow maps larger than this fail in software EGL.
@@ -50,6 +50,7 @@ _SHADOW_REACH = 0.6
 _PALM_RGBA = [0.2, 0.2, 0.25, 1.0]
 _FINGER_RGBA = [0.3, 0.3, 0.35, 1.0]
 _TIP_RGBA = [0.75, 0.15, 0.15, 1.0]
+TABLE_RGBA = (0.62, 0.52, 0.40, 1.0)
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 _SOLVERS = {"Newton": mujoco.mjtSolver.mjSOL_NEWTON, "CG": mujoco.mjtSolver.mjSOL_CG, "PGS": mujoco.mjtSolver.mjSOL_PGS}
 
@@ -114,7 +115,7 @@ def _add_scenery(s: mujoco.MjSpec) -> None:
 
 def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, settings: MujocoSettings,
                visual: bool, fingertips: str = "pads", fingertip_radius: float = 0.004,
-               pads: PadSettings = PadSettings(model="box")) -> mujoco.MjSpec:
+               pads: PadSettings = PadSettings(model="box"), table_friction: float = 0.5) -> mujoco.MjSpec:
     """The MjSpec of one object and the gripper (mesh paths absolute), built from element handles; with
     ``visual``, the visual mesh and the replays' scenery too (nothing of it collides). ``pads``: how flat
     pads touch (a grid of spheres, or the pad box)."""
@@ -154,6 +155,13 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
         light.ambient, light.diffuse, light.specular = [0.0] * 3, [LIGHT_DIFFUSE] * 3, [LIGHT_SPECULAR] * 3
         light.castshadow = True
         _add_scenery(s)
+    # The table: a world box that collides with the object only (as the gripper's geoms do: contype 1,
+    # conaffinity 0), with its own friction (a higher priority than the object's); parked far below
+    # when a trial has none.
+    s.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.5 * FLOOR_SIZE, 0.5 * FLOOR_SIZE,
+                                                                            TABLE_HALF_THICKNESS],
+                         pos=[0.0, 0.0, PARKED], contype=1, conaffinity=0, condim=3, priority=2,
+                         friction=[table_friction, 0.0, 0.0], rgba=list(TABLE_RGBA), group=2)
     s.worldbody.add_body(name="target", mocap=True)
     palm = s.worldbody.add_body(name="palm", gravcomp=1.0)
     palm.add_freejoint(name="palm_free")
@@ -215,12 +223,13 @@ class MujocoEngine(Engine):
         self.spec = spec
         self.config = config
         self.mjspec = scene_spec(obj, assets, spec, config.mujoco, visual, config.fingertips, config.fingertip_radius,
-                                 config.pads)
+                                 config.pads, config.table_friction)
         self.model = self.mjspec.compile()
         self.data = mujoco.MjData(self.model)
         self.timestep = float(self.model.opt.timestep)
         m = self.model
         self._object_body = m.body("object").id
+        self._table = m.geom("table").id
         self._palm_body = m.body("palm").id
         self._object_geoms = np.array([m.geom(f"object_piece_{k}").id for k in range(len(assets.piece_paths))])
         self._finger_bodies = np.array([m.body("finger0").id, m.body("finger1").id])
@@ -242,9 +251,10 @@ class MujocoEngine(Engine):
         self._target = TargetRamp()
         self._renderer = None
 
-    def reset(self, object_pose, gripper_pose, friction, grip_force):
+    def reset(self, object_pose, gripper_pose, friction, grip_force, table=None):
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        m.geom_pos[self._table] = [0.0, 0.0, PARKED if table is None else float(table) - TABLE_HALF_THICKNESS]
         mu = float(friction)
         m.geom_friction[self._object_geoms] = [mu, contact_torsion(self.spec, self.config, mu), self._rolling]
         m.actuator_forcerange[:] = [-float(grip_force), float(grip_force)]
@@ -296,11 +306,13 @@ class MujocoEngine(Engine):
         touching = False
         if ncon:
             bodies = self.model.geom_bodyid[d.contact.geom[:ncon]]
-            dist = d.contact.dist[:ncon]
-            touching = True
-            pads[0] = bool((bodies == self._finger_bodies[0]).any())
-            pads[1] = bool((bodies == self._finger_bodies[1]).any())
-            penetration = float(max(0.0, -dist.min()))
+            gripper = (bodies != 0).all(axis=1)            # not the table's (a world geom) contacts
+            if gripper.any():
+                bodies, dist = bodies[gripper], d.contact.dist[:ncon][gripper]
+                touching = True
+                pads[0] = bool((bodies == self._finger_bodies[0]).any())
+                pads[1] = bool((bodies == self._finger_bodies[1]).any())
+                penetration = float(max(0.0, -dist.min()))
         warning = ""
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
             warning = "MuJoCo: bad acceleration (simulation diverged)"
@@ -311,9 +323,11 @@ class MujocoEngine(Engine):
         # between the two surfaces.
         d, ncon = self.data, self.data.ncon
         bodies = self.model.geom_bodyid[d.contact.geom[:ncon]]
+        gripper = (bodies != 0).all(axis=1)
+        bodies = bodies[gripper]
         which = np.where(bodies[:, 0] == self._object_body, bodies[:, 1], bodies[:, 0])
         finger = np.select([which == self._finger_bodies[0], which == self._finger_bodies[1]], [0, 1], -1)
-        return np.array(d.contact.pos[:ncon], dtype=float).reshape(-1, 3), finger.astype(int)
+        return np.array(d.contact.pos[:ncon][gripper], dtype=float).reshape(-1, 3), finger.astype(int)
 
     def fingerprint(self):
         # mj_saveModel writes the whole compiled model (options, geoms, friction, solver settings) as bytes.

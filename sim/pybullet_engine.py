@@ -46,8 +46,8 @@ from planning.mesh import PreparedObject
 from sim.assets import CollisionAssets, object_urdf
 from sim.config import SimConfig
 from planning.quality import GRAVITY
-from sim.engine import (BACKGROUND, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR, Engine,
-                        EngineState, TargetRamp, View, floor_texture, quat_xyzw)
+from sim.engine import (BACKGROUND, PARKED, TABLE_HALF_THICKNESS, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE,
+                        LIGHT_SPECULAR, Engine, EngineState, TargetRamp, View, floor_texture, quat_xyzw)
 from sim.gripper import GripperSpec, Inertial, Part, contact_torsion, uses_grid
 from sim.robot_gripper import inset_convex
 
@@ -193,6 +193,7 @@ class PybulletEngine(Engine):
         self._inertial_inv = np.linalg.inv(self._inertial)
         self.gripper = self._build_gripper(visual)
         self._floor = self._build_floor() if visual else None
+        self._table = self._build_table()
         self._palm_constraint = pb.createConstraint(self.gripper, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0],
                                                     [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._gear = pb.createConstraint(self.gripper, self._joints[0], self.gripper, self._joints[1],
@@ -319,6 +320,18 @@ class PybulletEngine(Engine):
         """The gripper's link indices: the palm (-1), the fingers (0, 1) and their child links."""
         return sorted(self._finger_of_link)
 
+    def _build_table(self) -> int:
+        """The table: a static box that collides with the object and never with the gripper, parked far
+        below when a trial has none."""
+        c = self.client
+        half = [0.5 * FLOOR_SIZE, 0.5 * FLOOR_SIZE, TABLE_HALF_THICKNESS]
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        table = pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, basePosition=[0.0, 0.0, PARKED],
+                                   physicsClientId=c)
+        for link in self._links:
+            pb.setCollisionFilterPair(table, self.gripper, -1, link, 0, physicsClientId=c)
+        return table
+
     def _build_floor(self) -> int:
         """The replays' checkered floor: a visual shape only (no collision shape, no mass), moved under the
         object when a frame is drawn; the texture is written once to the temporary folder."""
@@ -349,15 +362,21 @@ class PybulletEngine(Engine):
         pb.resetBasePositionAndOrientation(self.gripper, [0.0, 0.0, -100.0], [0, 0, 0, 1], physicsClientId=c)
         pb.performCollisionDetection(physicsClientId=c)
 
-    def reset(self, object_pose, gripper_pose, friction, grip_force):
+    def reset(self, object_pose, gripper_pose, friction, grip_force, table=None):
         c = self.client
         pb.restoreState(self._state_id, physicsClientId=c)
         self._park()
+        # The object's pieces keep Bullet's margin outside the true surface (unless inset): it rests that high.
+        height = PARKED if table is None else float(table) - self._margin - TABLE_HALF_THICKNESS
+        pb.resetBasePositionAndOrientation(self._table, [0.0, 0.0, height], [0, 0, 0, 1], physicsClientId=c)
         self._grip_force = float(grip_force)
         pb.changeConstraint(self._gear, gearRatio=-1, maxForce=10.0 * self._grip_force, erp=0.2, physicsClientId=c)
         mu = float(friction)
         pb.changeDynamics(self.object, -1, lateralFriction=mu,
                           spinningFriction=contact_torsion(self.spec, self.config, mu), physicsClientId=c)
+        # Bullet multiplies the two bodies' coefficients: the table's makes the product table_friction.
+        pb.changeDynamics(self._table, -1, lateralFriction=self.config.table_friction / max(mu, 1e-6),
+                          physicsClientId=c)
         pos, quat = _pos_quat(object_pose @ self._inertial)
         pb.resetBasePositionAndOrientation(self.object, pos, quat, physicsClientId=c)
         pb.resetBaseVelocity(self.object, [0, 0, 0], [0, 0, 0], physicsClientId=c)

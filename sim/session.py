@@ -11,6 +11,7 @@ sessions in a per-process cache, so a task costs only its trials.
 
 from __future__ import annotations
 
+import functools
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -23,6 +24,7 @@ from planning.approach import clear_of
 from planning.grasp import Grasp, GraspSet
 from planning.mesh import PreparedObject, load_prepared
 from planning.noise import Draws, NoiseModel, draws_for_grasps
+from planning.support import StablePose, hull_vertices, stable_pose, table_clear, table_heights
 from planning.grip import GripForce
 from sim.assets import CollisionAssets, collision_assets
 from sim.config import SimConfig
@@ -135,7 +137,18 @@ class Session:
         # one pose: the label's per-draw clearance sweeps the same boxes over the whole approach.
         self._jaws = self.spec.jaw_geometry().at_pose()
         self.engine = make_engine(engine, obj, assets, self.spec, config, visual)
-        self.rig = Rig(self.engine, self.spec, config, obj.mass.mass, obj.mass.com, self.start_clear)
+        timing = config.timing
+        self._swept = self.spec.jaw_geometry(timing.approach_standoff if timing.approach else 0.0)
+        self.rig = Rig(self.engine, self.spec, config, obj.mass.mass, obj.mass.com, self.start_clear, self.table_clear)
+
+    @functools.cached_property
+    def stable(self) -> StablePose:
+        """The object's stable pose on a table (planning.support; worked out on a session's first table trial)."""
+        return stable_pose(self.obj)
+
+    @functools.cached_property
+    def _hull(self) -> np.ndarray:
+        return hull_vertices(self.obj)
 
     def start_clear(self, pose_in_object: np.ndarray) -> bool:
         """Whether the open gripper at a pose (4, 4) in the object's frame is no deeper than
@@ -143,25 +156,44 @@ class Session:
         return bool(clear_of(self.obj, pose_in_object[:3, 3], pose_in_object[:3, 0], pose_in_object[:3, 2],
                              self.spec.max_opening, self._jaws, -self.config.timing.start_penetration))
 
+    def table_clear(self, gripper_pose: np.ndarray, height: float) -> bool:
+        """Whether the open gripper at a world pose (4, 4), its approach swept behind it, stays above a table
+        whose top is at ``height`` (world z, m): planning.support's check, the label's too."""
+        return bool(table_clear(self.spec.max_opening, self._swept, gripper_pose[None], np.array([height]))[0])
+
+    def placed(self, grasp: Grasp, object_pose: np.ndarray, gripper_offset: np.ndarray, world: np.ndarray | None,
+               support: str) -> tuple[np.ndarray, np.ndarray, float | None]:
+        """A trial's object pose and gripper offset with the scene turned into the world (see in_world; on a
+        table, by the stable pose unless ``world`` is given), and the table's top under the object (None
+        without a table)."""
+        if support == "table" and world is None:
+            world = self.stable.rotation
+        object_pose, gripper_offset = in_world(grasp, object_pose, gripper_offset, world)
+        table = float(table_heights(self._hull, object_pose[None])[0]) if support == "table" else None
+        return object_pose, gripper_offset, table
+
     def run(self, grasp: Grasp, object_pose: np.ndarray, gripper_offset: np.ndarray, friction: float,
             on_tick: FrameHook | None = None, stop_early: bool = True,
-            grip_force: float | None = None, world: np.ndarray | None = None) -> TrialOutcome:
+            grip_force: float | None = None, world: np.ndarray | None = None, support: str = "none") -> TrialOutcome:
         """One trial: object at object_pose (4, 4), gripper at grasp.pose() @ gripper_offset (4, 4) (it starts
         at the pregrasp pose behind it), object-finger friction ``friction``; grip_force (N) overrides the
         session's (the holding-threshold search sweeps it); world (3, 3): the object's nominal orientation in
-        the world, which turns the whole scene (object and gripper alike) against gravity (None: z up)."""
+        the world, which turns the whole scene (object and gripper alike) against gravity (None: z up);
+        support: "none" (floating) or "table" (planning.support: the object rests on a table, in its stable
+        pose unless ``world`` says otherwise)."""
         check_width(self.spec, grasp.width, f"a grasp on {self.obj.name!r}")
-        object_pose, gripper_offset = in_world(grasp, object_pose, gripper_offset, world)
+        object_pose, gripper_offset, table = self.placed(grasp, object_pose, gripper_offset, world, support)
         gripper_pose = grasp.pose() @ gripper_offset
         force = self.grip_force if grip_force is None else float(grip_force)
         return run_trial(self.rig, object_pose, gripper_pose, float(friction), force, on_tick=on_tick,
-                         stop_early=stop_early)
+                         stop_early=stop_early, table=table)
 
     def run_draws(self, grasps: GraspSet, draws: Draws, progress: Callable[[int], None] | None = None,
-                  grip_force: float | None = None, object_world: np.ndarray | None = None) -> TrialBatch:
+                  grip_force: float | None = None, object_world: np.ndarray | None = None,
+                  support: str = "none") -> TrialBatch:
         """Every grasp k (K) under each of its draws i (draws shape (K, M)); progress(1) after each trial;
         grip_force (N) overrides the session's; object_world (K, 3, 3): each grasp's nominal object
-        orientation in the world (see run)."""
+        orientation in the world, and support what holds the object (see run)."""
         k, m = draws.shape
         if k != len(grasps):
             raise ValueError(f"{len(grasps)} grasps but draws for {k}")
@@ -171,7 +203,7 @@ class Session:
             for b in range(m):
                 row.append(self.run(grasps[a], draws.object_pose[a, b], draws.gripper_offset[a, b],
                                     draws.friction[a, b], grip_force=grip_force,
-                                    world=None if object_world is None else object_world[a]))
+                                    world=None if object_world is None else object_world[a], support=support))
                 if progress:
                     progress(1)
             rows.append(row)
@@ -255,4 +287,5 @@ def run_task(task: SimTask) -> TrialBatch:
     """Run a SimTask in this process (reusing its cached session): a TrialBatch (K, M)."""
     session = cached_session(task.engine, task.prepared, task.cache_dir, task.config)
     force = session_grip_force(task.grip, session.spec, session.obj.mass.mass, task.noise.friction_mean)
-    return session.run_draws(task.grasps(), task.draws(), grip_force=force, object_world=task.object_world)
+    return session.run_draws(task.grasps(), task.draws(), grip_force=force, object_world=task.object_world,
+                             support=task.support)

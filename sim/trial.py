@@ -7,15 +7,17 @@ A trial of grasp k under draw i:
    gripper pose) along its approach axis (z); friction = the draw's. The
    pregrasp gripper overlapping the object by more than ``start_penetration``
    (decided on the object's true geometry by ``start_clear``, the planner's
-   own check, planning.approach.clear_of): start_in_collision.
-2. **approach** (gravity off, object free): the palm moves in along the
-   approach axis at ``approach_speed`` to the grasp pose. Contacts push the
+   own check, planning.approach.clear_of), or, with the object on a table,
+   the gripper's approach going into the table: start_in_collision.
+2. **approach** (gravity off, object free; on a table, gravity on and the
+   object resting on it, settled for ``table_settle_time`` first): the palm
+   moves in along the approach axis at ``approach_speed`` to the grasp pose. Contacts push the
    object; the trial records whether the gripper touched it and how far (m)
    and how much (rad) the object moved. Stage "reached" when the palm arrives.
    With ``approach = False`` the gripper starts at the grasp pose (the old,
    teleporting protocol) and the trial starts here.
-3. **close** (gravity off, as force closure has no gravity): the coupled
-   fingers close at the spec's speed, force-limited at the trial's grip force,
+3. **close** (gravity off, as force closure has no gravity; on, on a table):
+   the coupled fingers close at the spec's speed, force-limited at the trial's grip force,
    until they stall on the object. Pads closing to ``min_gap``, no stall, or
    not both touching the object: missed. Otherwise stage "closed".
 4. **load**, by protocol:
@@ -279,6 +281,9 @@ def _slip(rel0: np.ndarray, anchor: np.ndarray, rel: np.ndarray) -> tuple[float,
 FrameHook = Callable[[Engine, float, str, EngineState], None]
 # Whether the open gripper at a pose (4, 4, in the object's frame) is clear of the object's true geometry.
 StartCheck = Callable[[np.ndarray], bool]
+# Whether the open gripper at a world pose (4, 4; the grasp pose, its approach swept behind it) stays above a
+# table whose top is at a world height (m).
+TableCheck = Callable[[np.ndarray, float], bool]
 
 
 @dataclass
@@ -320,7 +325,8 @@ def pregrasp_pose(gripper_pose: np.ndarray, t: ProtocolConfig) -> np.ndarray:
 class Rig:
     """What every trial of a session shares: the engine's scene, the gripper, the settings, the
     object's mass (kg, for the pull forces) and centre of mass (3,) in its frame (m, where the
-    push is measured), and the true-geometry check of a pregrasp pose (object frame)."""
+    push is measured), the true-geometry check of a pregrasp pose (object frame), and the check that
+    the gripper's approach clears a table (for trials on one)."""
 
     engine: Engine
     spec: GripperSpec
@@ -328,13 +334,14 @@ class Rig:
     mass: float
     com: np.ndarray
     start_clear: StartCheck
+    table_clear: TableCheck | None = None
 
 
 class _Run:
     """One trial in progress: the rig, its record, the engine's latest state, and the control loop's step."""
 
-    def __init__(self, rig: Rig, grip_force: float, on_tick: FrameHook | None):
-        self.rig, self.t, self.on_tick = rig, rig.config.timing, on_tick
+    def __init__(self, rig: Rig, grip_force: float, on_tick: FrameHook | None, table: float | None = None):
+        self.rig, self.t, self.on_tick, self.table = rig, rig.config.timing, on_tick, table
         self.n = max(1, int(round(self.t.control_period / rig.engine.timestep)))
         self.dt = self.n * rig.engine.timestep
         self.rec = _Trial(grip_force=float(grip_force))
@@ -355,25 +362,33 @@ class _Run:
         return _instability(self.s, self.t, self.rig.spec, target)
 
 
-def _start(run: _Run, object_pose: np.ndarray, start: np.ndarray, friction: float) -> TrialOutcome | None:
+def _start(run: _Run, object_pose: np.ndarray, start: np.ndarray, grasp_pose: np.ndarray,
+           friction: float) -> TrialOutcome | None:
     """Reset the scene to the pregrasp pose ``start``; the outcome if the trial ends there."""
-    run.rig.engine.reset(object_pose, start, friction, run.rec.grip_force)
+    run.rig.engine.reset(object_pose, start, friction, run.rec.grip_force, run.table)
     run.observe("start")
     run.rec.start_overlap = float(run.s.penetration)
     if not run.rig.start_clear(invert(object_pose) @ start):
         return run.rec.done(START_IN_COLLISION, "start", f"the open gripper overlaps the object by more than "
                                                          f"{run.t.start_penetration * 1e3:.2g} mm at the start")
+    if run.table is not None and not run.rig.table_clear(grasp_pose, run.table):
+        return run.rec.done(START_IN_COLLISION, "start", "the gripper's approach goes into the table")
     if not run.s.finite:
         return run.rec.done(UNSTABLE, "start", "non-finite state")
     return None
 
 
 def _approach(run: _Run, start: np.ndarray) -> TrialOutcome | None:
-    """Gravity off, fingers open, the palm moves in from ``start`` to the grasp pose (stage "reached");
-    the outcome if the trial ends here."""
+    """Gravity off (on when the object rests on a table), fingers open, the palm moves in from ``start`` to
+    the grasp pose (stage "reached"); the outcome if the trial ends here."""
     engine, t, rec = run.rig.engine, run.t, run.rec
-    engine.set_gravity(False)
+    engine.set_gravity(run.table is not None)
     engine.set_fingers(False)
+    if run.table is not None:
+        for _ in range(_ticks(t.table_settle_time, run.dt)):
+            problem = run.tick(start, "settle")
+            if problem:
+                return rec.done(UNSTABLE, "settle", problem)
     rec.approach_contact = bool(run.s.gripper_contact)
     if t.approach and t.approach_standoff > 0:
         anchor = np.asarray(run.rig.com, dtype=float)
@@ -508,17 +523,18 @@ def _load(run: _Run, stop_early: bool) -> TrialOutcome:
 
 
 def run_trial(rig: Rig, object_pose: np.ndarray, gripper_pose: np.ndarray, friction: float, grip_force: float,
-              on_tick: FrameHook | None = None, stop_early: bool = True) -> TrialOutcome:
+              on_tick: FrameHook | None = None, stop_early: bool = True, table: float | None = None) -> TrialOutcome:
     """Run one trial (see the module docstring) on ``rig`` and classify it: start, approach, close, load.
 
     object_pose, gripper_pose: (4, 4) world poses (gripper_pose: at the grasp; the trial starts at
     its pregrasp pose); friction: object-finger coefficient; grip_force: N per finger. on_tick is
     called with (engine, sim time, phase, state) at the start and after every control period (for
     video). stop_early=False simulates the whole schedule even after the outcome is decided
-    (replays show the fall).
+    (replays show the fall). table: the top of a table the object rests on (world z, m): gravity is then
+    on throughout, and a gripper whose approach goes into the table starts in collision.
     """
-    run = _Run(rig, grip_force, on_tick)
+    run = _Run(rig, grip_force, on_tick, table)
     gripper_pose = np.asarray(gripper_pose, dtype=float)
     start = pregrasp_pose(gripper_pose, run.t)
-    return (_start(run, object_pose, start, friction) or _approach(run, start) or _close(run, gripper_pose)
-            or _load(run, stop_early))
+    return (_start(run, object_pose, start, gripper_pose, friction) or _approach(run, start)
+            or _close(run, gripper_pose) or _load(run, stop_early))

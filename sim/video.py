@@ -249,15 +249,18 @@ ENGINE_NAMES = {"mujoco": "MuJoCo", "pybullet": "PyBullet"}
 
 def film_trial(session: Session, grasp: Grasp, object_pose: np.ndarray, gripper_offset: np.ndarray,
                friction: float, config: VideoConfig = VideoConfig(),
-               header: tuple[str, ...] | list[str] = ()) -> Film:
+               header: tuple[str, ...] | list[str] = (), world: np.ndarray | None = None,
+               support: str = "none") -> Film:
     """Run one trial with the camera on (its whole schedule, filmed until tail_seconds after a loss) and
     annotate its frames; ``header``: the caller's top lines (object, grasp, draw; P_F and other predictors),
-    the engine's name is added to the first. The same trial runs once without the camera first, as the
-    tables ran it."""
-    unfilmed = session.run(grasp, object_pose, gripper_offset, friction)
+    the engine's name is added to the first; world, support: as Session.run. The same trial runs once
+    without the camera first, as the tables ran it."""
+    unfilmed = session.run(grasp, object_pose, gripper_offset, friction, world=world, support=support)
     lost = unfilmed.time_of_loss if np.isfinite(unfilmed.time_of_loss) else math.inf
-    recorder = FrameRecorder(config, trial_view(session, grasp, object_pose, gripper_offset, config), lost)
-    outcome = session.run(grasp, object_pose, gripper_offset, friction, on_tick=recorder, stop_early=False)
+    placed, offset, _ = session.placed(grasp, object_pose, gripper_offset, world, support)
+    recorder = FrameRecorder(config, trial_view(session, grasp, placed, offset, config), lost)
+    outcome = session.run(grasp, object_pose, gripper_offset, friction, on_tick=recorder, stop_early=False,
+                          world=world, support=support)
     if outcome.outcome != unfilmed.outcome:
         log.warning("%s: the filmed trial ended %s, the same trial without the camera %s", session.obj.name,
                     outcome.outcome, unfilmed.outcome)

@@ -227,7 +227,7 @@ class _ScriptedEngine(Engine):
         self.release = release
         self.palm = np.eye(4)
 
-    def reset(self, object_pose, gripper_pose, friction, grip_force):
+    def reset(self, object_pose, gripper_pose, friction, grip_force, table=None):
         self.steps, self.palm = 0, gripper_pose.copy()
 
     def set_gravity(self, on): pass

@@ -38,7 +38,8 @@ from planning.noise import NOISE_CONDITIONS, NoiseModel, draws_for_grasps, strea
 from planning.pf import (DrawOutcomes, DrawPredictions, PFEstimate, PredictorConfig, evaluate_predictors,
                          gripper_clearance, summarise, summarise_predictors)
 from planning.quality import FrictionModel
-from planning.support import SUPPORTS
+from planning.support import (SUPPORTS, StablePose, hull_vertices, stable_pose, table_clear, table_heights,
+                              world_poses)
 from sim.config import SimConfig
 from sim.gripper_profiles import DEFAULT_GRIPPER, load_gripper
 from sim.trial import lift_peak_acceleration
@@ -210,6 +211,8 @@ class ObjectLabels:
     replaces it with the object's stable pose."""
     real: RealOutcomes | None = None
     """Real robot outcomes of the grasps, from their grasps file."""
+    stable: StablePose | None = None
+    """The object's most probable stable pose on a table (planning.support)."""
 
     @property
     def estimate(self) -> PFEstimate:
@@ -251,20 +254,43 @@ def label_grasps(source: ObjectSource, obj: PreparedObject, grasps: GraspSet, co
     jaws = config.sampler.jaws if config.gripper_collisions else None
     ids = np.arange(len(grasps))
     conditions = {}
+    stable = stable_pose(obj) if "table" in config.supports else None
     for noise in config.noise_conditions:
         draws = draws_for_grasps(config.noise_model(noise), config.seed, obj.name, ids, np.arange(config.n_draws))
-        clear = gripper_clearance(obj, grasps, draws, jaws) if jaws is not None else None
-        for grip in config.grips:
-            predictors = config.predictor_config(obj, grip)
-            for support in config.supports:
+        body_clear = gripper_clearance(obj, grasps, draws, jaws) if jaws is not None else None
+        for support in config.supports:
+            orientation = support_world(support, stable, world, len(grasps))
+            clear = body_clear
+            if support == "table" and jaws is not None:
+                clear = body_clear & clear_of_table(obj, grasps, draws, jaws, orientation)
+            for grip in config.grips:
+                predictors = config.predictor_config(obj, grip)
                 pred = evaluate_predictors(obj, grasps, draws, predictors, nominal_friction=config.noise.friction_mean,
-                                           object_world=world)
+                                           object_world=orientation)
                 outcomes = DrawOutcomes(pred.closure["paper"], pred.status, draws.friction, clear)
                 conditions[(noise, grip.name, support)] = ConditionLabels(
                     summarise(outcomes, config.confidence), outcomes, pred, summarise_predictors(pred, clear).columns)
     epsilon = conditions[config.main_condition].summary["epsilon_coupled"]
     return ObjectLabels(source, obj, grasps, contacts, conditions, epsilon, time.perf_counter() - start,
-                        config.main_condition, world, real)
+                        config.main_condition, world, real, stable)
+
+
+def support_world(support: str, stable: StablePose | None, world: np.ndarray | None, k: int) -> np.ndarray | None:
+    """The K grasps' nominal object orientations in the world under a support: a grasps file's (its real
+    trials' poses), else the stable pose on a table, else None (z up)."""
+    if world is not None or support != "table" or stable is None:
+        return world
+    return np.repeat(stable.rotation[None], k, axis=0)
+
+
+def clear_of_table(obj: PreparedObject, grasps: GraspSet, draws, jaws, orientation: np.ndarray) -> np.ndarray:
+    """(K, M) bool: under each draw the open gripper's swept boxes stay above the table the object rests on
+    (planning.support), the whole scene turned by each grasp's orientation (K, 3, 3)."""
+    k, m = draws.shape
+    turn = np.repeat(orientation, m, axis=0)
+    objects = world_poses(turn, draws.object_pose.reshape(-1, 4, 4))
+    grippers = world_poses(turn, (grasps.poses()[:, None] @ draws.gripper_offset).reshape(-1, 4, 4))
+    return table_clear(grasps.width, jaws, grippers, table_heights(hull_vertices(obj), objects)).reshape(k, m)
 
 
 def _xyz(prefix: str, arr: np.ndarray) -> dict[str, np.ndarray]:
@@ -383,6 +409,10 @@ def object_row(source: ObjectSource, labels: ObjectLabels | None = None, error: 
             **{k: float(v) for k, v in _xyz("com", o.mass.com).items()},
             "n_grasps": len(labels.grasps), "pf_mean": float(labels.estimate.pf.mean()),
             "pf_max": float(labels.estimate.pf.max()), "notes": "; ".join(o.notes)}
+    if labels.stable is not None:
+        q = Rotation.from_matrix(labels.stable.rotation).as_quat()
+        row |= {f"stable_q{c}": float(q[(3, 0, 1, 2)[i]]) for i, c in enumerate("wxyz")}
+        row["stable_probability"] = labels.stable.probability
     return row
 
 

@@ -35,7 +35,7 @@ from sim.assets import collision_assets
 from sim.config import SimConfig
 from sim.gripper import check_width
 from sim.gripper_profiles import load_gripper
-from sim.session import in_world, open_session
+from sim.session import open_session
 from sim.video import Film, VideoConfig, film_trial, side_by_side, title_card, write_mp4
 
 log = logging.getLogger(__name__)
@@ -148,7 +148,7 @@ def _film(run: Path, name: str, grasp_id: int, draw: int | None, engine: str, se
     condition = condition or label.main_condition
     if condition not in label.conditions:
         raise RunFolderError(f"{run}: labelled under {label.conditions}, not under {condition}")
-    noise, grip, _ = condition
+    noise, grip, support = condition
     rows = _grasp_rows(run, name)
     match = rows[rows.grasp_id == grasp_id]
     if match.empty:
@@ -166,11 +166,10 @@ def _film(run: Path, name: str, grasp_id: int, draw: int | None, engine: str, se
     friction = float(d.friction[0, 0])
     header = _header(run, match.iloc[0], draw, friction, condition)
     world = world_from_table(match)
-    object_pose, offset = in_world(grasp, d.object_pose[0, 0], d.gripper_offset[0, 0],
-                                   None if world is None else world[0])
     with open_session(engine, obj, assets, settings, visual=True, grip=label.grip(grip),
                       friction_mean=label.noise.friction_mean) as session:
-        return film_trial(session, grasp, object_pose, offset, friction, video, header)
+        return film_trial(session, grasp, d.object_pose[0, 0], d.gripper_offset[0, 0], friction, video, header,
+                          None if world is None else world[0], support)
 
 
 def replay(run: str | Path, name: str, grasp_id: int, draw: int | None, engine: str, out: str | Path,

@@ -150,6 +150,11 @@ OBJECTS = TableSpec("objects", "one per input object, unusable ones included", (
     Column("pf_mean", "float64", doc="mean P_F over the candidates"),
     Column("pf_max", "float64", doc="largest P_F among the candidates"),
     Column("notes", "string", doc="what preprocessing did that a user should know, '; '-separated"),
+    *(Column(f"stable_q{c}", "float64", frame="world", doc=("the object's most probable stable pose on a table: "
+                                                           "a unit quaternion (w, x, y, z) of the principal frame "
+                                                           "in the world, z up (planning.support)")
+              if c == "w" else "") for c in "wxyz"),
+    Column("stable_probability", "float64", doc="the probability of landing in that pose when dropped at random"),
 ))
 
 GRASPS = TableSpec("grasps", "one per candidate grasp of every usable object", ("object", "grasp_id"), (
