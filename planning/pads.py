@@ -293,28 +293,31 @@ def _patch_terms(seated: SeatedPads, grid: PadGrid, directions: np.ndarray):
     h1(-d) and h2(d) (N, K) m; which directions (N, K) bound the patches' Minkowski sum
     (an edge of either hull, or one of the four axis directions, which pin a point and cap
     a segment); and each patch's centroid (N, 2) and mean distance from it (N,) m."""
+    n = len(seated.active1)
+    # A patch is a subset of the grid, and draws share few of them: each distinct subset is
+    # worked out once (the same arithmetic per subset, so the same numbers).
+    bits = np.left_shift(1, np.arange(len(grid.y), dtype=np.int64))
+    codes = np.concatenate([seated.active1 @ bits, seated.active2 @ bits])
+    distinct, which = np.unique(codes, return_inverse=True)
+    a = (distinct[:, None] & bits) != 0                                  # (U, G)
     q = np.stack([grid.y, grid.z], axis=-1)                              # (G, 2)
     proj = q @ directions[0::2].T                                        # (G, K/2): d, and -d after it
-    supports, ties = [], []
-    for a in (seated.active1, seated.active2):
-        top = np.where(a[:, :, None], proj[None], -np.inf).max(axis=1)   # h(d)
-        bottom = np.where(a[:, :, None], proj[None], np.inf).min(axis=1)  # -h(-d)
-        near_top = (a[:, :, None] & (proj[None] >= top[:, None] - _TIE)).sum(axis=1) > 1
-        near_bottom = (a[:, :, None] & (proj[None] <= bottom[:, None] + _TIE)).sum(axis=1) > 1
-        supports.append(np.stack([top, -bottom], axis=-1).reshape(len(a), -1))      # h(d_k) in k order
-        ties.append(np.stack([near_top, near_bottom], axis=-1).reshape(len(a), -1))
-    h1, h2 = supports
+    top = np.where(a[:, :, None], proj[None], -np.inf).max(axis=1)       # h(d)
+    bottom = np.where(a[:, :, None], proj[None], np.inf).min(axis=1)     # -h(-d)
+    near_top = (a[:, :, None] & (proj[None] >= top[:, None] - _TIE)).sum(axis=1) > 1
+    near_bottom = (a[:, :, None] & (proj[None] <= bottom[:, None] + _TIE)).sum(axis=1) > 1
+    support = np.stack([top, -bottom], axis=-1).reshape(len(a), -1)[which]          # h(d_k) in k order
+    tie = np.stack([near_top, near_bottom], axis=-1).reshape(len(a), -1)[which]
+    count = np.maximum(a.sum(axis=1), 1)
+    centroid = (a[:, :, None] * q[None]).sum(axis=1) / count[:, None]
+    spread = ((a * np.linalg.norm(q[None] - centroid[:, None], axis=-1)).sum(axis=1) / count)[which]
+    centroid = centroid[which]
+    h1, h2 = support[:n], support[n:]
     # h1(-d_k) is h1 of the paired direction: swap each (d, -d) pair.
-    h1_neg = h1.reshape(len(h1), -1, 2)[:, :, ::-1].reshape(len(h1), -1)
-    tie1 = ties[0].reshape(len(h1), -1, 2)[:, :, ::-1].reshape(len(h1), -1)
-    edge = tie1 | ties[1] | (np.abs(directions) > 1.0 - 1e-12).any(axis=1)[None]
-    out = []
-    for a in (seated.active1, seated.active2):
-        count = np.maximum(a.sum(axis=1), 1)
-        centroid = (a[:, :, None] * q[None]).sum(axis=1) / count[:, None]
-        spread = (a * np.linalg.norm(q[None] - centroid[:, None], axis=-1)).sum(axis=1) / count
-        out.append((centroid, spread))
-    return h1_neg, h2, edge, out[0], out[1]
+    h1_neg = h1.reshape(n, -1, 2)[:, :, ::-1].reshape(n, -1)
+    tie1 = tie[:n].reshape(n, -1, 2)[:, :, ::-1].reshape(n, -1)
+    edge = tie1 | tie[n:] | (np.abs(directions) > 1.0 - 1e-12).any(axis=1)[None]
+    return h1_neg, h2, edge, (centroid[:n], spread[:n]), (centroid[n:], spread[n:])
 
 
 def _normal_forces(grip_force: np.ndarray, fx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
