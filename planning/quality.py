@@ -62,8 +62,8 @@ SOFT_FINGER_MODELS = ("paper", "paper_literal", "two_sided", "coupled")
 _MIN_CONTACT_SEPARATION = 1e-9
 # Gordan vectors shorter than this (relative to their row's largest) are zero.
 _ZERO_VECTOR_TOL = 1e-12
-# Grasps per chunk of the vectorised epsilon: its (chunk, 4 l^2 + 6 l) arrays stay a few tens of MB.
-_EPSILON_CHUNK = 2048
+# Grasps per chunk of the vectorised epsilon: its (chunk, 4 l^2) pair arrays stay near the cache (1 MB).
+_EPSILON_CHUNK = 512
 
 
 @dataclass(frozen=True)
@@ -449,7 +449,8 @@ def ferrari_canny_coupled(contacts: np.ndarray, normals: np.ndarray, mu: np.ndar
     edge of one contact's bipyramid, which it contains whole (3l edges each). For each
     pair, G^T y = r(lambda) with G = [E_1 E_2 b_1 b_2] (6 x 8) is solvable iff
     r(lambda) is orthogonal to the two-dimensional null space of G: a 2 x 2 system for
-    the two lambdas, then y = pinv(G^T) r. epsilon is the least 1 / |y| over pairs with
+    the two lambdas, then y = L r with L solving G^T y = r (both in closed form, see
+    _coupled_epsilon_rows). epsilon is the least 1 / |y| over pairs with
     both lambdas >= 0 (every such y is a supporting hyperplane, and the facets are among
     them). Checked against qhull in tests/test_quality.py.
     """
@@ -469,76 +470,139 @@ def ferrari_canny_coupled(contacts: np.ndarray, normals: np.ndarray, mu: np.ndar
 
 
 def _coupled_epsilon_rows(c, n, mu, kappa, reference, torque_scale, facets):
-    """:func:`ferrari_canny_coupled` for pairs known to be in force closure, (k,)."""
-    k = len(c)
-    l = facets
+    """:func:`ferrari_canny_coupled` for pairs known to be in force closure, (k,).
+
+    r lives in R^8: entries 3i, 3i+1, 3i+2 are contact i's (tangent, tangent, torsion)
+    coordinates (E_i^T y) and entry 6 + i its b_i . y. A face (j, +-) of contact i enters
+    r as B_i u_f, with u_f = (cos phi_j, sin phi_j, +-1, 1) and B_i's columns kappa e_3i,
+    kappa e_3i+1, mu cos(pi/l) e_3i+2 and -offset e_6+i; so r = c0 + lambda_f B_i u_f +
+    lambda_g B_j u_g (c0 = e_6 + e_7), and Z^T r, y = L r and |y|^2 are quadratic forms
+    of the u's: a few 2 x 4 and 4 x 4 matrices per grasp, and all 2l x 2l pairs across
+    the contacts from one product with constant face tables.
+
+    Z, the null space of G, and L, which solves G^T y = r for consistent r, are in closed
+    form. G z = 0 is a pair of contact wrenches that cancel: a squeeze along the contact
+    axis d = c_1 - c_2, or opposite torsions (n_2 . d, -n_1 . d) with the force that
+    balances their torque. G^T y = r gives y's force part as seen at each contact,
+    u_i = y_f + s y_t x rho_i (s the torque scale), whence u_1 - u_2 = s y_t x d fixes
+    y_t up to its part along d, which the two torsion entries fix.
+    """
+    k, l = len(c), facets
+    s = torque_scale
     rho = c - np.asarray(reference, dtype=float)
     t1, t2 = tangent_basis(n)                                             # (k, 2, 3)
+    frames = np.stack([t1, t2, n], axis=-2)                               # (k, 2, 3, 3): rows t1, t2, n
+    d = rho[:, 0] - rho[:, 1]
+    dd = np.einsum("ki,ki->k", d, d)
+    nd = np.einsum("kij,kj->ki", n, d)                                    # (k, 2): n_i . d
 
-    def wrench(force, torque):
-        return np.concatenate([force, torque_scale * torque], axis=-1)
+    def balanced(force, torsion):
+        """z (k, 8) of the force on contact 1 (minus it on contact 2) and torsions (k, 2)."""
+        z = np.empty((k, 8))
+        local1 = np.einsum("kaj,kj->ka", frames[:, 0], force)
+        local2 = -np.einsum("kaj,kj->ka", frames[:, 1], force)
+        z[:, 0:2], z[:, 3:5] = local1[:, :2], local2[:, :2]
+        z[:, 6], z[:, 7] = local1[:, 2], local2[:, 2]
+        z[:, 2], z[:, 5] = torsion[:, 0], torsion[:, 1]
+        return z
 
-    columns = []
-    for i in range(2):
-        columns += [wrench(t1[:, i], np.cross(rho[:, i], t1[:, i])), wrench(t2[:, i], np.cross(rho[:, i], t2[:, i])),
-                    wrench(np.zeros((k, 3)), n[:, i])]
-    columns += [wrench(n[:, i], np.cross(rho[:, i], n[:, i])) for i in range(2)]
-    g = np.stack(columns, axis=-1)                                        # (k, 6, 8): E_1, E_2, b_1, b_2
-    u, sv, vt = np.linalg.svd(g)
-    null = np.swapaxes(vt[:, 6:8], 1, 2)                                  # (k, 8, 2)
-    pinv = u @ (vt[:, :6] / sv[..., None])                                # (k, 6, 8): y = pinv r
-    phi = 2.0 * np.pi * (np.arange(l) + 0.5) / l
+    squeeze = balanced(d, np.zeros((k, 2)))
+    tau = np.stack([nd[:, 1], -nd[:, 0]], axis=-1)
+    m = tau[:, 0, None] * n[:, 0] + tau[:, 1, None] * n[:, 1]
+    twist = balanced(np.cross(d, m) / dd[:, None], tau)
+    za = squeeze / np.linalg.norm(squeeze, axis=1, keepdims=True)
+    zb = twist - np.einsum("ki,ki->k", twist, za)[:, None] * za
+    zb /= np.linalg.norm(zb, axis=1, keepdims=True)
+    null = np.stack([za, zb], axis=-1)                                    # (k, 8, 2), orthonormal
+
+    # L e_j for the eight unit vectors e_j of R^8 at once: u_i from contact i's entries.
+    u1 = np.zeros((k, 8, 3))
+    u2 = np.zeros((k, 8, 3))
+    u1[:, 0], u1[:, 1], u1[:, 6] = t1[:, 0], t2[:, 0], n[:, 0]
+    u2[:, 3], u2[:, 4], u2[:, 7] = t1[:, 1], t2[:, 1], n[:, 1]
+    y0 = np.cross(d[:, None], (u1 - u2) / s) / dd[:, None, None]
+    target = np.zeros((8, 2))
+    target[2, 0] = target[5, 1] = 1.0 / s
+    miss = target[None] - np.einsum("kij,kmj->kmi", n, y0)                # (k, 8, 2)
+    alpha = np.einsum("ki,kmi->km", nd, miss) / np.einsum("ki,ki->k", nd, nd)[:, None]
+    y_t = y0 + alpha[..., None] * d[:, None]
+    y_f = 0.5 * (u1 + u2) - s * np.cross(y_t, 0.5 * (rho[:, 0] + rho[:, 1])[:, None])
+    solve = np.concatenate([y_f, y_t], axis=-1)                           # (k, 8, 6): row j is L e_j
+
     r = mu * np.cos(np.pi / l)
     offset = kappa * r
-    faces = np.empty((k, l, 2, 3))                                        # face (j, +-) -> index 2 j + (0 | 1)
-    faces[..., 0] = kappa[:, None, None] * np.cos(phi)[None, :, None]
-    faces[..., 1] = kappa[:, None, None] * np.sin(phi)[None, :, None]
-    faces[..., 2] = r[:, None, None] * np.array([1.0, -1.0])
-    faces = faces.reshape(k, 2 * l, 3)
-    coef, vec = [], []
+    # B_i's columns, as weights on the unit vectors: kappa e_3i, kappa e_3i+1, r e_3i+2, -offset e_6+i.
+    weights = np.stack([kappa, kappa, r, -offset], axis=-1)               # (k, 4)
+    blocks = [np.array([3 * i, 3 * i + 1, 3 * i + 2, 6 + i]) for i in range(2)]
+    zb_i = [null[:, b] * weights[..., None] for b in blocks]             # (k, 4, 2): Z^T B_i, transposed
+    m_i = [solve[:, b] * weights[..., None] for b in blocks]             # (k, 4, 6): L B_i, transposed
+    base = solve[:, 6] + solve[:, 7]                                      # L c0
+    gamma = null[:, 6] + null[:, 7]                                       # Z^T c0
+    faces = _face_vectors(l)                                              # (2l, 4)
+    first, second = _edge_face_pairs(l)
+    # Quadratic forms u_f^T C u_g of the face vectors as products with constant tables:
+    # C (k, 4, 4) flattened against u_f (x) u_g (16, pairs).
+    diagonal = (faces[:, :, None] * faces[:, None, :]).reshape(2 * l, 16).T
+    outer = (faces[:, None, :, None] * faces[None, :, None, :]).reshape(4 * l * l, 16).T
+    along = (faces[first][:, :, None] * faces[second][:, None, :]).reshape(len(first), 16).T
+    coef = [(z.transpose(0, 2, 1).reshape(2 * k, 4) @ faces.T).reshape(k, 2, 2 * l).transpose(0, 2, 1)
+            for z in zb_i]                                                # (k, 2l, 2): Z^T B_i u_f
+    beta2 = [np.einsum("kad,kd->ka", mm, 2.0 * base) @ faces.T for mm in m_i]   # 2 base . vec_f
+    gram = {(i, j): np.einsum("kad,kbd->kab", m_i[i], m_i[j]).reshape(k, 16) for i, j in ((0, 0), (0, 1), (1, 1))}
+    sq = [gram[(i, i)] @ diagonal for i in range(2)]                      # |vec_f|^2
+    scale2 = np.maximum(np.abs(coef[0]).max(axis=(1, 2)), np.abs(coef[1]).max(axis=(1, 2))) ** 2
+    base2 = np.einsum("kd,kd->k", base, base)
+    # lambda_f = e_g / det and lambda_g = -e_f / det, with e = gamma x a.
+    e = [gamma[:, None, 1] * a[..., 0] - gamma[:, None, 0] * a[..., 1] for a in coef]
+
+    def best(a_f, a_g, e_f, e_g, sq_f, sq_g, beta2_f, beta2_g, cross2_fg):
+        """The largest |y|^2 (k,) over face pairs with both lambdas >= 0 (beta2, cross2: twice beta, cross)."""
+        det = a_f[..., 0] * a_g[..., 1] - a_f[..., 1] * a_g[..., 0]
+        solvable = np.abs(det) > 1e-12 * scale2.reshape((-1,) + (1,) * (det.ndim - 1))
+        # A singular pair's lambdas are inf or NaN; solvable drops it.
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            lam_f, lam_g = e_g / det, -e_f / det
+            norm2 = (lam_f * (lam_f * sq_f + beta2_f) + lam_g * (lam_g * sq_g + beta2_g + lam_f * cross2_fg)
+                     + base2.reshape((-1,) + (1,) * (det.ndim - 1)))
+        valid = solvable & (np.minimum(lam_f, lam_g) >= -1e-12) & (norm2 > 0)
+        return np.where(valid, norm2, -np.inf).reshape(k, -1).max(axis=1)
+
+    # Every face of contact 1 with every face of contact 2.
+    cross2 = (gram[(0, 1)] @ (2.0 * outer)).reshape(k, 2 * l, 2 * l)
+    top = best(coef[0][:, :, None], coef[1][:, None], e[0][:, :, None], e[1][:, None], sq[0][:, :, None],
+               sq[1][:, None], beta2[0][:, :, None], beta2[1][:, None], cross2)
+    # Pairs of faces of one contact that share an edge.
     for i in range(2):
-        block = slice(3 * i, 3 * i + 3)
-        coef.append(np.einsum("nfj,njq->nfq", faces, null[:, block]) - offset[:, None, None] * null[:, None, 6 + i])
-        vec.append(np.einsum("ndj,nfj->nfd", pinv[:, :, block], faces) - offset[:, None, None] * pinv[:, None, :, 6 + i])
-    coef = np.concatenate(coef, axis=1)                                   # (k, 4l, 2)
-    vec = np.concatenate(vec, axis=1)                                     # (k, 4l, 6)
-    gamma = null[:, 6] + null[:, 7]                                       # (k, 2)
-    base = pinv[:, :, 6] + pinv[:, :, 7]                                  # (k, 6)
-    first, second = _epsilon_face_pairs(l)
-    a_f, a_g = coef[:, first], coef[:, second]
-    det = a_f[..., 0] * a_g[..., 1] - a_f[..., 1] * a_g[..., 0]
-    scale = np.abs(coef).max(axis=(1, 2))[:, None]
-    solvable = np.abs(det) > 1e-12 * scale ** 2
-    det = np.where(solvable, det, 1.0)
-    lam_f = (-gamma[:, None, 0] * a_g[..., 1] + gamma[:, None, 1] * a_g[..., 0]) / det
-    lam_g = (-a_f[..., 0] * gamma[:, None, 1] + a_f[..., 1] * gamma[:, None, 0]) / det
-    gram = np.einsum("nfd,ngd->nfg", vec, vec)
-    cross = np.einsum("nd,nfd->nf", base, vec)
-    rows_k = np.arange(k)[:, None]
-    norm2 = (np.einsum("nd,nd->n", base, base)[:, None] + lam_f ** 2 * gram[rows_k, first, first]
-             + lam_g ** 2 * gram[rows_k, second, second] + 2.0 * lam_f * cross[:, first]
-             + 2.0 * lam_g * cross[:, second] + 2.0 * lam_f * lam_g * gram[rows_k, first, second])
-    valid = solvable & (lam_f >= -1e-12) & (lam_g >= -1e-12) & (norm2 > 0)
+        top = np.maximum(top, best(coef[i][:, first], coef[i][:, second], e[i][:, first], e[i][:, second],
+                                   sq[i][:, first], sq[i][:, second], beta2[i][:, first], beta2[i][:, second],
+                                   gram[(i, i)] @ (2.0 * along)))
     # The nearest supporting hyperplane y . w = 1 is the one with the longest y.
-    return 1.0 / np.sqrt(np.where(valid, norm2, -np.inf).max(axis=1))
+    return 1.0 / np.sqrt(top)
 
 
-def _epsilon_face_pairs(facets: int) -> tuple[np.ndarray, np.ndarray]:
-    """Face pairs (P,) that a facet of two bipyramids' hull can touch: every face of
-    contact 1 (0 .. 2l-1) with every face of contact 2 (2l .. 4l-1), and each pair of
-    faces of one contact that share an edge (a polygon edge j: (j, +), (j, -); an apex
-    edge at vertex j: (j - 1, s), (j, s)). Face (j, s) is index 2 j + s."""
-    l = facets
-    count = 2 * l
-    first = [f for f in range(count) for _ in range(count)]
-    second = [count + g for _ in range(count) for g in range(count)]
-    for offset in (0, count):
-        for j in range(l):
-            first.append(offset + 2 * j)
-            second.append(offset + 2 * j + 1)
-            for sign in (0, 1):
-                first.append(offset + 2 * ((j - 1) % l) + sign)
-                second.append(offset + 2 * j + sign)
+def _face_vectors(facets: int) -> np.ndarray:
+    """(2l, 4): face (j, +-) of a contact's bipyramid, index 2 j + (0 | 1), as
+    (cos phi_j, sin phi_j, +-1, 1) with phi_j = 2 pi (j + 1/2) / l: its outward normal
+    (kappa cos, kappa sin, +-mu cos(pi/l)) and offset -kappa mu cos(pi/l) are B_i times it."""
+    phi = 2.0 * np.pi * (np.arange(facets) + 0.5) / facets
+    out = np.empty((facets, 2, 4))
+    out[..., 0] = np.cos(phi)[:, None]
+    out[..., 1] = np.sin(phi)[:, None]
+    out[..., 2] = np.array([1.0, -1.0])
+    out[..., 3] = 1.0
+    return out.reshape(2 * facets, 4)
+
+
+def _edge_face_pairs(facets: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (3l,) of one bipyramid's faces that share an edge: a polygon edge j, (j, +) and
+    (j, -); an apex edge at vertex j, (j - 1, s) and (j, s). Face (j, s) is index 2 j + s."""
+    first, second = [], []
+    for j in range(facets):
+        first.append(2 * j)
+        second.append(2 * j + 1)
+        for sign in (0, 1):
+            first.append(2 * ((j - 1) % facets) + sign)
+            second.append(2 * j + sign)
     return np.array(first), np.array(second)
 
 
