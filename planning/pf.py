@@ -16,7 +16,7 @@ from planning.mesh import PreparedObject
 from planning.noise import Draws, NoiseModel, draws_for_grasps, perturbed_grasp_in_object
 from planning.pads import cast_pads, pad_grid, pads_resist_load, seat_pads
 from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_coupled, ferrari_canny_l1,
-                              force_closure, force_closure_lp, wrench_set)
+                              force_closure, force_closure_lp, force_closures, wrench_set)
 
 # Grasp-draw pairs evaluated per vectorised chunk (bounds memory at a few hundred MB).
 _CHUNK = 20000
@@ -341,10 +341,11 @@ def evaluate_predictors(obj: PreparedObject, grasps: GraspSet, draws: Draws,
     ok = status == CONTACT_OK
 
     closure = {}
-    for name in config.soft_fingers:
+    rows = np.flatnonzero(ok)
+    for name, fc_ok in force_closures(points[rows], normals[rows], mu[rows], config.soft_fingers,
+                                      config.cone_facets, kappa[rows]).items():
         fc = np.zeros(n, dtype=bool)
-        fc[ok] = force_closure(points[ok], normals[ok], mu[ok], FrictionModel(config.cone_facets, name),
-                               torsion_arm=kappa[ok])
+        fc[rows] = fc_ok
         closure[name] = fc.reshape(k, m)
 
     cases = load_cases(config.lift_acceleration, config.disturbance_acceleration)

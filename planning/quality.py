@@ -253,7 +253,7 @@ def _in_open_half_plane(vectors: np.ndarray) -> np.ndarray:
     True iff, sorted by angle, some gap between neighbours exceeds pi. A zero
     vector can never be strictly inside, so any zero vector gives False.
     """
-    norms = np.linalg.norm(vectors, axis=-1)
+    norms = np.sqrt(vectors[..., 0] * vectors[..., 0] + vectors[..., 1] * vectors[..., 1])
     scale = norms.max(axis=-1, keepdims=True)
     has_zero = (norms <= _ZERO_VECTOR_TOL * np.maximum(scale, 1e-300)).any(axis=-1)
     ang = np.sort(np.arctan2(vectors[..., 1], vectors[..., 0]), axis=-1)
@@ -357,57 +357,96 @@ def force_closure(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray,
     array (...). Agrees with :func:`force_closure_lp` except within rounding of
     the boundary.
     """
+    arm = model.torsion_arm if torsion_arm is None else torsion_arm
+    return force_closures(contacts, normals, mu, (model.soft_finger,), model.cone_facets, arm)[model.soft_finger]
+
+
+def force_closures(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, soft_fingers,
+                   facets: int = 8, torsion_arm=FrictionModel().torsion_arm) -> dict[str, np.ndarray]:
+    """:func:`force_closure` under several soft-finger models at once (the same answers):
+    model name -> bool (...). torsion_arm: kappa (m), scalar or (...), for "coupled".
+
+    The models share the contact axis and the cones' facet normals. The coupled model's
+    wrench set lies in the conic hull of "two_sided"'s (its torsion, bounded by a normal
+    force, is unbounded torsion of either sign plus a cone edge), so with another model
+    asked for too, "coupled" is decided only where "two_sided" holds. (The paper's sets lie
+    there too, but with exactly opposed normals their Gordan vectors fall on one line and
+    rounding decides; filtering them would change those answers.)
+    """
     c = np.asarray(contacts, dtype=float)
-    n = np.asarray(normals, dtype=float)
-    mu = np.broadcast_to(np.asarray(mu, dtype=float), c.shape[:-2])
+    shape = c.shape[:-2]
+    c = c.reshape(-1, 2, 3)
+    n = np.asarray(normals, dtype=float).reshape(-1, 2, 3)
+    mu = np.broadcast_to(np.asarray(mu, dtype=float), shape).reshape(-1)
+    kappa = np.broadcast_to(np.asarray(torsion_arm, dtype=float), shape).reshape(-1)
+    unknown = [m for m in soft_fingers if m not in SOFT_FINGER_MODELS]
+    if unknown:
+        raise ValueError(f"soft_finger must be one of {', '.join(SOFT_FINGER_MODELS)}, got {unknown[0]!r}")
     ok, a, n1, n2, t1, t2, q1, q2 = _axis_terms(c, n)
     ok &= mu > 0
     safe_mu = np.where(mu > 0, mu, 1.0)
-    l = model.cone_facets
-    p1 = friction_cone_facet_normals(n1, safe_mu, l)                        # (..., l, 3)
-    p2 = friction_cone_facet_normals(n2, safe_mu, l)
-    a_p1 = np.einsum("...ki,...i->...k", p1, a)
-    a_p2 = np.einsum("...ki,...i->...k", p2, a)
-    if model.soft_finger in ("paper", "paper_literal"):
-        ok &= t1 * t2 < 0
-        s1 = np.where(t1 >= 0, 1.0, -1.0)
-        safe_t1 = np.where(t1 == 0, 1.0, t1)
-        safe_t2 = np.where(t2 == 0, 1.0, t2)
-        g = s1[..., None] * (q1 / safe_t1[..., None] - q2 / safe_t2[..., None])
-        g_p1 = np.einsum("...ki,...i->...k", p1, g)
-        g_p2 = np.einsum("...ki,...i->...k", p2, g)
-        # [0, -n_i] negates t_i and q_i in the torsion constraints, hence g; reflecting
-        # the plane's second axis back leaves the generators' images and flips the slack.
-        slack = 1.0 if model.soft_finger == "paper" else -1.0
-        h = np.concatenate([
-            np.stack([-a_p1, -g_p1], axis=-1),
-            np.stack([a_p2, g_p2], axis=-1),
-            np.broadcast_to(np.array([0.0, slack]), (*a_p1.shape[:-1], 1, 2)),
-        ], axis=-2)
-        return ok & _in_open_half_plane(h)
-    if model.soft_finger == "two_sided":
-        # y_T . n_i = 0 for both contacts: u . (t2 q1 - t1 q2) = 0, an equality, so no slack.
-        ok &= ~((t1 == 0) & (t2 == 0))
-        g2 = t2[..., None] * q1 - t1[..., None] * q2
-        g_p1 = np.einsum("...ki,...i->...k", p1, g2)
-        g_p2 = np.einsum("...ki,...i->...k", p2, g2)
-        h = np.concatenate([np.stack([-a_p1, -g_p1], axis=-1), np.stack([a_p2, g_p2], axis=-1)], axis=-2)
-        return ok & _in_open_half_plane(h)
-    kappa = _torsion_arms(model, torsion_arm, mu.shape)[..., None]
-    ok &= ~((t1 == 0) & (t2 == 0))
-    abs1, abs2 = np.abs(t1), np.abs(t2)
-    sg1 = np.where(t1 >= 0, 1.0, -1.0)
-    sg2 = np.where(t2 >= 0, 1.0, -1.0)
-    big_g = (sg1 * abs2)[..., None] * q1 - (sg2 * abs1)[..., None] * q2
-    g_p1 = np.einsum("...ki,...i->...k", p1, big_g)
-    g_p2 = np.einsum("...ki,...i->...k", p2, big_g)
-    n1_p1 = np.einsum("...ki,...i->...k", p1, n1) * abs2[..., None]
-    n2_p2 = np.einsum("...ki,...i->...k", p2, n2) * abs1[..., None]
-    # Images of the generators (y, 0) and (0, z) of P1 x P2, with delta = z - y.
-    h_y = np.stack([-a_p1, -kappa * g_p1 + n1_p1, kappa * g_p1 + n1_p1], axis=-1)
-    h_z = np.stack([a_p2, kappa * g_p2 + n2_p2, -kappa * g_p2 + n2_p2], axis=-1)
-    h = np.concatenate([h_y, h_z], axis=-2)
-    return ok & _in_open_half_space_3d(h)
+    theta = 2.0 * np.pi * (np.arange(facets) + 0.5) / facets
+    cos, sin = np.cos(theta), np.sin(theta)
+    tilt = safe_mu[:, None] * np.cos(np.pi / facets)
+    # p_k . v for the facet normals p_k = cos theta_k t1 + sin theta_k t2 - mu cos(pi/l) n of
+    # each cone (friction_cone_facet_normals) needs only v's coordinates in the cone's frame.
+    frames = [np.stack([*tangent_basis(normal), normal], axis=-2) for normal in (n1, n2)]   # (N, 3, 3)
+
+    def facet_products(i, v, rows):
+        local = np.einsum("nij,nj->ni", frames[i][rows], v)
+        return local[:, 0, None] * cos + local[:, 1, None] * sin - tilt[rows] * local[:, 2, None]
+
+    def decide(model, rows):
+        a_p1, a_p2 = facet_products(0, a[rows], rows), facet_products(1, a[rows], rows)
+        u1, u2, p1, p2 = t1[rows], t2[rows], q1[rows], q2[rows]
+        if model in ("paper", "paper_literal"):
+            s1 = np.where(u1 >= 0, 1.0, -1.0)
+            safe_t1 = np.where(u1 == 0, 1.0, u1)
+            safe_t2 = np.where(u2 == 0, 1.0, u2)
+            g = s1[:, None] * (p1 / safe_t1[:, None] - p2 / safe_t2[:, None])
+            # [0, -n_i] negates t_i and q_i in the torsion constraints, hence g; reflecting
+            # the plane's second axis back leaves the generators' images and flips the slack.
+            slack = 1.0 if model == "paper" else -1.0
+            h = np.concatenate([
+                np.stack([-a_p1, -facet_products(0, g, rows)], axis=-1),
+                np.stack([a_p2, facet_products(1, g, rows)], axis=-1),
+                np.broadcast_to(np.array([0.0, slack]), (len(rows), 1, 2)),
+            ], axis=-2)
+            return (u1 * u2 < 0) & _in_open_half_plane(h)
+        if model == "two_sided":
+            # y_T . n_i = 0 for both contacts: u . (t2 q1 - t1 q2) = 0, an equality, so no slack.
+            g2 = u2[:, None] * p1 - u1[:, None] * p2
+            h = np.concatenate([np.stack([-a_p1, -facet_products(0, g2, rows)], axis=-1),
+                                np.stack([a_p2, facet_products(1, g2, rows)], axis=-1)], axis=-2)
+            return ~((u1 == 0) & (u2 == 0)) & _in_open_half_plane(h)
+        k = kappa[rows][:, None]
+        abs1, abs2 = np.abs(u1), np.abs(u2)
+        sg1 = np.where(u1 >= 0, 1.0, -1.0)
+        sg2 = np.where(u2 >= 0, 1.0, -1.0)
+        big_g = (sg1 * abs2)[:, None] * p1 - (sg2 * abs1)[:, None] * p2
+        g_p1, g_p2 = facet_products(0, big_g, rows), facet_products(1, big_g, rows)
+        # p_k . n = -mu cos(pi/l) for a unit normal.
+        n1_p1 = -tilt[rows] * abs2[:, None]
+        n2_p2 = -tilt[rows] * abs1[:, None]
+        # Images of the generators (y, 0) and (0, z) of P1 x P2, with delta = z - y.
+        h_y = np.stack([-a_p1, -k * g_p1 + n1_p1, k * g_p1 + n1_p1], axis=-1)
+        h_z = np.stack([a_p2, k * g_p2 + n2_p2, -k * g_p2 + n2_p2], axis=-1)
+        return ~((u1 == 0) & (u2 == 0)) & _in_open_half_space_3d(np.concatenate([h_y, h_z], axis=-2))
+
+    rows = np.flatnonzero(ok)
+    results = {}
+    if "coupled" in soft_fingers and len(set(soft_fingers)) > 1:
+        results["two_sided"] = rows[decide("two_sided", rows)]
+    for model in soft_fingers:
+        if model not in results:
+            candidates = results["two_sided"] if model == "coupled" and "two_sided" in results else rows
+            results[model] = candidates[decide(model, candidates)]
+    out = {}
+    for model in soft_fingers:
+        closed = np.zeros(len(mu), dtype=bool)
+        closed[results[model]] = True
+        out[model] = closed.reshape(shape)
+    return out
 
 
 def ferrari_canny_l1(wrenches: np.ndarray) -> float:

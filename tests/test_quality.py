@@ -7,8 +7,8 @@ import pytest
 
 from planning.grasp import GraspSet, default_approaches, find_contacts
 from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_coupled, ferrari_canny_l1, force_closure,
-                              force_closure_lp, friction_cone, friction_cone_facet_normals, origin_interior_lp,
-                              wrench_set)
+                              force_closure_lp, force_closures, friction_cone, friction_cone_facet_normals,
+                              origin_interior_lp, wrench_set)
 
 PAPER = FrictionModel()
 LITERAL = FrictionModel(soft_finger="paper_literal")
@@ -178,6 +178,23 @@ def test_fast_path_matches_lp_reference(model, count):
     assert 0.1 < exact.mean() < 0.9
     for i in np.flatnonzero(fast != exact):
         assert _boundary_margin(contacts[i], normals[i], mu[i], model), f"pair {i} disagrees away from the boundary"
+
+
+def test_all_models_at_once_give_each_models_answers():
+    # Random near-antipodal pairs, and exactly opposed normals (a box's parallel faces), where
+    # the two-sided filter in front of the coupled model must not change an answer.
+    rng = np.random.default_rng(31)
+    contacts, normals, mu = _random_pairs(rng, 20_000, spread=2.0)
+    opposed = rng.random(len(mu)) < 0.3
+    normals[opposed, 1] = -normals[opposed, 0]
+    kappa = 2.0 / 3.0 * mu * rng.uniform(0.002, 0.01, len(mu))
+    together = force_closures(contacts, normals, mu, SOFT_FINGER_MODELS, 8, kappa)
+    for name in SOFT_FINGER_MODELS:
+        alone = force_closure(contacts, normals, mu, FrictionModel(8, name), torsion_arm=kappa)
+        assert np.array_equal(together[name], alone), name
+    assert 0.1 < together["coupled"].mean() < together["two_sided"].mean() < 0.9
+    assert force_closures(contacts[:7].reshape(7, 1, 2, 3), normals[:7].reshape(7, 1, 2, 3), mu[:7].reshape(7, 1),
+                          ("paper",))["paper"].shape == (7, 1)
 
 
 def test_line_test_is_sufficient_but_not_necessary_for_the_paper_model():
