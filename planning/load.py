@@ -136,7 +136,8 @@ def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def resists_load(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, torsion_arm: np.ndarray,
-                 grip_force, load_force: np.ndarray, load_torque: np.ndarray, facets: int = 8) -> np.ndarray:
+                 grip_force, load_force: np.ndarray, load_torque: np.ndarray, facets: int = 8,
+                 screen: bool = True) -> np.ndarray:
     """Fast exact wrench resistance, vectorised over grasps and draws.
 
     contacts: (..., 2, 3) m; normals: (..., 2, 3) unit inward; mu: (...);
@@ -146,7 +147,9 @@ def resists_load(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, tors
     (see :func:`object_loads`). Returns bool (...): a balancing set of contact
     forces exists. Agrees with :func:`resists_load_lp` except within rounding
     of the boundary; the rare pairs whose normals are both orthogonal to the
-    contact axis (no torsion about it) are handed to the LP.
+    contact axis (no torsion about it) are handed to the LP. screen=False builds
+    and decides every pair's polygon, without the torsion bound that settles most
+    dropped loads first (the same answers; for tests).
     """
     c = np.asarray(contacts, dtype=float)
     shape = c.shape[:-2]
@@ -178,6 +181,23 @@ def resists_load(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, tors
     f_c = -force                                             # the contacts' total force
     t_c = -(torque - np.cross(c1, force))                    # and torque about contact 1
     b_a = _dot(t_c, a)
+    scale = fg + np.linalg.norm(force, axis=1) + 1e-300
+    regular = finite & separated & axial
+    out = np.zeros(flat, dtype=bool)
+    degenerate = np.flatnonzero(finite & separated & ~axial)
+    if degenerate.size:
+        logger.debug("%d contact pairs with both normals across the contact axis: solved by LP", degenerate.size)
+    for i in degenerate:
+        out[i] = resists_load_lp(c[i], n[i], float(mu[i]), float(kappa[i]), float(fg[i]), force[i], torque[i],
+                                 facets)
+    if screen:
+        regular &= ~_torsion_short(b_a, t1, t2, kappa, fg, safe_len, scale)
+    live = np.flatnonzero(regular)
+    if not live.size:
+        return out.reshape(shape)
+    # The rest of the polygon only for the pairs still in question.
+    c1, n1, n2, a, t1, t2, safe_tt, safe_len, f_c, t_c, b_a, kappa, mu, fg, scale = (
+        v[live] for v in (c1, n1, n2, a, t1, t2, safe_tt, safe_len, f_c, t_c, b_a, kappa, mu, fg, scale))
     # Torsions tau_i = tau_p_i + r L w_i: tau_p meets the axial torque, w spans the rest.
     tau_p1, tau_p2 = b_a * t1 / safe_tt ** 2, b_a * t2 / safe_tt ** 2
     w1, w2 = -t2 / safe_tt, t1 / safe_tt
@@ -217,21 +237,20 @@ def resists_load(contacts: np.ndarray, normals: np.ndarray, mu: np.ndarray, tors
     ], axis=1)
     rows = np.concatenate(rows_a + [extra_a], axis=1)
     rhs = np.concatenate(rows_b + [extra_b], axis=1)
-    scale = fg + np.linalg.norm(force, axis=1) + 1e-300
     rhs = rhs + (FEASIBILITY_SLACK * scale)[:, None] * np.maximum(1.0, np.abs(rows).sum(axis=-1))
-
-    out = np.zeros(flat, dtype=bool)
-    regular = finite & separated & axial
-    idx = np.flatnonzero(regular)
-    if idx.size:
-        out[idx] = feasible_2d(rows[idx], rhs[idx])
-    degenerate = np.flatnonzero(finite & separated & ~axial)
-    if degenerate.size:
-        logger.debug("%d contact pairs with both normals across the contact axis: solved by LP", degenerate.size)
-    for i in degenerate:
-        out[i] = resists_load_lp(c[i], n[i], float(mu[i]), float(kappa[i]), float(fg[i]), force[i], torque[i],
-                                 facets)
+    out[live] = feasible_2d(rows, rhs)
     return out.reshape(shape)
+
+
+def _torsion_short(b_a, t1, t2, kappa, grip_force, length, scale):
+    """Pairs (N,) whose torsions cannot meet the torque about the contact axis, b_a (N m):
+    the contact forces act on the axis, so b_a = tau_1 t_1 + tau_2 t_2 with |tau_i| at most
+    kappa F_g. Bounded as loosely as resists_load's polygon is relaxed (every row by
+    FEASIBILITY_SLACK x its scale x at most 3 (1 + kappa / L), and a torsion row is one over L),
+    so a pair found short here is infeasible there too."""
+    relax = 3.0 * (1.0 + kappa / length) * FEASIBILITY_SLACK * scale
+    reach = (np.abs(t1) + np.abs(t2)) * (kappa * (grip_force + relax) + length * relax)
+    return np.abs(b_a) > (1.0 + 1e-9) * reach
 
 
 def resists_load_lp(contacts: np.ndarray, normals: np.ndarray, mu: float, torsion_arm: float,

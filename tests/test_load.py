@@ -151,6 +151,29 @@ def test_fast_path_matches_the_lp_near_the_threshold():
         assert abs(grip[i] / least[i] - 1.0) < 1e-5
 
 
+def test_the_torsion_screen_changes_no_answer():
+    # Grip forces around the screen's own bound (the axial torque over the torsions' reach),
+    # and around each pair's least grip: the screened path decides exactly as the full one.
+    rng = np.random.default_rng(12)
+    from tests.test_quality import _random_pairs
+    count = 4000
+    contacts, normals, mu = _random_pairs(rng, count, spread=1.2)
+    com = rng.normal(size=(count, 3)) * 0.01
+    rotations = Rotation.random(count, random_state=6).as_matrix()
+    force, torque = object_loads(0.3, com, np.swapaxes(rotations, 1, 2), load_cases(1.0, 0.0))
+    force, torque = force[:, 0], torque[:, 0]
+    kappa = 2.0 / 3.0 * mu * 0.005
+    axis = contacts[:, 1] - contacts[:, 0]
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    axial_torque = np.einsum("ni,ni->n", -(torque - np.cross(contacts[:, 0], force)), axis)
+    reach = kappa * np.abs(np.einsum("ni,nki->nk", axis, normals)).sum(axis=1)
+    grip = np.abs(axial_torque) / reach * rng.uniform(0.9, 1.1, count)
+    screened = resists_load(contacts, normals, mu, kappa, grip, force, torque)
+    full = resists_load(contacts, normals, mu, kappa, grip, force, torque, screen=False)
+    assert np.array_equal(screened, full)
+    assert 0.05 < full.mean() < 0.95
+
+
 def test_vectorised_shapes_and_bad_input():
     force, torque = _weight()
     grip = 2 * holding_force(MASS, 0.5)
