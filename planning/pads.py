@@ -288,36 +288,53 @@ def lattice_directions(grid: PadGrid) -> np.ndarray:
 _TIE = 1e-9
 
 
-def _patch_terms(seated: SeatedPads, grid: PadGrid, directions: np.ndarray):
-    """Support values of each patch along the directions (K, 2; they come in pairs d, -d),
-    h1(-d) and h2(d) (N, K) m; which directions (N, K) bound the patches' Minkowski sum
-    (an edge of either hull, or one of the four axis directions, which pin a point and cap
-    a segment); and each patch's centroid (N, 2) and mean distance from it (N,) m."""
+@dataclass(frozen=True)
+class _Patches:
+    """The patches of N seated draws, each distinct grid subset worked out once (draws share
+    few of them; the same arithmetic per subset, so the same numbers): which (2, N) the subset
+    of pad 1 and of pad 2 of each draw; centroid (U, 2) m and spread (U,) m (mean distance
+    from it) of each subset; and, on demand, their supports (:meth:`supports`)."""
+
+    subsets: np.ndarray
+    which: np.ndarray
+    centroid: np.ndarray
+    spread: np.ndarray
+
+
+def _patches(seated: SeatedPads, grid: PadGrid) -> _Patches:
     n = len(seated.active1)
-    # A patch is a subset of the grid, and draws share few of them: each distinct subset is
-    # worked out once (the same arithmetic per subset, so the same numbers).
     bits = np.left_shift(1, np.arange(len(grid.y), dtype=np.int64))
     codes = np.concatenate([seated.active1 @ bits, seated.active2 @ bits])
     distinct, which = np.unique(codes, return_inverse=True)
     a = (distinct[:, None] & bits) != 0                                  # (U, G)
     q = np.stack([grid.y, grid.z], axis=-1)                              # (G, 2)
+    count = np.maximum(a.sum(axis=1), 1)
+    centroid = (a[:, :, None] * q[None]).sum(axis=1) / count[:, None]
+    spread = (a * np.linalg.norm(q[None] - centroid[:, None], axis=-1)).sum(axis=1) / count
+    return _Patches(a, which.reshape(2, n), centroid, spread)
+
+
+def _patch_supports(patches: _Patches, rows: np.ndarray, grid: PadGrid, directions: np.ndarray):
+    """For draws ``rows`` (R,): support values of each patch along the directions (K, 2; they
+    come in pairs d, -d), h1(-d) and h2(d) (R, K) m, and which directions (R, K) bound the
+    patches' Minkowski sum (an edge of either hull, or one of the four axis directions,
+    which pin a point and cap a segment)."""
+    a = patches.subsets
+    q = np.stack([grid.y, grid.z], axis=-1)
     proj = q @ directions[0::2].T                                        # (G, K/2): d, and -d after it
     top = np.where(a[:, :, None], proj[None], -np.inf).max(axis=1)       # h(d)
     bottom = np.where(a[:, :, None], proj[None], np.inf).min(axis=1)     # -h(-d)
     near_top = (a[:, :, None] & (proj[None] >= top[:, None] - _TIE)).sum(axis=1) > 1
     near_bottom = (a[:, :, None] & (proj[None] <= bottom[:, None] + _TIE)).sum(axis=1) > 1
-    support = np.stack([top, -bottom], axis=-1).reshape(len(a), -1)[which]          # h(d_k) in k order
-    tie = np.stack([near_top, near_bottom], axis=-1).reshape(len(a), -1)[which]
-    count = np.maximum(a.sum(axis=1), 1)
-    centroid = (a[:, :, None] * q[None]).sum(axis=1) / count[:, None]
-    spread = ((a * np.linalg.norm(q[None] - centroid[:, None], axis=-1)).sum(axis=1) / count)[which]
-    centroid = centroid[which]
-    h1, h2 = support[:n], support[n:]
+    support = np.stack([top, -bottom], axis=-1).reshape(len(a), -1)     # h(d_k) in k order
+    tie = np.stack([near_top, near_bottom], axis=-1).reshape(len(a), -1)
+    r = len(rows)
+    first, second = patches.which[0, rows], patches.which[1, rows]
     # h1(-d_k) is h1 of the paired direction: swap each (d, -d) pair.
-    h1_neg = h1.reshape(n, -1, 2)[:, :, ::-1].reshape(n, -1)
-    tie1 = tie[:n].reshape(n, -1, 2)[:, :, ::-1].reshape(n, -1)
-    edge = tie1 | tie[n:] | (np.abs(directions) > 1.0 - 1e-12).any(axis=1)[None]
-    return h1_neg, h2, edge, (centroid[:n], spread[:n]), (centroid[n:], spread[n:])
+    h1_neg = support[first].reshape(r, -1, 2)[:, :, ::-1].reshape(r, -1)
+    tie1 = tie[first].reshape(r, -1, 2)[:, :, ::-1].reshape(r, -1)
+    edge = tie1 | tie[second] | (np.abs(directions) > 1.0 - 1e-12).any(axis=1)[None]
+    return h1_neg, support[second], edge
 
 
 def _normal_forces(grip_force: np.ndarray, fx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -341,13 +358,17 @@ def _polygon_mids(facets: int) -> tuple[np.ndarray, np.ndarray]:
 
 def pads_resist_load(seated: SeatedPads, grid: PadGrid, mu: np.ndarray, point_torsion: np.ndarray,
                      grip_force, load_force: np.ndarray, load_torque: np.ndarray,
-                     facets: int = 8) -> np.ndarray:
+                     facets: int = 8, screen: bool = True) -> np.ndarray:
     """Whether the seated pads carry each draw's load, vectorised (exact for the model).
 
     mu (N,); point_torsion (N,) m: the least torsion arm of a patch (the simulators'
     (2/3) mu a); grip_force: N per pad, scalar or (N,); load_force (N, 3) N and
     load_torque (N, 3) N m about the gripper origin, in the *seated* gripper frame (see
     the module docstring: the contacts must supply their negatives). False where not seated.
+
+    Most draws are settled before their polygon's exact test: bounds that rule the load
+    out (:func:`_screen_pad_loads`) and points found inside the polygon. screen=False
+    decides every one by the exact test (the same answers; for tests).
     """
     n = len(mu)
     fg = np.broadcast_to(np.asarray(grip_force, dtype=float), (n,))
@@ -355,42 +376,87 @@ def pads_resist_load(seated: SeatedPads, grid: PadGrid, mu: np.ndarray, point_to
     idx = np.flatnonzero(seated.seated & (mu > 0))
     if not idx.size:
         return out
-    sp = seated.take(idx)
-    dirs = lattice_directions(grid)
-    h1_neg, h2, edge, (c1, spread1), (c2, spread2) = _patch_terms(sp, grid, dirs)
+    patches = _patches(seated.take(idx), grid)
+    (c1, c2), (spread1, spread2) = patches.centroid[patches.which], patches.spread[patches.which]
     mu_i, fg_i = mu[idx], fg[idx]
     k1 = np.maximum(mu_i * spread1, point_torsion[idx])
     k2 = np.maximum(mu_i * spread2, point_torsion[idx])
     f_c = -np.asarray(load_force, dtype=float)[idx]                       # what the pads must supply
     t_c = -np.asarray(load_torque, dtype=float)[idx]
     n1, n2 = _normal_forces(fg_i, f_c[:, 0])
-    possible = np.abs(f_c[:, 0]) <= fg_i
-    gap = sp.plane2 - sp.plane1
     f_perp = f_c[:, 1:]                                                   # (y, z)
     m1, m2 = _polygon_mids(facets)
     cos_half = np.cos(np.pi / facets)
-    # Friction: T1 in mu N1 Poly1, T2 = F_perp - T1 in mu N2 Poly2.
-    a_f1 = np.broadcast_to(m1, (len(idx), facets, 2))
-    b_f1 = (mu_i * n1 * cos_half)[:, None] * np.ones(facets)
-    a_f2 = np.broadcast_to(-m2, (len(idx), facets, 2))
-    b_f2 = (mu_i * n2 * cos_half)[:, None] - f_perp @ m2.T
-    # Moments: M2 - M1 = D0 + gap T1 must lie in N2 conv(A2) - N1 conv(A1).
-    d0 = np.stack([t_c[:, 2] - sp.plane2 * f_perp[:, 0], -t_c[:, 1] - sp.plane2 * f_perp[:, 1]], axis=-1)
-    # Directions that are no edge of the sum bound nothing: a zero row with no limit.
-    a_m = np.where(edge[:, :, None], gap[:, None, None] * dirs[None], 0.0)
-    b_m = np.where(edge, n2[:, None] * h2 + n1[:, None] * h1_neg - d0 @ dirs.T, np.inf)
+    scale = fg_i + np.linalg.norm(f_c, axis=1)
     # Torsion about x: tau1 + tau2 = K0 - (dc_y T1_z - dc_z T1_y), bounded by k1 N1 + k2 N2.
     dc = c1 - c2
     k0 = t_c[:, 0] - (c2[:, 0] * f_perp[:, 1] - c2[:, 1] * f_perp[:, 0])
     cap = k1 * n1 + k2 * n2
+    live = np.abs(f_c[:, 0]) <= fg_i
+    if screen:
+        live &= ~_screen_pad_loads(f_perp, m1, mu_i, n1, n2, cos_half, dc, k0, cap, scale)
+    keep = np.flatnonzero(live)
+    if not keep.size:
+        return out
+    # The polygon only for the draws still in question (row by row the same numbers).
+    c1, c2, mu_i, n1, n2, f_perp, t_c, dc, k0, cap, scale = (
+        v[keep] for v in (c1, c2, mu_i, n1, n2, f_perp, t_c, dc, k0, cap, scale))
+    dirs = lattice_directions(grid)
+    h1_neg, h2, edge = _patch_supports(patches, keep, grid, dirs)
+    plane2 = seated.plane2[idx[keep]]
+    gap = plane2 - seated.plane1[idx[keep]]
+    count = len(keep)
+    # Friction: T1 in mu N1 Poly1, T2 = F_perp - T1 in mu N2 Poly2.
+    a_f1 = np.broadcast_to(m1, (count, facets, 2))
+    b_f1 = (mu_i * n1 * cos_half)[:, None] * np.ones(facets)
+    a_f2 = np.broadcast_to(-m2, (count, facets, 2))
+    b_f2 = (mu_i * n2 * cos_half)[:, None] - f_perp @ m2.T
+    # Moments: M2 - M1 = D0 + gap T1 must lie in N2 conv(A2) - N1 conv(A1).
+    d0 = np.stack([t_c[:, 2] - plane2 * f_perp[:, 0], -t_c[:, 1] - plane2 * f_perp[:, 1]], axis=-1)
+    # Directions that are no edge of the sum bound nothing: a zero row with no limit.
+    a_m = np.where(edge[:, :, None], gap[:, None, None] * dirs[None], 0.0)
+    b_m = np.where(edge, n2[:, None] * h2 + n1[:, None] * h1_neg - d0 @ dirs.T, np.inf)
     a_t = np.stack([np.stack([dc[:, 1], -dc[:, 0]], -1), np.stack([-dc[:, 1], dc[:, 0]], -1)], axis=1)
     b_t = np.stack([cap - k0, cap + k0], axis=1)
-    rows = np.concatenate([a_f1, a_f2, a_m, a_t], axis=1)
-    rhs = np.concatenate([b_f1, b_f2, b_m, b_t], axis=1)
-    scale = fg_i + np.linalg.norm(f_c, axis=1)
-    rhs = rhs + (FEASIBILITY_SLACK * scale)[:, None] * np.maximum(1.0, np.abs(rows).sum(axis=-1))
-    out[idx] = possible & feasible_2d(rows, rhs)
+    held = np.zeros(count, dtype=bool)
+    if screen:
+        # Points that should often be inside: the split of F_perp in proportion to the normal
+        # forces, the T1 that puts the moments at the patches' centroids, and halfway. One
+        # inside the polygon relaxed by half its slack makes it non-empty beyond any rounding.
+        half = 0.5 * FEASIBILITY_SLACK * scale[:, None]
+        families = [(lambda x: x @ m1.T, b_f1 + half * np.maximum(1.0, np.abs(m1).sum(axis=1))),
+                    (lambda x: x @ -m2.T, b_f2 + half * np.maximum(1.0, np.abs(m2).sum(axis=1))),
+                    (lambda x: gap[:, None] * (x @ dirs.T),
+                     b_m + half * np.maximum(1.0, gap[:, None] * np.abs(dirs).sum(axis=1))),
+                    (lambda x: np.einsum("nkj,nj->nk", a_t, x),
+                     b_t + half * np.maximum(1.0, np.abs(dc).sum(axis=1, keepdims=True)))]
+        split = f_perp * (n1 / (n1 + n2))[:, None]
+        centred = (n2[:, None] * c2 - n1[:, None] * c1 - d0) / gap[:, None]
+        for point in (centred, split, 0.5 * (split + centred)):
+            held |= np.all([(lhs(point) <= bound).all(axis=1) for lhs, bound in families], axis=0)
+    todo = np.flatnonzero(~held)
+    rows = np.concatenate([a_f1[todo], a_f2[todo], a_m[todo], a_t[todo]], axis=1)
+    rhs = np.concatenate([b_f1[todo], b_f2[todo], b_m[todo], b_t[todo]], axis=1)
+    rhs = rhs + (FEASIBILITY_SLACK * scale[todo])[:, None] * np.maximum(1.0, np.abs(rows).sum(axis=-1))
+    held[todo] = feasible_2d(rows, rhs)
+    out[idx[keep]] = held
     return out
+
+
+def _screen_pad_loads(f_perp, mids, mu, n1, n2, cos_half, dc, k0, cap, scale) -> np.ndarray:
+    """Draws (N,) whose pads certainly drop the load, by two bounds on pads_resist_load's
+    polygon (each as loose as its rows' relaxation, FEASIBILITY_SLACK x scale x at most 3):
+    friction alone, F_perp in mu (N1 + N2) Poly (the two pads' polygons are the same set,
+    so their Minkowski sum is this one), and torsion alone, |K0| at most the patches'
+    torsion plus what the tangential force can add, |dc| |T1| with T1 in both polygons'
+    reach."""
+    relax = 3.0 * FEASIBILITY_SLACK * scale
+    friction_short = (f_perp @ mids.T).max(axis=1) > (1.0 + 1e-9) * (mu * (n1 + n2) * cos_half + 2.0 * relax)
+    reach = np.minimum(mu * n1 * cos_half + relax,
+                       cos_half * np.linalg.norm(f_perp, axis=1) + mu * n2 * cos_half + relax) / cos_half
+    torsion_short = np.abs(k0) > (1.0 + 1e-9) * (cap + np.linalg.norm(dc, axis=1) * reach
+                                                 + relax * np.maximum(1.0, np.abs(dc).sum(axis=1)))
+    return friction_short | torsion_short
 
 
 def pads_resist_load_lp(seated: SeatedPads, grid: PadGrid, i: int, mu: float, point_torsion: float,

@@ -186,6 +186,28 @@ def test_fast_pad_load_matches_the_lp(bunny):
     assert held_any[0] < 0.2 and held_any[-1] > 0.5
 
 
+def test_screening_the_pad_loads_changes_no_answer(bunny):
+    # The bounds and trial points that settle most draws before the exact polygon test: the
+    # same answers as the test alone, over grip forces from hopeless to ample and loads
+    # along every direction of the gripper.
+    frames, mu, draws = _bunny_frames(bunny, grasps_n=60, draws_n=30)
+    hits = cast_pads(bunny, frames, bunny.gripper_width, GRID)
+    seated = seat_pads(hits, GRID, DEPTH, MAX_SLOPE)
+    rot_t = np.swapaxes(frames[:, :3, :3], -1, -2)
+    com = np.einsum("nij,nj->ni", seated.rotation, np.einsum("nij,nj->ni", rot_t, bunny.mass.com - frames[:, :3, 3]))
+    to_object = np.swapaxes(draws.object_pose[..., :3, :3], -1, -2).reshape(-1, 3, 3)
+    force, torque = object_loads(bunny.mass.mass, com, rot_t @ to_object, load_cases(1.0, 4.0))
+    kappa = 2.0 / 3.0 * mu * 0.005
+    rates = []
+    for grip in np.geomspace(0.5, 30.0, 9):
+        for case in range(force.shape[1]):
+            args = (seated, GRID, mu, kappa, grip, force[:, case], torque[:, case])
+            screened = pads_resist_load(*args)
+            assert np.array_equal(screened, pads_resist_load(*args, screen=False)), (grip, case)
+            rates.append(screened[seated.seated].mean())
+    assert min(rates) < 0.1 and max(rates) > 0.9
+
+
 def test_lattice_directions_contain_every_hull_edge():
     dirs = lattice_directions(GRID)
     assert len(dirs) == 36 and np.allclose(np.linalg.norm(dirs, axis=1), 1.0)
