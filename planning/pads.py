@@ -131,11 +131,13 @@ def cast_pads(obj: PreparedObject, frames: np.ndarray, width: float, grid: PadGr
 def _gap_and_subgradient(near0, far0, r, slope):
     """The jaw gap (N,) at slopes (N, 2) and a subgradient (N, 2); near0 and far0 (N, G)
     are the heights with +inf and -inf where a ray met nothing."""
-    shift = slope @ r.T                                                   # (N, G)
+    # Written out rather than a matrix product, whose rounding depends on how many rows it has.
+    shift = slope[:, 0:1] * r[:, 0] + slope[:, 1:2] * r[:, 1]             # (N, G)
     i2 = (far0 + shift).argmax(axis=1)
     i1 = (near0 + shift).argmin(axis=1)
-    rows = np.arange(len(slope))
-    gap = far0[rows, i2] - near0[rows, i1] + shift[rows, i2] - shift[rows, i1]
+    at = np.arange(len(slope)) * shift.shape[1]
+    j2, j1 = at + i2, at + i1
+    gap = far0.ravel()[j2] - near0.ravel()[j1] + shift.ravel()[j2] - shift.ravel()[j1]
     return gap, r[i2] - r[i1]
 
 
@@ -148,27 +150,30 @@ def seat(x1: np.ndarray, x2: np.ndarray, r: np.ndarray, max_slope: float,
     n = len(x1)
     near0 = np.where(np.isnan(x1), np.inf, x1)
     far0 = np.where(np.isnan(x2), -np.inf, x2)
-    c = np.zeros((n, 2))
+    best = np.zeros((n, 2))
+    best_val = np.full(n, np.inf)
+    rows = np.arange(n)                       # the draws still moving, and their state:
+    c = best.copy()
     # The ellipse {x : x^T P^-1 x <= 1}, P symmetric, as its three entries.
     pxx = np.full(n, max_slope ** 2)
     pyy = pxx.copy()
     pxy = np.zeros(n)
-    best_val = np.full(n, np.inf)
-    best = c.copy()
-    live = np.ones(n, dtype=bool)
+    row_best, row_val = best.copy(), best_val.copy()
     for _ in range(steps):
+        if not rows.size:
+            break
         val, sub = _gap_and_subgradient(near0, far0, r, c)
         inside = np.einsum("ni,ni->n", c, c) <= max_slope ** 2
-        better = inside & (val < best_val)
-        best_val = np.where(better, val, best_val)
-        best[better] = c[better]
+        better = inside & (val < row_val)
+        row_val = np.where(better, val, row_val)
+        row_best = np.where(better[:, None], c, row_best)
         cut = np.where(inside[:, None], sub, c)
-        # A zero subgradient at a feasible centre is the minimum itself.
-        live &= ~(inside & (sub == 0).all(axis=1))
         pe_x = pxx * cut[:, 0] + pxy * cut[:, 1]
         pe_y = pxy * cut[:, 0] + pyy * cut[:, 1]
         denom = np.sqrt(np.maximum(cut[:, 0] * pe_x + cut[:, 1] * pe_y, 0.0))
-        move = live & (denom > 0)
+        # A zero subgradient at a feasible centre is the minimum itself; that centre, like
+        # one with no cut to make, never moves again, so its draw leaves the loop.
+        move = ~(inside & (sub == 0).all(axis=1)) & (denom > 0)
         inv = np.where(move, 1.0 / np.where(move, denom, 1.0), 0.0)
         gx, gy = pe_x * inv, pe_y * inv
         c = c - np.stack([gx, gy], axis=1) / 3.0
@@ -176,6 +181,11 @@ def seat(x1: np.ndarray, x2: np.ndarray, r: np.ndarray, max_slope: float,
         pxx = grow * (pxx - 2.0 / 3.0 * gx * gx)
         pxy = grow * (pxy - 2.0 / 3.0 * gx * gy)
         pyy = grow * (pyy - 2.0 / 3.0 * gy * gy)
+        if not move.all():
+            best[rows[~move]], best_val[rows[~move]] = row_best[~move], row_val[~move]
+            rows, near0, far0, c, pxx, pxy, pyy, row_best, row_val = (
+                v[move] for v in (rows, near0, far0, c, pxx, pxy, pyy, row_best, row_val))
+    best[rows], best_val[rows] = row_best, row_val
     return best, best_val
 
 
