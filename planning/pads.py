@@ -109,7 +109,8 @@ def cast_pads(obj: PreparedObject, frames: np.ndarray, width: float, grid: PadGr
     """Cast each pad's ray grid for N gripper frames (N, 4, 4) given in the object frame."""
     f = np.asarray(frames, dtype=float).reshape(-1, 4, 4)
     n, g = len(f), len(grid.y)
-    rot, origin = f[:, :3, :3], f[:, :3, 3]
+    # Contiguous copies: einsum over the frames' strided blocks is three times slower.
+    rot, origin = np.ascontiguousarray(f[:, :3, :3]), f[:, :3, 3]
     half = 0.5 * width
     local = np.stack([np.broadcast_to(-half, grid.y.shape), grid.y, grid.z], axis=-1)     # pad 1 (G, 3)
     out = []
