@@ -25,6 +25,7 @@ without touching the object, and its pregrasp pose is clear too.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,8 +108,10 @@ def gripper_boxes(width: float, jaws: JawGeometry) -> tuple[np.ndarray, np.ndarr
     return centres, np.stack([pad_half, pad_half, palm_half])
 
 
+@functools.lru_cache(maxsize=16)
 def _initial_cells(width: float, jaws: JawGeometry, side: float) -> tuple[np.ndarray, np.ndarray]:
-    """The boxes cut into cells no longer than ``side``: centres (C, 3) and half sizes (C, 3)."""
+    """The boxes cut into cells no longer than ``side``: centres (C, 3) and half sizes (C, 3)
+    (read-only: one gripper's cells serve every clearance check, a few hundred per object)."""
     centres, halves = gripper_boxes(width, jaws)
     cells_c, cells_h = [], []
     for c, h in zip(centres, halves):
@@ -118,7 +121,10 @@ def _initial_cells(width: float, jaws: JawGeometry, side: float) -> tuple[np.nda
                                     indexing="ij"), axis=-1).reshape(-1, 3)
         cells_c.append(c + grid)
         cells_h.append(np.broadcast_to(step / 2, grid.shape))
-    return np.concatenate(cells_c), np.concatenate(cells_h)
+    centres, halves = np.concatenate(cells_c), np.concatenate(cells_h)
+    centres.setflags(write=False)
+    halves.setflags(write=False)
+    return centres, halves
 
 
 _CHILD_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
@@ -200,12 +206,17 @@ def choose_approaches(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray
     k = len(centers)
     level = np.full((k, n_angles), -np.inf)
     for margin in CLEARANCE_LEVELS:
-        # Only rotations of grasps that have not yet reached a higher level need checking.
+        # Only grasps that have not yet reached a higher level need checking, and of their
+        # rotations, in order, only up to the first that reaches this one: the answer is the
+        # first maximum. (A rotation that grazes the object, as the swept palm does along a
+        # brick's faces, is refined down to the resolution before it passes; checking every
+        # rotation made the lego's sampling 10x slower.)
         rows = np.flatnonzero(~np.isfinite(level).any(axis=1))
-        if not rows.size:
-            break
-        sub = np.ix_(rows, np.arange(n_angles))
-        passed = clear_of(obj, centers[rows, None], v[rows, None], cands[sub], width, jaws, margin)
-        level[sub] = np.where(passed, margin, level[sub])
+        for angle in range(n_angles):
+            if not rows.size:
+                break
+            passed = clear_of(obj, centers[rows], v[rows], cands[rows, angle], width, jaws, margin)
+            level[rows[passed], angle] = margin
+            rows = rows[~passed]
     best = np.argmax(level, axis=1)                 # first maximum: the rotation nearest the preferred one
     return cands[np.arange(k), best], level[np.arange(k), best]

@@ -102,6 +102,38 @@ def test_choose_approaches_avoids_the_long_side(box):
     assert not clear_of(box, centre, axis, preferred, 0.10, JAWS, 0.0)[0]
 
 
+def _approaches_checking_every_rotation(obj, centers, axes, preferred, width, jaws, n_angles):
+    """Reference for choose_approaches: every rotation at every level, the first maximum."""
+    from planning.approach import CLEARANCE_LEVELS
+    v = axes / np.linalg.norm(axes, axis=-1, keepdims=True)
+    u = preferred - np.einsum("ki,ki->k", preferred, v)[:, None] * v
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    steps = np.array([0] + [s * k for k in range(1, n_angles // 2 + 1) for s in (1, -1)])[:n_angles]
+    theta = 2.0 * np.pi * steps / n_angles
+    cands = np.cos(theta)[None, :, None] * u[:, None] + np.sin(theta)[None, :, None] * np.cross(v, u)[:, None]
+    level = np.full((len(centers), n_angles), -np.inf)
+    for margin in CLEARANCE_LEVELS:
+        passed = clear_of(obj, centers[:, None], v[:, None], cands, width, jaws, margin)
+        level = np.where(~np.isfinite(level).any(axis=1, keepdims=True) & passed, margin, level)
+    best = np.argmax(level, axis=1)
+    return cands[np.arange(len(centers)), best], level[np.arange(len(centers)), best]
+
+
+@pytest.mark.parametrize("n_angles", [8, 16])
+def test_choose_approaches_matches_checking_every_rotation(box, bunny, n_angles):
+    # Grasps all over both objects, many of them with no clear rotation at the higher levels
+    # (or none at all), so every level and the order of the rotations matter.
+    rng = np.random.default_rng(n_angles)
+    for obj in (box, bunny):
+        centers = obj.mass.com + rng.normal(size=(120, 3)) * 0.6 * obj.mesh.extents
+        axes = rng.normal(size=(120, 3))
+        preferred = rng.normal(size=(120, 3))
+        fast = choose_approaches(obj, centers, axes, preferred, 0.10, JAWS, n_angles)
+        slow = _approaches_checking_every_rotation(obj, centers, axes, preferred, 0.10, JAWS, n_angles)
+        assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
+        assert len(set(fast[1])) >= 3
+
+
 def test_sampled_grasps_can_be_approached(bunny):
     grasps = sample_antipodal(bunny, AntipodalConfig(n_grasps=40), seed=4)
     assert clear_of(bunny, grasps.centers, grasps.axes, grasps.approaches, grasps.width, JAWS, 0.0).all()
