@@ -3,12 +3,18 @@
     .venv/bin/python -m experiments.bench.pf            # speed (default)
     .venv/bin/python -m experiments.bench.pf accuracy   # sign convention, SDF against exact contacts
 
-speed: on the bundled bunny and mug, 250 antipodal grasps x 100 draws, one core, best of 3:
+speed: on the bundled bunny, mug and duck, 250 antipodal grasps x 100 draws, one core, best of 3
+(CPU seconds of this process: the machine may be shared):
+  * every predictor (planning.pf.evaluate_predictors) against the closure-only path
+    (the paper's model at exact mesh contacts) on the same draws, side by side in
+    draws/s (issue 18's targets: at least 60,000 and 200,000), and where every
+    predictor's time goes, stage by stage;
   * the old label path (``dexsim label`` per object: prepare, sample, P_F with the
     gripper-clearance check, nominal epsilon) against the same plus the full
-    predictor set (planning.pf.evaluate_predictors): seconds per object, draws/s
-    of the draw evaluation, and the ratio (issue 10's target: at most 2x);
-  * each fast path against its slow reference on a subset of the same draws.
+    predictor set: seconds per object, draws/s of the draw evaluation, and the
+    ratio (issue 10's target: at most 2x);
+  * each fast path against its slow reference on a subset of the same draws (and the
+    shortcuts that settle most draws early against the full computation, on all of them).
 accuracy: the paper's torsion sign ("paper" [0, +n] against "paper_literal"
 [0, -n], and "two_sided") on random contact pairs and on real draws of the
 bunny, mug and duck; and the SDF marcher's contacts (64^3 and 128^3 grids)
@@ -38,11 +44,13 @@ from planning.mesh import PrepareConfig, prepare_file, prepare_mesh  # noqa: E40
 from planning.noise import NoiseModel, draws_for_grasps, perturbed_grasp_in_object, stream_seed  # noqa: E402
 from planning.pads import cast_pads, pad_grid, pads_resist_load, pads_resist_load_lp, seat, seat_lp, seat_pads  # noqa: E402
 from planning.pf import PredictorConfig, evaluate_draws, evaluate_predictors, summarise_predictors  # noqa: E402
-from planning.quality import (FrictionModel, ferrari_canny_coupled, ferrari_canny_l1, force_closure,  # noqa: E402
-                              force_closure_lp, grip_force_for, wrench_set)
+from planning.quality import (SOFT_FINGER_MODELS, FrictionModel, ferrari_canny_coupled, ferrari_canny_l1,  # noqa: E402
+                              force_closure, force_closure_lp, force_closures, grip_force_for, wrench_set)
 from planning.sdf import SdfConfig  # noqa: E402
 
 GRASPS, DRAWS, REFERENCE_DRAWS, EXACT_GRASPS, REPEATS = 250, 100, 300, 10, 3
+# Issue 18's targets, draws/s on one core: every predictor, and the closure-only path.
+TARGET_EVERY, TARGET_CLOSURE = 60_000, 200_000
 # The simulators' grip rule (sim.config defaults): twice the holding force, capped at the PR2's 50 N.
 GRIP_MULTIPLE, MAX_GRIP = 2.0, 50.0
 # The default lift (0.10 m at 0.25 m/s peak, minimum jerk) peaks at 5.77 h / T^2, T = 1.875 h / v.
@@ -71,20 +79,22 @@ def _config_for(obj, noise=NoiseModel()):  # noqa: B008 (frozen, never mutated)
 
 
 def _timed(fn, *args, **kwargs):
-    start = time.perf_counter()
+    """The result and the CPU seconds of one call: on a shared machine the process's own
+    time, not the wall clock, is what one core spends."""
+    start = time.process_time()
     out = fn(*args, **kwargs)
-    return out, time.perf_counter() - start
+    return out, time.process_time() - start
 
 
 def _best_of(repeats, fn, *args, **kwargs):
-    """The result and the least wall time of ``repeats`` runs (the machine is shared)."""
+    """The result and the least CPU time of ``repeats`` runs."""
     runs = [_timed(fn, *args, **kwargs) for _ in range(repeats)]
     return runs[0][0], min(seconds for _, seconds in runs)
 
 
 def speed() -> None:
     label_config = LabelConfig(gripper_collisions=True)
-    for name in ("bunny", "mug"):
+    for name in ("bunny", "mug", "duck"):
         source = _source(name)
         label_object(source, label_config)                                   # warm-up (imports, caches)
         _, plain_seconds = _best_of(REPEATS, label_object, source, LabelConfig())
@@ -94,16 +104,22 @@ def speed() -> None:
                                  np.arange(label_config.n_draws))
         n = draws.friction.size
         config = _config_for(obj, label_config.noise)
+        closure_only = dataclasses.replace(config, soft_fingers=("paper",), load=False, pads=False, epsilon_draws=0)
         _, old_draw_seconds = _best_of(REPEATS, evaluate_draws, obj, grasps, draws, label_config.friction,
                                        jaws=label_config.sampler.jaws)
         _, new_seconds = _best_of(REPEATS, evaluate_predictors, obj, grasps, draws, config,
                                   nominal_friction=label_config.noise.friction_mean)
+        _, closure_seconds = _best_of(REPEATS, evaluate_predictors, obj, grasps, draws, closure_only)
         print(f"{name}: {len(obj.mesh.faces)} faces, {len(grasps)} grasps x {label_config.n_draws} draws, "
               f"grip {config.grip_force:.1f} N, lift {config.lift_acceleration:.2f} m/s^2")
+        print(f"  every predictor (evaluate_predictors):       {new_seconds:6.2f} s/object, {n / new_seconds:9,.0f} "
+              f"draws/s (target {TARGET_EVERY:,})")
+        print(f"  closure only (paper model, mesh contacts):   {closure_seconds:6.2f} s/object, "
+              f"{n / closure_seconds:9,.0f} draws/s (target {TARGET_CLOSURE:,}); every predictor takes "
+              f"{new_seconds / closure_seconds:.1f}x as long")
+        _stages(obj, grasps, draws, config, new_seconds)
         print(f"  old label path (dexsim label, clearance on): {old_seconds:6.2f} s/object; its draw evaluation "
               f"{n / old_draw_seconds:9,.0f} draws/s")
-        print(f"  full predictor set (evaluate_predictors):    {new_seconds:6.2f} s/object, "
-              f"{n / new_seconds:9,.0f} draws/s")
         print(f"  labelling with every predictor / without: {(old_seconds + new_seconds) / old_seconds:.2f}x "
               f"(target <= 2x; against dexsim label's default, clearance off, {plain_seconds:.2f} s: "
               f"{(plain_seconds + new_seconds) / plain_seconds:.2f}x); draw evaluation old / new draws/s: "
@@ -117,6 +133,82 @@ def speed() -> None:
               f"{(n / old_draw_seconds) / (sub_draws.friction.size / exact_seconds):,.0f}x, agreement "
               f"{(fast.closure == exact.closure).mean():.2%}")
         _fast_against_reference(obj, grasps, draws, config)
+        _shortcuts_against_full(obj, grasps, draws, config)
+
+
+def _pad_frames(obj, rel, draws, seated, cases):
+    """The load in each seated gripper frame, force and torque (N, C, 3), as planning.pf does."""
+    rot_t = np.swapaxes(rel[:, :3, :3], -1, -2)
+    com = np.einsum("nij,nj->ni", seated.rotation, np.einsum("nij,nj->ni", rot_t, obj.mass.com - rel[:, :3, 3]))
+    to_object = np.swapaxes(draws.object_pose[..., :3, :3], -1, -2).reshape(-1, 3, 3)
+    return object_loads(obj.mass.mass, com, rot_t @ to_object, cases)
+
+
+def _stages(obj, grasps, draws, config, total_seconds) -> None:
+    """Every predictor's stages timed one by one on all draws (best of REPEATS each), as shares
+    of evaluate_predictors' time (the rest: the draws' frames, loads, bookkeeping)."""
+    rel = perturbed_grasp_in_object(grasps.poses(), draws).reshape(-1, 4, 4)
+    mu = draws.friction.reshape(-1)
+    kappa = config.torsion_arm(mu)
+    cases = load_cases(config.lift_acceleration, config.disturbance_acceleration)
+    seconds = {}
+    contacts, seconds["jaw contacts"] = _best_of(REPEATS, jaw_contacts, obj, rel[:, :3, 3], rel[:, :3, 0],
+                                                 grasps.width, config.contacts)
+    ok = np.flatnonzero(contacts.status == CONTACT_OK)
+    p, nrm = contacts.points[ok], contacts.normals[ok]
+    closed, seconds["closure (4 models)"] = _best_of(REPEATS, force_closures, p, nrm, mu[ok], config.soft_fingers,
+                                                     config.cone_facets, kappa[ok])
+    force, torque = object_loads(obj.mass.mass, obj.mass.com,
+                                 np.swapaxes(draws.object_pose[..., :3, :3], -1, -2).reshape(-1, 3, 3)[ok], cases)
+    _, seconds["jaw-line load"] = _best_of(REPEATS, resists_load, p, nrm, mu[ok], kappa[ok], config.grip_force,
+                                           force[:, 0], torque[:, 0], config.cone_facets)
+    grid = pad_grid(config.jaws, config.pad_grid)
+    hits, seconds["pad rays"] = _best_of(REPEATS, cast_pads, obj, rel, grasps.width, grid, config.contacts)
+    seated, seconds["seating"] = _best_of(REPEATS, seat_pads, hits, grid, config.pad_contact_depth,
+                                          float(np.tan(config.max_seating_angle)))
+    pad_force, pad_torque = _pad_frames(obj, rel, draws, seated, cases)
+    _, seconds["pad load"] = _best_of(REPEATS, pads_resist_load, seated, grid, mu, kappa, config.grip_force,
+                                      pad_force[:, 0], pad_torque[:, 0], config.cone_facets)
+    _, seconds["epsilon"] = _best_of(REPEATS, ferrari_canny_coupled, p, nrm, mu[ok], obj.mass.com,
+                                     1.0 / obj.characteristic_length, kappa[ok], config.cone_facets, closed["coupled"])
+    rest = max(total_seconds - sum(seconds.values()), 0.0)
+    print("  where every predictor's time goes: " + ", ".join(
+        f"{k} {v / total_seconds:.0%}" for k, v in (seconds | {"the rest": rest}).items()))
+
+
+def _shortcuts_against_full(obj, grasps, draws, config) -> None:
+    """The shortcuts that settle most draws early against the computation they skip, on every draw."""
+    rel = perturbed_grasp_in_object(grasps.poses(), draws).reshape(-1, 4, 4)
+    mu = draws.friction.reshape(-1)
+    kappa = config.torsion_arm(mu)
+    contacts = jaw_contacts(obj, rel[:, :3, 3], rel[:, :3, 0], grasps.width, config.contacts)
+    ok = np.flatnonzero(contacts.status == CONTACT_OK)
+    p, nrm = contacts.points[ok], contacts.normals[ok]
+    rows = []
+    together, together_s = _timed(force_closures, p, nrm, mu[ok], SOFT_FINGER_MODELS, config.cone_facets, kappa[ok])
+    alone, alone_s = _timed(lambda: {m: force_closure(p, nrm, mu[ok], FrictionModel(config.cone_facets, m),
+                                                      torsion_arm=kappa[ok]) for m in SOFT_FINGER_MODELS})
+    rows.append(("closure, 4 models at once / one by one", together_s, alone_s,
+                 np.mean([np.array_equal(together[m], alone[m]) for m in SOFT_FINGER_MODELS])))
+    cases = load_cases(config.lift_acceleration, config.disturbance_acceleration)
+    force, torque = object_loads(obj.mass.mass, obj.mass.com,
+                                 np.swapaxes(draws.object_pose[..., :3, :3], -1, -2).reshape(-1, 3, 3)[ok], cases)
+    args = (p, nrm, mu[ok], kappa[ok], config.grip_force, force[:, 0], torque[:, 0], config.cone_facets)
+    screened, screened_s = _timed(resists_load, *args)
+    full, full_s = _timed(resists_load, *args, screen=False)
+    rows.append(("load, torsion screen / every polygon", screened_s, full_s, (screened == full).mean()))
+    grid = pad_grid(config.jaws, config.pad_grid)
+    seated = seat_pads(cast_pads(obj, rel, grasps.width, grid, config.contacts), grid, config.pad_contact_depth,
+                       float(np.tan(config.max_seating_angle)))
+    pad_force, pad_torque = _pad_frames(obj, rel, draws, seated, cases)
+    args = (seated, grid, mu, kappa, config.grip_force, pad_force[:, 0], pad_torque[:, 0], config.cone_facets)
+    screened, screened_s = _timed(pads_resist_load, *args)
+    full, full_s = _timed(pads_resist_load, *args, screen=False)
+    rows.append(("pad load, screens / every polygon", screened_s, full_s, (screened == full).mean()))
+    print(f"  shortcuts against the full computation on all {len(mu):,} draws:")
+    for label, fast_s, ref_s, agree in rows:
+        print(f"    {label:40s} fast {fast_s * 1e3:8.1f} ms  full      {ref_s * 1e3:9.1f} ms  "
+              f"{ref_s / max(fast_s, 1e-9):8.1f}x  agreement {agree:.2%}")
 
 
 def _fast_against_reference(obj, grasps, draws, config) -> None:
@@ -136,7 +228,7 @@ def _fast_against_reference(obj, grasps, draws, config) -> None:
     contacts = jaw_contacts(obj, rel[sub, :3, 3], rel[sub, :3, 0], grasps.width, config.contacts)
     ok = np.flatnonzero(contacts.status == CONTACT_OK)
     p, nrm = contacts.points[ok], contacts.normals[ok]
-    for model in ("paper_literal", "two_sided", "coupled"):
+    for model in SOFT_FINGER_MODELS:
         friction = FrictionModel(config.cone_facets, model)
         fast, fast_s = _timed(force_closure, p, nrm, mu[sub][ok], friction, torsion_arm=kappa[sub][ok])
         ref, ref_s = _timed(lambda model=friction: np.array([force_closure_lp(a, b, m, model, k) for a, b, m, k in
