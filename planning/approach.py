@@ -151,18 +151,20 @@ def clear_of(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray, approac
     z = z / np.linalg.norm(z, axis=-1, keepdims=True)
     frames = np.stack([x, np.cross(z, x), z], axis=1)                       # (N, 3 axes, 3)
     cell_c, cell_h = _initial_cells(width, jaws, side=0.016)
+    cell_r = np.linalg.norm(cell_h, axis=1)
     ok = np.ones(len(c), dtype=bool)
     for start in range(0, len(c), chunk):
         ids = np.arange(start, min(start + chunk, len(c)))
         inst = np.repeat(ids, len(cell_c))
         loc = np.tile(cell_c, (len(ids), 1))
         half = np.tile(cell_h, (len(ids), 1))
+        r = np.tile(cell_r, len(ids))
         while len(inst):
             f = obj.sdf(c[inst] + np.einsum("ni,nij->nj", loc, frames[inst]))
             ok[inst[f < margin]] = False
-            r = np.linalg.norm(half, axis=1)
             split = ok[inst] & (f - r < margin) & (r > resolution)
-            half = half[split] / 2
+            # Halving a cell halves its circumradius exactly (powers of two scale without rounding).
+            half, r = half[split] / 2, np.repeat(r[split] / 2, 8)
             inst = np.repeat(inst[split], 8)
             loc = (loc[split][:, None, :] + _CHILD_SIGNS[None] * half[:, None, :]).reshape(-1, 3)
             half = np.repeat(half, 8, axis=0)

@@ -280,6 +280,11 @@ def sample_antipodal(obj: PreparedObject, config: AntipodalConfig = AntipodalCon
         contacts = find_contacts(obj, x, v, width)
         keep = axis_in_cones(contacts, v, config.friction, config.cone_facets)
         x, v = x[keep], v[keep]
+        # A near duplicate of a grasp kept in an earlier round is dropped whatever its approach:
+        # spare it the approach search.
+        kept_c, kept_a = np.array(centers).reshape(-1, 3), np.array(axes).reshape(-1, 3)
+        fresh = np.array([not _near_duplicate(xi, vi, kept_c, kept_a, config) for xi, vi in zip(x, v)], dtype=bool)
+        x, v = x[fresh], v[fresh]
         a, gap = choose_approaches(obj, x, v, default_approaches(x, v, obj.mass.com), width, config.jaws,
                                    config.approach_angles)
         if config.require_clear_approach:
