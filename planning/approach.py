@@ -210,9 +210,9 @@ def choose_approaches(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray
     for margin in CLEARANCE_LEVELS:
         # Only grasps that have not yet reached a higher level need checking, and of their
         # rotations, in order, only up to the first that reaches this one: the answer is the
-        # first maximum. (A rotation that grazes the object, as the swept palm does along a
-        # brick's faces, is refined down to the resolution before it passes; checking every
-        # rotation made the lego's sampling 10x slower.)
+        # first maximum. (A rotation that passes by grazing the object, as the swept palm does
+        # along the lego's faces, is refined down to the resolution: the costliest check, and
+        # now made once per grasp.)
         rows = np.flatnonzero(~np.isfinite(level).any(axis=1))
         for angle in range(n_angles):
             if not rows.size:
