@@ -25,6 +25,7 @@ without touching the object, and its pregrasp pose is clear too.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,8 +108,10 @@ def gripper_boxes(width: float, jaws: JawGeometry) -> tuple[np.ndarray, np.ndarr
     return centres, np.stack([pad_half, pad_half, palm_half])
 
 
+@functools.lru_cache(maxsize=16)
 def _initial_cells(width: float, jaws: JawGeometry, side: float) -> tuple[np.ndarray, np.ndarray]:
-    """The boxes cut into cells no longer than ``side``: centres (C, 3) and half sizes (C, 3)."""
+    """The boxes cut into cells no longer than ``side``: centres (C, 3) and half sizes (C, 3)
+    (read-only: one gripper's cells serve every clearance check, a few hundred per object)."""
     centres, halves = gripper_boxes(width, jaws)
     cells_c, cells_h = [], []
     for c, h in zip(centres, halves):
@@ -118,7 +121,10 @@ def _initial_cells(width: float, jaws: JawGeometry, side: float) -> tuple[np.nda
                                     indexing="ij"), axis=-1).reshape(-1, 3)
         cells_c.append(c + grid)
         cells_h.append(np.broadcast_to(step / 2, grid.shape))
-    return np.concatenate(cells_c), np.concatenate(cells_h)
+    centres, halves = np.concatenate(cells_c), np.concatenate(cells_h)
+    centres.setflags(write=False)
+    halves.setflags(write=False)
+    return centres, halves
 
 
 _CHILD_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
@@ -145,18 +151,20 @@ def clear_of(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray, approac
     z = z / np.linalg.norm(z, axis=-1, keepdims=True)
     frames = np.stack([x, np.cross(z, x), z], axis=1)                       # (N, 3 axes, 3)
     cell_c, cell_h = _initial_cells(width, jaws, side=0.016)
+    cell_r = np.linalg.norm(cell_h, axis=1)
     ok = np.ones(len(c), dtype=bool)
     for start in range(0, len(c), chunk):
         ids = np.arange(start, min(start + chunk, len(c)))
         inst = np.repeat(ids, len(cell_c))
         loc = np.tile(cell_c, (len(ids), 1))
         half = np.tile(cell_h, (len(ids), 1))
+        r = np.tile(cell_r, len(ids))
         while len(inst):
             f = obj.sdf(c[inst] + np.einsum("ni,nij->nj", loc, frames[inst]))
             ok[inst[f < margin]] = False
-            r = np.linalg.norm(half, axis=1)
             split = ok[inst] & (f - r < margin) & (r > resolution)
-            half = half[split] / 2
+            # Halving a cell halves its circumradius exactly (powers of two scale without rounding).
+            half, r = half[split] / 2, np.repeat(r[split] / 2, 8)
             inst = np.repeat(inst[split], 8)
             loc = (loc[split][:, None, :] + _CHILD_SIGNS[None] * half[:, None, :]).reshape(-1, 3)
             half = np.repeat(half, 8, axis=0)
@@ -200,12 +208,17 @@ def choose_approaches(obj: PreparedObject, centers: np.ndarray, axes: np.ndarray
     k = len(centers)
     level = np.full((k, n_angles), -np.inf)
     for margin in CLEARANCE_LEVELS:
-        # Only rotations of grasps that have not yet reached a higher level need checking.
+        # Only grasps that have not yet reached a higher level need checking, and of their
+        # rotations, in order, only up to the first that reaches this one: the answer is the
+        # first maximum. (A rotation that passes by grazing the object, as the swept palm does
+        # along the lego's faces, is refined down to the resolution: the costliest check, and
+        # now made once per grasp.)
         rows = np.flatnonzero(~np.isfinite(level).any(axis=1))
-        if not rows.size:
-            break
-        sub = np.ix_(rows, np.arange(n_angles))
-        passed = clear_of(obj, centers[rows, None], v[rows, None], cands[sub], width, jaws, margin)
-        level[sub] = np.where(passed, margin, level[sub])
+        for angle in range(n_angles):
+            if not rows.size:
+                break
+            passed = clear_of(obj, centers[rows], v[rows], cands[rows, angle], width, jaws, margin)
+            level[rows[passed], angle] = margin
+            rows = rows[~passed]
     best = np.argmax(level, axis=1)                 # first maximum: the rotation nearest the preferred one
     return cands[np.arange(k), best], level[np.arange(k), best]
