@@ -4,8 +4,8 @@ Two checks, both through the very code a trial uses (Engine.reset sets the
 friction and the grip force; sim.trial runs the protocol):
 
 * **Tilted pad** (``slide_distance``, ``critical_tilt``): the gripper is held
-  open with pad 0's inner face turned up and tilted by theta; a small cube rests
-  on it. It stays when tan(theta) < mu and slides when tan(theta) > mu: each
+  open with pad 0's inner face turned up and tilted by theta; a small flat block
+  rests on it. It stays when tan(theta) < mu and slides when tan(theta) > mu: each
   engine's friction-combination rule gives the draw's mu.
 * **Holding threshold** (``calibrate``): a box of known mass is grasped through
   its centre of mass from above ("top": gravity along the pads' length) or from
@@ -42,8 +42,9 @@ from sim.gripper_profiles import load_gripper
 from sim.session import open_session
 from sim.trial import HELD, TrialOutcome, lift_peak_acceleration
 
-# Start the cube this far into the pad (m) so that it is in contact from the first step.
-_PRESS = 2e-4
+# Start the block this far into the pad (m): in contact from the first step, and no deeper (a grid pad's contact
+# springs launched a 0.8 g block pressed 0.2 mm into them, and it slid 7 mm in the air).
+_PRESS = 1e-5
 # The grasp directions holding_thresholds() knows: approach from above, or horizontally.
 DIRECTIONS = ("top", "side")
 # The calibration box (m): 50 mm across the pads (x), 54 mm wide, 60 mm tall. Through its centre the open
@@ -51,17 +52,20 @@ DIRECTIONS = ("top", "side")
 BOX_SIZE = (0.050, 0.054, 0.060)
 
 
-def calibration_cube(spec: GripperSpec, side: float | None = None) -> PreparedObject:
-    """A cube (default: 70 % of the pad width) prepared for the spec's opening."""
-    side = side or 0.7 * min(spec.pad_size[1], spec.pad_size[2])
+def calibration_block(spec: GripperSpec) -> PreparedObject:
+    """The tilted-pad test's block: 70 % and 60 % of the pad width across, a quarter of that thick (distinct
+    sides fix its principal frame). Low and flat, so that it slides before it tips over the lowest row of a
+    grid pad (a lattice supports a face only at its rows: a 15 mm cube on the pr2's 5.5 mm rows tipped over
+    them on a pad tilted 36 degrees)."""
+    width = spec.pad_size[1]
     config = PrepareConfig(gripper_width=spec.max_opening, sdf=SdfConfig(resolution=24))
-    return prepare_mesh(trimesh.creation.box((side, side, side)), "calibration_cube", config)
+    return prepare_mesh(trimesh.creation.box((0.7 * width, 0.6 * width, 0.175 * width)), "calibration_block", config)
 
 
-def tilted_pad_poses(spec: GripperSpec, side: float, tilt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(gripper pose, cube pose) (4, 4) for a pad tilted by ``tilt`` rad: pad 0's face normal (gripper +x)
-    is tilted from world up, downhill is gripper -z (towards the palm), the cube sits face-down on the pad
-    with room to slide."""
+def tilted_pad_poses(spec: GripperSpec, block: PreparedObject, tilt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(gripper pose, block pose) (4, 4) for a pad tilted by ``tilt`` rad: pad 0's face normal (gripper +x)
+    is tilted from world up, downhill is gripper -z (towards the palm), the block lies flat on the pad, its
+    longest side downhill, at the pad's tip with room to slide."""
     s, c = math.sin(tilt), math.cos(tilt)
     x = np.array([-s, 0.0, c])
     z = np.array([c, 0.0, s])
@@ -69,18 +73,17 @@ def tilted_pad_poses(spec: GripperSpec, side: float, tilt: float) -> tuple[np.nd
     gripper = np.eye(4)
     gripper[:3, :3] = np.column_stack([x, y, z])
     gripper[:3, 3] = [0.0, 0.0, 0.5]
+    thick, across, along = np.sort(block.extents)
     face = -0.5 * spec.max_opening
-    local = np.eye(4)
     tip = spec.pad_size[2] - spec.palm_clearance
-    local[:3, 3] = [face + 0.5 * side - _PRESS, 0.0, tip - 0.5 * side]
+    local = _axes_pose(block, (thick, across, along), (face + 0.5 * thick - _PRESS, 0.0, tip - 0.5 * along))
     return gripper, gripper @ local
 
 
-def slide_distance(engine: Engine, spec: GripperSpec, cube: PreparedObject, friction: float, tilt: float,
+def slide_distance(engine: Engine, spec: GripperSpec, block: PreparedObject, friction: float, tilt: float,
                    duration: float = 1.0) -> float:
-    """How far (m) the cube moves along the pad in ``duration`` s on a pad tilted by ``tilt`` rad."""
-    side = float(cube.extents[0])
-    gripper, start = tilted_pad_poses(spec, side, tilt)
+    """How far (m) the block moves along the pad in ``duration`` s on a pad tilted by ``tilt`` rad."""
+    gripper, start = tilted_pad_poses(spec, block, tilt)
     engine.reset(start, gripper, friction, spec.grip_force)
     engine.set_fingers(False)
     engine.set_gravity(True)
@@ -92,11 +95,11 @@ def slide_distance(engine: Engine, spec: GripperSpec, cube: PreparedObject, fric
     return float(abs(after[2, 3] - before[2, 3]))
 
 
-def critical_tilt(engine: Engine, spec: GripperSpec, cube: PreparedObject, friction: float,
+def critical_tilt(engine: Engine, spec: GripperSpec, block: PreparedObject, friction: float,
                   angles: np.ndarray, slip: float = 0.002, duration: float = 1.0) -> float:
-    """The smallest tilt (rad) among ``angles`` at which the cube slides more than ``slip`` m (NaN if none)."""
+    """The smallest tilt (rad) among ``angles`` at which the block slides more than ``slip`` m (NaN if none)."""
     for a in np.sort(np.asarray(angles, dtype=float)):
-        if slide_distance(engine, spec, cube, friction, a, duration) > slip:
+        if slide_distance(engine, spec, block, friction, a, duration) > slip:
             return float(a)
     return float("nan")
 

@@ -129,7 +129,7 @@ class MujocoSettings:
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
     """"elliptic" (the exact friction cone) or "pyramidal"."""
     condim: int = 4
-    """3 (sliding), 4 (+ torsional) or 6 (+ rolling)."""
+    """3 (sliding), 4 (+ torsional) or 6 (+ rolling); grid pads take theirs from pads.torsion and pads.rolling."""
     impratio: float = 10.0
     """> 1 makes friction stiffer than the normal direction (less creep)."""
     noslip_iterations: int = 0
@@ -149,11 +149,23 @@ class MujocoSettings:
     """Stiffness (N/m) of the finger servo that follows the closing setpoint; the force saturates at the
     grip force within grip_force / finger_kp of travel."""
     grid_solimp: tuple[float, float, float] = (0.3, 0.99, 0.0005)
-    """The object's solimp with grid pads (PadSettings): a low impedance at small depth (dmin 0.3) makes each
-    sphere's normal force follow its own depth, as an elastic foundation's does; with dmin 0.95 MuJoCo's solver
-    moves normal force onto the faster-sliding contacts of a pad that slips (its convex relaxation's normal
-    push), and a pad loaded past its torsion limit creeps instead of breaking away. dmax 0.99 over width
-    0.5 mm keeps the pads from sinking into light objects at full force."""
+    """The solimp of the contacts between the object and grid pads (PadSettings): a low impedance at small depth
+    (dmin 0.3) makes each sphere's normal force follow its own depth, as an elastic foundation's does; with dmin
+    0.95 MuJoCo's solver moves normal force onto the faster-sliding contacts of a pad that slips (its convex
+    relaxation's normal push), and a pad loaded past its torsion limit creeps instead of breaking away. dmax 0.99
+    over width 0.5 mm keeps the pads from sinking into light objects at full force. Their normal direction takes
+    solref."""
+    grid_solreffriction: tuple[float, float] = (0.008, 1.0)
+    """The solref of those contacts' friction directions (time constant s, damping ratio): twice solref's time
+    constant halves the damping b = 2 / (dmax timeconst) of the friction's reference acceleration. A sliding
+    soft contact's normal force grows with mu b times its slip speed (the elliptic cone's middle zone), so a pad
+    turning past its torsion limit moves normal force onto its outer, faster-sliding spheres and creeps at a
+    steady rate instead of breaking away; at solref's b it held a box 19 % past its lattice's limit from the
+    side at 1.5x the holding force (`dexsim calibrate --torque`), at half of it 11 %. Less damping lets the
+    friction itself creep below the limit: a 1 kg box held through its centre from the side at 1.5x creeps
+    1.4 mm and 1.5 degrees over the lift and hold (0.4 mm and 0.4 degrees at solref's b), and at b = 100 a
+    1.27 kg box at the rated force held 0.72 of the closed form. MuJoCo sets it only on explicit contact
+    pairs, so grid pads collide through pairs."""
 
     def __post_init__(self) -> None:
         _positive("mujoco", timestep=self.timestep, impratio=self.impratio, finger_kp=self.finger_kp)
@@ -186,10 +198,16 @@ class BulletSettings:
     compliant contacts is pushed through at 1/240 s ..."""
     grid_solver_iterations: int = 150
     """... and their contacts share the load as their depths say only when the solver converges."""
+    grid_light_mass: float = 0.010
+    """kg: with grid pads, an object lighter than this is stepped ceil(sqrt(grid_light_mass / mass)) times per
+    grid_timestep. The implicit contact springs resolve a squeeze only while the step is short against the
+    object's natural period on them, which scales as sqrt(mass / stiffness): a 10 g cube squeezed at 50 N sinks
+    0.68 mm at 1/480 s, a 3 g one 1.0 mm at 1/480 s (or turns 15 degrees, depending on the springs' damping),
+    0.63-0.75 mm at 1/960 s over pads.stiffness 1.0-1.2e4 N/m and pads.damping 3-8 N s/m."""
 
     def __post_init__(self) -> None:
         _positive("bullet", timestep=self.timestep, palm_max_force=self.palm_max_force,
-                  grid_timestep=self.grid_timestep)
+                  grid_timestep=self.grid_timestep, grid_light_mass=self.grid_light_mass)
         if self.grid_solver_iterations < 1:
             raise ValueError(f"bullet.grid_solver_iterations must be at least 1, got {self.grid_solver_iterations}")
         if self.solver_iterations < 1:
@@ -204,7 +222,7 @@ class PadSettings:
     pressure model the pads are calibrated against: uniform pressure over the seated patch."""
 
     model: PadModel = "box"
-    """"box" (the model as it always was): the profile's pad box, touched wherever each engine's box-face
+    """"box" (the model before issue 16): the profile's pad box, touched wherever each engine's box-face
     collider puts its points (MuJoCo: the four corners of the overlap, which resist about twice the uniform
     patch's torque; Bullet: one to four points where its manifold collected them). "grid": each pad's face
     is a lattice of small rigid spheres, their innermost points on the face (the opening is unchanged), so
@@ -222,6 +240,10 @@ class PadSettings:
     """The torsional friction arm of each sphere's contact, per unit mu: "none" (the lattice resists torsion
     by its spread, as the uniform patch does) or "cell" (a pitch-sized uniform cell's own torsion, mu times
     its mean distance from its centre, on top)."""
+    rolling: Literal["none", "cell"] = "none"
+    """The rolling friction arm of each sphere's contact: "none" (the lattice resists tilting by its spread of
+    normal forces) or "cell" (on top, a uniformly pressed cell's own tilting moment per newton before its
+    pressure falls to zero at one edge, its shorter side / 6; MuJoCo's contacts then have condim 6)."""
     stiffness: float = 1.1e4
     """PyBullet's contact stiffness (N/m) of each sphere's contact, the foundation's spring per sphere (a
     50 N squeeze sinks a 9-sphere patch 0.5 mm, the full pad's 21 spheres on the torque test's box 0.2 mm) ..."""

@@ -214,6 +214,12 @@ class GripperSpec:
         from planning.limit_surface import Patch
         return Patch((self.pad_size[1] / pads.columns, pads.pitch)).torsion_arm()
 
+    def grid_cell_rolling(self, pads: PadSettings) -> float:
+        """The rolling friction arm (m) of one grid cell: the tilting moment per newton a uniformly pressed
+        rectangle carries before its (linear) pressure falls to zero at one edge, its side along the tilt / 6,
+        about the axis it resists least (each sphere's rolling friction with pads.rolling = "cell")."""
+        return min(self.pad_size[1] / pads.columns, pads.pitch) / 6.0
+
     def finger_parts(self, finger: int, fingertips: str = "pads", radius: float = 0.004) -> list[Part]:
         """Finger ``finger``'s shapes (0: the -x jaw, 1: the +x jaw) in its body frame (the body sits at
         pad_center(finger) when open). fingertips "pads": the pad box (or the robot finger's pieces);
@@ -323,4 +329,13 @@ def contact_torsion(spec: GripperSpec, config, friction: float) -> float:
     if uses_grid(spec, config.fingertips, config.pads):
         return float(friction) * spec.grid_cell_arm(config.pads) if config.pads.torsion == "cell" else 0.0
     return config.torsional_coefficient(friction)
+
+
+def contact_rolling(spec: GripperSpec, config) -> float:
+    """The rolling friction arm (m) of every object-gripper contact: a grid pad's cell arm (pads.rolling
+    "cell"; 0 for "none"), otherwise MuJoCo's condim-6 disc a / 4 (SimConfig.rolling_coefficient; 0 with a
+    lower condim, and Bullet's point contacts have none)."""
+    if uses_grid(spec, config.fingertips, config.pads):
+        return spec.grid_cell_rolling(config.pads) if config.pads.rolling == "cell" else 0.0
+    return config.rolling_coefficient() if config.mujoco.condim == 6 else 0.0
 

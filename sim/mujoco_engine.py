@@ -12,9 +12,12 @@ higher priority, so MuJoCo takes their friction for every object contact:
 the object-finger coefficient is exactly the draw's (tested on a tilted
 pad). Torsional friction is (2/3) mu a (condim 4 or 6), rolling friction
 a / 4 with condim 6 (off otherwise). Elliptic cones and impratio > 1 by default.
-Grid pads (sim.config.PadSettings, model "grid"): each finger is a lattice of
-spheres, the object's contacts take mujoco.grid_solimp, no torsional (unless
-pads.torsion = "cell") or rolling friction.
+Grid pads (sim.config.PadSettings, model "grid", the default): each finger is a
+lattice of spheres that touches the object through explicit contact pairs (one
+per sphere and object piece: MuJoCo sets a separate solref for the friction
+directions, mujoco.grid_solreffriction, only on pairs), with mujoco.grid_solimp,
+no torsional or rolling friction unless pads.torsion / pads.rolling = "cell"
+(condim 3, 4 or 6 accordingly).
 The palm's target ramps over each control period's steps (sim.engine.TargetRamp).
 
 The model is built through mujoco.MjSpec element handles (scene_spec), and
@@ -37,7 +40,7 @@ from sim.assets import OBJECT_RGBA, CollisionAssets, add_object_body
 from sim.config import MujocoSettings, PadSettings, SimConfig
 from sim.engine import (BACKGROUND, PARKED, TABLE_HALF_THICKNESS, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE,
                         LIGHT_SPECULAR, Engine, EngineState, TargetRamp, View, floor_texture, quat_xyzw)
-from sim.gripper import GripperSpec, Inertial, Part, contact_torsion, uses_grid
+from sim.gripper import GripperSpec, Inertial, Part, contact_rolling, contact_torsion, uses_grid
 
 # Shadow maps larger than this fail in software EGL.
 _SHADOW_SIZE = 1024
@@ -143,7 +146,7 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     g.solref, g.rgba = list(settings.solref), list(OBJECT_RGBA)
     grid = uses_grid(spec, fingertips, pads)
     # dmin, dmax, width; midpoint and power keep MuJoCo's defaults
-    g.solimp[:3] = settings.grid_solimp if grid else settings.solimp
+    g.solimp[:3] = settings.solimp
     gripper_class = s.add_default("gripper", s.default)
     g = gripper_class.geom
     g.contype, g.conaffinity, g.condim = 1, 0, settings.condim
@@ -197,6 +200,8 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     # mesh's vertices at sharp edges so that flat faces are drawn flat and curved ones smooth.
     add_object_body(s, obj, [str(p) for p in assets.piece_paths], None, object_class,
                     visual_mesh=trimesh.graph.smooth_shade(obj.mesh) if visual else None)
+    if grid:
+        _add_grid_pairs(s, len(assets.piece_paths), settings, pads)
 
     weld = s.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY, name1="palm",
                           name2="target", solref=list(settings.weld_solref))
@@ -211,6 +216,28 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
         act.actrange = [0.0, travel]
         act.forcerange = [-f, f]
     return s
+
+
+def grid_condim(pads: PadSettings) -> int:
+    """The contacts' dimensionality with grid pads: sliding only (3), + torsion (4) with pads.torsion "cell",
+    + rolling (6) with pads.rolling "cell"."""
+    return 6 if pads.rolling == "cell" else 4 if pads.torsion == "cell" else 3
+
+
+def _add_grid_pairs(s: mujoco.MjSpec, pieces: int, settings: MujocoSettings, pads: PadSettings) -> None:
+    """Grid pads touch the object through explicit pairs, one per sphere and convex piece, instead of the
+    spheres' dynamic collisions: only a pair has a solref of its own for the friction directions
+    (grid_solreffriction). The friction is set per trial (MujocoEngine.reset)."""
+    spheres = [g for g in s.geoms if g.name.startswith("pad") and "_g" in g.name]
+    for g in spheres:
+        g.contype = g.conaffinity = 0
+    for k in range(pieces):
+        for g in spheres:
+            pair = s.add_pair(geomname1=f"object_piece_{k}", geomname2=g.name)
+            pair.condim = grid_condim(pads)
+            pair.solref = list(settings.solref)
+            pair.solreffriction = list(settings.grid_solreffriction)
+            pair.solimp[:3] = settings.grid_solimp
 
 
 class MujocoEngine(Engine):
@@ -245,9 +272,7 @@ class MujocoEngine(Engine):
         self._obj_qvel = m.jnt_dofadr[m.joint("object_free").id]
         self._palm_qpos = m.jnt_qposadr[m.joint("palm_free").id]
         self._finger_qpos = np.array([m.jnt_qposadr[m.joint(f"finger{k}").id] for k in (0, 1)])
-        # A grid pad resists tilting by its spread of normal forces, not by rolling friction.
-        grid = uses_grid(spec, config.fingertips, config.pads)
-        self._rolling = config.rolling_coefficient() if config.mujoco.condim == 6 and not grid else 0.0
+        self._rolling = contact_rolling(spec, config)
         self._target = TargetRamp()
         self._renderer = None
 
@@ -256,7 +281,9 @@ class MujocoEngine(Engine):
         mujoco.mj_resetData(m, d)
         m.geom_pos[self._table] = [0.0, 0.0, PARKED if table is None else float(table) - TABLE_HALF_THICKNESS]
         mu = float(friction)
-        m.geom_friction[self._object_geoms] = [mu, contact_torsion(self.spec, self.config, mu), self._rolling]
+        torsion = contact_torsion(self.spec, self.config, mu)
+        m.geom_friction[self._object_geoms] = [mu, torsion, self._rolling]
+        m.pair_friction[:] = [mu, mu, torsion, self._rolling, self._rolling]
         m.actuator_forcerange[:] = [-float(grip_force), float(grip_force)]
         m.opt.gravity[:] = 0.0
         d.qpos[self._obj_qpos:self._obj_qpos + 3] = object_pose[:3, 3]

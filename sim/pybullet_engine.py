@@ -14,12 +14,13 @@ palm have lateral friction 1 and spinning 0; the object has lateral
 friction mu and spinning friction (2/3) mu a; so every object-gripper
 contact gets exactly mu and (2/3) mu a (tested on a tilted pad).
 
-Grid pads (sim.config.PadSettings, model "grid"): each finger is a lattice of
-spheres (more than 16 shapes ride on fixed child links of the finger) whose
-contacts are compliant (pads.stiffness, pads.damping), the step and solver
-iterations are bullet.grid_timestep / grid_solver_iterations, and the object
-collides as its pieces inset by the 1 mm margin Bullet grows them by, so the
-pads touch its true surface.
+Grid pads (sim.config.PadSettings, model "grid", the default): each finger is a
+lattice of spheres (more than 16 shapes ride on fixed child links of the finger)
+whose contacts are compliant (pads.stiffness, pads.damping), the step and solver
+iterations are bullet.grid_timestep / grid_solver_iterations (the step divided
+for objects lighter than bullet.grid_light_mass), and the object collides as its
+pieces inset by the 1 mm margin Bullet grows them by, so the pads touch its true
+surface.
 
 Each trial starts from restoreState of the state saved after loading, with
 the object and gripper first parked apart so that no contact manifold (with
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -44,11 +46,11 @@ import trimesh
 
 from planning.mesh import PreparedObject
 from sim.assets import CollisionAssets, object_urdf
-from sim.config import SimConfig
+from sim.config import BulletSettings, SimConfig
 from planning.quality import GRAVITY
 from sim.engine import (BACKGROUND, PARKED, TABLE_HALF_THICKNESS, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE,
                         LIGHT_SPECULAR, Engine, EngineState, TargetRamp, View, floor_texture, quat_xyzw)
-from sim.gripper import GripperSpec, Inertial, Part, contact_torsion, uses_grid
+from sim.gripper import GripperSpec, Inertial, Part, contact_rolling, contact_torsion, uses_grid
 from sim.robot_gripper import inset_convex
 
 # A contact point closer than this (m) counts as touching; Bullet also reports
@@ -160,6 +162,13 @@ def _pos_quat(pose: np.ndarray) -> tuple[list[float], list[float]]:
     return pose[:3, 3].tolist(), quat_xyzw(pose[:3, :3]).tolist()
 
 
+def grid_substeps(settings: BulletSettings, mass: float) -> int:
+    """How many steps of the grid's step an object of ``mass`` kg takes per bullet.grid_timestep: the step
+    stays as short against its natural period on the pads' springs (sqrt(mass / stiffness)) as it is for an
+    object of bullet.grid_light_mass."""
+    return max(1, math.ceil(math.sqrt(settings.grid_light_mass / mass) - 1e-9))
+
+
 class PybulletEngine(Engine):
     """One object and the gripper in PyBullet (see the module docstring)."""
 
@@ -171,7 +180,7 @@ class PybulletEngine(Engine):
         self.config = config
         s = config.bullet
         grid = uses_grid(spec, config.fingertips, config.pads)
-        self.timestep = s.grid_timestep if grid else s.timestep
+        self.timestep = s.grid_timestep / grid_substeps(s, obj.mass.mass) if grid else s.timestep
         self.client = pb.connect(pb.DIRECT)
         c = self.client
         self._parameters = dict(fixedTimeStep=self.timestep,
@@ -211,8 +220,10 @@ class PybulletEngine(Engine):
             for link in self._links[1:]:
                 pb.changeDynamics(self.gripper, link, contactStiffness=config.pads.stiffness,
                                   contactDamping=config.pads.damping, physicsClientId=c)
-        # Sleeping would freeze a resting object (and its timer survives restoreState): never sleep.
-        pb.changeDynamics(self.object, -1, rollingFriction=0.0, linearDamping=0.0, angularDamping=0.0,
+        # Sleeping would freeze a resting object (and its timer survives restoreState): never sleep. Bullet adds
+        # the object's rolling friction times the gripper's lateral friction (1): a grid's cell arm, or none.
+        rolling = contact_rolling(spec, config) if grid else 0.0
+        pb.changeDynamics(self.object, -1, rollingFriction=rolling, linearDamping=0.0, angularDamping=0.0,
                           activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
         pb.changeDynamics(self.gripper, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
                           physicsClientId=c)

@@ -105,7 +105,31 @@ def test_the_grid_holds_an_off_centre_box_up_to_the_uniform_pressure_limit(engin
 
 
 @pytest.mark.parametrize("engine", ENGINES)
-@pytest.mark.parametrize("mass", [0.010, 0.030])
+def test_from_the_side_at_1_5x_both_engines_drop_the_box_just_past_the_closed_form(engine, torque_box):
+    # The tightest row of the torque test: MuJoCo's sliding soft contacts push normal force onto a turning
+    # pad's outer spheres, and with the friction directions damped as the normal ones (solref) it still held
+    # at 1.1 of the closed form while PyBullet dropped at 0.95 of it.
+    box, shifted = torque_box
+    patch = box_patch(load_gripper("pr2"), "side")
+    reference = largest_offset(1.5, patch, 0)
+    pose = _axes_pose(box, TORQUE_BOX, (0.0, 0.5 * TORQUE_BOX[1] - 0.5 * patch[1], 0.0))
+    outcomes = []
+    for fraction in (0.85, 1.1):
+        obj, assets = shifted.at(pose[:3, :3].T @ (np.array([0.0, fraction * reference, 0.0]) - pose[:3, 3]), 0.4)
+        with open_session(engine, obj, assets, static_hold(GRID), friction_mean=0.5) as s:
+            outcomes.append(s.run(box_grasp("side", 0.10), pose, np.eye(4), 0.5, grip_force=1.5 * 0.4 * 9.81).outcome)
+    assert outcomes == [HELD, "dropped"], outcomes
+
+
+def test_light_objects_take_shorter_bullet_steps():
+    from sim.config import BulletSettings
+    from sim.pybullet_engine import grid_substeps
+    settings = BulletSettings()
+    assert [grid_substeps(settings, m) for m in (1.0, 0.010, 0.0099, 0.003, 0.0025, 0.001)] == [1, 1, 2, 2, 2, 4]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("mass", [0.003, 0.010, 0.030])
 def test_a_light_cube_at_full_force_is_held_without_sinking_a_millimetre(engine, mass, tmp_path):
     import trimesh
     from planning.mesh import PrepareConfig, prepare_mesh

@@ -73,7 +73,7 @@ def test_the_fingerprint_sees_friction_and_grip_force_and_nothing_else(engine, c
 
 def test_condim_6_has_rolling_friction(cube):
     obj, assets = cube
-    config = SimConfig(mujoco=build(SimConfig, {"mujoco": {"condim": 6}}).mujoco)
+    config = build(SimConfig, {"pads": {"model": "box"}, "mujoco": {"condim": 6}})
     e = make_engine("mujoco", obj, assets, load_gripper("pr2"), config)
     try:
         e.reset(np.eye(4), np.eye(4), 0.5, 20.0)
@@ -84,3 +84,24 @@ def test_condim_6_has_rolling_friction(cube):
         np.testing.assert_allclose(friction[:, 1], 2 / 3 * 0.5 * 0.005)
     finally:
         e.close()
+
+
+def test_grid_cells_carry_torsion_and_rolling_through_every_pair(cube):
+    obj, assets = cube
+    spec = load_gripper("pr2")
+    for torsion, rolling, condim in (("none", "none", 3), ("cell", "none", 4), ("cell", "cell", 6)):
+        config = build(SimConfig, {"pads": {"model": "grid", "torsion": torsion, "rolling": rolling}})
+        e = make_engine("mujoco", obj, assets, spec, config)
+        try:
+            e.reset(np.eye(4), np.eye(4), 0.5, 20.0)
+            m = e.model
+            # One pair per sphere and piece (27 spheres a pad), and no dynamic sphere contacts beside them.
+            assert m.npair == 54 * len(assets.piece_paths) and (m.pair_dim == condim).all()
+            spheres = [m.geom(f"pad{k}_g{i}").id for k in (0, 1) for i in range(27)]
+            assert (m.geom_contype[spheres] == 0).all() and (m.geom_conaffinity[spheres] == 0).all()
+            arm = 0.5 * spec.grid_cell_arm(config.pads) if torsion == "cell" else 0.0
+            roll = min(0.022 / 3, 0.0055) / 6 if rolling == "cell" else 0.0
+            np.testing.assert_allclose(m.pair_friction, [[0.5, 0.5, arm, roll, roll]] * m.npair)
+            np.testing.assert_allclose(m.pair_solreffriction, [[0.008, 1.0]] * m.npair)
+        finally:
+            e.close()
