@@ -145,9 +145,23 @@ def test_condition_effects_compare_each_condition_with_the_main_one_on_the_same_
 
 def test_engine_agreement_on_all_draws_and_on_clear_starts(tmp_path):
     run = _write_run(tmp_path / "s", informative=True, identical_engines=True)
-    agree = engine_agreement(pd.read_parquet(run / "trials.parquet")).set_index("draws")
+    trials = pd.read_parquet(run / "trials.parquet")
+    agree = engine_agreement(trials, 200).set_index("draws")
     assert agree.loc["all draws", "agreement"] == 1.0 and agree.loc["all draws", "kappa"] == 1.0
     assert agree.loc["clear start in both", "n"] < agree.loc["all draws", "n"]
+    # A pad sunk 3 mm into object "a" in one engine: those draws leave the third subset, and are counted.
+    sunk = (trials.object == "a") & (trials.engine == "pybullet") & (trials.outcome != "start_in_collision")
+    trials["max_penetration"] = np.where(sunk, 0.003, 0.0002)
+    agree = engine_agreement(trials, 200).set_index("draws")
+    deep = agree.loc["clear start, no deep penetration"]
+    assert deep.deep_excluded == int(sunk.sum()) and deep.n == agree.loc["clear start in both", "n"] - sunk.sum()
+    # Engines that disagree on a random half of the draws: agreement near 0.5, with an interval over objects.
+    rng = np.random.default_rng(0)
+    flipped = trials.copy()
+    pick = (flipped.engine == "pybullet") & (rng.random(len(flipped)) < 0.5)
+    flipped.loc[pick, "held"] = ~flipped.loc[pick, "held"]
+    row = engine_agreement(flipped, 200).set_index("draws").loc["all draws"]
+    assert 0.35 < row.agreement < 0.65 and row.agreement_low < row.agreement < row.agreement_high
 
 
 def test_surprising_draws_are_distinct_grasps_and_real_surprises(tmp_path):

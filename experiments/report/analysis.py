@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from experiments.report.metrics import (Estimate, ObjectBootstrap, cohen_kappa, spearman, top_k_success, weighted_auc,
+from experiments.report.metrics import (Estimate, ObjectBootstrap, spearman, top_k_success, weighted_auc,
                                         weighted_kappa, weighted_spearman)
 from experiments.run import schema
 from experiments.run.store import RunFolderError
@@ -433,30 +433,84 @@ def outcome_bins(trials: pd.DataFrame, bins: int = 5) -> pd.DataFrame:
     return out
 
 
-def engine_agreement(trials: pd.DataFrame) -> pd.DataFrame:
-    """PyBullet against MuJoCo on the same (object, grasp, label condition, draw) per variant and protocol:
-    on all draws, and on the draws that started clear of the object in both engines."""
-    shared = ["noise", "grip", "support", "variant", "protocol"]
-    index = shared + ["object", "grasp_id", "draw"]
-    held = trials.pivot_table(index=index, columns="engine", values="held", aggfunc="first")
-    clear = trials.assign(clear=trials.outcome != "start_in_collision").pivot_table(
-        index=index, columns="engine", values="clear", aggfunc="first")
+# A trial whose gripper sank deeper than this (m) into the object is flagged: the engine was not physical
+# there (a pad through a light object), so it is left out of the engines' agreement, with a count.
+DEEP_PENETRATION = 0.002
+AGREEMENT_SHARED = ["noise", "grip", "support", "variant", "protocol"]
+SUBSETS = ("all draws", "clear start in both", "clear start, no deep penetration")
+
+
+def _engine_pairs(trials: pd.DataFrame):
+    """(a, b, held, subsets) for each pair of engines: held (D, 2) bool per shared draw, indexed by
+    AGREEMENT_SHARED + object, grasp_id, draw, and a (D,) mask per subset of SUBSETS."""
+    index = AGREEMENT_SHARED + ["object", "grasp_id", "draw"]
+    marks = trials.assign(clear=trials.outcome != "start_in_collision",
+                          deep=trials.max_penetration.fillna(0.0) > DEEP_PENETRATION
+                          if "max_penetration" in trials else False)
+    held = marks.pivot_table(index=index, columns="engine", values="held", aggfunc="first")
+    clear = marks.pivot_table(index=index, columns="engine", values="clear", aggfunc="first")
+    deep = marks.pivot_table(index=index, columns="engine", values="deep", aggfunc="first")
     engines = sorted(trials.engine.unique())
-    rows = []
     for i, a in enumerate(engines):
         for b in engines[i + 1:]:
-            pair = held[[a, b]].dropna()
-            both_clear = clear[[a, b]].reindex(pair.index).fillna(False).all(axis=1)
-            for key, sub in pair.groupby(level=shared):
-                for subset, mask in (("all draws", np.ones(len(sub), bool)),
-                                     ("clear start in both", both_clear.loc[sub.index].to_numpy(bool))):
-                    x, y = sub[a].to_numpy(bool)[mask], sub[b].to_numpy(bool)[mask]
-                    rows.append(dict(zip(shared, key)) | {"draws": subset,
-                                 "n": int(mask.sum()), "agreement": float((x == y).mean()) if len(x) else np.nan,
-                                 "kappa": cohen_kappa(x, y), f"held in {a} only": int((x & ~y).sum()),
-                                 f"held in {b} only": int((~x & y).sum()), "held in both": int((x & y).sum()),
-                                 "held in neither": int((~x & ~y).sum())})
+            pair = held[[a, b]].dropna().astype(bool)
+            both_clear = clear[[a, b]].reindex(pair.index).fillna(False).astype(bool).all(axis=1).to_numpy()
+            shallow = ~deep[[a, b]].reindex(pair.index).fillna(False).astype(bool).any(axis=1).to_numpy()
+            yield a, b, pair, dict(zip(SUBSETS, (np.ones(len(pair), bool), both_clear, both_clear & shallow)))
+
+
+def engine_agreement(trials: pd.DataFrame, reps: int = 1000, seed: int = 0) -> pd.DataFrame:
+    """One engine against the other on the same (object, grasp, label condition, draw), per variant and
+    protocol, on all draws, on the draws that started clear of the object in both, and on those less the
+    trials either engine sank deeper than DEEP_PENETRATION into (counted in ``deep_excluded``): agreement and
+    Cohen's kappa with 95 % intervals from a bootstrap over objects (then grasps)."""
+    rows = []
+    for a, b, pair, subsets in _engine_pairs(trials):
+        for key, sub in pair.groupby(level=AGREEMENT_SHARED):
+            at = pair.index.get_indexer(sub.index)
+            for subset, mask in subsets.items():
+                m = mask[at]
+                x, y = sub[a].to_numpy(bool)[m], sub[b].to_numpy(bool)[m]
+                cells = pd.DataFrame({"object": sub.index.get_level_values("object")[m],
+                                      "grasp_id": sub.index.get_level_values("grasp_id")[m],
+                                      "tp": x & y, "fp": x & ~y, "fn": ~x & y, "tn": ~x & ~y})
+                g = cells.groupby(["object", "grasp_id"], sort=True).sum().reset_index()
+                counts = [g[c].to_numpy(float) for c in ("tp", "fp", "fn", "tn")]
+                boot = ObjectBootstrap(g.object.to_numpy(), reps, seed)
+                kappa = boot.estimate(weighted_kappa, *counts) if len(g) else Estimate(np.nan, np.nan, np.nan)
+                agree = (boot.estimate(lambda tp, fp, fn, tn, w: (w @ (tp + tn)) / (w @ (tp + fp + fn + tn)), *counts)
+                         if len(g) else Estimate(np.nan, np.nan, np.nan))
+                rows.append(dict(zip(AGREEMENT_SHARED, key)) | {
+                    "draws": subset, "n": int(m.sum()), "agreement": agree.value, "agreement_low": agree.low,
+                    "agreement_high": agree.high, "kappa": kappa.value, "kappa_low": kappa.low,
+                    "kappa_high": kappa.high, f"held in {a} only": int((x & ~y).sum()),
+                    f"held in {b} only": int((~x & y).sum()), "held in both": int((x & y).sum()),
+                    "held in neither": int((~x & ~y).sum()),
+                    "deep_excluded": int((subsets[SUBSETS[1]][at] & ~subsets[SUBSETS[2]][at]).sum())})
     return pd.DataFrame(rows)
+
+
+def engine_disagreements(trials: pd.DataFrame, mains: list[tuple]) -> pd.DataFrame:
+    """Where the engines disagree, in the main conditions on clear starts without deep penetration: per
+    object, the draws, the share on which one engine holds and the other does not, and the phases in
+    which the engine that dropped lost the object (most frequent first), so a reader sees which objects
+    and which part of the protocol the engines see differently."""
+    keep = {tuple(part(k, c) for c in AGREEMENT_SHARED) for k in mains}
+    phases = trials.set_index(AGREEMENT_SHARED + ["object", "grasp_id", "draw", "engine"]).end_phase
+    rows = []
+    for a, b, pair, subsets in _engine_pairs(trials):
+        sub = pair[subsets[SUBSETS[2]]]
+        sub = sub[np.array([k[:len(AGREEMENT_SHARED)] in keep for k in sub.index], dtype=bool)]
+        for obj, o in sub.groupby(level="object", sort=True):
+            x, y = o[a].to_numpy(bool), o[b].to_numpy(bool)
+            lost = [phases.loc[k + ((b,) if xi else (a,))] for k, xi, yi in zip(o.index, x, y) if xi != yi]
+            top = pd.Series(lost, dtype=object).value_counts()
+            rows.append({"object": obj, "engines": f"{a} / {b}", "draws": len(o),
+                         "disagree": float((x != y).mean()), f"held in {a} only": int((x & ~y).sum()),
+                         f"held in {b} only": int((~x & y).sum()),
+                         "lost in": ", ".join(f"{p} {n}" for p, n in top.head(3).items())})
+    out = pd.DataFrame(rows)
+    return out.sort_values("disagree", ascending=False).reset_index(drop=True) if len(out) else out
 
 
 def variant_spread(per_grasp: pd.DataFrame) -> pd.DataFrame:
@@ -601,6 +655,7 @@ class Analysis:
     decomposition: pd.DataFrame
     summary: pd.DataFrame
     agreement: pd.DataFrame
+    disagreements: pd.DataFrame
     spread: pd.DataFrame
     objects: pd.DataFrame
     mains: list[tuple]
@@ -618,6 +673,7 @@ class Analysis:
     def csv_tables(self) -> dict[str, pd.DataFrame]:
         """The tables written beside the page, by file name (without .csv)."""
         return {"decomposition": self.decomposition, "summary": self.summary, "engine_agreement": self.agreement,
+                "engine_disagreements": self.disagreements,
                 "contact_variants": self.spread, "per_object": self.objects, "calibration": self.calibration,
                 "outcomes_by_pf": self.bins, "surprising": self.surprising, "per_grasp": self.per_grasp,
                 "budgets": self.budgets, "element_effects": self.effects, "condition_effects": self.condition_deltas,
@@ -642,7 +698,8 @@ def analyse(t: RunTables, reps: int = 1000) -> Analysis:
     return Analysis(
         tables=t, predictors=predictors, per_grasp=per_grasp,
         decomposition=decomp, summary=condition_summary(per_grasp, reps),
-        agreement=engine_agreement(t.trials), spread=variant_spread(per_grasp), objects=per_object(per_grasp),
+        agreement=engine_agreement(t.trials, reps), disagreements=engine_disagreements(t.trials, mains),
+        spread=variant_spread(per_grasp), objects=per_object(per_grasp),
         mains=mains, main_grasps=main_grasps, calibration=calibration_table(main_grasps, reps=reps),
         bins=outcome_bins(main_trials), surprising=surprising_draws(t.trials, 12),
         budgets=budget_table(t, per_grasp, reps), effects=element_effects(per_grasp, predictors, reps),

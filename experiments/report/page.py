@@ -11,7 +11,7 @@ import pandas as pd
 
 from experiments.report import plots
 from experiments.report.analysis import CONDITION, NOISE_LABELS, Analysis, analyse, load_tables, part
-from experiments.report.prose import budget_conclusion, conclusion, robustness_paragraphs
+from experiments.report.prose import budget_conclusion, conclusion, disagreement_paragraph, robustness_paragraphs
 from experiments.run.store import atomic_write_text
 
 LABELS = {"success_rate": "simulated success", "success_rate_low": "low", "success_rate_high": "high",
@@ -147,7 +147,8 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
     out.mkdir(exist_ok=True)
     a = analyse(load_tables(run), reps)
     paragraphs = (conclusion(a.decomposition, a.agreement, a.summary, a.effects, a.condition_deltas)
-                  + robustness_paragraphs(a.robustness) + budget_conclusion(a.budgets))
+                  + robustness_paragraphs(a.robustness) + disagreement_paragraph(a.disagreements)
+                  + budget_conclusion(a.budgets))
     for name, df in a.csv_tables().items():
         atomic_write_text(out / f"{name}.csv", df.to_csv(index=False))
     atomic_write_text(out / "conclusion.txt", "\n\n".join(paragraphs) + "\n")
@@ -258,6 +259,7 @@ criterion, support and noise condition</h2>{robustness_html(a.robustness)}
 {budgets}
 <h2>Per object</h2>{img("per object")}{_table_html(_objects_wide(a.objects, a.mains))}
 <h2>PyBullet against MuJoCo on the same draws</h2>{img("engines")}{_table_html(a.agreement)}
+<h3>Where they disagree (main conditions, clear starts, no deep penetration)</h3>{_table_html(a.disagreements)}
 <h2>Slip and rotation in the grip</h2>{img("slip")}
 <h2>Contact settings</h2>{img("variants")}{_table_html(a.spread)}
 <h2>Most surprising trials (distinct grasps)</h2>{_table_html(surprising)}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from experiments.report.analysis import BASELINE, CONDITION, main_conditions, part
+from experiments.report.analysis import BASELINE, CONDITION, DEEP_PENETRATION, SUBSETS, main_conditions, part
 
 def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
     v, lo, hi = e_row[metric], e_row[f"{metric}_low"], e_row[f"{metric}_high"]
@@ -51,13 +51,30 @@ def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFr
     if not agreement.empty:
         shared = ("noise", "grip", "support", "variant", "protocol")
         main = agreement[np.logical_and.reduce([agreement[c] == part(mains[0], c) for c in shared])].set_index("draws")
-        if {"all draws", "clear start in both"} <= set(main.index):
-            a, c = main.loc["all draws"], main.loc["clear start in both"]
-            paras.append(f"The engines agree on {a.agreement:.1%} of all draws (kappa {a.kappa:.2f}) and on "
-                         f"{c.agreement:.1%} of the {int(c.n)} draws that started clear of the object in both "
-                         f"(kappa {c.kappa:.2f}); the second number is the one that measures physics, the first "
-                         "also counts the shared geometry check.")
+        if set(SUBSETS) <= set(main.index):
+            a, c, s = (main.loc[x] for x in SUBSETS)
+            paras.append(f"The engines agree on {_pct(a, 'agreement')} of all draws (kappa {_fmt(a, 'kappa')}) and on "
+                         f"{_pct(c, 'agreement')} of the {int(c.n)} draws that started clear of the object in both "
+                         f"(kappa {_fmt(c, 'kappa')}); the second measures physics, the first also counts the shared "
+                         f"geometry check. Leaving out the {int(s.deep_excluded)} of those where a gripper sank over "
+                         f"{DEEP_PENETRATION * 1e3:.0f} mm into the object: {_pct(s, 'agreement')}, kappa "
+                         f"{_fmt(s, 'kappa')}.")
     return paras
+
+
+def disagreement_paragraph(disagreements: pd.DataFrame, count: int = 3) -> list[str]:
+    """The objects the engines see most differently, with the phases the losing engine lost them in."""
+    if disagreements.empty:
+        return []
+    top = disagreements.head(count)
+    parts = [f"{r.object} ({r.disagree:.0%} of {r.draws} draws; lost in {r['lost in'] or 'no phase'})"
+             for _, r in top.iterrows()]
+    return ["Where the engines disagree most (main conditions, clear starts): " + "; ".join(parts) + "."]
+
+
+def _pct(row, metric: str) -> str:
+    v, lo, hi = row[metric], row[f"{metric}_low"], row[f"{metric}_high"]
+    return f"{v:.1%} [{lo:.1%}, {hi:.1%}]" if np.isfinite(lo) else f"{v:.1%}"
 
 
 def _delta(r, column: str = "delta_auc") -> str:
