@@ -309,9 +309,14 @@ def _pieces(meshes: list[trimesh.Trimesh], to_gripper: np.ndarray, tolerance: fl
 
 
 def _chebyshev(eq: np.ndarray) -> tuple[np.ndarray, float]:
-    """The centre (3,) and radius (m) of the largest ball inside the halfspaces ``eq`` (n . x + d <= 0)."""
+    """The centre (3,) and radius (m) of the largest ball inside the halfspaces ``eq`` (n . x + d <= 0); a
+    negative radius where they leave nothing (how far the most violated one would have to move back)."""
+    # The radius is free so that the program is feasible even when the halfspaces are not: a piece thinner
+    # than twice the inset across (a thin wall of an object's decomposition) gets the fallback, not a crash.
     lp = linprog(c=[0.0, 0.0, 0.0, -1.0], A_ub=np.column_stack([eq[:, :3], np.ones(len(eq))]), b_ub=-eq[:, 3],
-                 bounds=[(None, None)] * 3 + [(0.0, None)])
+                 bounds=[(None, None)] * 4)
+    if not lp.success:
+        raise RuntimeError(f"the largest inscribed ball of a convex piece: {lp.message}")
     return lp.x[:3], float(lp.x[3])
 
 

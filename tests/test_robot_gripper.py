@@ -94,6 +94,11 @@ def test_an_inset_piece_grown_by_the_margin_is_the_piece():
     thin, depth = inset_convex(trimesh.creation.box((0.04, 0.02, 0.0012)).vertices, 0.001)
     np.testing.assert_allclose(np.ptp(thin, axis=0), [0.038, 0.018, 0.0012 * 0.1], atol=1e-9)
     assert depth == pytest.approx(0.00054)
+    # A wall 1.5 mm thick across (an object's convex piece of a thin-walled tube) cannot move 1 mm in from both
+    # sides: every face moves half its inradius, 0.375 mm, instead of the program failing.
+    wall, depth = inset_convex(trimesh.creation.box((0.0015, 0.03, 0.02)).vertices, 0.001)
+    assert depth == pytest.approx(0.000375)
+    np.testing.assert_allclose(np.ptp(wall, axis=0), [0.00075, 0.02925, 0.01925], atol=1e-9)
 
 
 @pytest.fixture(scope="module")
