@@ -3,7 +3,10 @@ built once and reset per trial, with the approach phase (the default) and withou
 protocol) side by side; and the share of a sweep's time that goes into convex decomposition (cold: CoACD
 runs and its fit is measured, refinements included; cached: read from disk).
 
-    .venv/bin/python -m experiments.bench.sim [--trials 60] [--grasps 12] [--refinements N] [--cache DIR]
+    .venv/bin/python -m experiments.bench.sim [--trials 60] [--grasps 12] [--refinements N] [--cache DIR] [--pads box grid]
+
+--pads times each pad model (sim.config.PadSettings) with the approach on the same grasps and draws, the first
+one also in the teleport protocol, and prints each against the first.
 
 Single process, single core. Targets (issue 9): 30 held trials/s in MuJoCo, 15 in PyBullet, with the approach.
 """
@@ -61,19 +64,26 @@ def main() -> None:
                         help="a collision cache to reuse (default: a fresh one, so 'cold' times CoACD)")
     parser.add_argument("--refinements", type=int, default=None,
                         help="decomposition refinement rounds (default: the config's); more pieces, slower steps")
+    parser.add_argument("--pads", nargs="+", choices=("box", "grid"), default=None,
+                        help="pad models to time side by side (default: the config's)")
     args = parser.parse_args()
     sources = {s.name: s for s in load_manifest()}
     approach = SimConfig(protocol="lift")
+    pads = args.pads or [approach.pads.model]
+    approach = dataclasses.replace(approach, pads=dataclasses.replace(approach.pads, model=pads[0]))
     if args.refinements is not None:
         approach = dataclasses.replace(approach, decomposition=dataclasses.replace(
             approach.decomposition, refinements=args.refinements))
     teleport = dataclasses.replace(approach, timing=dataclasses.replace(approach.timing, approach=False))
+    models = [(f"pads={m}", dataclasses.replace(approach, pads=dataclasses.replace(approach.pads, model=m)))
+              for m in pads[1:]]
     noise = NoiseModel()
     jaws = load_gripper(approach.gripper).jaw_geometry(approach.timing.approach_standoff)
     rates: dict[tuple[str, str], float] = {}
     decomposition: dict[str, tuple[float, float]] = {}
     print("trials/s: all trials (the outcome mix decides their length); held/s: held trials alone (full length);")
     print("'approach' is the default protocol, 'teleport' the old one without the approach, in the same run")
+    print(f"pads: {pads[0]}" + ("; 'pads=...' is the approach with another pad model" if models else ""))
     print(f"{'object':8s} {'engine':9s} {'protocol':9s} {'trials':>6s} {'trials/s':>9s} {'held/s':>8s} {'target':>7s} "
           f"{'ratio':>6s} {'build s':>8s} {'sim s/trial':>11s}  outcomes")
     with tempfile.TemporaryDirectory(prefix="dexsim-bench-") as tmp:
@@ -92,7 +102,7 @@ def main() -> None:
             draws = draws_for_grasps(noise, 0, name, np.arange(len(grasps)), np.arange(per_grasp))
             for engine in ENGINES:
                 held_rates = {}
-                for label, config in (("approach", approach), ("teleport", teleport)):
+                for label, config in [("approach", approach), ("teleport", teleport)] + models:
                     start = time.perf_counter()
                     with open_session(engine, obj, assets, config, friction_mean=noise.friction_mean) as session:
                         build = time.perf_counter() - start
@@ -107,6 +117,9 @@ def main() -> None:
                           f"{sim_time / n:11.2f}  {mix}")
                 print(f"{'':8s} {engine:9s} held/s approach / teleport: "
                       f"{held_rates['approach'] / held_rates['teleport']:.2f}")
+                for label, _ in models:
+                    print(f"{'':8s} {engine:9s} held/s {label} / pads={pads[0]}: "
+                          f"{held_rates[label] / held_rates['approach']:.2f}")
     print()
     print(f"decomposition and its share of a sweep of {SWEEP_GRASPS} grasps x {SWEEP_DRAWS} draws per object "
           "and engine (both engines, with the approach):")
