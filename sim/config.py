@@ -43,6 +43,17 @@ class ProtocolConfig:
     table_settle_time: float = 0.2
     """On a table, the object settles this long (gravity on, the gripper still) before the approach, so
     that what the approach moves it by is the gripper's doing."""
+    skip_free_travel: bool = True
+    """Free travel of the approach and of the closing fingers is not stepped through: once the first
+    free_warm_up of it is simulated (the gripper then moves steadily), the travel that stays free_margin clear
+    of the object (on the engine's own shapes, the object at rest) is made as a translation of that steady
+    motion, so nothing can touch on the way and the gripper arrives as it would have (replays still show
+    every period). False: every step simulated."""
+    free_margin: float = 0.005
+    """m the skipped travel keeps clear of the object."""
+    free_warm_up: float = 0.1
+    """s of each travel simulated before any of it is skipped (10 of the palm weld's time constants: the
+    palm and the finger servos have reached their steady lag)."""
     close_timeout: float = 1.5
     """Closing gives up this long after it starts (fingers still moving)."""
     settle_time: float = 0.05
@@ -104,12 +115,14 @@ class ProtocolConfig:
                   settle_speed=self.settle_speed, lift_speed=self.lift_speed,
                   loss_time=self.loss_time, max_slip=self.max_slip, max_rotation=self.max_rotation,
                   loose_rotation=self.loose_rotation,
-                  approach_speed=self.approach_speed, max_speed=self.max_speed,
+                  approach_speed=self.approach_speed, max_speed=self.max_speed, free_warm_up=self.free_warm_up,
                   max_angular_speed=self.max_angular_speed, max_penetration=self.max_penetration,
                   max_palm_error=self.max_palm_error,
                   shake_frequency=self.shake_frequency, pull_time=self.pull_time)
         if self.lift_height < 0 or self.hold_time < 0 or self.pull_ramp < 0 or self.shake_cycles < 0:
             raise ValueError("protocol lift_height, hold_time, pull_ramp and shake_cycles must be non-negative")
+        if self.free_margin < 0:
+            raise ValueError(f"protocol.free_margin must be non-negative, got {self.free_margin}")
         if self.approach_standoff < 0:
             raise ValueError(f"protocol.approach_standoff must be non-negative, got {self.approach_standoff}")
         if not self.pull_multiple > 0:

@@ -9,6 +9,7 @@ nominally sits at the identity (its principal frame); world z is up.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -90,8 +91,10 @@ class EngineState:
 
     @property
     def finite(self) -> bool:
-        return bool(np.isfinite(self.object_pose).all() and np.isfinite(self.object_velocity).all()
-                    and np.isfinite(self.palm_pose).all() and np.isfinite(self.opening))
+        # A sum is finite exactly when every term is (short of overflow, far past any bound here): one
+        # check, read every control period.
+        return math.isfinite(float(self.object_pose.sum()) + float(self.object_velocity.sum())
+                             + float(self.palm_pose.sum()) + self.opening)
 
 
 class Engine(ABC):
@@ -140,6 +143,18 @@ class Engine(ABC):
         -1: the palm). Engines that can tell implement it (both bundled ones do)."""
         raise NotImplementedError(f"{type(self).__name__} does not report contact points")
 
+    def clearances(self, reach: float) -> np.ndarray:
+        """The gaps (3,) (m) between the object and finger 0, finger 1 and the palm, on the engine's own
+        collision shapes, each capped at ``reach`` (0 where they touch). The default, for an engine that
+        cannot measure them, is no gap at all: a trial then simulates every step of its free travel."""
+        return np.zeros(3)
+
+    def shift_gripper(self, offset: np.ndarray, closing: float) -> None:
+        """Move the gripper through free space without stepping: the palm and its target by ``offset`` (3,)
+        (world, m), each finger ``closing`` m further closed (its servo's set point with it), every velocity
+        as it was, the object left as it is. Only called where clearances() shows room for the move."""
+        raise NotImplementedError(f"{type(self).__name__} cannot move its gripper without stepping")
+
     @abstractmethod
     def fingerprint(self) -> str:
         """A digest (hex) of every number the engine simulates the current trial with: the compiled model
@@ -186,6 +201,12 @@ class TargetRamp:
             self._from = (self.pos, self.quat)
         self.pos, self.quat = np.asarray(pos, dtype=float).copy(), quat.copy()
 
+    def shift(self, offset: np.ndarray) -> None:
+        """Translate the target, and where it ramps from, by ``offset`` (3,) m."""
+        self.pos = self.pos + offset
+        if self._from is not None:
+            self._from = (self._from[0] + offset, self._from[1])
+
     def substeps(self, n: int) -> tuple[np.ndarray, np.ndarray] | None:
         """The targets at the ends of the n substeps of this step, positions (n, 3) and unit quaternions
         (n, 4), or None if the target stands still."""
@@ -201,11 +222,26 @@ class TargetRamp:
 
 def invert(pose: np.ndarray) -> np.ndarray:
     """Inverse (4, 4) of a rigid transform (4, 4)."""
-    out = np.eye(4)
+    out = np.empty((4, 4))
     rt = pose[:3, :3].T
     out[:3, :3] = rt
     out[:3, 3] = -rt @ pose[:3, 3]
+    out[3] = (0.0, 0.0, 0.0, 1.0)
     return out
+
+
+class QuatCache:
+    """quat_xyzw of the last rotation asked for, kept: the palm's target keeps its rotation through most
+    of a trial, and the conversion is read every control period."""
+
+    def __init__(self) -> None:
+        self._rot = np.full((3, 3), np.nan)
+        self._quat = np.zeros(4)
+
+    def __call__(self, rot: np.ndarray) -> np.ndarray:
+        if not (rot == self._rot).all():
+            self._rot, self._quat = np.array(rot, dtype=float), quat_xyzw(rot)
+        return self._quat.copy()
 
 
 def quat_xyzw(rot: np.ndarray) -> np.ndarray:

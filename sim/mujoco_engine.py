@@ -36,7 +36,7 @@ from planning.quality import GRAVITY
 from sim.assets import OBJECT_RGBA, CollisionAssets, add_object_body
 from sim.config import MujocoSettings, PadSettings, SimConfig
 from sim.engine import (BACKGROUND, PARKED, TABLE_HALF_THICKNESS, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE,
-                        LIGHT_SPECULAR, Engine, EngineState, TargetRamp, View, floor_texture, quat_xyzw)
+                        LIGHT_SPECULAR, Engine, EngineState, QuatCache, TargetRamp, View, floor_texture, quat_xyzw)
 from sim.gripper import GripperSpec, Inertial, Part, contact_torsion, uses_grid
 
 # Shadow maps larger than this fail in software EGL.
@@ -55,15 +55,19 @@ _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCon
 _SOLVERS = {"Newton": mujoco.mjtSolver.mjSOL_NEWTON, "CG": mujoco.mjtSolver.mjSOL_CG, "PGS": mujoco.mjtSolver.mjSOL_PGS}
 
 
-def _quat_wxyz(rot: np.ndarray) -> np.ndarray:
-    x, y, z, w = quat_xyzw(rot)
+def _quat_wxyz(rot: np.ndarray, convert=quat_xyzw) -> np.ndarray:
+    x, y, z, w = convert(rot)
     return np.array([w, x, y, z])
 
 
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+
+
 def _pose(pos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
+    out = np.empty((4, 4))
     out[:3, :3] = xmat.reshape(3, 3)
     out[:3, 3] = pos
+    out[3] = _LAST_ROW
     return out
 
 
@@ -245,11 +249,23 @@ class MujocoEngine(Engine):
         self._obj_qvel = m.jnt_dofadr[m.joint("object_free").id]
         self._palm_qpos = m.jnt_qposadr[m.joint("palm_free").id]
         self._finger_qpos = np.array([m.jnt_qposadr[m.joint(f"finger{k}").id] for k in (0, 1)])
+        # The gripper's colliding geoms.
+        bodies = [self._finger_bodies[0], self._finger_bodies[1], self._palm_body]
+        self._gripper_geoms = np.flatnonzero(np.isin(m.geom_bodyid, bodies) & (m.geom_contype != 0))
         # A grid pad resists tilting by its spread of normal forces, not by rolling friction.
         grid = uses_grid(spec, config.fingertips, config.pads)
         self._rolling = config.rolling_coefficient() if config.mujoco.condim == 6 and not grid else 0.0
         self._target = TargetRamp()
+        self._target_quat = QuatCache()
         self._renderer = None
+        # What state() reads every control period, looked up once: which gripper part each geom is on
+        # (0, 1: a finger, 2: the palm, -1: neither) and the engine's divergence warning.
+        part = {int(self._finger_bodies[0]): 0, int(self._finger_bodies[1]): 1, self._palm_body: 2}
+        self._geom_part = [part.get(int(b), -1) for b in m.geom_bodyid]
+        self._bad_qacc = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        # Views into the data's buffers (fixed for its life; each attribute access makes a new one).
+        d = self.data
+        self._xpos, self._xmat, self._qpos, self._qvel = d.xpos, d.xmat, d.qpos, d.qvel
 
     def reset(self, object_pose, gripper_pose, friction, grip_force, table=None):
         m, d = self.model, self.data
@@ -269,10 +285,10 @@ class MujocoEngine(Engine):
         mujoco.mj_forward(m, d)
 
     def set_gravity(self, on):
-        self.model.opt.gravity[:] = (0.0, 0.0, -GRAVITY if on else 0.0)
+        self.model.opt.gravity[2] = -GRAVITY if on else 0.0
 
     def set_palm_target(self, pose):
-        self._target.set(pose[:3, 3], _quat_wxyz(pose[:3, :3]))
+        self._target.set(pose[:3, 3], _quat_wxyz(pose[:3, :3], self._target_quat))
 
     def set_fingers(self, closing):
         self.data.ctrl[:] = self.spec.closing_speed if closing else 0.0
@@ -286,37 +302,38 @@ class MujocoEngine(Engine):
             mujoco.mj_step(self.model, self.data, nstep=n)
             return
         m, d = self.model, self.data
+        mocap_pos, mocap_quat = d.mocap_pos, d.mocap_quat
         for pos, quat in zip(*ramp):
-            d.mocap_pos[0], d.mocap_quat[0] = pos, quat
+            mocap_pos[0], mocap_quat[0] = pos, quat
             mujoco.mj_step(m, d)
 
     def state(self) -> EngineState:
-        d = self.data
-        q = d.qpos
+        d, xpos, xmat = self.data, self._xpos, self._xmat
         # Body poses from the last step's kinematics: the same instant as its contacts.
-        obj_pose = _pose(d.xpos[self._object_body], d.xmat[self._object_body])
-        palm_pose = _pose(d.xpos[self._palm_body], d.xmat[self._palm_body])
-        vel = d.qvel[self._obj_qvel:self._obj_qvel + 6]
+        obj_pose = _pose(xpos[self._object_body], xmat[self._object_body])
+        palm_pose = _pose(xpos[self._palm_body], xmat[self._palm_body])
+        vel = self._qvel[self._obj_qvel:self._obj_qvel + 6]
         # The free joint's angular velocity is in the body frame; the trial wants world.
-        velocity = np.concatenate([vel[:3], obj_pose[:3, :3] @ vel[3:]])
-        opening = self.spec.max_opening - float(q[self._finger_qpos].sum())
-        ncon = d.ncon
-        pads = np.zeros(2, dtype=bool)
-        penetration = 0.0
+        velocity = np.concatenate((vel[:3], obj_pose[:3, :3] @ vel[3:]))
+        q = self._qpos[self._finger_qpos]
+        opening = self.spec.max_opening - float(q[0] + q[1])
+        pads = [False, False]
+        deepest = 0.0
         touching = False
+        ncon = d.ncon
         if ncon:
-            bodies = self.model.geom_bodyid[d.contact.geom[:ncon]]
-            gripper = (bodies != 0).all(axis=1)            # not the table's (a world geom) contacts
-            if gripper.any():
-                bodies, dist = bodies[gripper], d.contact.dist[:ncon][gripper]
+            # A handful of contacts: a plain loop beats array operations on them.
+            contact, part = d.contact, self._geom_part
+            for (g1, g2), dist in zip(contact.geom[:ncon].tolist(), contact.dist[:ncon].tolist()):
+                k = max(part[g1], part[g2])
+                if k < 0:
+                    continue                    # the table's
                 touching = True
-                pads[0] = bool((bodies == self._finger_bodies[0]).any())
-                pads[1] = bool((bodies == self._finger_bodies[1]).any())
-                penetration = float(max(0.0, -dist.min()))
-        warning = ""
-        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
-            warning = "MuJoCo: bad acceleration (simulation diverged)"
-        return EngineState(obj_pose, velocity, palm_pose, opening, pads, touching, penetration, warning)
+                if k < 2:
+                    pads[k] = True
+                deepest = max(deepest, -dist)
+        warning = "MuJoCo: bad acceleration (simulation diverged)" if self._bad_qacc.number else ""
+        return EngineState(obj_pose, velocity, palm_pose, opening, np.array(pads), touching, deepest, warning)
 
     def contacts(self):
         # Every gripper-object contact MuJoCo keeps counts as touching (state()); its position is midway
@@ -328,6 +345,42 @@ class MujocoEngine(Engine):
         which = np.where(bodies[:, 0] == self._object_body, bodies[:, 1], bodies[:, 0])
         finger = np.select([which == self._finger_bodies[0], which == self._finger_bodies[1]], [0, 1], -1)
         return np.array(d.contact.pos[:ncon][gripper], dtype=float).reshape(-1, 3), finger.astype(int)
+
+    def clearances(self, reach):
+        # Collision detection finds every pair closer than its margin and reports its distance (GJK on the
+        # convex pieces): widen the gripper's margins to the reach for one pass, then put them back. The
+        # midphase (a body's tree of its geoms' boxes) culls without the widened margin, so it is off for it.
+        m, d = self.model, self.data
+        saved = m.geom_margin[self._gripper_geoms].copy()
+        gaps = np.full(3, float(reach))
+        flags = m.opt.disableflags
+        try:
+            m.geom_margin[self._gripper_geoms] = reach
+            m.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_collision(m, d)
+            geoms = d.contact.geom[:d.ncon]
+            dist = d.contact.dist[:d.ncon]
+            for k, part in ((0, self._finger_bodies[0]), (1, self._finger_bodies[1]), (2, self._palm_body)):
+                mine = (m.geom_bodyid[geoms] == part).any(axis=1)
+                if mine.any():
+                    gaps[k] = min(gaps[k], max(0.0, float(dist[mine].min())))
+        finally:
+            m.geom_margin[self._gripper_geoms] = saved
+            m.opt.disableflags = flags
+            mujoco.mj_collision(m, d)
+        return gaps
+
+    def shift_gripper(self, offset, closing):
+        m, d = self.model, self.data
+        d.qpos[self._palm_qpos:self._palm_qpos + 3] += offset
+        d.qpos[self._finger_qpos] += closing
+        d.act[:] += closing                  # the integrated-velocity servos' set points
+        self._target.shift(np.asarray(offset, dtype=float))
+        d.mocap_pos[0] = self._target.pos
+        # The poses and contacts state() reads (derived quantities: the next step recomputes them).
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
 
     def fingerprint(self):
         # mj_saveModel writes the whole compiled model (options, geoms, friction, solver settings) as bytes.

@@ -47,7 +47,7 @@ from sim.assets import CollisionAssets, object_urdf
 from sim.config import SimConfig
 from planning.quality import GRAVITY
 from sim.engine import (BACKGROUND, PARKED, TABLE_HALF_THICKNESS, FLOOR_SIZE, FOVY, LIGHT_AMBIENT, LIGHT_DIFFUSE,
-                        LIGHT_SPECULAR, Engine, EngineState, TargetRamp, View, floor_texture, quat_xyzw)
+                        LIGHT_SPECULAR, Engine, EngineState, QuatCache, TargetRamp, View, floor_texture, quat_xyzw)
 from sim.gripper import GripperSpec, Inertial, Part, contact_torsion, uses_grid
 from sim.robot_gripper import inset_convex
 
@@ -150,9 +150,10 @@ def _shapes(client: int, parts: list[Part], visual: bool) -> tuple[int, int]:
 
 
 def _matrix(pos, quat_xyzw) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
+    out = np.empty((4, 4))
+    out[:3, :3] = np.reshape(pb.getMatrixFromQuaternion(quat_xyzw), (3, 3))
     out[:3, 3] = pos
+    out[3] = (0.0, 0.0, 0.0, 1.0)
     return out
 
 
@@ -223,6 +224,7 @@ class PybulletEngine(Engine):
         self._state_id = pb.saveState(physicsClientId=c)
         self._force = np.zeros(3)
         self._target = TargetRamp()
+        self._target_quat = QuatCache()
 
     def _build_gripper(self, visual: bool) -> int:
         c, spec, config = self.client, self.spec, self.config
@@ -396,7 +398,7 @@ class PybulletEngine(Engine):
         pb.setGravity(0, 0, -GRAVITY if on else 0.0, physicsClientId=self.client)
 
     def set_palm_target(self, pose):
-        self._target.set(*_pos_quat(pose))
+        self._target.set(pose[:3, 3], self._target_quat(pose[:3, :3]))
 
     def _move_palm_constraint(self, pos: np.ndarray, quat: np.ndarray) -> None:
         pb.changeConstraint(self._palm_constraint, jointChildPivot=pos.tolist(), jointChildFrameOrientation=quat.tolist(),
@@ -455,6 +457,29 @@ class PybulletEngine(Engine):
                   if p[8] < TOUCH_DISTANCE]
         return (np.array([p[6] for p in points], dtype=float).reshape(-1, 3),
                 np.array([self._finger_of_link.get(p[3], -1) for p in points], dtype=int))
+
+    def clearances(self, reach):
+        c = self.client
+        gaps = np.full(3, float(reach))
+        for point in pb.getClosestPoints(self.gripper, self.object, float(reach), physicsClientId=c):
+            part = self._finger_of_link.get(point[3], -1)
+            k = 2 if part < 0 else part
+            # Reported gaps are short of the true ones by the margins (the side of caution here).
+            gaps[k] = min(gaps[k], max(0.0, float(point[8])))
+        return gaps
+
+    def shift_gripper(self, offset, closing):
+        c = self.client
+        pos, quat = pb.getBasePositionAndOrientation(self.gripper, physicsClientId=c)
+        linear, angular = pb.getBaseVelocity(self.gripper, physicsClientId=c)
+        pb.resetBasePositionAndOrientation(self.gripper, (np.asarray(pos) + offset).tolist(), quat, physicsClientId=c)
+        pb.resetBaseVelocity(self.gripper, linear, angular, physicsClientId=c)
+        if closing:
+            states = pb.getJointStates(self.gripper, list(self._joints), physicsClientId=c)
+            for joint, (q, speed, *_) in zip(self._joints, states):
+                pb.resetJointState(self.gripper, joint, q + closing, speed, physicsClientId=c)
+        self._target.shift(np.asarray(offset, dtype=float))
+        self._move_palm_constraint(self._target.pos, self._target.quat)
 
     def fingerprint(self):
         # Bullet reports back only some engine parameters, so those it was given are recorded too.

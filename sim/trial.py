@@ -15,7 +15,10 @@ A trial of grasp k under draw i:
    object; the trial records whether the gripper touched it and how far (m)
    and how much (rad) the object moved. Stage "reached" when the palm arrives.
    With ``approach = False`` the gripper starts at the grasp pose (the old,
-   teleporting protocol) and the trial starts here.
+   teleporting protocol) and the trial starts here. Free travel, here and in
+   the close, is made without stepping once its first ``free_warm_up`` is
+   simulated (``skip_free_travel``): a translation of the steady motion, kept
+   ``free_margin`` clear of the object.
 3. **close** (gravity off, as force closure has no gravity; on, on a table):
    the coupled fingers close at the spec's speed, force-limited at the trial's grip force,
    until they stall on the object. Pads closing to ``min_gap``, no stall, or
@@ -83,6 +86,15 @@ STAGE_CODES = {name: code for code, name in enumerate(STAGES)}
 # An approach that moved the object by more than this (m, rad) touched it (nothing else acts on it then).
 PUSH_TOUCH = 1e-5
 PUSH_TOUCH_ANGLE = 1e-4
+
+# Free travel (ProtocolConfig.skip_free_travel): how far (m) each clearance query looks (its cost grows with
+# the object's pieces within it), the most queries per skip, and the shortest advance (m) worth another one.
+FREE_REACH = 0.025
+FREE_PROBES = 8
+FREE_ADVANCE = 0.001
+# An object slower than this (m/s, rad/s) is at rest: the closing fingers' free travel may be skipped.
+REST_SPEED = 1e-4
+REST_SPIN = 2e-3
 
 PULL_DIRECTIONS = (("+x", 0, 1.0), ("-x", 0, -1.0), ("+y", 1, 1.0), ("-y", 1, -1.0), ("+z", 2, 1.0), ("-z", 2, -1.0))
 
@@ -241,18 +253,27 @@ def _instability(s: EngineState, t: ProtocolConfig, spec: GripperSpec, palm_targ
         return s.warning
     if not -t.max_penetration <= s.opening <= spec.max_opening + t.max_penetration:
         return f"pad gap {s.opening * 1e3:.4g} mm outside the fingers' travel"
-    drift = float(np.linalg.norm(s.palm_pose[:3, 3] - palm_target[:3, 3]))
+    off = s.palm_pose[:3, 3] - palm_target[:3, 3]
+    drift = math.sqrt(off @ off)
     if drift > t.max_palm_error:
         return f"palm {drift * 1e3:.3g} mm from its target"
-    speed = float(np.linalg.norm(s.object_velocity[:3]))
+    v, w = s.object_velocity[:3], s.object_velocity[3:]
+    speed = math.sqrt(v @ v)
     if speed > t.max_speed:
         return f"object speed {speed:.3g} m/s"
-    spin = float(np.linalg.norm(s.object_velocity[3:]))
+    spin = math.sqrt(w @ w)
     if spin > t.max_angular_speed:
         return f"object spin {spin:.3g} rad/s"
     if s.penetration > t.max_penetration:
         return f"penetration {s.penetration * 1e3:.3g} mm"
     return ""
+
+
+def _at_rest(s: EngineState) -> bool:
+    """Whether the object is still enough for the time skipped to be nothing (drifting under 0.1 mm and
+    0.1 degree in a second)."""
+    v, w = s.object_velocity[:3], s.object_velocity[3:]
+    return math.sqrt(v @ v) < REST_SPEED and math.sqrt(w @ w) < REST_SPIN
 
 
 def lift_peak_acceleration(t: ProtocolConfig) -> float:
@@ -274,7 +295,7 @@ def _slip(rel0: np.ndarray, anchor: np.ndarray, rel: np.ndarray) -> tuple[float,
     """Slip (m) of the object point ``anchor`` (3,) (object frame; at the palm origin when rel0 was taken)
     and rotation (rad), between two object-in-palm poses (4, 4)."""
     point = rel[:3, :3] @ anchor + rel[:3, 3]
-    return float(np.linalg.norm(point)), _rotation_angle(rel0[:3, :3], rel[:3, :3])
+    return math.sqrt(point @ point), _rotation_angle(rel0[:3, :3], rel[:3, :3])
 
 
 # Called at the start and after every control period: (engine, sim time s, phase name, the state then).
@@ -352,6 +373,40 @@ class _Run:
         if self.on_tick:
             self.on_tick(self.rig.engine, self.rec.clock, phase, self.s)
 
+    def skip_free(self, per_period: float, limit: float, shift: Callable[[float], None], gap: Callable[[], float],
+                  phase: str) -> int:
+        """Skip the free travel ahead (see ProtocolConfig.skip_free_travel) in whole control periods of
+        ``per_period`` m, at most ``limit`` m; the periods skipped. ``shift(s)`` moves the gripper s m along
+        its travel, ``gap()`` is its gap to the object now (capped at FREE_REACH). The free travel is found
+        by conservative advancement: a move shorter than the gap cannot touch. The gripper then goes back
+        and through the skipped periods one by one, with or without a frame hook to see them, so a replay
+        moves exactly as its trial did."""
+        t = self.t
+        if not t.skip_free_travel or per_period <= 0 or limit < per_period or not _at_rest(self.s):
+            return 0
+        free = gap() - t.free_margin
+        if free < per_period:
+            return 0
+        moved = 0.0
+        for _ in range(FREE_PROBES):
+            advance = min(free, limit - moved)
+            if advance < FREE_ADVANCE:
+                break
+            shift(advance)
+            moved += advance
+            if limit - moved < FREE_ADVANCE:
+                break
+            free = gap() - t.free_margin
+        periods = int(moved / per_period + 1e-9)
+        shift(-moved)
+        clock = self.rec.clock
+        for k in range(1, periods + 1):
+            shift(per_period)
+            self.rec.clock = clock + k * self.dt
+            if self.on_tick or k == periods:
+                self.observe(phase)
+        return periods
+
     def tick(self, target: np.ndarray, phase: str) -> str:
         """Step one control period of ``phase`` with the palm driven to ``target``; the instability found
         ("" if none)."""
@@ -395,7 +450,15 @@ def _approach(run: _Run, start: np.ndarray) -> TrialOutcome | None:
         begin = run.s.object_pose.copy()
         travel = t.approach_standoff
         steps = max(1, int(math.ceil(travel / (t.approach_speed * run.dt))))
-        for k in range(1, steps + 1):
+        axis, per_period = start[:3, 2], travel / steps
+        warm_up = _ticks(t.free_warm_up, run.dt)
+        k = 0
+        while k < steps:
+            if k == warm_up:
+                k += run.skip_free(per_period, (steps - k - 1) * per_period,
+                                   lambda s: engine.shift_gripper(s * axis, 0.0),
+                                   lambda: float(engine.clearances(FREE_REACH).min()), "approach")
+            k += 1
             target = _translated(start, (k / steps) * travel * start[:3, 2])
             engine.set_palm_target(target)
             problem = run.tick(target, "approach")
@@ -416,14 +479,22 @@ def _approach(run: _Run, start: np.ndarray) -> TrialOutcome | None:
 
 def _close(run: _Run, gripper_pose: np.ndarray) -> TrialOutcome | None:
     """The fingers close until they stall on the object (stage "closed"); the outcome if they miss it."""
-    t, rec = run.t, run.rec
-    run.rig.engine.set_fingers(True)
+    t, rec, engine = run.t, run.rec, run.rig.engine
+    engine.set_fingers(True)
     stalled, last_gap = 0.0, run.s.opening
     closed = False
-    elapsed = 0.0
+    elapsed, ticks, warm_up = 0.0, 0, _ticks(t.free_warm_up, run.dt)
+    per_period = run.rig.spec.closing_speed * run.dt
     while elapsed < t.close_timeout:
+        if ticks == warm_up:
+            skipped = run.skip_free(per_period, 0.5 * (run.s.opening - t.min_gap) - per_period,
+                                    lambda s: engine.shift_gripper(np.zeros(3), s),
+                                    lambda: float(engine.clearances(FREE_REACH)[:2].min()), "close")
+            elapsed += skipped * run.dt
+            last_gap = run.s.opening
         problem = run.tick(gripper_pose, "close")
         elapsed += run.dt
+        ticks += 1
         if problem:
             return rec.done(UNSTABLE, "close", problem)
         if run.s.opening < t.min_gap:

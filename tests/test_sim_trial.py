@@ -347,3 +347,66 @@ def test_run_task_matches_the_session_and_the_batch_carries_every_field(steel_bo
                 expected = {"outcome": OUTCOMES.index(o.outcome), "stage": STAGES.index(o.stage)}.get(
                     field.name, getattr(o, field.name, None))
                 np.testing.assert_equal(values[k, i], expected, err_msg=field.name)
+
+
+def _box_gap(centre_a, half_a, centre_b, half_b) -> float:
+    """Distance (m) between two axis-aligned boxes (centres (3,), half extents (3,))."""
+    gaps = np.maximum(0.0, np.abs(np.asarray(centre_a) - centre_b) - np.asarray(half_a) - half_b)
+    return float(np.linalg.norm(gaps))
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_clearances_are_the_gaps_between_the_boxes(engine, steel_box, box_assets):
+    # The open gripper, fingers up (+z), below and beside the box (40 x 50 x 80 mm in its frame): each part's
+    # gap is the closed-form distance between axis-aligned boxes (PyBullet reads short by its margins).
+    half_box = 0.5 * (steel_box.mesh.bounds[1] - steel_box.mesh.bounds[0])
+    assert np.allclose(steel_box.mesh.bounds.sum(axis=0), 0.0, atol=1e-9)
+    with open_session(engine, steel_box, box_assets, SimConfig(), friction_mean=MU_MEAN) as s:
+        spec, e = s.spec, s.engine
+        for shift in ([0.0, 0.0, -0.12], [0.03, 0.01, -0.10], [-0.085, 0.0, -0.03]):
+            pose = np.eye(4)
+            pose[:3, 3] = shift
+            e.reset(I4, pose, 0.5, 5.0)
+            parts = [(spec.pad_center(k), 0.5 * np.asarray(spec.pad_size)) for k in (0, 1)]
+            parts.append((spec.palm_center, 0.5 * np.asarray(spec.palm_size)))
+            expected = np.array([_box_gap(c + shift, h, np.zeros(3), half_box) for c, h in parts])
+            reach = 0.05
+            got = e.clearances(reach)
+            assert (got <= np.minimum(expected, reach) + 1e-4).all(), (shift, got, expected)
+            slack = 2e-3 if engine == "pybullet" else 2e-4
+            assert (got >= np.minimum(expected, reach) - slack).all(), (shift, got, expected)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_free_travel_is_skipped_without_changing_the_trial(engine, steel_box, box_assets, monkeypatch):
+    # The held top-down grasp and one beside the box (missed), with the free travel made without stepping
+    # and with every step simulated: the same outcome and record to within 0.1 mm, in fewer steps.
+    results = {}
+    for skip in (False, True):
+        config = SimConfig(timing=dataclasses.replace(ProtocolConfig(), skip_free_travel=skip))
+        with open_session(engine, steel_box, box_assets, config, friction_mean=MU_MEAN) as s:
+            steps = []
+            step = s.engine.step
+            monkeypatch.setattr(s.engine, "step", lambda n: (steps.append(n), step(n))[1])
+            results[skip] = ([s.run(GRASPS[k], I4, I4, 0.8) for k in (0, 1)], sum(steps))
+    (plain, plain_steps), (skipped, skipped_steps) = results[False], results[True]
+    for a, b in zip(plain, skipped):
+        assert a.outcome == b.outcome and a.stage == b.stage, (a, b)
+        assert a.closed_gap == pytest.approx(b.closed_gap, abs=1e-4)
+        assert a.sim_time == pytest.approx(b.sim_time, abs=0.021)
+        if a.outcome == HELD:
+            assert a.slip == pytest.approx(b.slip, abs=1e-4) and a.push_distance == pytest.approx(b.push_distance, abs=1e-5)
+    assert plain[0].outcome == HELD and plain[1].outcome == MISSED
+    assert skipped_steps < 0.8 * plain_steps, (skipped_steps, plain_steps)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_replay_sees_every_period_of_a_skipped_travel_and_moves_as_its_trial(engine, steel_box, box_assets):
+    with open_session(engine, steel_box, box_assets, SimConfig(), friction_mean=MU_MEAN) as s:
+        quiet = s.run(GRASPS[0], I4, I4, 0.8)
+        frames = []
+        shown = s.run(GRASPS[0], I4, I4, 0.8, on_tick=lambda e, clock, phase, state: frames.append(clock))
+    assert dataclasses.astuple(quiet) == dataclasses.astuple(shown)
+    period = SimConfig().timing.control_period
+    assert np.allclose(np.diff(frames), period, atol=1e-3), np.diff(frames)
+    assert frames[-1] == pytest.approx(shown.sim_time, abs=1e-9)
