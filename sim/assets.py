@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -92,14 +93,16 @@ def cache_key(obj: PreparedObject, config: DecompositionConfig) -> str:
 
 
 def collision_assets(obj: PreparedObject, cache_dir: str | Path = DEFAULT_CACHE_DIR,
-                     config: DecompositionConfig = DecompositionConfig()) -> CollisionAssets:
-    """The object's collision assets, from the cache or made now (CoACD, or the convex hull on failure)."""
+                     config: DecompositionConfig = DecompositionConfig(),
+                     progress: Callable[[str], None] | None = None) -> CollisionAssets:
+    """The object's collision assets, from the cache or made now (CoACD, or the convex hull on failure;
+    progress: told each step of the decomposition, sim.decompose.decompose)."""
     cache_dir = Path(cache_dir)
     key = cache_key(obj, config)
     folder = cache_dir / f"{obj.name}-{key[:16]}"
     if (folder / "assets.json").exists():
         return _read(folder, cached=True)
-    dec = decompose(obj, config)
+    dec = decompose(obj, config, progress)
     cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=cache_dir, prefix=f".{folder.name}."))
     try:

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -269,23 +270,30 @@ def _coacd_pieces(mesh: trimesh.Trimesh, watertight: bool, config: Decomposition
     return pieces, params, reason
 
 
-def decompose(obj: PreparedObject, config: DecompositionConfig) -> Decomposition:
+def decompose(obj: PreparedObject, config: DecompositionConfig,
+              progress: Callable[[str], None] | None = None) -> Decomposition:
     """Convex pieces of a prepared object's mesh: CoACD (each run within config.time_limit), measured
     against the true object and run again at finer settings while the fit exceeds the bounds (at most
     config.refinements rounds; the best fit is kept, and flagged if still outside them); else the convex
-    hull (recorded)."""
+    hull (recorded). progress(text) is told each step as it starts ("CoACD", "measuring the fit", ...)."""
+    say = progress or (lambda text: None)
     start = time.perf_counter()
+    say("CoACD")
     pieces, params, reason = _coacd_pieces(obj.mesh, obj.watertight, config, config.time_limit)
     if pieces:
+        say(f"measuring the fit of {len(pieces)} pieces")
         fit = measure_fit(obj, pieces)
         best, rounds = (fit, pieces, params), 0
         while not best[0].within(config) and rounds < config.refinements:
             rounds += 1
+            say(f"CoACD, refinement {rounds} of at most {config.refinements} "
+                f"({100 * best[0].outside_fraction:.1f} % of the volume outside)")
             finer, finer_params, why = _coacd_pieces(obj.mesh, obj.watertight, refined(config, rounds),
                                                      config.time_limit)
             if not finer:
                 log.info("%s: refinement %d of the decomposition failed (%s)", obj.name, rounds, why)
                 break
+            say(f"measuring the fit of refinement {rounds}")
             finer_fit = measure_fit(obj, finer)
             if finer_fit.outside_fraction < best[0].outside_fraction:
                 best = (finer_fit, finer, finer_params)
@@ -298,6 +306,7 @@ def decompose(obj: PreparedObject, config: DecompositionConfig) -> Decomposition
         return Decomposition(tuple(pieces), "coacd", False, "", params, time.perf_counter() - start, fit,
                              rounds, flagged)
     log.info("%s: convex hull instead of CoACD (%s)", obj.name, reason)
+    say("convex hull (CoACD failed)")
     hull = convex_piece(obj.mesh.vertices, config.max_hull_vertices)
     if hull is None:
         raise ValueError("the mesh's convex hull is degenerate")

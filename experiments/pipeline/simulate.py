@@ -21,7 +21,7 @@ import pandas as pd
 import pyarrow as pa
 
 from experiments.pipeline.label import LabelConfig, grasps_from_table
-from experiments.run import schema
+from experiments.run import progress, schema
 from experiments.run.config import ConfigError, apply_overrides, build, to_dict
 from experiments.run.executors import Executor, Task, TaskResult
 from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
@@ -119,7 +119,7 @@ def _decomposition_key(config: DecompositionConfig) -> str:
 def assets_task(prepared: Path, cache_dir: Path, decomposition: DecompositionConfig) -> pa.Table:
     """Worker: the object's collision assets (decomposed now or found in the cache), as an assets row."""
     obj = load_prepared(prepared)
-    a = collision_assets(obj, cache_dir, decomposition)
+    a = collision_assets(obj, cache_dir, decomposition, progress=progress.say)
     if a.flagged:
         log.info("%s: the decomposition stays outside the true surface (%.1f %% of its volume, vertices up to "
                  "%.1f mm out)", obj.name, 100 * a.outside_fraction, 1e3 * a.max_outside_distance)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import signal
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -21,6 +22,8 @@ from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable, Literal
+
+from experiments.run import progress
 from planning.choices import check_choices
 
 ExecutorKind = Literal["serial", "pool", "ray"]
@@ -62,6 +65,13 @@ class Task:
     args: tuple = ()
     labels: dict = field(default_factory=dict)
     size: int = 1
+    status: str = ""
+    """Where the running task says what it is doing (experiments.run.progress; "" = nowhere)."""
+
+    @property
+    def name(self) -> str:
+        """What the task is about, for people: its object, else its id."""
+        return str(self.labels.get("object") or self.id)
 
 
 @dataclass(frozen=True)
@@ -88,14 +98,25 @@ class _Outcome:
     seconds: float = 0.0
 
 
-def _call(fn: Callable, args: tuple) -> _Outcome:
+def _call(task: Task) -> _Outcome:
     """Run one task, turning any exception into data (so every executor reports it alike)."""
     start = time.perf_counter()
+    progress.begin(task.status, task.name)
     try:
-        return _Outcome(value=fn(*args), seconds=time.perf_counter() - start)
+        return _Outcome(value=task.fn(*task.args), seconds=time.perf_counter() - start)
     except Exception as exc:  # a task's failure must never stop the sweep
         return _Outcome(error=f"{type(exc).__name__}: {exc}".splitlines()[0][:500],
                         detail=traceback.format_exc(), seconds=time.perf_counter() - start)
+    finally:
+        progress.end()
+
+
+def _worker_init() -> None:
+    """A pool worker: one numerical thread, and deaf to Ctrl-C. A terminal's Ctrl-C reaches the
+    whole process group; the driver alone answers it (one line, then it stops the workers), so
+    no worker prints a traceback of its own."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _limit_threads()
 
 
 def _limit_threads() -> None:
@@ -132,8 +153,12 @@ class Executor:
             self._start_ray()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
         if self._pool is not None:
+            if exc_type is not None:
+                # Interrupted (or failed) mid-stage: the tasks in flight are not wanted any more, and
+                # waiting for them (a decomposition can take minutes) would keep the user waiting.
+                _stop_workers(self._pool)
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
         if self._ray_started:
@@ -157,7 +182,7 @@ class Executor:
     def _run_serial(self, tasks: list[Task], on_result: Callback) -> None:
         for task in tasks:
             for attempt in range(1, self.config.retries + 2):
-                out = _call(task.fn, task.args)
+                out = _call(task)
                 if not out.error:
                     break
                 if attempt <= self.config.retries:
@@ -167,7 +192,7 @@ class Executor:
     def _new_pool(self) -> ProcessPoolExecutor:
         # "spawn": workers start clean, with no copy of the parent's simulator or GL state.
         return ProcessPoolExecutor(max_workers=self.config.n_workers, mp_context=get_context("spawn"),
-                                   initializer=_limit_threads)
+                                   initializer=_worker_init)
 
     def _run_pool(self, tasks: list[Task], on_result: Callback) -> None:
         attempts = {t.id: 0 for t in tasks}
@@ -180,7 +205,7 @@ class Executor:
             while queue and len(running) < 2 * self.config.n_workers:
                 task = queue.pop()
                 attempts[task.id] += 1
-                running[self._pool.submit(_call, task.fn, task.args)] = task
+                running[self._pool.submit(_call, task)] = task
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in done:
                 task = running.pop(future)
@@ -229,7 +254,7 @@ class Executor:
             while queue and len(running) < 2 * self.config.n_workers:
                 task = queue.pop()
                 attempts[task.id] += 1
-                running[remote.remote(task.fn, task.args)] = task
+                running[remote.remote(task)] = task
             done, _ = ray.wait(list(running), num_returns=1)
             for ref in done:
                 task = running.pop(ref)
@@ -240,9 +265,17 @@ class Executor:
                 self._finish(task, out, attempts, queue, on_result)
 
 
-def _ray_call(fn: Callable, args: tuple) -> _Outcome:
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate a pool's worker processes (ProcessPoolExecutor has no public way before Python 3.14)."""
+    processes = getattr(pool, "_processes", None) or {}
+    for process in list(processes.values()):
+        if process.is_alive():
+            process.terminate()
+
+
+def _ray_call(task: Task) -> _Outcome:
     _limit_threads()
-    return _call(fn, args)
+    return _call(task)
 
 
 def _short_ray_dir(folder: Path) -> Path:

@@ -15,16 +15,21 @@ table always says what is still missing.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pyarrow as pa
 from tqdm import tqdm
 
+from experiments.run import progress
 from experiments.run.executors import Executor, Task, TaskResult
+from experiments.run.progress import Status
 from experiments.run.store import RunStore
 
 log = logging.getLogger(__name__)
@@ -39,8 +44,10 @@ class Reporter:
     much of it a previous run already did), progress, a stage ending. The silent base class
     suits tests and library use; the command line passes a ConsoleReporter."""
 
-    def stage_started(self, stage: str, total: int, done: int, unit: str) -> None:
-        """``total`` units of work, ``done`` of them already stored by an earlier run."""
+    def stage_started(self, stage: str, total: int, done: int, unit: str,
+                      running: Callable[[], list[Status]] | None = None) -> None:
+        """``total`` units of work, ``done`` of them already stored by an earlier run; running() says
+        which tasks are in flight and what each is doing (experiments.run.progress)."""
 
     def advance(self, units: int) -> None:
         """``units`` more units of the current stage finished."""
@@ -56,18 +63,25 @@ SILENT = Reporter()
 
 
 class ConsoleReporter(Reporter):
-    """Progress bars (tqdm, on stderr) and lines about resuming; quiet keeps only the lines."""
+    """Progress bars (tqdm, on stderr) and lines about resuming; quiet keeps only the lines.
 
-    def __init__(self, quiet: bool = False, stream=None):
+    Beside the bar, what the tasks in flight are doing and for how long ("bunny: CoACD,
+    refinement 1 (1 min 05 s)"), refreshed every ``tick`` seconds by a thread of its own, so
+    that a bar that counts objects does not stand still for minutes without a word."""
+
+    def __init__(self, quiet: bool = False, stream=None, tick: float = 1.0):
         self.quiet = quiet
         self._stream = stream
+        self._tick = tick
         self._bar: tqdm | None = None
+        self._ticker: threading.Thread | None = None
+        self._stop = threading.Event()
 
     @property
     def stream(self):
         return self._stream or sys.stderr
 
-    def stage_started(self, stage, total, done, unit):
+    def stage_started(self, stage, total, done, unit, running=None):
         if done and done < total:
             self.note(f"resuming {stage}: {done} of {total} {unit}s already done, {total - done} to go")
         elif done and done == total:
@@ -75,12 +89,28 @@ class ConsoleReporter(Reporter):
         if not self.quiet and done < total:
             self._bar = tqdm(total=total, initial=done, desc=stage, unit=unit, file=self.stream,
                              smoothing=0.05, dynamic_ncols=True)
+            if running is not None:
+                self._stop.clear()
+                self._ticker = threading.Thread(target=self._show_running, args=(self._bar, running), daemon=True)
+                self._ticker.start()
+
+    def _show_running(self, bar: tqdm, running: Callable[[], list[Status]]) -> None:
+        while not self._stop.wait(self._tick):
+            tasks = running()
+            text = tasks[0].describe() if tasks else ""
+            if len(tasks) > 1:
+                text += f"; {len(tasks) - 1} more running"
+            bar.set_postfix_str(text, refresh=True)
 
     def advance(self, units):
         if self._bar is not None:
             self._bar.update(units)
 
     def stage_finished(self, result):
+        if self._ticker is not None:
+            self._stop.set()
+            self._ticker.join()
+            self._ticker = None
         if self._bar is not None:
             self._bar.close()
             self._bar = None
@@ -148,13 +178,18 @@ def run_stage(store: RunStore, executor: Executor, stage: str, tasks: Iterable[T
     """
     tasks = list(tasks)
     done = is_done or (lambda t: store.has_chunk(stage, t.id))
-    todo = [t for t in tasks if not done(t)]
+    todo = [dataclasses.replace(t, status=str(progress.status_path(store.folder, stage, t.id)))
+            for t in tasks if not done(t)]
     total = sum(t.size for t in tasks)
     result = StageResult(stage, len(tasks), len(tasks) - len(todo))
-    reporter.stage_started(stage, total, total - sum(t.size for t in todo), unit)
+    progress.clear(store.folder, stage)
+    reporter.stage_started(stage, total, total - sum(t.size for t in todo), unit,
+                           running=lambda: progress.running(store.folder, stage))
     start = time.perf_counter()
 
     def finished(r: TaskResult) -> None:
+        if r.task.status:
+            Path(r.task.status).unlink(missing_ok=True)
         result.ran += 1
         result.task_seconds += r.seconds
         if r.ok:
@@ -168,9 +203,13 @@ def run_stage(store: RunStore, executor: Executor, stage: str, tasks: Iterable[T
             result.failures.append(failure)
         reporter.advance(r.task.size)
 
-    executor.run(todo, finished)
-    result.wall_seconds = time.perf_counter() - start
-    reporter.stage_finished(result)
+    try:
+        executor.run(todo, finished)
+    finally:
+        # Also when interrupted: the bar ends on its own line, before the command's last word.
+        result.wall_seconds = time.perf_counter() - start
+        reporter.stage_finished(result)
+        progress.clear(store.folder, stage)
     return result
 
 

@@ -21,6 +21,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Callable
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -184,11 +185,19 @@ class RunStore:
     pinned: the config sections the results depend on; reopening with a different one refuses.
     defaults: the same sections built from default configs, so a run recorded before a setting
     existed resumes when the setting keeps its default (the manifest then records it).
+    migrate: turns a manifest of an older layout of this kind into the current one before it is
+    compared (it is written back so only when something else changes it too).
+
+    Besides the pinned sections a manifest keeps *records* (``record``): what the folder was
+    made from that its commands extend and check themselves (a run's objects and the digests
+    of its inputs), never compared here.
     """
 
-    def __init__(self, folder: str | Path, kind: str, pinned: dict[str, dict], defaults: dict | None = None):
+    def __init__(self, folder: str | Path, kind: str, pinned: dict[str, dict], defaults: dict | None = None,
+                 migrate: Callable[[dict], dict] | None = None):
         self.folder = Path(folder)
         self._lock_fh = None
+        self._migrate = migrate
         self._prepare_folder()
         self._lock()
         try:
@@ -237,6 +246,8 @@ class RunStore:
             atomic_write_json(path, manifest)
             return manifest, False
         manifest = read_manifest(self.folder)
+        if self._migrate is not None and manifest.get("kind") == kind:
+            manifest = self._migrate(manifest)
         if manifest.get("kind") != kind:
             raise RunMismatchError(f"{self.folder} holds a {manifest.get('kind')!r} folder, not a {kind!r} one; "
                                    "choose another --out")
@@ -284,6 +295,13 @@ class RunStore:
     def pinned(self, section: str) -> dict | None:
         return self.manifest["pinned"].get(section)
 
+    def record(self, key: str, value) -> None:
+        """Keep ``value`` under ``key`` in the manifest (not pinned: see the class docstring)."""
+        value = _plain(value)
+        if self.manifest.get(key) != value:
+            self.manifest[key] = value
+            atomic_write_json(self.folder / MANIFEST, self.manifest)
+
     def chunk_path(self, stage: str, task_id: str, suffix: str = ".parquet") -> Path:
         safe = "".join(c if c.isalnum() or c in "-_.=" else "_" for c in task_id)
         return self.folder / "chunks" / stage / f"{safe}{suffix}"
@@ -314,15 +332,23 @@ class RunStore:
 
     def copy_stages_from(self, source: Path, stages: tuple[str, ...]) -> None:
         """Hard-link (or copy) another run's chunks of ``stages`` and its prepared objects into
-        this folder, so that this run starts where that one ended without redoing its work."""
+        this folder, so that this run starts where that one ended without redoing its work.
+
+        What this folder already has is kept (a rerun of the same command, after success or an
+        interrupt, takes over only what is still missing), and each chunk and each object's
+        folder arrives whole or not at all."""
         source = Path(source)
         for stage in stages:
-            src = source / "chunks" / stage
-            if src.is_dir():
-                shutil.copytree(src, self.folder / "chunks" / stage, copy_function=_link_or_copy, dirs_exist_ok=True)
-        if (source / "objects").is_dir():
-            shutil.copytree(source / "objects", self.folder / "objects", copy_function=_link_or_copy,
-                            dirs_exist_ok=True)
+            for src in sorted((source / "chunks" / stage).glob("*.parquet")):
+                _link_or_copy(src, self.folder / "chunks" / stage / src.name)
+        for src in sorted((source / "objects").glob("*/prepared")):
+            dst = self.folder / "objects" / src.parent.name / "prepared"
+            if dst.exists():
+                continue
+            tmp = dst.with_name(".prepared.tmp")
+            shutil.rmtree(tmp, ignore_errors=True)
+            shutil.copytree(src, tmp, copy_function=_link_or_copy)
+            tmp.rename(dst)
 
 
 def read_stage(folder: Path, stage: str, sort_by: list[str]) -> pa.Table | None:
@@ -338,11 +364,23 @@ def read_stage(folder: Path, stage: str, sort_by: list[str]) -> pa.Table | None:
     return table.sort_by([(k, "ascending") for k in sort_by]).combine_chunks()
 
 
-def _link_or_copy(src: str, dst: str) -> None:
+def _link_or_copy(src: str | Path, dst: str | Path) -> None:
+    """Hard-link (or copy) src to dst atomically; a dst that exists is kept."""
+    dst = Path(dst)
+    if dst.exists():
+        return
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
     try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
+        try:
+            os.link(src, tmp)
+        except OSError:
+            shutil.copy2(src, tmp)
+        os.replace(tmp, dst)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _seed_of(pinned: dict):
