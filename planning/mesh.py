@@ -44,7 +44,7 @@ import trimesh
 
 from planning.errors import MeshError
 from planning.files.load import load_object
-from planning.files.meshes import GEOMETRY_KINDS, files_sha256
+from planning.files.meshes import GEOMETRY_KINDS, DeclaredMass, files_sha256
 from planning.sdf import SdfConfig, SignedDistanceField, build_sdf, grid_mass_properties
 from planning.units import UNIT_CHOICES, UnitReport, check_extent, resolve_units, width_note
 
@@ -82,7 +82,13 @@ class PrepareConfig:
         fit_fraction * gripper_width down to exactly that size (the paper's
         database practice; off by default, on in the database build). When
         off, an object wider than the opening keeps its size, with a note.
-    density: kg/m^3, for mass and inertia.
+    density: kg/m^3 of a solid, uniform object whose file gives no mass or density (a
+        MJCF density or mass, a URDF's <inertial> mass): the default, 1000 (water,
+        about a solid plastic part), is said in the objects table and on the terminal.
+    given_mass, given_density: this object's mass (kg) or density (kg/m^3) as the user
+        gave it (a manifest entry, --mass, --density), over what its file says; 0:
+        not given. Mass and inertia are always those of a uniform solid of the
+        object's shape: a given mass sets its density.
     min_faces: fewer triangles than this cannot enclose a volume.
     max_faces: more triangles than this are refused (decimate the mesh first).
     min_extent: a longest side under this (m) is too small to grasp: under
@@ -100,6 +106,8 @@ class PrepareConfig:
     rescale: bool = False
     fit_fraction: float = 0.8
     density: float = 1000.0
+    given_mass: float = 0.0
+    given_density: float = 0.0
     sdf: SdfConfig = field(default_factory=SdfConfig)
     min_faces: int = 4
     max_faces: int = 500_000
@@ -119,11 +127,17 @@ class PrepareConfig:
             raise ValueError(f"fit_fraction must be in (0, 1], got {self.fit_fraction}")
         if not self.density > 0:
             raise ValueError(f"density must be positive, got {self.density}")
+        if not (self.given_mass >= 0 and self.given_density >= 0) or (self.given_mass and self.given_density):
+            raise ValueError("give an object's mass or its density (positive), not both")
         if not 0 < self.min_extent < self.guess_max_extent <= self.max_extent:
             raise ValueError("need 0 < min_extent < guess_max_extent <= max_extent, got "
                              f"{self.min_extent}, {self.guess_max_extent}, {self.max_extent}")
         if self.geometry not in GEOMETRY_KINDS:
             raise ValueError(f"geometry must be one of {', '.join(GEOMETRY_KINDS)}, got {self.geometry!r}")
+
+
+# Where an object's mass comes from (MassProperties.mass_from).
+MASS_SOURCES = ("default", "file", "given")
 
 
 @dataclass(frozen=True)
@@ -133,6 +147,8 @@ class MassProperties:
     volume m^3, mass kg, com (3,) m, inertia (3, 3) kg m^2 about the com.
     method: "mesh" (closed mesh, exact) or "sdf-grid" (not watertight:
     integrated over the SDF grid, whose sign came from a flood fill).
+    density: kg/m^3, mass / volume. mass_from: "default" (prepare.density),
+    "file" (the robot file's density or mass) or "given" (by the user).
     """
 
     volume: float
@@ -140,6 +156,8 @@ class MassProperties:
     com: np.ndarray
     inertia: np.ndarray
     method: str
+    density: float = 1000.0
+    mass_from: str = "default"
 
 
 @dataclass
@@ -363,13 +381,29 @@ def principal_frame(mesh: trimesh.Trimesh) -> np.ndarray:
     return transform
 
 
-def _mass_properties(mesh: trimesh.Trimesh, density: float, method: str) -> MassProperties:
+def _unit_mass_properties(mesh: trimesh.Trimesh) -> MassProperties:
+    """A closed mesh's exact mass properties at density 1."""
     props = mesh.mass_properties
     volume = float(props["volume"])
-    return MassProperties(volume=volume, mass=volume * density,
-                          com=np.asarray(props["center_mass"], dtype=float),
-                          inertia=np.asarray(props["inertia"], dtype=float) * density,
-                          method=method)
+    return MassProperties(volume=volume, mass=volume, com=np.asarray(props["center_mass"], dtype=float),
+                          inertia=np.asarray(props["inertia"], dtype=float), method="mesh", density=1.0)
+
+
+def _density(config: PrepareConfig, declared: DeclaredMass | None, volume: float) -> tuple[float, str, str]:
+    """(density kg/m^3, where it comes from, a note) for an object of ``volume`` m^3: the user's mass
+    or density, else its file's, else the default."""
+    if config.given_mass:
+        density, where, how = config.given_mass / volume, "given", "the mass as given"
+    elif config.given_density:
+        density, where, how = config.given_density, "given", "the density as given"
+    elif declared is not None and declared.mass is not None:
+        density, where, how = declared.mass / volume, "file", declared.where
+    elif declared is not None:
+        density, where, how = declared.density, "file", declared.where
+    else:
+        return config.density, "default", ""
+    return density, where, (f"mass {density * volume * 1e3:.4g} g from {how} (a uniform solid of "
+                            f"{density:.4g} kg/m^3; centre of mass and inertia from the shape)")
 
 
 def _unite_overlapping(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, str]:
@@ -417,12 +451,15 @@ def _fragments(mesh: trimesh.Trimesh) -> tuple[int, int, float]:
 
 def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = PrepareConfig(),
                  source: str = "<memory>", source_sha256: str = "", *,
-                 declared_unit: str | None = None, notes: tuple[str, ...] = ()) -> PreparedObject:
+                 declared_unit: str | None = None, notes: tuple[str, ...] = (),
+                 declared_mass: DeclaredMass | None = None) -> PreparedObject:
     """Clean a mesh, decide its unit, check its size, align it, measure it; build its SDF.
 
     mesh: the file's coordinates (multiplied by ``config.scale`` first).
     declared_unit: the unit the file's format states ("m" for URDF, MJCF,
     glTF; see planning.units). notes: the loader's notes, kept first.
+    declared_mass: the mass or density the file gives (used unless the user
+    gave one, ``config.given_mass`` / ``given_density``; else ``config.density``).
 
     Raises MeshError (naming ``source``, one line) for meshes that cannot be
     grasp-planned: non-finite vertices, too few or too many triangles, a
@@ -499,14 +536,19 @@ def prepare_mesh(mesh: trimesh.Trimesh, name: str, config: PrepareConfig = Prepa
             m.invert()
     sdf, repair = build_sdf(m, config.sdf, watertight=watertight)
     if watertight:
-        mass = _mass_properties(m, config.density, "mesh")
+        unit_mass = _unit_mass_properties(m)
     else:
-        volume, com, inertia = grid_mass_properties(sdf, config.density)
-        mass = MassProperties(volume, volume * config.density, com, inertia, "sdf-grid")
+        volume, com, inertia = grid_mass_properties(sdf, 1.0)
+        unit_mass = MassProperties(volume, volume, com, inertia, "sdf-grid", 1.0)
         notes.append(f"not watertight: {repair}; mass properties integrated over the SDF grid "
                      f"({sdf.spacing * 1e3:.1f} mm cells)")
-    if not mass.volume > 0:
+    if not unit_mass.volume > 0:
         raise MeshError(source, "zero volume: the surface encloses nothing")
+    density, mass_from, mass_note = _density(config, declared_mass, unit_mass.volume)
+    mass = MassProperties(unit_mass.volume, unit_mass.volume * density, unit_mass.com, unit_mass.inertia * density,
+                          unit_mass.method, density, mass_from)
+    if mass_note:
+        notes.append(mass_note)
     wide = width_note(m, config.gripper_width)
     if wide:
         notes.append(wide)
@@ -526,7 +568,8 @@ def prepare_file(path: str | Path, name: str | None = None,
     loaded = load_object(path, config.geometry)
     return prepare_mesh(loaded.mesh, name or path.stem, config, source=str(path),
                         source_sha256=files_sha256(loaded.files or (path,)),
-                        declared_unit=loaded.declared_unit, notes=loaded.notes)
+                        declared_unit=loaded.declared_unit, notes=loaded.notes,
+                        declared_mass=loaded.declared_mass)
 
 
 def _fmt_extents(ext: np.ndarray) -> str:
@@ -547,7 +590,8 @@ def save_prepared(obj: PreparedObject, folder: str | Path) -> None:
         "transform": obj.transform.tolist(), "scale": obj.scale, "watertight": obj.watertight,
         "gripper_width": obj.gripper_width, "notes": list(obj.notes),
         "mass": {"volume": obj.mass.volume, "mass": obj.mass.mass, "com": obj.mass.com.tolist(),
-                 "inertia": obj.mass.inertia.tolist(), "method": obj.mass.method},
+                 "inertia": obj.mass.inertia.tolist(), "method": obj.mass.method, "density": obj.mass.density,
+                 "mass_from": obj.mass.mass_from},
         "sdf": {"origin": obj.sdf.origin.tolist(), "spacing": obj.sdf.spacing},
         "units": obj.units.to_dict() if obj.units is not None else None,
     }
@@ -560,7 +604,9 @@ def load_prepared(folder: str | Path) -> PreparedObject:
     meta = json.loads((folder / "object.json").read_text())
     mesh = trimesh.Trimesh(np.load(folder / "vertices.npy"), np.load(folder / "faces.npy"), process=False)
     m = meta["mass"]
-    mass = MassProperties(m["volume"], m["mass"], np.array(m["com"]), np.array(m["inertia"]), m["method"])
+    # Objects saved before densities were recorded had the default density.
+    mass = MassProperties(m["volume"], m["mass"], np.array(m["com"]), np.array(m["inertia"]), m["method"],
+                          m.get("density", m["mass"] / m["volume"]), m.get("mass_from", "default"))
     sdf = SignedDistanceField(np.load(folder / "sdf.npy"), np.array(meta["sdf"]["origin"]), meta["sdf"]["spacing"])
     return PreparedObject(name=meta["name"], source=meta["source"], source_sha256=meta["source_sha256"],
                           mesh=mesh, transform=np.array(meta["transform"]), scale=meta["scale"],

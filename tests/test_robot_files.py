@@ -3,6 +3,9 @@ primitives, joints, visual or collision geometry; pybullet_data's URDFs load dir
 
 from __future__ import annotations
 
+import dataclasses
+import xml.etree.ElementTree as ET
+
 import numpy as np
 import pytest
 import trimesh
@@ -76,9 +79,13 @@ def test_a_robot_file_object_prepares_like_its_mesh_file(bunny_dir, kind):
     # the same prepared mesh, mass properties and SDF: the principal frame forgets the placement
     assert np.array_equal(robot_obj.mesh.faces, mesh_obj.mesh.faces)
     assert np.abs(robot_obj.mesh.vertices - mesh_obj.mesh.vertices).max() < 1e-9
-    assert robot_obj.mass.mass == pytest.approx(mesh_obj.mass.mass, rel=1e-9)
+    # the URDF's <inertial> mass is the object's (a uniform solid of its shape); the MJCF gives none
+    mass = 0.25 if kind == "urdf" else mesh_obj.mass.mass
+    assert robot_obj.mass.mass == pytest.approx(mass, rel=1e-9)
+    assert robot_obj.mass.mass_from == ("file" if kind == "urdf" else "default")
     assert np.allclose(robot_obj.mass.com, mesh_obj.mass.com, atol=1e-9)
-    assert np.allclose(robot_obj.mass.inertia, mesh_obj.mass.inertia, rtol=1e-8, atol=1e-14)
+    assert np.allclose(robot_obj.mass.inertia / mass, mesh_obj.mass.inertia / mesh_obj.mass.mass, rtol=1e-8,
+                       atol=1e-12)
     assert np.abs(robot_obj.sdf.values - mesh_obj.sdf.values).max() < 1e-9
     assert robot_obj.units.unit == "m" and robot_obj.units.how == "declared"
     # and so the same grasps and the same P_F
@@ -100,7 +107,7 @@ def test_robot_geometry_lands_in_the_object_frame(bunny_dir):
     expected = trimesh.transform_points(np.asarray(raw.vertices) * BUNNY_SCALE, joint @ visual)
     assert np.abs(geom.mesh.vertices - expected).max() < 1e-12
     assert geom.files == (bunny_dir / "bunny.stl",)
-    assert any("mass (0.25 kg) is not used" in n for n in geom.notes)
+    assert geom.declared_mass.mass == 0.25 and geom.declared_mass.density is None
     (bunny_dir / "frames.xml").write_text(MJCF_BUNNY.format(s=BUNNY_SCALE))
     mj = load_mjcf(bunny_dir / "frames.xml")
     # the geom's pose in its body (MuJoCo's euler is intrinsic x-y-z, in degrees here)
@@ -115,7 +122,8 @@ def test_visual_or_collision_geometry(bunny_dir):
     (bunny_dir / "kinds.urdf").write_text(URDF_BUNNY.format(s=BUNNY_SCALE))
     collision = prepare_file(bunny_dir / "kinds.urdf", config=PrepareConfig(geometry="collision", sdf=CONFIG.sdf))
     assert np.allclose(collision.extents, [0.07, 0.1, 0.14], atol=1e-9)
-    assert collision.mass.mass == pytest.approx(0.07 * 0.1 * 0.14 * 1000)
+    assert collision.mass.mass == pytest.approx(0.25)                      # the URDF's, whatever the geometry
+    assert collision.mass.density == pytest.approx(0.25 / (0.07 * 0.1 * 0.14))
     (bunny_dir / "kinds.xml").write_text(MJCF_BUNNY.format(s=BUNNY_SCALE))
     mj = prepare_file(bunny_dir / "kinds.xml", config=PrepareConfig(geometry="collision", sdf=CONFIG.sdf))
     assert np.allclose(mj.extents, [0.07, 0.1, 0.14], atol=1e-9)
@@ -174,7 +182,11 @@ def test_bundled_pybullet_urdfs_load_with_their_scale(urdf, bundled_scale, mesh)
     from_urdf = prepare_file(pybullet_data_path() / urdf, config=CONFIG)
     from_mesh = prepare_file(pybullet_data_path() / mesh, config=PrepareConfig(scale=bundled_scale, sdf=CONFIG.sdf))
     assert np.allclose(from_urdf.extents, from_mesh.extents, atol=1e-9)
-    assert from_urdf.mass.mass == pytest.approx(from_mesh.mass.mass, rel=1e-9)
+    assert from_urdf.mass.volume == pytest.approx(from_mesh.mass.volume, rel=1e-9)
+    # pybullet's URDFs give a mass, which is the object's; the bare mesh has the default density
+    declared = sum(float(m.get("value")) for m in ET.parse(pybullet_data_path() / urdf).iter("mass"))
+    assert from_urdf.mass.mass == pytest.approx(declared) and from_urdf.mass.mass_from == "file"
+    assert from_mesh.mass.density == 1000.0 and from_mesh.mass.mass_from == "default"
 
 
 def test_cube_small_urdf_is_a_50_mm_cube():
@@ -182,7 +194,50 @@ def test_cube_small_urdf_is_a_50_mm_cube():
     collision = prepare_file(pybullet_data_path() / "cube_small.urdf",
                              config=PrepareConfig(geometry="collision", sdf=CONFIG.sdf))
     for obj in (visual, collision):
-        assert np.allclose(obj.extents, 0.05, atol=1e-6) and obj.mass.mass == pytest.approx(0.125, rel=1e-6)
+        assert np.allclose(obj.extents, 0.05, atol=1e-6) and obj.mass.volume == pytest.approx(0.125e-3, rel=1e-6)
+        assert obj.mass.mass == pytest.approx(0.1) and obj.mass.density == pytest.approx(800.0)   # its <inertial>
+
+
+MJCF_WEIGHTS = {
+    "density.xml": ("<geom type='box' size='0.03 0.02 0.015' density='500'/>", 500.0, "file"),
+    "masses.xml": ("<geom type='box' size='0.03 0.02 0.015' mass='0.2'/><geom type='box' size='0.01 0.01 0.01' "
+                   "pos='0 0 0.025' density='2000'/>", (0.2 + 8e-6 * 2000) / 80e-6, "file"),
+    "inertial.xml": ("<inertial pos='0 0 0' mass='0.3' diaginertia='1 1 1'/><geom type='box' size='0.03 0.02 "
+                     "0.015' density='500'/>", 0.3 / 72e-6, "file"),
+    "plain.xml": ("<geom type='box' size='0.03 0.02 0.015'/>", 1000.0, "default"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MJCF_WEIGHTS))
+def test_an_mjcf_density_or_mass_is_the_objects(tmp_path, name):
+    body, density, source = MJCF_WEIGHTS[name]
+    path = tmp_path / name
+    path.write_text(f"<mujoco><worldbody><body name='b'>{body}</body></worldbody></mujoco>")
+    obj = prepare_file(path, config=CONFIG)
+    assert obj.mass.density == pytest.approx(density, rel=1e-6) and obj.mass.mass_from == source
+    assert obj.mass.mass == pytest.approx(density * obj.mass.volume, rel=1e-9)
+    assert (source == "file") == any("a uniform solid" in n for n in obj.notes)
+
+
+def test_a_given_mass_or_density_wins_over_the_file(tmp_path):
+    path = tmp_path / "dense.xml"
+    path.write_text("<mujoco><worldbody><body><geom type='box' size='0.03 0.02 0.015' density='500'/></body>"
+                    "</worldbody></mujoco>")
+    assert prepare_file(path, config=dataclasses.replace(CONFIG, given_mass=0.09)).mass.mass == pytest.approx(0.09)
+    given = prepare_file(path, config=dataclasses.replace(CONFIG, given_density=700.0)).mass
+    assert given.density == 700.0 and given.mass_from == "given"
+    assert prepare_file(path, config=dataclasses.replace(CONFIG, density=2000.0)).mass.density == 500.0
+
+
+def test_mjcf_geometry_loads_without_its_missing_textures(tmp_path):
+    trimesh.creation.box((0.06, 0.04, 0.03)).export(tmp_path / "block.stl")
+    path = tmp_path / "textured.xml"
+    path.write_text("<mujoco><asset><texture name='t' type='2d' file='gone.png'/><material name='m' texture='t'/>"
+                    "<mesh name='block' file='block.stl'/></asset><worldbody><body><geom type='mesh' mesh='block' "
+                    "material='m'/></body></worldbody></mujoco>")
+    obj = prepare_file(path, config=CONFIG)
+    assert np.allclose(sorted(obj.extents), [0.03, 0.04, 0.06], atol=1e-6)
+    assert any("1 texture(s) not read" in n for n in obj.notes)
 
 
 BAD_ROBOT_FILES = {

@@ -19,14 +19,14 @@ import numpy as np
 
 from experiments.run.config import ConfigError, load_toml
 from planning.corpus import CATEGORY_NAMES, generate, mesh_sha256, object_name
-from planning.files.meshes import GEOMETRY_KINDS, MESH_SUFFIXES, file_sha256
+from planning.files.meshes import GEOMETRY_KINDS, MESH_SUFFIXES, file_sha256, files_sha256
 from planning.files.robots import is_mjcf, referenced_files
 from planning.mesh import PrepareConfig, PreparedObject, prepare_file, prepare_mesh
 from planning.units import UNIT_CHOICES
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 BUNDLED_MANIFEST = PROJECT_ROOT / "assets" / "objects.toml"
-MANIFEST_KEYS = ("name", "path", "scale", "units", "geometry", "category", "grasps")
+MANIFEST_KEYS = ("name", "path", "scale", "units", "geometry", "category", "grasps", "density", "mass")
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,12 @@ class ObjectSource:
     """A corpus object's index in its category (planning.corpus.generate)."""
     corpus_seed: int = 0
     """A corpus object's corpus seed."""
+    density: float = 0.0
+    """Its density in kg/m^3 as the user gave it (0 = its file's, else the run's prepare.density)."""
+    mass: float = 0.0
+    """Its mass in kg as the user gave it (0 = from its density)."""
+    manifest: str = ""
+    """The manifest it was listed in ("" = given on the command line); for messages, not a setting."""
 
     def __post_init__(self) -> None:
         if self.path is None and (self.category not in CATEGORY_NAMES or self.corpus_index < 0):
@@ -65,7 +71,12 @@ class ObjectSource:
         if self.geometry and self.geometry not in GEOMETRY_KINDS:
             raise ConfigError(f"{self.path}: geometry must be one of {', '.join(GEOMETRY_KINDS)}, "
                               f"got {self.geometry!r}")
-
+        for key in ("density", "mass"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ConfigError(f"{self.path}: {key} must be a positive number, got {value!r}")
+        if self.density and self.mass:
+            raise ConfigError(f"{self.path}: give its density or its mass, not both")
 
     @property
     def generated(self) -> bool:
@@ -86,11 +97,20 @@ def corpus_source(category: str, index: int, seed: int = 0, name: str = "") -> O
 
 
 def source_digest(source: ObjectSource) -> str:
-    """sha256 of what an object is made from: its file ("" for a missing file), or the generated
-    corpus mesh."""
+    """sha256 of what an object is made from: its file ("" for a missing file; for a robot file, of it
+    and every mesh file it names), or the generated corpus mesh."""
     if source.generated:
         return mesh_sha256(generate(source.category, source.corpus_index, source.corpus_seed))
-    return file_sha256(source.path) if Path(source.path).is_file() else ""
+    path = Path(source.path)
+    if not path.is_file():
+        return ""
+    referenced = sorted(f for f in referenced_files(path) if f.is_file()) if _is_robot_file(path) else []
+    return files_sha256([path, *referenced])
+
+
+def grasps_digest(source: ObjectSource) -> str:
+    """sha256 of a source's grasps file ("" when it has none, or the file is missing)."""
+    return file_sha256(source.grasps) if source.grasps and Path(source.grasps).is_file() else ""
 
 
 def prepare_source(source: ObjectSource, base: PrepareConfig) -> PreparedObject:
@@ -110,6 +130,8 @@ def prepare_config_for(source: ObjectSource, base: PrepareConfig) -> PrepareConf
         changes["units"] = source.units
     if source.geometry:
         changes["geometry"] = source.geometry
+    if source.density or source.mass:
+        changes |= {"given_density": float(source.density), "given_mass": float(source.mass)}
     return dataclasses.replace(base, **changes)
 
 
@@ -130,7 +152,8 @@ def load_manifest(path: str | Path = BUNDLED_MANIFEST) -> list[ObjectSource]:
     """Objects listed in a manifest: [[object]] tables with path and optionally name,
     scale, units ("auto", "m", "cm", "mm", "inch"), geometry ("visual", "collision",
     for robot files), category and grasps (a grasps file to label instead of sampling;
-    relative to the manifest). Raises ConfigError naming the manifest and entry."""
+    relative to the manifest), density (kg/m^3) or mass (kg). Raises ConfigError naming the
+    manifest and entry."""
     path = Path(path)
     data = load_toml(path)
     entries = data.get("object", [])
@@ -144,27 +167,32 @@ def load_manifest(path: str | Path = BUNDLED_MANIFEST) -> list[ObjectSource]:
                               f"(found {', '.join(sorted(entry))})")
         p = resolve_path(entry["path"], path.parent)
         grasps = str(resolve_path(entry["grasps"], path.parent)) if entry.get("grasps") else ""
-        scale = entry.get("scale", 1.0)
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
-            raise ConfigError(f"{path}: object {i + 1} ({p.name}): scale must be a number, got {scale!r}")
+        numbers = {}
+        for key, default in (("scale", 1.0), ("density", 0.0), ("mass", 0.0)):
+            value = entry.get(key, default)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{path}: object {i + 1} ({p.name}): {key} must be a number, got {value!r}")
+            numbers[key] = float(value)
         try:
-            sources.append(ObjectSource(entry.get("name", p.stem), p, float(scale), entry.get("category", ""),
-                                        entry.get("units", ""), entry.get("geometry", ""), grasps))
+            sources.append(ObjectSource(entry.get("name", p.stem), p, numbers["scale"], entry.get("category", ""),
+                                        entry.get("units", ""), entry.get("geometry", ""), grasps,
+                                        density=numbers["density"], mass=numbers["mass"], manifest=str(path)))
         except ConfigError as exc:
             raise ConfigError(f"{path}: object {i + 1}: {exc}") from None
     return unique_names(sources)
 
 
+def _is_robot_file(f: Path) -> bool:
+    return f.suffix.lower() in (".urdf", ".mjcf") or (f.suffix.lower() == ".xml" and is_mjcf(f))
+
+
 def _is_object_file(f: Path) -> bool:
     suffix = f.suffix.lower()
-    if suffix in MESH_SUFFIXES or suffix in (".urdf", ".mjcf"):
-        return True
-    if suffix == ".xml":
-        return is_mjcf(f)
-    return False
+    return suffix in MESH_SUFFIXES or _is_robot_file(f)
 
 
-def folder_sources(folder: Path, scale: float = 1.0, units: str = "", geometry: str = "") -> list[ObjectSource]:
+def folder_sources(folder: Path, scale: float = 1.0, units: str = "", geometry: str = "",
+                   density: float = 0.0, mass: float = 0.0) -> list[ObjectSource]:
     """Every object file in a folder (recursively, sorted), robot files' own meshes left out;
     the folder itself when it holds none (it then fails with a clear reason)."""
     files = sorted(f for f in folder.rglob("*") if f.is_file() and _is_object_file(f))
@@ -173,27 +201,28 @@ def folder_sources(folder: Path, scale: float = 1.0, units: str = "", geometry: 
     if robots:
         referenced = set().union(*(referenced_files(r) for r in robots))
     files = [f for f in files if f.resolve() not in referenced]
+    given = {"density": density, "mass": mass}
     if not files:
-        return [ObjectSource(folder.name or str(folder), folder, scale, "", units, geometry)]
-    return [ObjectSource(f.stem, f, scale, "", units, geometry) for f in files]
+        return [ObjectSource(folder.name or str(folder), folder, scale, "", units, geometry, **given)]
+    return [ObjectSource(f.stem, f, scale, "", units, geometry, **given) for f in files]
 
 
 def sources_from_paths(paths: list[str | Path], scale: float = 1.0, units: str = "",
-                       geometry: str = "") -> list[ObjectSource]:
+                       geometry: str = "", density: float = 0.0, mass: float = 0.0) -> list[ObjectSource]:
     """One source per file; a folder contributes its object files (see folder_sources);
-    a .toml file is a manifest. scale, units and geometry apply to every file and folder
-    given here (a manifest's entries keep their own). Raises ConfigError for a
+    a .toml file is a manifest. scale, units, geometry, density and mass apply to every file
+    and folder given here (a manifest's entries keep their own). Raises ConfigError for a
     non-positive scale or an unknown unit."""
     _check_options(scale, units, geometry)
     sources = []
     for raw in paths:
         p = Path(raw)
         if p.is_dir():
-            sources.extend(folder_sources(p, scale, units, geometry))
+            sources.extend(folder_sources(p, scale, units, geometry, density, mass))
         elif p.suffix.lower() == ".toml":
             sources.extend(load_manifest(p))
         else:
-            sources.append(ObjectSource(p.stem, p, scale, "", units, geometry))
+            sources.append(ObjectSource(p.stem, p, scale, "", units, geometry, density=density, mass=mass))
     return unique_names(sources)
 
 

@@ -22,15 +22,34 @@ GEOMETRY_KINDS = ("visual", "collision")
 
 
 @dataclass(frozen=True)
+class DeclaredMass:
+    """What a file says the object weighs: a total mass (kg) or a uniform density (kg/m^3), exactly
+    one of them, and where in the file it was found (for the user's note)."""
+
+    mass: float | None = None
+    density: float | None = None
+    where: str = ""
+
+    def __post_init__(self) -> None:
+        if (self.mass is None) == (self.density is None):
+            raise ValueError("a declared mass is a mass or a density, one of them")
+        value = self.mass if self.mass is not None else self.density
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"a declared mass or density must be positive, got {value}")
+
+
+@dataclass(frozen=True)
 class LoadedObject:
     """A file read as one triangle mesh, unprocessed: mesh (file coordinates),
-    declared_unit ("m" for formats that state it, else None), notes, and files
-    (every file read: the robot file and its meshes)."""
+    declared_unit ("m" for formats that state it, else None), notes, files
+    (every file read: the robot file and its meshes), and declared_mass (the
+    mass or density the file gives, None when it gives none)."""
 
     mesh: trimesh.Trimesh
     declared_unit: str | None = None
     notes: tuple[str, ...] = ()
     files: tuple[Path, ...] = ()
+    declared_mass: DeclaredMass | None = None
 
 
 def file_sha256(path: str | Path) -> str:

@@ -35,7 +35,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from planning.errors import MeshError
-from planning.files.meshes import GEOMETRY_KINDS, LoadedObject, concatenate, read_mesh_file
+from planning.files.meshes import GEOMETRY_KINDS, DeclaredMass, LoadedObject, concatenate, read_mesh_file
 
 log = logging.getLogger(__name__)
 
@@ -48,13 +48,14 @@ _MJCF_VERTEX_TOLERANCE = 1e-5
 @dataclass(frozen=True)
 class RobotGeometry:
     """An object's geometry from a robot file: mesh (metres, the object frame),
-    pieces (how many meshes and primitives were merged), notes for the user, and
-    files (the mesh files read)."""
+    pieces (how many meshes and primitives were merged), notes for the user,
+    files (the mesh files read), and the mass or density the file gives (None: none)."""
 
     mesh: trimesh.Trimesh
     pieces: int
     notes: tuple[str, ...] = ()
     files: tuple[Path, ...] = ()
+    declared_mass: DeclaredMass | None = None
 
 
 def is_mjcf(path: str | Path) -> bool:
@@ -267,12 +268,11 @@ def load_urdf(path: str | Path, geometry: str = "visual") -> RobotGeometry:
             piece = urdf_piece(geom, where, path, files)
             piece.apply_transform(poses[name] @ urdf_origin(elem.find("origin"), where, path))
             pieces.append(piece)
-    mass = sum(float(m.get("value", 0.0)) for link in links.values()
-               for m in link.findall("inertial/mass"))
-    if mass > 0:
-        notes.append(f"the URDF's mass ({mass:.4g} kg) is not used: mass comes from prepare.density x volume")
+    mass = sum(_floats(m.get("value"), 1, 0.0, f"link {name!r} inertial mass", path)[0]
+               for name, link in links.items() if name in poses for m in link.findall("inertial/mass"))
+    declared = DeclaredMass(mass=mass, where="the URDF's <inertial> mass") if mass > 0 else None
     mesh = _concatenate(path, pieces, "no link has visual or collision elements")
-    return RobotGeometry(mesh, len(pieces), tuple(notes), tuple(dict.fromkeys(files)))
+    return RobotGeometry(mesh, len(pieces), tuple(notes), tuple(dict.fromkeys(files)), declared)
 
 
 # ---------------------------------------------------------------- MJCF
@@ -361,33 +361,37 @@ def load_mjcf(path: str | Path, geometry: str = "visual") -> RobotGeometry:
 
     _check_kind(geometry)
     path = Path(path)
+    notes = []
     try:
         spec = mujoco.MjSpec.from_file(str(path))
         # Shell inertia: the compiler's volume inertia refuses open or thin meshes that
         # planning.mesh can still prepare; the inertia is not used here.
         for mesh in spec.meshes:
             mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+        textures = _drop_textures(spec)
         model = spec.compile()
     except ValueError as exc:
-        raise MeshError(path, f"MuJoCo cannot load this MJCF file ({exc})") from None
+        raise MeshError(path, f"MuJoCo cannot load this MJCF file ({' '.join(str(exc).split())})") from None
+    if textures:
+        notes.append(f"{textures} texture(s) not read: only the geometry is needed")
     if model.ngeom == 0:
         raise MeshError(path, "no geoms in the MJCF model: nothing to grasp")
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     collision = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
     chosen = collision if geometry == "collision" else ~collision
-    notes = []
     if not chosen.any():
         chosen = ~chosen
         notes.append(f"the MJCF has no {geometry} geoms; its "
                      f"{'visual' if geometry == 'collision' else 'collision'} geoms are used")
-    pieces, skipped, files = [], 0, []
+    pieces, skipped, files, geoms = [], 0, [], []
     for g in np.flatnonzero(chosen):
         piece = _mjcf_piece(model, data, int(g), spec, path, files)
         if piece is None:
             skipped += 1
         else:
             pieces.append((int(model.geom_bodyid[g]), piece))
+            geoms.append(int(g))
     if not pieces:
         raise MeshError(path, f"no graspable geoms in the MJCF model ({skipped} planes, height fields or SDFs)")
     if skipped:
@@ -401,17 +405,59 @@ def load_mjcf(path: str | Path, geometry: str = "visual") -> RobotGeometry:
     bodies = {b for b, _ in pieces}
     if len(bodies) > 1:
         notes.append(f"geoms of {len(bodies)} bodies merged in the frame of body {model.body(body).name!r}")
-    return RobotGeometry(mesh, len(pieces), tuple(notes), tuple(dict.fromkeys(files)))
+    declared = _mjcf_mass(spec, model, geoms, [p for _, p in pieces])
+    return RobotGeometry(mesh, len(pieces), tuple(notes), tuple(dict.fromkeys(files)), declared)
+
+
+def _drop_textures(spec) -> int:
+    """Remove an MJCF model's textures (and the materials' references to them) before it is compiled:
+    only the geometry is read here, and a texture file that is missing must not stop that. Returns
+    how many there were."""
+    textures = list(spec.textures)
+    for material in spec.materials:
+        material.textures = [""] * len(material.textures)
+    for texture in textures:
+        spec.delete(texture)
+    return len(textures)
+
+
+# MuJoCo's default geom density (kg/m^3), the same as planning.mesh's default: a model that sets none
+# declares nothing.
+_MJCF_DEFAULT_DENSITY = 1000.0
+
+
+def _mjcf_mass(spec, model, geoms: list[int], pieces: list[trimesh.Trimesh]) -> DeclaredMass | None:
+    """What an MJCF model says the chosen geoms (compiled indices, their meshes ``pieces``) weigh: the
+    bodies' explicit <inertial> masses when every body holding them has one; else one density when
+    every geom has the same and no mass; else the sum of each geom's mass (its ``mass``, or its
+    density times its volume). None when the model gives nothing but MuJoCo's default density."""
+    specs = list(spec.geoms)
+    if len(specs) != model.ngeom:
+        return None
+    chosen = [specs[g] for g in geoms]
+    bodies = {id(g.parent): g.parent for g in chosen}.values()
+    if all(b.explicitinertial for b in bodies):
+        total = float(sum(b.mass for b in bodies))
+        return DeclaredMass(mass=total, where="the MJCF's <inertial> mass") if total > 0 else None
+    given = [g.mass for g in chosen if np.isfinite(g.mass)]
+    densities = {float(g.density) for g in chosen}
+    if not given and len(densities) == 1:
+        density = densities.pop()
+        if density == _MJCF_DEFAULT_DENSITY or density <= 0:
+            return None
+        return DeclaredMass(density=density, where="the MJCF's geom density")
+    total = float(sum(g.mass if np.isfinite(g.mass) else g.density * abs(p.volume) for g, p in zip(chosen, pieces)))
+    return DeclaredMass(mass=total, where="the MJCF's geom masses and densities") if total > 0 else None
 
 
 def _load_urdf(path: Path, geometry: str) -> LoadedObject:
     geom = load_urdf(path, geometry)
-    return LoadedObject(geom.mesh, "m", geom.notes, (path, *geom.files))
+    return LoadedObject(geom.mesh, "m", geom.notes, (path, *geom.files), geom.declared_mass)
 
 
 def _load_mjcf(path: Path, geometry: str) -> LoadedObject:
     geom = load_mjcf(path, geometry)
-    return LoadedObject(geom.mesh, "m", geom.notes, (path, *geom.files))
+    return LoadedObject(geom.mesh, "m", geom.notes, (path, *geom.files), geom.declared_mass)
 
 
 def _load_xml(path: Path, geometry: str) -> LoadedObject:
