@@ -70,6 +70,9 @@ from planning.mesh import PreparedObject
 
 FORMATS = {".csv": "csv", ".npz": "npz", ".json": "json", ".h5": "hdf5", ".hdf5": "hdf5"}
 WIDTH_POLICIES = ("exact", "opening")
+# Widths within this (m) of the gripper's opening are that opening: a file's rounding, or another model
+# of the same hand (ACRONYM's Franka opens 0.08 m, the Franka URDF's fingers 0.07973 m).
+WIDTH_TOLERANCE = 1e-3
 # |R^T R - I| and | |q| - 1 | beyond these are malformed (float32 and 6-decimal text stay well inside).
 _ORTHONORMAL_TOL = 1e-5
 _UNIT_TOL = 1e-5
@@ -241,7 +244,7 @@ def from_grasp_set(grasps: GraspSet, obj: PreparedObject, frame: GripperFrame | 
 
 
 def to_grasp_set(table: GraspTable, obj: PreparedObject, source: str = "<memory>",
-                 width_policy: str = "exact", width_tolerance: float = 1e-6) -> ImportedGrasps:
+                 width_policy: str = "exact", width_tolerance: float = WIDTH_TOLERANCE) -> ImportedGrasps:
     """A GraspTable in the object file's frame as dexsim grasps of ``obj`` (principal frame).
 
     width_policy: "exact" refuses widths other than the gripper's opening
@@ -266,7 +269,7 @@ def to_grasp_set(table: GraspTable, obj: PreparedObject, source: str = "<memory>
             w = np.asarray(table.widths)[off]
             span = f"{w.min():.4g} m" if w.min() == w.max() else f"{w.min():.4g} to {w.max():.4g} m"
             message = (f"{int(off.sum())} of {n} grasps have width {span} ({_rows(off)}), not the gripper's "
-                       f"{width:.4g} m opening")
+                       f"{width:.4g} m opening (within {width_tolerance * 1e3:g} mm)")
             if width_policy == "exact":
                 raise GraspFileError(source, f"{message}; dexsim's jaws close from the full opening: use the "
                                              "gripper the grasps were planned for, or evaluate them from the "

@@ -10,7 +10,7 @@ import tomllib
 from pathlib import Path
 
 from sim.gripper import GripperError, GripperSpec, box_gripper
-from sim.robot_gripper import gripper_from_urdf, load_robot_profile
+from sim.robot_gripper import gripper_from_urdf, load_robot_profile, resolve_urdf
 
 GRIPPER_DIR = Path(__file__).resolve().parent.parent / "assets" / "grippers"
 DEFAULT_GRIPPER = "pr2"
@@ -43,3 +43,26 @@ def load_gripper(name_or_path: str | Path = DEFAULT_GRIPPER, folder: Path = GRIP
     if "urdf" in data:
         return load_robot_profile(path, data)
     return box_gripper(path, data)
+
+
+def gripper_files(name_or_path: str | Path = DEFAULT_GRIPPER, folder: Path = GRIPPER_DIR) -> list[Path]:
+    """The files a gripper profile is read from (its TOML, and for a robot-file profile its URDF and the
+    meshes that names), so that a run can tell when one has changed. Files that do not exist are left
+    out (load_gripper says what is missing)."""
+    from planning.files.robots import referenced_files
+    text = str(name_or_path)
+    if text.lower().endswith(".urdf"):
+        files = [Path(text)]
+    else:
+        path = Path(text) if text.endswith(".toml") else Path(folder) / f"{text}.toml"
+        files = [path]
+        try:
+            with open(path, "rb") as fh:
+                urdf = tomllib.load(fh).get("urdf")
+        except (OSError, tomllib.TOMLDecodeError):
+            urdf = None
+        if isinstance(urdf, str):
+            files.append(resolve_urdf(urdf, path.parent))
+    if files[-1].suffix.lower() == ".urdf" and files[-1].is_file():
+        files += sorted(referenced_files(files[-1]))
+    return [f for f in files if f.is_file()]

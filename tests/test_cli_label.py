@@ -38,7 +38,7 @@ def test_label_writes_documented_tables(meshes, tmp_path, capsys):
     assert np.allclose(grasps.set_index(["object", "grasp_id"]).pf.loc[mean.index], mean)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["kind"] == "run" and manifest["pinned"]["label"]["config"]["n_draws"] == 20
-    assert [s["name"] for s in manifest["pinned"]["label"]["sources"]] == ["box", "capsule"]
+    assert [s["name"] for s in manifest["sources"]] == ["box", "capsule"]
     assert "numpy" in manifest["versions"]
     summary = capsys.readouterr().out
     assert "box" in summary and "capsule" in summary and str(out) in summary

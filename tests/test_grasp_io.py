@@ -189,7 +189,13 @@ def test_widths_other_than_the_opening_are_refused_or_evaluated_from_the_opening
     opened = import_grasps(path, obj, width_policy="opening")
     _same(opened.grasps, grasps)
     assert opened.notes == ("2 of 12 grasps have width 0.05 to 0.06 m (rows 0, 5), not the gripper's 0.08 m "
-                            "opening: evaluated from the full opening",)
+                            "opening (within 1 mm): evaluated from the full opening",)
+    # Within the tolerance a width is the opening: ACRONYM's Franka (0.08 m) on the Franka URDF's 0.07973 m.
+    near = _write(tmp_path, "near.npz", poses, widths=np.full(len(poses), 0.08 - 0.9e-3))
+    assert import_grasps(near, obj).notes == ()
+    far = _write(tmp_path, "far.npz", poses, widths=np.full(len(poses), 0.08 - 1.1e-3))
+    with pytest.raises(GraspFileError, match="12 of 12 grasps have width 0.0789 m"):
+        import_grasps(far, obj)
 
 
 def test_grasps_in_the_wrong_units_or_scale_are_caught(tmp_path, obj, grasps):

@@ -164,4 +164,5 @@ def test_grasps_of_another_width_are_refused_in_one_line(tmp_path, capsys):
                  "--quiet", "--executor", "serial", "--engine", "mujoco", "--draws", "1"])
     assert code == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "g.npz" in err[0] and "width" in err[0] and "0.1 m opening" in err[0]
+    assert len(err) == 1 and "g.npz" in err[0] and "80 mm wide" in err[0] and "opens 100 mm" in err[0]
+    assert "--gripper franka" in err[0] and "--width-policy opening" in err[0]

@@ -13,7 +13,7 @@ from experiments.pipeline.simulate import DEFAULT_CACHE_DIR
 from experiments.run.config import apply_overrides, build, load_toml
 from experiments.run.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
 from planning.files.meshes import GEOMETRY_KINDS
-from planning.grasp_io import FORMATS, FRAMES, WIDTH_POLICIES
+from planning.grasp_io import FORMATS, FRAMES, WIDTH_POLICIES, WIDTH_TOLERANCE
 from planning.planner import PLAN_POLICIES
 from planning.units import UNIT_CHOICES
 from sim.gripper_profiles import DEFAULT_GRIPPER, available_grippers
@@ -51,7 +51,8 @@ def _label_config(args):
     return resolve_label_config(apply_overrides(mapping, explicit + list(args.set)))
 
 
-def _print_label_summary(folder: Path) -> None:
+def _print_label_summary(folder: Path) -> int:
+    """The labelled objects' table and notes, and where each mass comes from; returns how many."""
     from experiments.run import schema
     objects = schema.read(folder, schema.OBJECTS, required=False)
     ok = objects[objects.status == "ok"].copy()
@@ -60,11 +61,22 @@ def _print_label_summary(folder: Path) -> None:
                          for r in ok.itertuples()]
         ok["mass_g"] = ok["mass"] * 1e3
         ok["units"] = ok["units"] + " (" + ok["units_how"] + ")"
-        cols = ["object", "units", "size_mm", "faces", "watertight", "mass_g", "n_grasps", "pf_mean", "pf_max"]
+        # Rows labelled before densities were recorded had the default one.
+        ok["mass_from"] = ok["mass_from"].fillna("default")
+        ok["kg/m3"] = ok["density"].fillna(ok["mass"] / ok["volume"]).round().astype(int)
+        cols = ["object", "units", "size_mm", "faces", "watertight", "mass_g", "kg/m3", "n_grasps", "pf_mean",
+                "pf_max"]
         print(ok[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
         for r in ok.itertuples():
             if r.notes:
                 print(f"note: {r.object}: {r.notes}")
+        default = ok[ok.mass_from == "default"]
+        if len(default):
+            densities = sorted(set(default["kg/m3"].round(6)))
+            print(f"note: mass of {', '.join(default.object)}: a uniform solid of "
+                  f"{' / '.join(f'{d:g}' for d in densities)} kg/m^3 (the default, prepare.density); give an "
+                  "object's density or mass with --density / --mass or in a manifest (density = ..., mass = ...)")
+    return len(ok)
 
 
 def cmd_label(args) -> int:
@@ -74,12 +86,21 @@ def cmd_label(args) -> int:
         return EXIT_USAGE
     config = _label_config(args)
     sources = load_manifest(args.manifest) if args.manifest else []
-    sources += sources_from_paths(args.meshes, scale=args.scale, units=args.units or "", geometry=args.geometry or "")
-    result = execute(args.out, config, sources, executor=executor_config(args), reporter=reporter(args))
+    sources += _mesh_sources(args, args.meshes)
+    result = execute(args.out, config, sources, executor=executor_config(args), reporter=reporter(args),
+                     redo_changed=args.redo_changed)
     _print_failures(result)
-    _print_label_summary(result.folder)
-    print(f"labels written to {relative(result.folder)}")
+    labelled = _print_label_summary(result.folder)
+    if labelled:
+        print(f"labels of {labelled} object{'s' if labelled > 1 else ''} in {relative(result.folder)}")
     return _exit_code(result)
+
+
+def _mesh_sources(args, paths) -> list:
+    """The objects of the mesh arguments, read with the command's scale, unit, geometry, density, mass."""
+    return sources_from_paths(paths, scale=args.scale, units=args.units or "",
+                              geometry=getattr(args, "geometry", None) or "", density=args.density or 0.0,
+                              mass=args.mass or 0.0)
 
 
 # -- simulate -------------------------------------------------------------------------------------------
@@ -91,6 +112,7 @@ def _sim_settings(args) -> dict:
 
 def cmd_simulate(args) -> int:
     from experiments.pipeline.chain import execute, simulate_run
+    from experiments.pipeline.inputs import check_grasp_widths
     from experiments.pipeline.pinned import label_of_run
     from experiments.pipeline.selection import SelectionConfig
     from experiments.pipeline.simulate import SimulationConfig
@@ -104,16 +126,23 @@ def cmd_simulate(args) -> int:
         if args.out is None:
             error("--grasps FILE needs --out RUN (the run folder to write)")
             return EXIT_USAGE
-        sources = sources_from_paths([args.run], scale=args.scale, units=args.units or "")
+        sources = _mesh_sources(args, [args.run])
         if len(sources) != 1:
             error(f"--grasps FILE goes with one mesh file, got {len(sources)} objects from {args.run}")
             return EXIT_USAGE
         sources = [dataclasses.replace(sources[0], grasps=str(args.grasps))]
-        settings.setdefault("gripper", DEFAULT_GRIPPER)
+        settings.setdefault("gripper", args.gripper or DEFAULT_GRIPPER)
         label = LabelConfig(grasp_frame=args.grasp_frame or "", grasp_width_policy=args.width_policy,
                             n_draws=max(100, args.draws)).for_simulation(build(SimConfig, settings))
+        note = check_grasp_widths(args.grasps, label)
+        if note:
+            print(f"note: {note}")
     else:
         label, sources = label_of_run(args.run)
+        if args.gripper is not None and args.gripper != label.gripper:
+            error(f"{args.run} was labelled for gripper {label.gripper!r}, not {args.gripper!r}; label the "
+                  "objects again for that gripper (dexsim label --gripper ...)")
+            return EXIT_USAGE
     settings.setdefault("gripper", label.gripper)
     protocol = build(SimConfig, settings).protocol
     simulation = build(SimulationConfig, {
@@ -124,16 +153,18 @@ def cmd_simulate(args) -> int:
     only = set(args.objects) if args.objects else None
     if args.grasps:
         result = execute(args.out, label, sources, selection or SelectionConfig(mode="all"), simulation,
-                         executor_config(args), reporter(args))
+                         executor_config(args), reporter(args), redo_changed=args.redo_changed)
     else:
-        result = simulate_run(args.run, simulation, selection, args.out, only, executor_config(args), reporter(args))
+        result = simulate_run(args.run, simulation, selection, args.out, only, executor_config(args), reporter(args),
+                              redo_changed=args.redo_changed)
     _print_failures(result)
-    _print_trial_summary(result.folder)
-    if args.videos:
+    trials = _print_trial_summary(result.folder)
+    if args.videos and trials:
         from experiments.report.videos import surprising_videos
         for caption, path in surprising_videos(result.folder, args.videos, args.cache):
             print(f"video: {relative(path)} ({caption})")
-    print(f"trials written to {relative(result.folder / 'trials.parquet')}")
+    if trials:
+        print(f"{trials} trials in {relative(result.folder / 'trials.parquet')}")
     return _exit_code(result)
 
 
@@ -147,9 +178,10 @@ def cmd_plan(args) -> int:
                             budgets=tuple(b for b in args.budgets if b <= args.iterations),
                             n_neighbours=args.neighbours, top=args.top)
     label = label_for_database(args.db, LabelConfig().for_gripper(args.gripper or DEFAULT_GRIPPER))
-    sources = sources_from_paths(args.meshes, scale=args.scale, units=args.units or "")
+    sources = _mesh_sources(args, args.meshes)
     result = execute(args.out, label, sources, SelectionConfig(mode="plan", grasps_per_object=args.top),
-                     executor=executor_config(args), reporter=reporter(args), planner=planner)
+                     executor=executor_config(args), reporter=reporter(args), planner=planner,
+                     redo_changed=args.redo_changed)
     _print_failures(result)
     plan = schema.read(result.folder, schema.PLAN, required=False)
     grasps = schema.read(result.folder, schema.GRASPS, required=False)
@@ -162,27 +194,36 @@ def cmd_plan(args) -> int:
         print(top[["rank", "grasp_id", "mean", "lcb", "pulls", "pf"]].rename(
             columns={"mean": "posterior mean", "lcb": "lower bound", "pf": "label P_F"}).to_string(
             index=False, float_format=lambda v: f"{v:.3f}"))
-    print(f"plan written to {relative(result.folder)}; simulate its top {args.top} grasps with "
-          f"`dexsim simulate {relative(result.folder)}`")
+    if len(plan):
+        print(f"plan of {plan.object.nunique()} object(s) in {relative(result.folder)}; simulate its top {args.top} "
+              f"grasps with `dexsim simulate {relative(result.folder)}`")
     return _exit_code(result)
 
 
 def cmd_export(args) -> int:
     from experiments.report.export import export_run
-    for path in export_run(args.run, args.out, args.format, args.frame, args.objects, args.selected):
+    written = export_run(args.run, args.out, args.format, args.frame, args.objects, args.selected)
+    for path in written:
         print(f"grasps written to {relative(path)}")
+    if not written:
+        error(f"{args.run}: no grasps to export (with --selected: none was selected)")
+        return EXIT_FAILURES
     return EXIT_OK
 
 
-def _print_trial_summary(folder: Path) -> None:
+def _print_trial_summary(folder: Path) -> int:
+    """Outcomes per engine and the agreement of held with analytic closure; returns the trials."""
     from experiments.run import schema
     trials = schema.read(folder, schema.TRIALS, required=False)
     if trials.empty:
-        return
+        return 0
     print(trials.groupby(["engine", "outcome"]).size().unstack(fill_value=0).to_string())
+    touched = trials.outcome.isin(["held", "dropped"]).groupby(trials.engine).sum()
     agree = (trials.closure.astype(bool) == trials.held).groupby(trials.engine).mean()
     print("agreement of held with analytic closure, per engine: "
-          + ", ".join(f"{e} {v:.3f}" for e, v in agree.items()))
+          + ", ".join(f"{e} {v:.3f}" + (" (no trial held or dropped: nothing to agree on)" if not touched[e] else "")
+                      for e, v in agree.items()))
+    return len(trials)
 
 
 # -- sweep, demo, report ----------------------------------------------------------------------------------
@@ -193,7 +234,7 @@ def _sweep(config_path: Path | None, overrides: list[str], out: Path | None, arg
     config, base = load_sweep_config(config_path, overrides)
     sources = resolve_sources(config.objects, base)
     out = out or Path("results") / (Path(config_path).stem if config_path else "sweep")
-    result = run_sweep(config, sources, out, reporter(args))
+    result = run_sweep(config, sources, out, reporter(args), redo_changed=getattr(args, "redo_changed", False))
     _print_failures(result)
     page = None
     if (result.folder / "trials.parquet").exists():
@@ -247,7 +288,7 @@ def cmd_demo(args) -> int:
 
 def cmd_report(args) -> int:
     from experiments.report.build import report_run
-    page = report_run(args.run, bootstrap=args.bootstrap, videos=args.videos)
+    page = report_run(args.run, bootstrap=args.bootstrap, videos=args.videos, cache_dir=args.cache)
     print(f"report: {relative(page)}")
     return EXIT_OK
 
@@ -257,6 +298,11 @@ def cmd_report(args) -> int:
 def cmd_replay(args) -> int:
     from experiments.report.videos import object_replay, replay
     from sim.config import SimConfig
+    if args.out.suffix.lower() != ".mp4":
+        if args.out.suffix or args.out.is_dir():
+            error(f"{args.out}: replay writes an mp4 video; give --out a file name ending in .mp4")
+            return EXIT_USAGE
+        args.out = args.out.with_suffix(".mp4")
     settings = build(SimConfig, _sim_settings(args)) if (args.config or args.set) else None
     if args.grasp is None:
         draw = 0 if args.draw is None else args.draw
@@ -297,6 +343,17 @@ def _add_mesh_options(p: argparse.ArgumentParser, which: str, geometry: bool = T
     if geometry:
         p.add_argument("--geometry", choices=GEOMETRY_KINDS,
                        help="robot files: visual (default) or collision geometry")
+    weight = p.add_mutually_exclusive_group()
+    weight.add_argument("--density", type=positive_float, metavar="KG_PER_M3",
+                        help=f"the density of {which} (default: what the file says, an MJCF density or a URDF or MJCF "
+                             "mass, else 1000: a uniform solid)")
+    weight.add_argument("--mass", type=positive_float, metavar="KG", help=f"the mass of {which} (kg)")
+
+
+def _add_redo_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--redo-changed", action="store_true",
+                   help="objects whose file, grasps file or settings changed since they were labelled into the "
+                        "folder: label them again and redo what was made from them (default: refuse, naming the file)")
 
 
 def _gripper_help(what: str) -> str:
@@ -324,6 +381,7 @@ def _register_label(sub) -> None:
     p.add_argument("--config", type=Path,
                    help="TOML file with label settings (experiments.pipeline.label.LabelConfig)")
     add_set_option(p, "noise.object_rotation=0.2")
+    _add_redo_option(p)
     add_executor_options(p)
     add_output_options(p)
     p.set_defaults(func=cmd_label)
@@ -342,8 +400,12 @@ def _register_simulate(sub) -> None:
     p.add_argument("--grasp-frame", choices=tuple(FRAMES),
                    help="the grasps' gripper frame (default: the file's own, else its format's: franka_hand for HDF5)")
     p.add_argument("--width-policy", choices=WIDTH_POLICIES, default=WIDTH_POLICIES[0],
-                   help="grasps of another width than the gripper's opening: refuse (default) or evaluate them "
-                        "from the full opening")
+                   help=f"grasps whose width is not the gripper's opening (within {WIDTH_TOLERANCE * 1e3:g} mm): "
+                        "refuse (exact, the default: name the gripper profiles whose opening fits) or evaluate them "
+                        "from the full opening (opening)")
+    p.add_argument("--gripper", help=_gripper_help("with --grasps: the gripper to evaluate them with (ACRONYM's "
+                                                   "Franka grasps: franka_panda_urdf); else the one RUN was labelled "
+                                                   "for"))
     _add_mesh_options(p, "the mesh (with --grasps)", geometry=False)
     p.add_argument("--engine", choices=[*ENGINES, "both"], default="both")
     p.add_argument("--draws", type=positive_int, default=10, help="draws per grasp (default 10)")
@@ -356,6 +418,7 @@ def _register_simulate(sub) -> None:
     p.add_argument("--videos", type=non_negative_int, default=0, metavar="N",
                    help="also film the N most surprising trials (RUN/report/videos/)")
     _add_sim_options(p)
+    _add_redo_option(p)
     add_executor_options(p)
     add_output_options(p)
     p.set_defaults(func=cmd_simulate)
@@ -381,6 +444,7 @@ def _register_plan(sub) -> None:
     p.add_argument("--neighbours", type=positive_int, default=10, help="prior objects (default 10)")
     p.add_argument("--gripper", help="the gripper (its opening must be the database's)")
     _add_mesh_options(p, "the meshes", geometry=False)
+    _add_redo_option(p)
     add_executor_options(p)
     add_output_options(p)
     p.set_defaults(func=cmd_plan)
@@ -413,6 +477,7 @@ def _register_sweep(sub) -> None:
     p.add_argument("config", type=Path, help="sweep config (TOML)")
     add_set_option(p, "executor.kind=ray")
     p.add_argument("--out", type=Path, help="run folder (default results/<config name>)")
+    _add_redo_option(p)
     add_output_options(p)
     p.set_defaults(func=cmd_sweep)
 
@@ -435,7 +500,8 @@ def _register_report(sub) -> None:
     p.add_argument("--bootstrap", type=positive_int, default=1000,
                    help="bootstrap resamples for intervals (default 1000)")
     p.add_argument("--videos", type=non_negative_int, default=0, metavar="N",
-                   help="also film the N most surprising trials")
+                   help="also film the N most surprising trials (the page shows those filmed before too)")
+    p.add_argument("--cache", type=Path, help="collision-asset cache folder (default: the run's)")
     add_output_options(p)
     p.set_defaults(func=cmd_report)
 
@@ -451,7 +517,7 @@ def _register_replay(sub) -> None:
     p.add_argument("--draw", type=int, help="label draw index (default: the nominal pose and the mean friction; "
                                             "without --grasp: draw 0)")
     p.add_argument("--engine", choices=list(ENGINES), default="mujoco", help="default mujoco")
-    p.add_argument("--out", type=Path, required=True, help="the mp4 to write")
+    p.add_argument("--out", type=Path, required=True, help="the mp4 to write (.mp4 is added to a name without one)")
     _add_sim_options(p)
     add_output_options(p)
     p.set_defaults(func=cmd_replay)

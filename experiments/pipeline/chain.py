@@ -22,6 +22,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+from experiments.pipeline.inputs import check_files, check_gripper, merge_sources, migrate_run_manifest
 from experiments.pipeline.label import LABEL_STAGES, LabelConfig, label_stage, labelled_objects, write_label_tables
 from experiments.pipeline.pinned import RUN_KIND, label_of_run, label_section, planner_of_run
 from experiments.pipeline.plan import PLAN_STAGES, PlannerConfig, plan_stage, write_plan_tables
@@ -68,18 +69,21 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
             selection: SelectionConfig | None = None, simulation: SimulationConfig | None = None,
             executor: ExecutorConfig = ExecutorConfig(), reporter: Reporter = SILENT,
             only: set[str] | None = None, copy_from: Path | None = None,
-            planner: PlannerConfig | None = None) -> RunResult:
+            planner: PlannerConfig | None = None, redo_changed: bool = False) -> RunResult:
     """Run (or resume, or extend) the stages the arguments ask for into folder ``out``.
 
     label and sources are always given (a simulation is of labelled objects); selection and
     simulation add stages 2-4; planner adds the plan stage after the label (experiments.pipeline.plan).
-    only: restrict the later stages to these objects. copy_from: a run folder whose label stage
-    (same config, same sources) is taken over instead of redone.
+    sources join the objects the folder already has (experiments.pipeline.inputs, which also
+    checks their files against what the folder was made from; redo_changed: redo the objects
+    whose files or settings changed instead of refusing). only: restrict the later stages to
+    these objects. copy_from: a run folder whose label stage (same config, same sources) is
+    taken over instead of redone.
     """
     if simulation is not None and simulation.draws > label.n_draws:
         raise ConfigError(f"{simulation.draws} simulated draws per grasp, but the labels have {label.n_draws}: "
                           "simulated draws are a subset of the labelled ones")
-    pinned = {"label": label_section(label, sources)}
+    pinned = {"label": label_section(label)}
     if planner is not None:
         pinned["plan"] = plan_section(planner)
     if selection is not None:
@@ -98,10 +102,13 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
     stages: dict[str, StageResult] = {}
     defaults = {"label": {"config": to_dict(LabelConfig())}, "selection": to_dict(SelectionConfig()),
                 "simulation": SimulationConfig().pinned()}
-    with RunStore(out, RUN_KIND, pinned, defaults) as store, \
+    with RunStore(out, RUN_KIND, pinned, defaults, migrate=migrate_run_manifest) as store, \
             Executor(executor, ray_temp_dir=store.folder / "ray") as ex:
+        check_gripper(store, label)
         if copy_from is not None and Path(copy_from).resolve() != store.folder.resolve():
             store.copy_stages_from(copy_from, LABEL_STAGES + PLAN_STAGES)
+        sources = merge_sources(store, sources, redo_changed, reporter)
+        check_files(store, sources, redo_changed, reporter)
         stages["label"] = label_stage(store, ex, sources, label, reporter)
         names = [n for n in labelled_objects(store) if only is None or n in only]
         if planner is not None:
@@ -152,7 +159,8 @@ def _log_timing(store: RunStore, executor: ExecutorConfig, stages: dict[str, Sta
 
 def simulate_run(run: str | Path, simulation: SimulationConfig, selection: SelectionConfig | None = None,
                  out: str | Path | None = None, only: set[str] | None = None,
-                 executor: ExecutorConfig = ExecutorConfig(), reporter: Reporter = SILENT) -> RunResult:
+                 executor: ExecutorConfig = ExecutorConfig(), reporter: Reporter = SILENT,
+                 redo_changed: bool = False) -> RunResult:
     """Simulate the grasps of a labelled run: in the run's own folder (extending it), or in a new
     folder ``out`` that takes the run's labels over. selection: default every candidate (or
     the selection the run already pins)."""
@@ -168,4 +176,4 @@ def simulate_run(run: str | Path, simulation: SimulationConfig, selection: Selec
     target = Path(out) if out is not None else Path(run)
     return execute(target, label, sources, selection, simulation, executor, reporter, only=only,
                    copy_from=Path(run) if target.resolve() != Path(run).resolve() else None,
-                   planner=planner_of_run(run))
+                   planner=planner_of_run(run), redo_changed=redo_changed)

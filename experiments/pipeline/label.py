@@ -21,15 +21,16 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from experiments.run import schema
+from experiments.run import progress, schema
 from experiments.run.config import ConfigError
 from experiments.run.executors import Executor, Task, TaskResult
-from experiments.run.objects import ObjectSource, prepare_source
+from experiments.run.objects import ObjectSource, grasps_digest, prepare_source, source_digest
 from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.run.store import RunStore
 from planning.contacts import jaw_contacts
 from planning.errors import InputError
 from planning.grasp import CONTACT_STATUS_NAMES, AntipodalConfig, Contacts, GraspSet, sample_antipodal
+from planning.grasp_checks import check_contacts
 from planning.grasp_io import FRAMES, WIDTH_POLICIES, import_grasps
 from planning.grip import GripForce
 from planning.mesh import PrepareConfig, PreparedObject, save_prepared
@@ -180,14 +181,18 @@ class ObjectLabels:
 def label_object(source: ObjectSource, config: LabelConfig) -> ObjectLabels:
     """Prepare one mesh and label its candidates. Raises MeshError for unusable input."""
     start = time.perf_counter()
+    progress.say("preparing the mesh")
     obj = prepare_source(source, config.prepare)
     if source.grasps:
         # Another planner's grasps, in the file's row order: grasp_id k is row k, and keys the draws.
         imported = import_grasps(source.grasps, obj, config.grasp_frame or None, config.grasp_width_policy)
+        touching = check_contacts(source.grasps, obj, imported.grasps, config.grasp_frame or None,
+                                  config.grasp_width_policy, config.predictors.contacts)
         obj = dataclasses.replace(obj, notes=obj.notes + (f"{len(imported.grasps)} grasps from {source.grasps}",)
-                                  + imported.notes)
+                                  + imported.notes + touching)
         grasps = imported.grasps
     else:
+        progress.say(f"sampling {config.sampler.n_grasps} antipodal grasps")
         grasps = sample_antipodal(obj, config.sampler, seed=stream_seed(config.seed, source.name, "antipodal"))
     return label_grasps(source, obj, grasps, config, start)
 
@@ -205,6 +210,8 @@ def label_grasps(source: ObjectSource, obj: PreparedObject, grasps: GraspSet, co
     conditions = {}
     for name in config.noise_conditions:
         draws = draws_for_grasps(config.noise_model(name), config.seed, obj.name, ids, np.arange(config.n_draws))
+        progress.say(f"labelling {len(grasps)} grasps x {config.n_draws} draws"
+                     + (f" ({name} noise)" if len(config.noise_conditions) > 1 else ""))
         clear = gripper_clearance(obj, grasps, draws, jaws) if jaws is not None else None
         pred = evaluate_predictors(obj, grasps, draws, predictors, nominal_friction=config.noise.friction_mean)
         outcomes = DrawOutcomes(pred.closure["paper"], pred.status, draws.friction, clear)
@@ -300,15 +307,19 @@ def prediction_table(labels: ObjectLabels) -> pa.Table:
 def object_row(source: ObjectSource, labels: ObjectLabels | None = None, error: str = "") -> dict:
     """The object's row of objects.parquet (mass properties, P_F summary), or an error row."""
     row = {k: None for k in schema.OBJECTS.names}
+    # The digests of what the object was made from, even when it could not be used: a rerun compares
+    # them with the files as they are then (experiments.pipeline.inputs).
     row |= {"object": source.name, "source": source.location, "category": source.category,
-            "status": "ok" if labels else "error", "reason": error, "notes": ""}
+            "status": "ok" if labels else "error", "reason": error, "notes": "",
+            "source_sha256": source_digest(source), "grasps_sha256": grasps_digest(source)}
     if labels is None:
         return row
     o = labels.obj
     row |= {"units": o.units.unit if o.units else "", "units_how": o.units.how if o.units else "",
-            "source_sha256": o.source_sha256, "scale": o.scale, "faces": len(o.mesh.faces),
+            "scale": o.scale, "faces": len(o.mesh.faces),
             "watertight": o.watertight, "mass_method": o.mass.method, "volume": o.mass.volume,
-            "mass": o.mass.mass, **{k: float(v) for k, v in _xyz("extent", o.extents).items()},
+            "mass": o.mass.mass, "density": o.mass.density, "mass_from": o.mass.mass_from,
+            **{k: float(v) for k, v in _xyz("extent", o.extents).items()},
             **{k: float(v) for k, v in _xyz("com", o.mass.com).items()},
             "n_grasps": len(labels.grasps), "pf_mean": float(labels.estimate.pf.mean()),
             "pf_max": float(labels.estimate.pf.max()), "notes": "; ".join(o.notes)}

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from experiments.pipeline.inputs import migrate_run_manifest, run_sources
 from experiments.pipeline.label import LabelConfig
 from experiments.pipeline.plan import PlannerConfig
 from experiments.pipeline.simulate import SimulationConfig
@@ -15,21 +16,15 @@ from experiments.run.store import RunFolderError, read_manifest
 RUN_KIND = "run"
 
 
-def _source_record(s: ObjectSource) -> dict:
-    record = {"name": s.name, "path": str(s.path) if s.path is not None else "", "scale": s.scale,
-              "category": s.category, "units": s.units, "geometry": s.geometry, "grasps": s.grasps}
-    # Only a corpus object records its index and seed: a file's record reads as it always did.
-    return record | ({"corpus_index": s.corpus_index, "corpus_seed": s.corpus_seed} if s.generated else {})
-
-
-def label_section(config: LabelConfig, sources: list[ObjectSource]) -> dict:
-    """The label section a run pins: the config and every source."""
-    return {"config": to_dict(config), "sources": [_source_record(s) for s in sources]}
+def label_section(config: LabelConfig) -> dict:
+    """The label section a run pins: the config (its objects are a record of their own,
+    experiments.pipeline.inputs)."""
+    return {"config": to_dict(config)}
 
 
 def label_of_run(folder: str | Path) -> tuple[LabelConfig, list[ObjectSource]]:
     """The label config and the sources a run folder was labelled with. Raises RunFolderError."""
-    manifest = read_manifest(folder, RUN_KIND)
+    manifest = migrate_run_manifest(read_manifest(folder, RUN_KIND))
     section = manifest["pinned"].get("label")
     if section is None:
         raise RunFolderError(f"{folder}: holds no labels (run `dexsim label` first)")
@@ -37,7 +32,7 @@ def label_of_run(folder: str | Path) -> tuple[LabelConfig, list[ObjectSource]]:
         config = build(LabelConfig, section["config"])
     except ConfigError as exc:
         raise RunFolderError(f"{folder}/manifest.json: {exc}") from None
-    return config, [ObjectSource(**(s | {"path": Path(s["path"]) if s["path"] else None})) for s in section["sources"]]
+    return config, run_sources(manifest)
 
 
 def planner_of_run(folder: str | Path) -> PlannerConfig | None:

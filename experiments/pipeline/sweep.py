@@ -101,10 +101,11 @@ def resolve_sources(config: ObjectsConfig, base: Path) -> list[ObjectSource]:
 
 
 def run_sweep(config: SweepConfig, sources: list[ObjectSource], out: str | Path,
-              reporter: Reporter = SILENT) -> RunResult:
-    """Every stage of a sweep into ``out`` (resuming it if it holds the same sweep)."""
+              reporter: Reporter = SILENT, redo_changed: bool = False) -> RunResult:
+    """Every stage of a sweep into ``out`` (resuming it if it holds the same sweep; redo_changed: see
+    experiments.pipeline.chain.execute)."""
     if not sources:
         raise ConfigError("the config selects no objects (objects.manifest / objects.paths / objects.names)")
     uses_plan = config.selection.mode == "plan" or bool(config.selection.policies)
     return execute(out, config.label, sources, config.selection, config.simulation, config.executor, reporter,
-                   planner=config.plan if uses_plan else None)
+                   planner=config.plan if uses_plan else None, redo_changed=redo_changed)

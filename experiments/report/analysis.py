@@ -29,6 +29,8 @@ from experiments.run.store import RunFolderError
 
 CONDITION = ["noise", "engine", "variant", "protocol"]
 TOP_K = (1, 5, 10)
+# How many of the most surprising trials the report lists.
+SURPRISING = 12
 
 
 @dataclass(frozen=True)
@@ -470,6 +472,6 @@ def analyse(t: RunTables, reps: int = 1000) -> Analysis:
         decomposition=decomposition(per_grasp, predictors, reps), summary=condition_summary(per_grasp, reps),
         agreement=engine_agreement(t.trials), spread=variant_spread(per_grasp), objects=per_object(per_grasp),
         mains=mains, main_grasps=main_grasps, calibration=calibration_table(main_grasps, reps=reps),
-        bins=outcome_bins(main_trials), surprising=surprising_draws(t.trials, 12),
+        bins=outcome_bins(main_trials), surprising=surprising_draws(t.trials, SURPRISING),
         budgets=budget_table(t, per_grasp, reps), effects=element_effects(per_grasp, predictors, reps),
         condition_deltas=condition_effects(per_grasp, reps))

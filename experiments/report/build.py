@@ -7,7 +7,7 @@ from pathlib import Path
 from experiments.pipeline.pinned import RUN_KIND, simulation_of_run
 from experiments.pipeline.simulate import SimulationConfig
 from experiments.report.page import build_report
-from experiments.report.videos import DEMO_OBJECTS, object_replays, surprising_videos
+from experiments.report.videos import DEMO_OBJECTS, filmed_object_replays, object_replays, surprising_videos
 from experiments.run import schema
 from experiments.run.store import RunStore
 
@@ -21,7 +21,7 @@ def report_run(folder: str | Path, bootstrap: int = 1000, videos: int = 0, best_
     cache = Path(cache_dir or (simulation.cache_dir if simulation else SimulationConfig().cache_dir)).resolve()
     timing = simulation.settings.timing if simulation else None
     with RunStore(folder, RUN_KIND, {}) as store:
-        replays = []
+        replays = filmed_object_replays(store.folder)
         if simulation and (best_and_worst or object_videos):
             simulated = sorted(set(schema.read(store.folder, schema.TRIALS).object))
             names = simulated if object_videos else ([n for n in DEMO_OBJECTS if n in simulated] or simulated[:2])

@@ -11,6 +11,7 @@ import numpy as np
 
 from experiments.pipeline.label import grasps_from_table, labelled_objects
 from experiments.run import schema
+from experiments.run.errors import UsageError
 from experiments.run.store import RunFolderError
 from planning.grasp_io import FORMATS, export_grasps
 from planning.mesh import load_prepared
@@ -46,6 +47,11 @@ def export_run(run: str | Path, out: str | Path, format: str | None = None, fram
     if not names:
         raise RunFolderError(f"{run}: no labelled objects to export")
     single = out.suffix.lower() in FORMATS
+    if not single and out.suffix and not out.is_dir():
+        raise UsageError(f"{out}: not a grasps file ({', '.join(sorted(FORMATS))}) nor a folder; give a file with "
+                         "one of those suffixes (one object) or a folder name without a suffix")
+    if not single and out.exists() and not out.is_dir():
+        raise UsageError(f"{out}: exists and is not a folder; give a folder (one file per object) or a grasps file")
     if single and len(names) > 1:
         raise RunFolderError(f"{out}: {len(names)} objects to export; give a folder, or one object with --objects")
     fmt = format or (FORMATS[out.suffix.lower()] if single else "hdf5")

@@ -25,7 +25,7 @@ import pandas as pd
 from experiments.pipeline.label import LabelConfig, grasps_from_table, labelled_objects
 from experiments.pipeline.pinned import label_of_run, simulation_of_run
 from experiments.pipeline.simulate import DEFAULT_CACHE_DIR, DEFAULT_VARIANT, variant_configs
-from experiments.report.analysis import surprising_draws
+from experiments.report.analysis import SURPRISING, surprising_draws
 from experiments.run import schema
 from experiments.run.store import RunFolderError
 from planning.mesh import load_prepared
@@ -193,15 +193,26 @@ def render_trials(run: str | Path, picks: pd.DataFrame, out: str | Path, cache_d
 
 
 def surprising_videos(run: str | Path, count: int, cache_dir: str | Path = DEFAULT_CACHE_DIR) -> list[tuple[str, Path]]:
-    """Render the report's most surprising trials (high P_F dropped, low P_F held); (caption, path) pairs."""
+    """Render the report's ``count`` most surprising trials (high P_F dropped, low P_F held), and find the
+    videos of the others it lists that an earlier command filmed (``dexsim simulate --videos``); (caption,
+    path) pairs."""
     run = Path(run)
-    if count <= 0 or not (run / "trials.parquet").exists():
+    if not (run / "trials.parquet").exists():
         return []
-    picks = surprising_draws(schema.read(run, schema.TRIALS), count)
-    rendered = render_trials(run, picks, run / "report" / "videos", cache_dir)
+    out = run / "report" / "videos"
+    picks = surprising_draws(schema.read(run, schema.TRIALS), max(count, SURPRISING))
+    picks = picks[[i < count or (out / video_name(r)).exists() for i, r in enumerate(picks.itertuples(index=False))]]
+    rendered = render_trials(run, picks, out, cache_dir)
     return [(f"{r.object} grasp {r.grasp_id} draw {r.draw}, {r.engine}/{r.variant}/{r.protocol}: "
-             f"P_F {r.pf:.2f}, {r.outcome} in the run, {v.outcome} on camera", v.path)
+             f"P_F {r.pf:.2f}, {r.outcome} in the run" + (f", {v.outcome} on camera" if v.frames >= 0 else ""), v.path)
             for r, v in zip(picks.itertuples(index=False), rendered)]
+
+
+def filmed_object_replays(run: str | Path) -> list[tuple[str, Path]]:
+    """The per-object replays an earlier command made (:func:`object_replays`), as (caption, path) pairs."""
+    out = Path(run) / "report" / "videos"
+    return [(json.loads(meta.read_text())["caption"], meta.with_suffix(".mp4"))
+            for meta in sorted(out.glob("*_best_worst.json")) if meta.with_suffix(".mp4").exists()]
 
 
 # -- per-object replays: best and worst grasp by P_F, both engines side by side -------------------------

@@ -127,7 +127,9 @@ OBJECTS = TableSpec("objects", "one per input object, unusable ones included", (
     Column("category", "string", doc="from the manifest, or empty"),
     Column("status", "string", doc='"ok" or "error"'),
     Column("reason", "string", doc="one line, why the object could not be used (empty when ok)"),
-    Column("source_sha256", "string", doc="sha256 of the input file (for a robot file: of it and its meshes)"),
+    Column("source_sha256", "string", doc="sha256 of the input file (for a robot file: of it and every mesh it "
+                                          "names; empty: no such file), compared with the file on every rerun"),
+    Column("grasps_sha256", "string", doc="sha256 of the grasps file whose grasps were labelled (empty: sampled)"),
     Column("units", "string", doc='the unit the file was read in: "m", "cm", "mm" or "inch" (see below)'),
     Column("units_how", "string", doc='how: "declared" (by the format), "given" (--units, a manifest) or "detected"'),
     Column("scale", "float64", doc="factor from file units to metres, including any requested rescale"),
@@ -135,7 +137,12 @@ OBJECTS = TableSpec("objects", "one per input object, unusable ones included", (
     Column("watertight", "bool", doc="the cleaned mesh is closed"),
     Column("mass_method", "string", doc='"mesh" (closed mesh, exact) or "sdf-grid" (integrated over the SDF grid)'),
     Column("volume", "float64", "m^3"),
-    Column("mass", "float64", "kg", doc="uniform density (prepare.density)"),
+    Column("mass", "float64", "kg", doc="a uniform solid of the object's shape (density x volume)"),
+    Column("density", "float64", "kg/m^3", doc="the density the mass assumes"),
+    Column("mass_from", "string", doc='where mass and density come from: "default" (prepare.density, 1000 kg/m^3: '
+                                      'a solid of about water\'s density), "file" (an MJCF geom density or mass, a '
+                                      'URDF or MJCF <inertial> mass) or "given" (a manifest\'s density or mass, '
+                                      '--density, --mass)'),
     *_xyz("extent", "float64", "m", "principal", "bounding-box side"),
     *_xyz("com", "float64", "m", "principal", "centre of mass"),
     Column("n_grasps", "int64", doc="candidate grasps"),
@@ -343,7 +350,9 @@ RUN_TABLES = (OBJECTS, GRASPS, DRAWS, PREDICTIONS, SELECTION, PLAN, NEIGHBOURS, 
 
 RUN_FOLDER = (
     ("manifest.json", "kind, layout version, the pinned config of every stage that ran (label, selection, "
-                      "simulation), seed, package versions, git revision, and which command extended it"),
+                      "simulation), seed, package versions, git revision, and which command extended it; "
+                      "`sources`: every object any command put in the folder, with its settings; `inputs`: the "
+                      "gripper profile's digest (experiments.pipeline.inputs checks both on every rerun)"),
     ("objects/<name>/prepared/", "the prepared object: vertices.npy, faces.npy (principal-frame mesh, m), sdf.npy "
                                  "(float32 grid, m, negative inside), object.json (transform, mass properties, SDF "
                                  "origin and spacing, notes); read it with planning.mesh.load_prepared"),
@@ -353,6 +362,8 @@ RUN_FOLDER = (
     ("timing.json", "per command: each stage's tasks, wall time and summed task time (varies; not a result)"),
     ("report/", "dexsim report: index.html, PNG plots, the numbers as CSV, videos/"),
     (".lock", "held while a command writes the folder; a second writer refuses"),
+    (".status/<stage>/<task>.json", "while a task runs: what it is doing, for the progress line "
+                                    "(experiments.run.progress; removed when it ends)"),
 )
 
 
@@ -376,7 +387,15 @@ the smallest side shrunk to `fit_fraction` of the opening) happens only with
 `prepare.rescale = true`, which the database build sets, and is noted.
 Robot files: `prepare.geometry` chooses visual (default) or collision
 geometry; a URDF's links are placed by their joints at zero in the root
-link's frame, an MJCF model's geoms in their body's frame.
+link's frame, an MJCF model's geoms in their body's frame; an MJCF's
+textures are not read (only its geometry is needed).
+
+Mass (`mass`, `density`, `mass_from`). Every object is a uniform solid of its
+shape (centre of mass and inertia from the mesh). Its mass is, first, the one
+the user gave (a manifest entry's `mass` or `density`, `--mass`, `--density`),
+else the file's (a URDF's or MJCF's `<inertial>` mass, an MJCF geom's `mass`
+or `density`), else `prepare.density` x volume: 1000 kg/m^3 unless set, about
+a solid plastic part, which the terminal says after every label.
 
 ### grasps.parquet
 
@@ -423,9 +442,13 @@ the Franka hand's base, 0.1034 m behind the centre along z.
 Importing refuses, in one line naming the file and rows: malformed poses
 (shape, NaN, rotations that are not orthonormal right-handed), quaternions
 not of unit length, an `object_scale` other than the prepared object's,
-widths other than the gripper's opening (unless evaluated from the full
-opening, as dexsim's jaws always start), and files whose grasp centres are
-mostly more than one opening from the object (a frame or unit mistake)."""
+widths other than the gripper's opening by more than 1 mm (unless evaluated
+from the full opening, as dexsim's jaws always start; `dexsim simulate --grasps`
+names the bundled gripper profiles whose opening fits), files whose grasp
+centres are mostly more than one opening from the object, and grasps whose
+jaws mostly close on nothing or start inside the object at their nominal pose
+(a frame or unit mistake: the message says how far the grasps' mean centre
+lies from the object's, and which `--grasp-frame` would make them touch)."""
 
 NOTES = {"objects": UNITS_AND_SIZE}
 
