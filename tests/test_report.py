@@ -109,6 +109,35 @@ def test_the_conclusion_is_computed_from_the_numbers(tmp_path):
     assert any("agree on" in p and "started clear" in p for p in texts["clear"])
 
 
+def test_the_first_screen_is_one_headline_sentence_then_one_figure(tmp_path):
+    run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
+    page = build_report(run, reps=100)
+    body = page.read_text().split("<body>", 1)[1]
+    order = [body.index(s) for s in ('class="headline"', "headline.png", "What the numbers say", "<table")]
+    assert order == sorted(order)                     # the headline, its figure, then the details and tables
+    first = (page.parent / "conclusion.txt").read_text().split("\n\n")[0]
+    auc = _decomp(run, 100).set_index(["engine", "predictor"]).auc
+    assert first.startswith("P_F ranks simulated holds ")
+    for engine in ("mujoco", "pybullet"):             # each engine's number is the table's
+        assert f"ROC-AUC {auc[(engine, 'fc_paper')]:.2f} [" in first or f"and {auc[(engine, 'fc_paper')]:.2f} [" in first
+    assert (page.parent / "headline.png").stat().st_size > 10_000
+
+
+def test_too_few_holds_give_their_counts_and_no_headline(tmp_path):
+    run = _write_run(tmp_path / "one", informative=True, identical_engines=False, objects=("a",))
+    trials = pd.read_parquet(run / "trials.parquet")
+    held = np.zeros(len(trials), dtype=bool)
+    held[trials.groupby("engine").head(1).index] = True           # one held trial per engine
+    trials = trials.assign(held=held, outcome=np.where(held, "held", "dropped"))
+    trials.to_parquet(run / "trials.parquet")
+    page = build_report(run, reps=50)
+    text = (page.parent / "conclusion.txt").read_text()
+    assert text.startswith("Too few outcomes to say how well P_F predicts a hold: mujoco 1 held of 96 trials on 1 "
+                           "object; pybullet 1 held of 96 trials on 1 object.")
+    assert "best predictor" not in text and "In mujoco, 1 of 96 trials held: too few" in text
+    assert "1 held / 96" in page.read_text()                       # the table says what its numbers come from
+
+
 def test_element_effects_are_the_paired_differences_of_the_tables_aucs(tmp_path):
     run = _write_run(tmp_path / "c", informative=True, identical_engines=False, clearance_matters=True)
     t = load_tables(run)
@@ -172,10 +201,11 @@ def test_report_writes_page_plots_and_csvs(tmp_path):
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="needs Debian's chromium (make report-screenshot)")
 def test_the_page_fits_a_1280_px_window_in_chromium(tmp_path):
-    from experiments.report.browser import layout_width, screenshot
+    from experiments.report.browser import layout_width, measure, screenshot
     run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
     page = build_report(run, reps=50)
-    assert layout_width(page, 1280) <= 1280
+    width, bottom = measure(page, 1280)
+    assert width <= 1280 and 0 < bottom <= 800             # the headline and its figure fill the first screen
     png = screenshot(page, tmp_path / "shot.png", 1280, 3000)
     assert png.stat().st_size > 50_000
     # The measurement can fail: a page with a table wider than the window is caught.

@@ -16,8 +16,12 @@ from pathlib import Path
 # The flags a sandboxed, offline machine needs (no GPU, no network, no first-run dialogs).
 _FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
           "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars")
-_MEASURE = ("<script>window.addEventListener('load', () => document.body.setAttribute('data-layout-width', "
-            "String(document.documentElement.scrollWidth)));</script>")
+_MEASURE = ("<script>window.addEventListener('load', () => {{ document.body.setAttribute('data-layout-width', "
+            "String(document.documentElement.scrollWidth)); const e = document.querySelector({selector!r}); "
+            "document.body.setAttribute('data-bottom', e ? String(Math.round(e.getBoundingClientRect().bottom)) : "
+            "'-1'); }});</script>")
+# The report's one figure, which its first screen must show whole.
+HEADLINE_FIGURE = "img[alt=headline]"
 
 
 class BrowserError(RuntimeError):
@@ -41,20 +45,26 @@ def _run(args: list[str], timeout: float) -> str:
     return res.stdout
 
 
-def layout_width(page: Path, width: int = 1280, timeout: float = 120) -> int:
-    """The width (CSS px) the page lays out to in a window ``width`` px wide: more than ``width``
-    means the page scrolls sideways."""
+def measure(page: Path, width: int = 1280, selector: str = HEADLINE_FIGURE, timeout: float = 120) -> tuple[int, int]:
+    """In a window ``width`` px wide: the width (CSS px) the page lays out to (more than ``width`` means
+    it scrolls sideways) and how far down the element ``selector`` ends (-1: none)."""
     page = Path(page).resolve()
     probe = page.with_name(f".{page.stem}.measure.html")
-    probe.write_text(page.read_text().replace("</body>", _MEASURE + "</body>"))
+    probe.write_text(page.read_text().replace("</body>", _MEASURE.format(selector=selector) + "</body>"))
     try:
         dom = _run([f"--window-size={width},900", "--virtual-time-budget=5000", "--dump-dom", probe.as_uri()], timeout)
     finally:
         probe.unlink(missing_ok=True)
     found = re.search(r'data-layout-width="(\d+)"', dom)
-    if not found:
+    bottom = re.search(r'data-bottom="(-?\d+)"', dom)
+    if not found or not bottom:
         raise BrowserError(f"{page}: the page did not finish loading in Chromium")
-    return int(found.group(1))
+    return int(found.group(1)), int(bottom.group(1))
+
+
+def layout_width(page: Path, width: int = 1280, timeout: float = 120) -> int:
+    """The width (CSS px) the page lays out to in a window ``width`` px wide (see :func:`measure`)."""
+    return measure(page, width, timeout=timeout)[0]
 
 
 def screenshot(page: Path, png: Path, width: int = 1280, height: int = 6000, timeout: float = 120) -> Path:
@@ -73,7 +83,10 @@ def main(argv: list[str]) -> int:
         print(f"dexsim: error: {page}: no report (run `dexsim report {argv[0]}` first)", file=sys.stderr)
         return 2
     png = screenshot(page, page.with_name("screenshot.png"))
-    print(f"{png}: the page lays out {layout_width(page)} px wide in a 1280 px window")
+    first = screenshot(page, page.with_name("first_screen.png"), height=800)
+    width, bottom = measure(page)
+    print(f"{png}: the page lays out {width} px wide in a 1280 px window; its headline figure ends {bottom} px "
+          f"down (the first screen, {first}, is 800 px)")
     return 0
 
 

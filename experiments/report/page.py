@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 
 from experiments.report import plots
-from experiments.report.analysis import CONDITION, Analysis, analyse, condition_label, load_tables
-from experiments.report.prose import budget_conclusion, conclusion
+from experiments.report.analysis import BASELINE, CONDITION, Analysis, analyse, condition_label, load_tables
+from experiments.report.prose import budget_conclusion, conclusion, event_counts, headline
 from experiments.run.store import atomic_write_text
 
 LABELS = {"success_rate": "simulated success", "success_rate_low": "low", "success_rate_high": "high",
@@ -85,7 +85,10 @@ def decomposition_html(decomp: pd.DataFrame, metric: str) -> str:
 
 CSS = """body{font-family:system-ui,sans-serif;max-width:1180px;margin:1.5em auto;padding:0 1em;color:#222;
 line-height:1.45}h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.8em;border-bottom:1px solid #ddd}
-p.lead{font-size:1.05em;background:#f4f7fb;border-left:4px solid #1d3557;padding:.6em 1em}
+h1 small{font-weight:normal;color:#555;font-size:.7em}
+p.headline{font-size:1.25em;line-height:1.4;margin:.4em 0 .3em;color:#1d3557}
+p.context{font-size:.95em;color:#444;margin:0 0 .6em}
+p.lead{font-size:1em;background:#f4f7fb;border-left:4px solid #1d3557;padding:.6em 1em}
 table.t{border-collapse:collapse;font-size:12px;margin:.5em 0 1.2em;max-width:100%}
 table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #e5e5e5;text-align:right;vertical-align:top}
 table.t th{background:#fafafa}table.t th.row{text-align:left;font-weight:normal}
@@ -110,20 +113,25 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
     out = run / "report"
     out.mkdir(exist_ok=True)
     a = analyse(load_tables(run), reps)
-    paragraphs = (conclusion(a.decomposition, a.agreement, a.summary, a.effects, a.condition_deltas)
+    counts = event_counts(a.main_grasps)
+    first = headline(a.decomposition, counts)
+    paragraphs = (conclusion(a.decomposition, a.agreement, a.summary, a.effects, a.condition_deltas, counts)
                   + budget_conclusion(a.budgets))
     for name, df in a.csv_tables().items():
         atomic_write_text(out / f"{name}.csv", df.to_csv(index=False))
-    atomic_write_text(out / "conclusion.txt", "\n\n".join(paragraphs) + "\n")
+    atomic_write_text(out / "conclusion.txt", "\n\n".join([" ".join(first), *paragraphs]) + "\n")
     figures = draw_figures(a, out, slip_bound, rotation_bound)
-    atomic_write_text(out / "index.html", page_html(run.name, a, paragraphs, figures, out, videos or [],
-                                                    object_videos or []))
+    atomic_write_text(out / "index.html", page_html(run.name, a, first, counts, paragraphs, figures, out,
+                                                    videos or [], object_videos or []))
     return out / "index.html"
 
 
 def draw_figures(a: Analysis, out: Path, slip_bound: float | None, rotation_bound: float | None) -> dict[str, Path | None]:
     """Every plot of the page as a PNG in ``out``, by name (None: nothing to draw)."""
+    main = a.in_main_conditions(a.decomposition) if len(a.decomposition) else a.decomposition
+    labels = dict(zip(a.decomposition.predictor, a.decomposition.predictor_label)) if len(a.decomposition) else {}
     figures: dict[str, Path | None] = {
+        "headline": plots.headline_plot(main, out / "headline.png", labels.get(BASELINE, "")) if len(main) else None,
         "predictors": plots.predictor_auc_plot(a.decomposition, out / "predictors.png") if len(a.decomposition) else None,
         "calibration": plots.calibration_plot(a.calibration, out / "calibration.png"),
         "outcomes": plots.outcome_bins_plot(a.bins, out / "outcomes_by_pf.png")}
@@ -140,8 +148,9 @@ def draw_figures(a: Analysis, out: Path, slip_bound: float | None, rotation_boun
     return figures
 
 
-def headline_html(a: Analysis) -> str:
-    """The main conditions' table: a row per predictor, ROC-AUC, Spearman and kappa per engine."""
+def headline_html(a: Analysis, counts: pd.DataFrame) -> str:
+    """The main conditions' table: a row per predictor, ROC-AUC, Spearman and kappa per engine, under the
+    counts they come from."""
     headline = a.in_main_conditions(a.decomposition) if len(a.decomposition) else a.decomposition
     engines = [k[1] for k in a.mains]
     rows = "".join(
@@ -149,9 +158,13 @@ def headline_html(a: Analysis) -> str:
         + "".join(f"<td>{_cell(h.iloc[0], m) if len(h) else ''}</td>" for m in ("auc", "spearman", "kappa")
                   for h in [headline[(headline.predictor == r.predictor) & (headline.engine == e)] for e in engines])
         + "</tr>" for r in headline.drop_duplicates("predictor").itertuples())
+    held = counts.set_index("engine")
+    count_cells = "".join(f"<td><small>{int(held.held.get(e, 0))} held / {int(held.trials.get(e, 0))}</small></td>"
+                          for _ in range(3) for e in engines)
     return ("<table class='t d'><tr><th></th>" + "".join(f"<th colspan='{len(engines)}'>{m}</th>" for m in
             ("ROC-AUC", "Spearman", "kappa")) + "</tr><tr><th></th>"
-            + "".join(f"<th>{e}</th>" for _ in range(3) for e in engines) + f"</tr>{rows}</table>")
+            + "".join(f"<th>{e}</th>" for _ in range(3) for e in engines)
+            + f"</tr><tr><th class='row'><small>from trials</small></th>{count_cells}</tr>{rows}</table>")
 
 
 def _videos_html(videos: list[tuple[str, Path]], out: Path, wide: bool = False) -> str:
@@ -160,9 +173,25 @@ def _videos_html(videos: list[tuple[str, Path]], out: Path, wide: bool = False) 
                    f"<figcaption>{html.escape(caption)}</figcaption></figure>" for caption, p in videos)
 
 
-def page_html(name: str, a: Analysis, paragraphs: list[str], figures: dict[str, Path | None], out: Path,
-              videos: list[tuple[str, Path]], object_videos: list[tuple[str, Path]]) -> str:
-    """The report page of run ``name``: its conclusion first, then every table and figure."""
+def _context(a: Analysis, counts: pd.DataFrame) -> str:
+    """The line under the headline: what was simulated, what counts as held, what the intervals are."""
+    grasps = a.main_grasps.groupby(["object", "grasp_id"]).ngroups
+    per_engine = "; ".join(f"{r.engine}: {int(r.held):,} of {int(r.trials):,} trials held"
+                           for r in counts.itertuples())
+    others = len(a.summary) - len(a.mains)
+    return (f"{a.main_grasps.object.nunique()} objects, {grasps} grasps, each simulated under the same noise draws "
+            f"as its analytic label ({per_engine}"
+            + (f"; {others} more simulated condition{'s' if others > 1 else ''} below" if others > 0 else "")
+            + "). Held: the object stays in the gripper (within the slip and rotation bounds of docs/sim.md) "
+              "through the lift. Intervals: 95 % bootstrap over objects, then grasps.")
+
+
+def page_html(name: str, a: Analysis, first: list[str], counts: pd.DataFrame, paragraphs: list[str],
+              figures: dict[str, Path | None], out: Path, videos: list[tuple[str, Path]],
+              object_videos: list[tuple[str, Path]]) -> str:
+    """The report page of run ``name``: one headline sentence, the one figure that carries it (every
+    predictor's ROC-AUC in both engines), then the details: the conclusion's paragraphs, every table
+    and figure."""
     t = a.tables
     shown_summary = a.summary[["condition", "objects", "grasps", "trials", "success_rate", "success_rate_low",
                                "success_rate_high", "mean_pf", "top1_precision", "top5_precision"]]
@@ -184,13 +213,15 @@ def page_html(name: str, a: Analysis, paragraphs: list[str], figures: dict[str, 
     surprising = a.surprising[["object", "grasp_id", "draw", "engine", "pf", "outcome", "slip", "end_phase"]]
     return f"""<!doctype html><html><head><meta charset="utf-8"><meta name="viewport" content="width=device-width">
 <title>dexsim report: {html.escape(name)}</title><style>{CSS}</style></head><body>
-<h1>Does analytic P_F predict a simulated hold? Run <code>{html.escape(name)}</code></h1>
+<h1>Does analytic P_F predict a simulated hold? <small>run <code>{html.escape(name)}</code></small></h1>
+<p class="headline"><strong>{html.escape(first[0])}</strong> {html.escape(" ".join(first[1:]))}</p>
+<p class="context">{html.escape(_context(a, counts))}</p>
+{img("headline")}
+<h2>What the numbers say</h2>
 {''.join(f'<p class="lead">{html.escape(p)}</p>' for p in paragraphs)}
 <p>{t.trials.object.nunique()} objects, {grasps} grasps, {len(t.trials)} simulated trials in
-{len(a.summary)} conditions. A trial succeeds only when the object is held (docs/sim.md gives the criterion).
-Intervals are 95 % bootstraps over objects (and grasps inside them). Every number is also in the CSV files beside
-this page.</p>
-<h2>Main conditions: every predictor</h2>{headline_html(a)}
+{len(a.summary)} conditions. Every number is also in the CSV files beside this page.</p>
+<h2>Main conditions: every predictor</h2>{headline_html(a, counts)}
 <h2>The gap, decomposed: what each modelling element changes in the ROC-AUC</h2>{effects_html(a.effects, a.mains)}
 <h2>ROC-AUC of each predictor for a per-trial hold, every condition</h2>{decomposition_html(a.decomposition, "auc")}
 {img("predictors")}
@@ -205,7 +236,8 @@ this page.</p>
 <h2>Slip and rotation in the grip</h2>{img("slip")}
 <h2>Contact settings</h2>{img("variants")}{_table_html(a.spread)}
 <h2>Most surprising trials (distinct grasps)</h2>{_table_html(surprising)}
-<div class="videos">{video_items or "<p>no videos rendered</p>"}</div>
+<div class="videos">{video_items or "<p>none filmed (<code>dexsim report RUN --videos N</code> films the N most "
+                                     "surprising)</p>"}</div>
 {per_object}
 <h2>Objects that could not be used</h2>{_table_html(bad_objects)}
 <h2>Objects with preprocessing notes</h2>{_table_html(noted)}

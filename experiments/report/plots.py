@@ -213,3 +213,32 @@ def budget_plot(budgets: pd.DataFrame, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="lower right")
     return _save(fig, path)
+
+
+def headline_plot(main: pd.DataFrame, path: Path, highlight: str = "") -> Path:
+    """The report's one figure: every predictor's ROC-AUC for a simulated hold in the main conditions,
+    with its 95 % interval, one marker per engine on the same row, best predictor at the top;
+    ``highlight`` (a predictor label, P_F) in bold. main: decomposition rows of the main conditions."""
+    order = main.groupby("predictor_label", sort=False).auc.mean().sort_values()
+    engines = sorted(main.engine.unique())
+    fig = Figure(figsize=(11.0, 0.32 * len(order) + 1.1))
+    ax = fig.subplots()
+    y = np.arange(len(order))
+    step = 0.22 if len(engines) > 1 else 0.0
+    for k, engine in enumerate(engines):
+        t = main[main.engine == engine].set_index("predictor_label").reindex(order.index)
+        err = np.vstack([t.auc - t.auc_low, t.auc_high - t.auc])
+        ax.errorbar(t.auc, y + step * (k - (len(engines) - 1) / 2), xerr=np.nan_to_num(np.clip(err, 0, None)),
+                    fmt="o", ms=5, capsize=2, color=_engine_colour(engine, k), label=engine)
+    ax.axvline(0.5, color="0.4", lw=0.9, ls=":", label="chance")
+    ax.set_yticks(y, order.index, fontsize=9)
+    for tick in ax.get_yticklabels():
+        if tick.get_text() == highlight:
+            tick.set_fontweight("bold")
+    ax.set_xlim(min(0.3, float(np.nanmin(main.auc_low.fillna(main.auc))) - 0.02), 1.0)
+    ax.set_ylim(-0.6, len(order) - 0.2)
+    ax.set_xlabel("ROC-AUC for a simulated hold, 95 % interval over objects (1 = a perfect ranking)", fontsize=9)
+    ax.grid(alpha=0.3, axis="x")
+    ax.legend(loc="lower right", fontsize=9, ncols=len(engines) + 1)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -8,6 +8,66 @@ import pandas as pd
 
 from experiments.report.analysis import BASELINE, CONDITION, main_conditions
 
+# A ROC-AUC needs this many held and this many not-held trials in a condition before it is a headline:
+# from one held trial it is a ranking of one grasp.
+MIN_EVENTS = 10
+# An object bootstrap gives intervals from this many objects on (experiments.report.metrics.ObjectBootstrap).
+MIN_OBJECTS = 3
+# How a ROC-AUC reads in words, by its lower edges (0.5: chance, 1: a perfect ranking).
+_STRENGTH = ((0.85, "very well"), (0.75, "well"), (0.65, "moderately"), (0.55, "weakly"), (0.0, "barely better "
+                                                                                                "than chance"))
+
+
+def event_counts(main_grasps: pd.DataFrame) -> pd.DataFrame:
+    """Per engine of the main conditions: objects, trials, held and not-held trials, and whether the
+    counts suffice for a headline (MIN_EVENTS of each)."""
+    g = main_grasps.groupby("engine", sort=True).agg(objects=("object", "nunique"), trials=("trials", "sum"),
+                                                     held=("held", "sum")).reset_index()
+    g["not_held"] = g.trials - g.held
+    g["enough"] = (g.held >= MIN_EVENTS) & (g.not_held >= MIN_EVENTS)
+    return g
+
+
+def _counts_text(c: pd.DataFrame) -> str:
+    return "; ".join(f"{r.engine} {int(r.held)} held of {int(r.trials)} trials on {int(r.objects)} "
+                     f"object{'s' if r.objects != 1 else ''}" for r in c.itertuples())
+
+
+def headline(decomp: pd.DataFrame, counts: pd.DataFrame) -> list[str]:
+    """The page's first sentences, for someone who has not read the rest: how well P_F ranks simulated
+    holds in the main conditions (each engine's ROC-AUC), then the best predictor; or, when the trials
+    are too few to rank anything, that, with the counts."""
+    if decomp.empty or counts.empty:
+        return ["No predictor could be scored: no simulated trial has an analytic label."]
+    if not counts.enough.all():
+        return [f"Too few outcomes to say how well P_F predicts a hold: {_counts_text(counts)}.",
+                f"A ROC-AUC needs at least {MIN_EVENTS} held and {MIN_EVENTS} not held trials; the numbers below "
+                "are shown with their counts and are not a conclusion."]
+    mains = main_conditions(decomp)
+    main = decomp.set_index(CONDITION).loc[[k for k in mains if k in set(decomp.set_index(CONDITION).index)]]
+    main = main.reset_index()
+    main = main[np.isfinite(main.auc)]
+    base = main[main.predictor == BASELINE]
+    if base.empty:
+        return ["P_F could not be scored in the main conditions."]
+    word = next(w for edge, w in _STRENGTH if base.auc.mean() >= edge)
+    per_engine = " and ".join(f"{_fmt(r)} in {r.engine}" for _, r in base.iterrows())
+    out = [f"P_F ranks simulated holds {word} here: ROC-AUC {per_engine} (0.5 is chance, 1 a perfect ranking)."]
+    ranked = main.groupby("predictor").auc.mean()
+    complete = main.groupby("predictor").engine.nunique() == base.engine.nunique()
+    best = ranked[complete].idxmax()
+    if best == BASELINE:
+        out.append(f"No other of the {len(ranked) - 1} predictors does better.")
+    else:
+        rows = main[main.predictor == best]
+        out.append(f"The best predictor is {rows.predictor_label.iloc[0]}: "
+                   + " and ".join(f"{_fmt(r)} in {r.engine}" for _, r in rows.iterrows()) + ".")
+    if (counts.objects < MIN_OBJECTS).any():
+        out.append(f"Only {int(counts.objects.min())} object(s): no interval over objects, and nothing here says "
+                   "how other objects would fare.")
+    return out
+
+
 def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
     v, lo, hi = e_row[metric], e_row[f"{metric}_low"], e_row[f"{metric}_high"]
     if not np.isfinite(v):
@@ -16,21 +76,29 @@ def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
 
 
 def conclusion(decomp: pd.DataFrame, agreement: pd.DataFrame, summary: pd.DataFrame,
-               effects: pd.DataFrame | None = None, condition_deltas: pd.DataFrame | None = None) -> list[str]:
+               effects: pd.DataFrame | None = None, condition_deltas: pd.DataFrame | None = None,
+               counts: pd.DataFrame | None = None) -> list[str]:
     """Paragraphs stating what the numbers say: the best predictor per engine, what each modelling
     element adds over the model it extends (and how much of the gap to a perfect predictor it
     closes), how the noise conditions and variants move the baseline, and engine agreement.
-    Every number comes from the tables; nothing here is written by hand."""
+    Every number comes from the tables; nothing here is written by hand. counts (event_counts):
+    an engine with too few held or not-held trials gets its counts instead of a best predictor."""
     if decomp.empty:
         return ["No predictor could be scored: no simulated trial has an analytic label."]
     labels = dict(zip(decomp.predictor, decomp.predictor_label))
     mains = main_conditions(decomp)
+    few = set() if counts is None else set(counts[~counts.enough].engine)
     paras = []
     first = []
     for key in mains:
         sub = decomp.set_index(CONDITION).loc[[key]].reset_index()
         sub = sub[np.isfinite(sub.auc)]
         if sub.empty:
+            continue
+        if key[1] in few:
+            c = counts.set_index("engine").loc[key[1]]
+            first.append(f"In {key[1]}, {int(c.held)} of {int(c.trials)} trials held: too few held or not held "
+                         f"(at least {MIN_EVENTS} of each) to say which predictor is best.")
             continue
         best = sub.loc[sub.auc.idxmax()]
         base = sub[sub.predictor == BASELINE]
