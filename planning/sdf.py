@@ -49,6 +49,43 @@ class SignedDistanceField:
         self.shape = values.shape
         self._gradient_grids = np.gradient(values, self.spacing)
 
+    def lipschitz(self, above: float = -np.inf) -> float:
+        """How fast the field can change (per m) inside the grid box wherever it is at least ``above``:
+        the largest gradient norm of the trilinear interpolant over the grid cells with a corner value
+        of at least ``above``. In a cell each component of the gradient is bilinear in the other two
+        coordinates and does not depend on its own, so the squared norm is convex along every axis and
+        largest at a corner, where the gradient is the three differences along the cell's edges from
+        that corner (per spacing). The grid's boundary cells always count (the field beyond the grid
+        continues from them). 1.3 to 3 on the bundled objects: the grid's values are not exact distances
+        everywhere (medial ridges inside, signs repaired by flood fill)."""
+        key = float(above)
+        cache = self.__dict__.setdefault("_lipschitz", {})
+        if key not in cache:
+            v = self.values
+            dx, dy, dz = (np.diff(v, axis=a) for a in range(3))
+            reach = np.zeros(tuple(n - 1 for n in v.shape), dtype=bool)
+            norms = np.zeros(reach.shape)
+            for a in (0, 1):
+                for b in (0, 1):
+                    for c in (0, 1):
+                        gx = dx[:, b:dx.shape[1] - 1 + b, c:dx.shape[2] - 1 + c]
+                        gy = dy[a:dy.shape[0] - 1 + a, :, c:dy.shape[2] - 1 + c]
+                        gz = dz[a:dz.shape[0] - 1 + a, b:dz.shape[1] - 1 + b, :]
+                        norms = np.maximum(norms, np.sqrt(gx ** 2 + gy ** 2 + gz ** 2))
+                        reach |= v[a:v.shape[0] - 1 + a, b:v.shape[1] - 1 + b, c:v.shape[2] - 1 + c] >= above
+            # Beyond the grid the field continues from its boundary cells, whatever their values.
+            for axis in range(3):
+                reach[(slice(None),) * axis + (0,)] = True
+                reach[(slice(None),) * axis + (-1,)] = True
+            cache[key] = float(norms[reach].max(initial=0.0)) / self.spacing
+        return cache[key]
+
+    def outside(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) of points (..., 3) to the grid box, shape (...): the part of the field that is not
+        interpolated (0 inside the box)."""
+        p = np.asarray(points, dtype=float)
+        return self._grid_coords(p)[1].reshape(p.shape[:-1])
+
     @property
     def bounds(self) -> np.ndarray:
         """(2, 3) lower and upper corners of the grid box (m)."""

@@ -120,3 +120,74 @@ def test_gripper_body_check_lowers_pf_only_where_the_gripper_collides(box):
     assert est.pf_clear[0] == pytest.approx((out.closure & out.gripper_clear).mean())
     small, _ = estimate_pf(box, grasp, NoiseModel().scaled(0.1), 0, 100, jaws=JAWS)
     assert small.n_collision[0] == 0 and small.pf_clear[0] == small.pf[0]
+
+
+def _clear_of_before(obj, centers, axes, approaches, width, jaws, margin, resolution=0.0005, chunk=2000):
+    """clear_of as it was before it gave up poses early and shared its first cells between margins: the
+    plain branch and bound, every first cell of every pose looked at, one margin at a time."""
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    cells_c, cells_h = [], []
+    for bc, bh in zip(*gripper_boxes(width, jaws)):          # the boxes cut into cells of at most 16 mm
+        k = np.maximum(1, np.ceil(2 * bh / 0.016)).astype(int)
+        step = 2 * bh / k
+        grid = np.stack(np.meshgrid(*[(np.arange(m) + 0.5) * s - hh for m, s, hh in zip(k, step, bh)],
+                                    indexing="ij"), axis=-1).reshape(-1, 3)
+        cells_c.append(bc + grid)
+        cells_h.append(np.broadcast_to(step / 2, grid.shape))
+    cell_c, cell_h = np.concatenate(cells_c), np.concatenate(cells_h)
+    shape = np.broadcast_shapes(centers.shape, axes.shape, approaches.shape)[:-1]
+    c = np.broadcast_to(centers, (*shape, 3)).reshape(-1, 3)
+    x = np.broadcast_to(axes, (*shape, 3)).reshape(-1, 3)
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    z = np.broadcast_to(approaches, (*shape, 3)).reshape(-1, 3)
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    frames = np.stack([x, np.cross(z, x), z], axis=1)
+    ok = np.ones(len(c), dtype=bool)
+    for start in range(0, len(c), chunk):
+        ids = np.arange(start, min(start + chunk, len(c)))
+        inst = np.repeat(ids, len(cell_c))
+        loc = np.tile(cell_c, (len(ids), 1))
+        half = np.tile(cell_h, (len(ids), 1))
+        while len(inst):
+            f = obj.sdf(c[inst] + np.einsum("ni,nij->nj", loc, frames[inst]))
+            ok[inst[f < margin]] = False
+            r = np.linalg.norm(half, axis=1)
+            split = ok[inst] & (f - r < margin) & (r > resolution)
+            half = half[split] / 2
+            inst = np.repeat(inst[split], 8)
+            loc = (loc[split][:, None, :] + signs[None] * half[:, None, :]).reshape(-1, 3)
+            half = np.repeat(half, 8, axis=0)
+    return ok.reshape(shape)
+
+
+@pytest.mark.parametrize("gripper", ["pr2", "franka_panda_urdf"])
+def test_the_fast_search_answers_exactly_as_the_plain_one(bunny, gripper):
+    """Giving up a pose at its first colliding cell, passing over blocks of cells clear as a whole, leaving
+    overlapping boxes' shared cells to one of them and sharing the first cells between margins changes
+    no answer here: the same verdicts as the plain branch and bound, pose by pose, at every margin, for a
+    box gripper and for the Franka hand's 22 boxes."""
+    from sim.gripper_profiles import load_gripper
+    spec = load_gripper(gripper)
+    jaws = spec.jaw_geometry(0.06)
+    rng = np.random.default_rng(11)
+    n = 400
+    centers = rng.uniform(-0.04, 0.04, (n, 3))
+    axes = rng.normal(size=(n, 3))
+    approaches = rng.normal(size=(n, 3))
+    approaches -= np.einsum("ij,ij->i", approaches, axes)[:, None] * axes / np.einsum("ij,ij->i", axes, axes)[:, None]
+    for margin in (0.01, 0.002, 0.0, -0.001):
+        fast = clear_of(bunny, centers, axes, approaches, spec.max_opening, jaws, margin)
+        plain = _clear_of_before(bunny, centers, axes, approaches, spec.max_opening, jaws, margin)
+        assert np.array_equal(fast, plain), margin
+        assert 0 < plain.sum() < n or margin > 0                  # both verdicts occur
+    # choose_approaches shares one search between its levels: the same as a search per level.
+    a, level = choose_approaches(bunny, centers[:60], axes[:60], approaches[:60], spec.max_opening, jaws)
+    for k in range(60):
+        if np.isfinite(level[k]):
+            assert _clear_of_before(bunny, centers[k], axes[k], a[k], spec.max_opening, jaws, level[k])
+
+
+def test_no_poses_no_answers(bunny):
+    assert clear_of(bunny, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), 0.1, JAWS, 0.0).shape == (0,)
+    a, level = choose_approaches(bunny, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), 0.1, JAWS)
+    assert a.shape == (0, 3) and level.shape == (0,)

@@ -111,3 +111,18 @@ def test_grid_mass_properties_match_the_exact_ones_for_a_closed_mesh():
 def test_rejects_a_grid_that_is_not_3d():
     with pytest.raises(ValueError):
         SignedDistanceField(np.zeros((4, 4)), np.zeros(3), 0.01)
+
+
+def test_lipschitz_is_the_interpolants_largest_gradient():
+    """A linear field's gradient everywhere; a sphere's distance field near 1 outside, whatever is inside;
+    a spike raises it only where its cells are counted."""
+    from planning.sdf import SignedDistanceField
+    g = np.stack(np.meshgrid(*[np.arange(12) * 0.01] * 3, indexing="ij"), axis=-1)
+    linear = SignedDistanceField(2 * g[..., 0] + g[..., 1] - 2 * g[..., 2], np.zeros(3), 0.01)
+    assert linear.lipschitz() == pytest.approx(3.0)
+    sphere = SignedDistanceField(np.linalg.norm(g - 0.055, axis=-1) - 0.03, np.zeros(3), 0.01)
+    assert 1.0 <= sphere.lipschitz(0.0) <= np.sqrt(3)
+    spiked = sphere.values.copy()
+    spiked[5, 5, 5] = -0.5                        # deep inside: counted only when the field there is
+    inside = SignedDistanceField(spiked, np.zeros(3), 0.01)
+    assert inside.lipschitz(0.0) == pytest.approx(sphere.lipschitz(0.0)) and inside.lipschitz() > 40
