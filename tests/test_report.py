@@ -232,3 +232,19 @@ def test_per_object_replays_have_their_own_full_width_section(tmp_path):
     assert section.count('<figure class="wide">') == 2 and 'src="videos/b_best_worst.mp4"' in section
     assert "a: best grasp 11 held" in section
     assert "Per object: the best and the worst" not in build_report(run, reps=50).read_text()
+
+
+def test_videos_filmed_before_are_shown_and_none_is_not_called_rendered(tmp_path):
+    from experiments.report.analysis import surprising_draws
+    from experiments.report.videos import surprising_videos, video_name
+    run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
+    assert "none filmed" in build_report(run, reps=50).read_text()
+    picks = surprising_draws(pd.read_parquet(run / "trials.parquet"), 12)
+    folder = run / "report" / "videos"
+    folder.mkdir(parents=True)
+    for row in list(picks.itertuples(index=False))[:2]:           # as `dexsim simulate --videos 2` left them
+        (folder / video_name(row)).write_bytes(b"mp4")
+    films = surprising_videos(run, 0)                               # nothing filmed now, the two found
+    assert [p.name for _, p in films] == [video_name(r) for r in list(picks.itertuples(index=False))[:2]]
+    text = build_report(run, reps=50, videos=films).read_text()
+    assert text.count("<video") == 2 and "none filmed" not in text
