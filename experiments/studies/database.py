@@ -157,11 +157,12 @@ def _train_shape(parts: list[PartSummary], config: BuildConfig, folder: Path, pr
                 report = ShapeReport(**{k: (tuple(v) if k == "losses" else v)
                                         for k, v in json.loads(f.attrs["report"]).items()})
                 return ShapeModel.load(f["model"]), report, views, d2, train
-    bar = tqdm(total=config.database.train.epochs, desc="train MV-CNN", unit="epoch", disable=not progress)
-    model, report = fit_shape_model(views, labels, classes, config.database.views, train, d2,
-                                    config.database.train, config.database.net,
-                                    progress=lambda epoch, loss: (bar.update(1), bar.set_postfix(loss=f"{loss:.3f}")))
-    bar.close()
+    # A context: an interrupted training closes its bar before the command's one line.
+    with tqdm(total=config.database.train.epochs, desc="train MV-CNN", unit="epoch", disable=not progress) as bar:
+        model, report = fit_shape_model(views, labels, classes, config.database.views, train, d2,
+                                        config.database.train, config.database.net,
+                                        progress=lambda epoch, loss: (bar.update(1),
+                                                                      bar.set_postfix(loss=f"{loss:.3f}")))
     atomic_h5(cache, lambda f: (f.attrs.update({"key": key, "report": json.dumps(dataclasses.asdict(report))}),
                                  model.save(f.create_group("model"))))
     return model, report, views, d2, train
