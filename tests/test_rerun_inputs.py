@@ -112,6 +112,11 @@ def test_a_changed_manifest_entry_or_gripper_profile_is_refused_naming_its_file(
     assert _label(*args) == 2
     errors = _errors(capsys)
     assert len(errors) == 1 and f"{profile}: the gripper profile (or a file it names) changed since" in errors[0]
+    # One that changes the labels' config too (the opening) is named as well, not as a config key.
+    profile.write_text(text.replace("max_opening = 0.10", "max_opening = 0.09"))
+    assert _label(*args) == 2
+    errors = _errors(capsys)
+    assert len(errors) == 1 and f"{profile}: the gripper profile" in errors[0] and "gripper_width" not in errors[0]
 
 
 def test_grasps_in_another_frame_are_refused_naming_the_offset_and_the_frame(tmp_path, capsys):

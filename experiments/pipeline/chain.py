@@ -22,7 +22,8 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-from experiments.pipeline.inputs import check_files, check_gripper, merge_sources, migrate_run_manifest
+from experiments.pipeline.inputs import (check_files, check_gripper, merge_sources, migrate_run_manifest,
+                                         record_gripper)
 from experiments.pipeline.label import LABEL_STAGES, LabelConfig, label_stage, labelled_objects, write_label_tables
 from experiments.pipeline.pinned import RUN_KIND, label_of_run, label_section, planner_of_run
 from experiments.pipeline.plan import PLAN_STAGES, PlannerConfig, plan_stage, write_plan_tables
@@ -102,9 +103,16 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
     stages: dict[str, StageResult] = {}
     defaults = {"label": {"config": to_dict(LabelConfig())}, "selection": to_dict(SelectionConfig()),
                 "simulation": SimulationConfig().pinned()}
+    # A changed gripper profile also changes the pinned config (its opening, its boxes): say which file
+    # changed before the store names the first key that differs.
+    if (Path(out) / "manifest.json").is_file():
+        try:
+            check_gripper(Path(out), read_manifest(out, RUN_KIND), label)
+        except RunFolderError:
+            pass              # not a run folder: the store says so
     with RunStore(out, RUN_KIND, pinned, defaults, migrate=migrate_run_manifest) as store, \
             Executor(executor, ray_temp_dir=store.folder / "ray") as ex:
-        check_gripper(store, label)
+        record_gripper(store, label)
         if copy_from is not None and Path(copy_from).resolve() != store.folder.resolve():
             store.copy_stages_from(copy_from, LABEL_STAGES + PLAN_STAGES)
         sources = merge_sources(store, sources, redo_changed, reporter)

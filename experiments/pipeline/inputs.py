@@ -217,18 +217,25 @@ def gripper_digest(gripper: str) -> str:
     return files_sha256(files) if files else ""
 
 
-def check_gripper(store: RunStore, label: LabelConfig) -> None:
-    """Record the digest of the gripper profile the run was labelled for, or refuse a changed one."""
-    inputs = dict(store.manifest.get("inputs", {}))
+def check_gripper(folder: Path, manifest: dict, label: LabelConfig) -> None:
+    """Refuse (InputChangedError naming the profile's file) a gripper profile that changed since the run
+    whose ``manifest`` is given was labelled for it."""
+    then = manifest.get("inputs", {}).get("gripper")
+    if then is None or then.get("profile") != label.gripper:
+        return
     digest = gripper_digest(label.gripper)
-    then = inputs.get("gripper")
-    if then is not None and then.get("profile") == label.gripper and then.get("sha256") != digest:
+    if then.get("sha256") != digest:
         files = gripper_files(label.gripper)
         raise InputChangedError(f"{files[0] if files else label.gripper}: the gripper profile (or a file it names) "
-                                f"changed since {store.folder} was labelled for it (sha256 {then['sha256'][:12]} -> "
+                                f"changed since {folder} was labelled for it (sha256 {then['sha256'][:12]} -> "
                                 f"{digest[:12]}); its labels and trials are of the old one: choose another --out")
-    inputs["gripper"] = {"profile": label.gripper, "sha256": digest}
-    store.record("inputs", inputs)
+
+
+def record_gripper(store: RunStore, label: LabelConfig) -> None:
+    """Check the gripper profile against the run's record (check_gripper), then record its digest."""
+    check_gripper(store.folder, store.manifest, label)
+    store.record("inputs", dict(store.manifest.get("inputs", {})) | {
+        "gripper": {"profile": label.gripper, "sha256": gripper_digest(label.gripper)}})
 
 
 def check_grasp_widths(path: str | Path, label: LabelConfig) -> str:
