@@ -30,17 +30,24 @@ option: flat pads (the profile's) or small rigid spheres on the jaw line.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, get_args
 
 import numpy as np
+import trimesh
 
 from planning.approach import DEFAULT_APPROACH_STANDOFF, Box, JawGeometry
 from sim.config import Fingertips, PadSettings
 
 # Openings that differ by less than this (m) are the same gripper.
 WIDTH_TOLERANCE = 1e-6
+# Where the OBJ files of mesh parts (robot hands' pieces) are written, by content.
+GRIPPER_CACHE = Path(tempfile.gettempdir()) / "dexsim-grippers"
 
 
 FINGERTIPS: tuple[str, ...] = get_args(Fingertips)
@@ -97,6 +104,33 @@ class RobotHand:
     source: str
     links: tuple[str, str, str]
     notes: tuple[str, ...] = ()
+
+
+def write_pieces(name: str, groups: dict[str, list[np.ndarray]]) -> dict[str, list[Path]]:
+    """OBJ files of every piece (for engines that load shapes from files), in a content-addressed folder."""
+    h = hashlib.sha256()
+    for key in sorted(groups):
+        for v in groups[key]:
+            h.update(key.encode())
+            h.update(np.ascontiguousarray(v, dtype=np.float64).tobytes())
+    folder = GRIPPER_CACHE / f"{name}-{h.hexdigest()[:16]}"
+    files = {key: [folder / f"{key}_{i:03d}.obj" for i in range(len(vs))] for key, vs in groups.items()}
+    if not folder.is_dir():
+        GRIPPER_CACHE.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=GRIPPER_CACHE, prefix=f".{folder.name}."))
+        try:
+            for key, vs in groups.items():
+                for v, f in zip(vs, files[key]):
+                    trimesh.convex.convex_hull(v).export(tmp / f.name)
+            try:
+                os.rename(tmp, folder)
+            except OSError:
+                if not folder.is_dir():        # another process wrote the same folder first: theirs is identical
+                    raise
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp)
+    return files
 
 
 def box_inertia(mass: float, half: np.ndarray) -> np.ndarray:

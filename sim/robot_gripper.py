@@ -47,11 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import logging
-import os
-import shutil
-import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,7 +59,7 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from planning.errors import MeshError
 from planning.files.robots import urdf_origin, urdf_piece
-from sim.gripper import GripperError, GripperSpec, Inertial, RobotHand
+from sim.gripper import GripperError, GripperSpec, Inertial, RobotHand, write_pieces
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +70,6 @@ CLOSED_GAP_TOLERANCE = 1e-3
 MIN_SLAB = 1e-3
 # An estimated approach axis this close (degrees) to an axis of the hand link's frame is taken to be it.
 SNAP_DEGREES = 5.0
-GRIPPER_CACHE = Path(tempfile.gettempdir()) / "dexsim-grippers"
 
 
 @dataclass(frozen=True)
@@ -358,33 +353,6 @@ def _box(points: np.ndarray) -> tuple[float, ...]:
     return (*map(float, 0.5 * (lo + hi)), *map(float, 0.5 * (hi - lo)))
 
 
-def _write_pieces(name: str, groups: dict[str, list[np.ndarray]]) -> dict[str, list[Path]]:
-    """OBJ files of every piece (for engines that load shapes from files), in a content-addressed folder."""
-    h = hashlib.sha256()
-    for key in sorted(groups):
-        for v in groups[key]:
-            h.update(key.encode())
-            h.update(np.ascontiguousarray(v, dtype=np.float64).tobytes())
-    folder = GRIPPER_CACHE / f"{name}-{h.hexdigest()[:16]}"
-    files = {key: [folder / f"{key}_{i:03d}.obj" for i in range(len(vs))] for key, vs in groups.items()}
-    if not folder.is_dir():
-        GRIPPER_CACHE.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=GRIPPER_CACHE, prefix=f".{folder.name}."))
-        try:
-            for key, vs in groups.items():
-                for v, f in zip(vs, files[key]):
-                    trimesh.convex.convex_hull(v).export(tmp / f.name)
-            try:
-                os.rename(tmp, folder)
-            except OSError:
-                if not folder.is_dir():        # another process wrote the same folder first: theirs is identical
-                    raise
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp)
-    return files
-
-
 def _finger_joints(path: Path, joints: list[_Joint], profile: RobotProfile) -> list[_Joint]:
     """The -x and the +x finger's prismatic joints, both children of one hand link, with opposite axes."""
     prismatic = [j for j in joints if j.kind == "prismatic"]
@@ -563,7 +531,7 @@ def _build(path: Path, profile: RobotProfile) -> GripperSpec:
     body = [spec0.pad_center(k) for k in (0, 1)]
     local = [[p.vertices - body[k] for p in finger_pieces[k]] for k in (0, 1)]
     palm_vertices = [np.asarray(p.vertices) for p in palm_pieces]
-    files = _write_pieces(profile_name, {"palm": palm_vertices, "finger0": local[0], "finger1": local[1]})
+    files = write_pieces(profile_name, {"palm": palm_vertices, "finger0": local[0], "finger1": local[1]})
     # The planner's finger boxes: finger 0's, x from its face; finger 1's mirrored; both kept (conservative).
     w2 = 0.5 * opening
     finger_boxes = [_box(p.vertices + np.array([w2, 0.0, 0.0])) for p in finger_pieces[0]]
