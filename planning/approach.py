@@ -12,13 +12,16 @@ Gripper frame (as in planning.grasp and sim.gripper): x = closing axis,
 z = approach (fingers point along +z), origin = grasp centre; the open pads'
 inner faces at x = -/+ width / 2, the pads running along z from the palm's
 face at z = -palm_clearance to their tips at pad_length - palm_clearance; the
-palm spans both pads behind that face, palm_thickness deep.
+palm spans both pads behind that face, palm_thickness deep. A pad may start
+pad_offset in front of the palm's face, a stem box joining it to the palm
+(JawGeometry).
 
 The simulators start the open gripper ``approach_standoff`` behind the grasp
 pose and move it in along the approach axis (z). The boxes checked here are
 the volume the open gripper sweeps on the way in: the pads at the grasp pose
-and the palm stretched back by the standoff (behind the palm's face the pads'
-sweep lies inside the palm's). So a grasp clear here can be approached
+(stretched back to the palm's face when they start in front of it) and the
+palm stretched back by the standoff (behind the palm's face the pads' sweep
+lies inside the palm's). So a grasp clear here can be approached
 without touching the object, and its pregrasp pose is clear too.
 """
 
@@ -55,7 +58,13 @@ class JawGeometry:
     its mirror image) then replace the pad and palm boxes of the clearance check, each
     swept back over the standoff. The pad fields still describe the pad's contact face:
     its width, its length, and palm_clearance, from the grasp centre back to the face's
-    near end."""
+    near end.
+
+    ``pad_offset`` (sim.gripper.GripperSpec's): the pads' near ends lie that far in front
+    of the palm's face (0: at it), and a stem box joins each pad to the palm: the pad's
+    width, its back flush with the pad's, its inner face ``stem_recess`` behind the pad
+    face. The grasp centre lies on the pads: pad_offset < palm_clearance < pad_offset +
+    pad_length."""
 
     pad_thickness: float = 0.008
     pad_width: float = 0.022
@@ -65,12 +74,17 @@ class JawGeometry:
     approach_standoff: float = DEFAULT_APPROACH_STANDOFF
     palm_boxes: tuple[Box, ...] = ()
     finger_boxes: tuple[Box, ...] = ()
+    pad_offset: float = 0.0
+    stem_recess: float = 0.0
 
     def __post_init__(self) -> None:
         if min(self.pad_thickness, self.pad_width, self.pad_length, self.palm_clearance, self.palm_thickness) <= 0:
             raise ValueError("jaw geometry sizes must be positive")
-        if self.palm_clearance >= self.pad_length:
-            raise ValueError("palm_clearance must be shorter than the pads")
+        if not self.pad_offset < self.palm_clearance < self.pad_offset + self.pad_length:
+            raise ValueError("palm_clearance must lie between pad_offset and pad_offset + pad_length (the grasp "
+                             "centre on the pads)")
+        if self.pad_offset > 0 and not 0 < self.stem_recess < self.pad_thickness:
+            raise ValueError(f"stem_recess must be positive and less than the pad's thickness, got {self.stem_recess}")
         if self.approach_standoff < 0:
             raise ValueError(f"approach_standoff must be non-negative, got {self.approach_standoff}")
         if bool(self.palm_boxes) != bool(self.finger_boxes):
@@ -87,8 +101,9 @@ class JawGeometry:
 def gripper_boxes(width: float, jaws: JawGeometry) -> tuple[np.ndarray, np.ndarray]:
     """Centres (B, 3) and half sizes (B, 3) of the open gripper's boxes in the gripper frame (m):
     the -x pad, the +x pad and the palm (B = 3), the palm stretched back by the approach standoff
-    (the volume swept on the way in); or, for explicit boxes, the -x finger's, the +x finger's
-    and the palm's, each stretched back by the standoff."""
+    (the volume swept on the way in); with a pad_offset also the -x and the +x stem (B = 5), the
+    pads stretched back by the standoff up to the palm's face; or, for explicit boxes, the -x
+    finger's, the +x finger's and the palm's, each stretched back by the standoff."""
     if jaws.finger_boxes:
         finger = np.asarray(jaws.finger_boxes, dtype=float)
         near = finger.copy()
@@ -99,13 +114,21 @@ def gripper_boxes(width: float, jaws: JawGeometry) -> tuple[np.ndarray, np.ndarr
         boxes[:, 5] += 0.5 * jaws.approach_standoff
         return boxes[:, :3], boxes[:, 3:]
     offset = 0.5 * width + 0.5 * jaws.pad_thickness
-    pad_z = 0.5 * jaws.pad_length - jaws.palm_clearance
-    pad_half = 0.5 * np.array([jaws.pad_thickness, jaws.pad_width, jaws.pad_length])
+    # A pad in front of the palm sweeps the space in front of its stem on the way in.
+    back = min(jaws.approach_standoff, jaws.pad_offset)
+    pad_z = 0.5 * (jaws.pad_length - back) - jaws.palm_clearance + jaws.pad_offset
+    pad_half = 0.5 * np.array([jaws.pad_thickness, jaws.pad_width, jaws.pad_length + back])
     palm_half = 0.5 * np.array([width + 2 * jaws.pad_thickness, jaws.pad_width,
                                 jaws.palm_thickness + jaws.approach_standoff])
     centres = np.array([[-offset, 0.0, pad_z], [offset, 0.0, pad_z],
                         [0.0, 0.0, -jaws.palm_clearance - palm_half[2]]])
-    return centres, np.stack([pad_half, pad_half, palm_half])
+    if jaws.pad_offset <= 0:
+        return centres, np.stack([pad_half, pad_half, palm_half])
+    stem_x = offset + 0.5 * jaws.stem_recess
+    stem_z = 0.5 * jaws.pad_offset - jaws.palm_clearance
+    stem_half = 0.5 * np.array([jaws.pad_thickness - jaws.stem_recess, jaws.pad_width, jaws.pad_offset])
+    centres = np.concatenate([centres, [[-stem_x, 0.0, stem_z], [stem_x, 0.0, stem_z]]])
+    return centres, np.stack([pad_half, pad_half, palm_half, stem_half, stem_half])
 
 
 @functools.lru_cache(maxsize=16)

@@ -69,8 +69,8 @@ _SEATING_STEPS = 40
 @dataclass(frozen=True)
 class PadGrid:
     """The ray grid over each pad's inner face, in the gripper frame: y (G,) and z (G,) m
-    (pad width along y, length along z from the palm face to the tip), n_y x n_z points
-    including the pad's edges."""
+    (pad width along y, length along z from the pad's near end, pad_offset in front of the palm's
+    face, to its tip; never the stem), n_y x n_z points including the pad's edges."""
 
     y: np.ndarray
     z: np.ndarray
@@ -86,7 +86,8 @@ def pad_grid(jaws: JawGeometry, shape: tuple[int, int]) -> PadGrid:
     """The grid of ``shape`` = (n_y, n_z) points over a pad of ``jaws``."""
     ny, nz = shape
     ys = np.linspace(-0.5 * jaws.pad_width, 0.5 * jaws.pad_width, ny)
-    zs = np.linspace(-jaws.palm_clearance, jaws.pad_length - jaws.palm_clearance, nz)
+    near = jaws.pad_offset - jaws.palm_clearance
+    zs = np.linspace(near, jaws.pad_offset + jaws.pad_length - jaws.palm_clearance, nz)
     yy, zz = np.meshgrid(ys, zs, indexing="ij")
     return PadGrid(yy.reshape(-1), zz.reshape(-1), (ny, nz))
 

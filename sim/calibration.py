@@ -71,7 +71,7 @@ def tilted_pad_poses(spec: GripperSpec, side: float, tilt: float) -> tuple[np.nd
     gripper[:3, 3] = [0.0, 0.0, 0.5]
     face = -0.5 * spec.max_opening
     local = np.eye(4)
-    tip = spec.pad_size[2] - spec.palm_clearance
+    tip = spec.pad_span[1]
     local[:3, 3] = [face + 0.5 * side - _PRESS, 0.0, tip - 0.5 * side]
     return gripper, gripper @ local
 
@@ -396,9 +396,10 @@ def box_patch(spec: GripperSpec, direction: str, size: tuple[float, float, float
     """The seated patch (s_y, s_z) m of the torque test's box on a pad of ``spec``, centred on the jaw line: the
     pad's width (the box is wider) by the overlap of the pad's length with the box's height ("top") or with the
     span either side of the jaw line the pad reaches on both sides, at most half the height ("side"), 5 mm
-    clear of the palm."""
-    _, width, length = spec.pad_size
-    front, back = length - spec.palm_clearance, spec.palm_clearance - 0.005
+    clear of the palm (or the pad's near end, if that is nearer the jaw line)."""
+    width = spec.pad_size[1]
+    near, front = spec.pad_span
+    back = min(-near, spec.palm_clearance - 0.005)
     if direction == "top":
         return min(width, size[1]), min(front, 0.5 * size[2]) + min(back, 0.5 * size[2])
     half = min(front, back, 0.5 * size[2])

@@ -9,6 +9,12 @@ run from there to their tips at z = pad_length - palm_clearance, so a
 grasp's contacts fall on the pads, ``pad_length - palm_clearance`` short of
 the tips. The palm is a box behind the fingers, spanning both of them.
 
+A profile may set the pad ``pad_offset`` in front of the palm's face (a pad
+at the tip of a longer finger): the pad then runs from z = pad_offset -
+palm_clearance to its tip, and a stem box joins it to the palm, the pad's
+width, its back flush with the pad's and its inner face ``stem_recess``
+behind the pad face, so that an object held on the pad touches the pad only.
+
 The fingers are coupled (as on the PR2, the Franka hand and the Robotiq 2F-85
 in parallel mode): both move by the same amount. Each is driven by a
 velocity servo at ``closing_speed`` whose force saturates at ``grip_force``,
@@ -146,12 +152,19 @@ class GripperSpec:
     max_opening: gap between the pad faces when fully open (m).
     pad_size: (thickness along x, width along y, length along z) of each pad box (m).
     finger_mass, palm_mass: kg. palm_thickness: depth of the palm box along z (m).
-    palm_clearance: from the grasp centre back to the palm's face (m), less than the pad length.
+    palm_clearance: from the grasp centre back to the palm's face (m); the grasp centre lies on the pad:
+        pad_offset < palm_clearance < pad_offset + pad length.
     closing_speed: speed of each finger while closing (m/s).
     grip_force: the most each finger presses with (N).
     robot: the hand's pieces when the profile comes from a robot file (None: the boxes above). The pad
         fields then describe the pad's contact face (thickness of the finger behind it, its width and
         length) and palm_clearance the distance from the grasp centre back to the face's near end.
+    pad_offset: from the palm's face to the pad's near end (m; 0: the pad starts at the palm, as it
+        always did). The finger between them is a stem box (see stem_recess); the finger is pad_offset
+        + pad length long.
+    stem_recess: how far (m) the stem's inner face lies behind the pad face (outwards, away from the
+        object), less than the pad's thickness; the stem's back is flush with the pad's. Only used with
+        a pad_offset.
     """
 
     name: str
@@ -165,6 +178,8 @@ class GripperSpec:
     palm_clearance: float
     description: str = ""
     robot: RobotHand | None = field(default=None, compare=False)
+    pad_offset: float = 0.0
+    stem_recess: float = 0.002
 
     def __post_init__(self) -> None:
         if len(self.pad_size) != 3 or min(self.pad_size) <= 0:
@@ -174,9 +189,16 @@ class GripperSpec:
             value = getattr(self, key)
             if not (np.isfinite(value) and value > 0):
                 raise GripperError(f"gripper {self.name!r}: {key} must be positive, got {value}")
-        if self.palm_clearance >= self.pad_size[2]:
-            raise GripperError(f"gripper {self.name!r}: palm_clearance {self.palm_clearance} must be shorter "
-                               f"than the pads ({self.pad_size[2]})")
+        thickness, _, length = self.pad_size
+        if not (np.isfinite(self.pad_offset) and self.pad_offset >= 0):
+            raise GripperError(f"gripper {self.name!r}: pad_offset must be zero or positive, got {self.pad_offset}")
+        if not self.pad_offset < self.palm_clearance < self.pad_offset + length:
+            raise GripperError(f"gripper {self.name!r}: palm_clearance {self.palm_clearance} must put the grasp "
+                               f"centre on the pad: between pad_offset {self.pad_offset} and pad_offset + pad "
+                               f"length {self.pad_offset + length:.6g}")
+        if self.pad_offset > 0 and not 0 < self.stem_recess < thickness:
+            raise GripperError(f"gripper {self.name!r}: stem_recess must be positive and less than the pad's "
+                               f"thickness {thickness}, got {self.stem_recess}")
 
     def jaw_geometry(self, approach_standoff: float = DEFAULT_APPROACH_STANDOFF) -> JawGeometry:
         """The boxes as the planner sees them (collision-free approaches, gripper-body checks), swept
@@ -184,6 +206,8 @@ class GripperSpec:
         hand's boxes bound its pieces, so a pose the planner calls clear is clear in both engines."""
         boxes = {} if self.robot is None else dict(palm_boxes=self.robot.palm_boxes,
                                                    finger_boxes=self.robot.finger_boxes)
+        if self.pad_offset > 0:
+            boxes.update(pad_offset=self.pad_offset, stem_recess=self.stem_recess)
         return JawGeometry(pad_thickness=self.pad_size[0], pad_width=self.pad_size[1],
                            pad_length=self.pad_size[2], palm_clearance=self.palm_clearance,
                            palm_thickness=self.palm_thickness, approach_standoff=approach_standoff, **boxes)
@@ -205,22 +229,24 @@ class GripperSpec:
     def grid_points(self, pads: PadSettings) -> np.ndarray:
         """The grid pad's sphere centres (P, 2) as (y, z) in the gripper frame (m): pads.columns across the
         width at the centres of equal strips, rows every pads.pitch along the length anchored on the jaw line
-        (z = 0), every row whose spheres lie inside the pad face."""
+        (z = 0), every row whose spheres lie inside the pad face (never on the stem)."""
         _, width, length = self.pad_size
+        near, tip = self.pad_span
         r = self.grid_radius(pads)
         n = int(pads.columns)
         ys = (np.arange(n) - 0.5 * (n - 1)) * width / n
         ys = ys[np.abs(ys) <= 0.5 * width - r + 1e-12]
         zs = pads.pitch * np.arange(-int(length / pads.pitch) - 1, int(length / pads.pitch) + 2)
-        zs = zs[(zs >= -self.palm_clearance + r - 1e-12) & (zs <= length - self.palm_clearance - r + 1e-12)]
+        zs = zs[(zs >= near + r - 1e-12) & (zs <= tip - r + 1e-12)]
         yy, zz = np.meshgrid(ys, zs, indexing="ij")
         return np.stack([yy.ravel(), zz.ravel()], axis=1)
 
     def grid_parts(self, finger: int, pads: PadSettings) -> list[Part]:
         """Finger ``finger``'s shapes with a grid pad (sim.config.PadSettings, model "grid"), in its body frame:
         a sphere at each of grid_points, its innermost point on the pad face (x = -/+ max_opening / 2 when
-        open), and the pad box drawn only. Raises GripperError for spheres that would stick out of the pad
-        box (the planner's), none that fit, or a robot hand (its fingers are its own pieces)."""
+        open), the pad box drawn only, and the stem (with a pad_offset), which collides. Raises GripperError
+        for spheres that would stick out of the pad box (the planner's), none that fit, or a robot hand (its
+        fingers are its own pieces)."""
         if self.robot is not None:
             raise GripperError(f"gripper {self.name!r}: a grid pad replaces a box pad; a robot hand's fingers are "
                                "its own pieces (use pads.model = 'box')")
@@ -239,7 +265,7 @@ class GripperSpec:
                  for i, (y, z) in enumerate(points)]
         parts.append(Part(f"pad{finger}", "box", np.zeros(3), 0.5 * np.asarray(self.pad_size, dtype=float),
                           collides=False))
-        return parts
+        return parts + self._stem(finger)
 
     def grid_cell_arm(self, pads: PadSettings) -> float:
         """The torsion arm (m per unit mu) of one grid cell (a strip's width by the pitch) under uniform
@@ -250,22 +276,26 @@ class GripperSpec:
 
     def finger_parts(self, finger: int, fingertips: str = "pads", radius: float = 0.004) -> list[Part]:
         """Finger ``finger``'s shapes (0: the -x jaw, 1: the +x jaw) in its body frame (the body sits at
-        pad_center(finger) when open). fingertips "pads": the pad box (or the robot finger's pieces);
-        "spheres": a rigid sphere of ``radius`` (m) on the jaw line (y = 0, z = 0 of the gripper frame)
-        whose innermost point is the pad face's, so the opening is unchanged, and the pad drawn but never
-        touched: one point contact per finger, as the analytic model's. Raises GripperError for a sphere
-        that would stick out of the pad's box the planner checks."""
+        pad_center(finger) when open). fingertips "pads": the pad box
+        and its stem (with a pad_offset), or the robot finger's pieces; "spheres": a rigid sphere of
+        ``radius`` (m) on the jaw line (y = 0, z = 0 of the gripper frame) whose innermost point is the pad
+        face's, so the opening is unchanged, and the pad drawn but never touched (the stem still collides):
+        one point contact per finger, as the analytic model's. Raises GripperError for a sphere that would
+        stick out of the pad's box the planner checks."""
         if fingertips not in FINGERTIPS:
             raise GripperError(f"fingertips must be one of {', '.join(FINGERTIPS)}, got {fingertips!r}")
         if self.robot is None:
-            parts = [Part(f"pad{finger}", "box", np.zeros(3), 0.5 * np.asarray(self.pad_size))]
+            parts = [self._pad(finger)]
+            stem = self._stem(finger)
         else:
             parts = [Part(f"pad{finger}" if i == 0 else f"pad{finger}_{i}", "mesh", np.zeros(3), np.zeros(3), v, f)
                      for i, (v, f) in enumerate(zip(self.robot.finger_pieces[finger], self.robot.finger_files[finger]))]
+            stem = []
         if fingertips == "pads":
-            return parts
-        t, width, length = self.pad_size
-        room = min(0.5 * t, 0.5 * width, self.palm_clearance, length - self.palm_clearance)
+            return parts + stem
+        t, width, _ = self.pad_size
+        near, tip = self.pad_span
+        room = min(0.5 * t, 0.5 * width, -near, tip)
         if not 0 < radius <= room + 1e-12:
             raise GripperError(f"gripper {self.name!r}: a fingertip sphere of radius {radius * 1e3:.3g} mm does not fit "
                                f"in its pad's box (at most {room * 1e3:.3g} mm: half the pad's thickness and width, "
@@ -273,7 +303,22 @@ class GripperSpec:
         sign = -1.0 if finger == 0 else 1.0
         centre = np.array([sign * (0.5 * self.max_opening + radius), 0.0, 0.0]) - self.pad_center(finger)
         drawn = [Part(p.name + "_drawn", p.kind, p.pos, p.size, p.vertices, p.file, collides=False) for p in parts]
-        return [Part(f"tip{finger}", "sphere", centre, np.array([radius])), *drawn]
+        return [Part(f"tip{finger}", "sphere", centre, np.array([radius])), *drawn, *stem]
+
+    def _pad(self, finger: int) -> Part:
+        """Finger ``finger``'s pad box in its body frame."""
+        return Part(f"pad{finger}", "box", np.zeros(3), 0.5 * np.asarray(self.pad_size, dtype=float))
+
+    def _stem(self, finger: int) -> list[Part]:
+        """Finger ``finger``'s stem in its body frame ([] without a pad_offset): a box from the palm's face
+        to the pad's near end, the pad's width, its back flush with the pad's, its inner face stem_recess
+        behind the pad face."""
+        if self.pad_offset <= 0:
+            return []
+        t, w, length = self.pad_size
+        outward = -1.0 if finger == 0 else 1.0
+        pos = np.array([0.5 * outward * self.stem_recess, 0.0, -0.5 * (self.pad_offset + length)])
+        return [Part(f"stem{finger}", "box", pos, 0.5 * np.array([t - self.stem_recess, w, self.pad_offset]))]
 
     def palm_inertial(self) -> Inertial:
         """The palm body's mass, centre of mass and inertia in the gripper frame."""
@@ -283,12 +328,32 @@ class GripperSpec:
                         tuple(map(tuple, box_inertia(self.palm_mass, 0.5 * np.asarray(self.palm_size)))))
 
     def finger_inertial(self, finger: int) -> Inertial:
-        """Finger ``finger``'s mass, centre of mass and inertia in its body frame (the pad box's, or the robot
-        finger's pieces'), whatever its fingertips."""
+        """Finger ``finger``'s mass, centre of mass and inertia in its body frame (its pad and stem at one
+        uniform density, or the robot finger's pieces'), whatever its fingertips."""
         if self.robot is not None:
             return self.robot.finger_inertial[finger]
-        return Inertial(self.finger_mass, (0.0, 0.0, 0.0),
-                        tuple(map(tuple, box_inertia(self.finger_mass, 0.5 * np.asarray(self.pad_size)))))
+        boxes = [self._pad(finger), *self._stem(finger)]
+        volumes = [float(np.prod(2.0 * box.size)) for box in boxes]
+        masses = [self.finger_mass * (v / sum(volumes)) for v in volumes]
+        com = sum(m * box.pos for m, box in zip(masses, boxes)) / self.finger_mass
+        inertia = np.zeros((3, 3))
+        for m, box in zip(masses, boxes):
+            d = box.pos - com
+            inertia += box_inertia(m, box.size) + m * (d @ d * np.eye(3) - np.outer(d, d))
+        return Inertial(self.finger_mass, tuple(map(float, com)), tuple(map(tuple, inertia)))
+
+    @property
+    def box_fingers(self) -> bool:
+        """Whether each finger is its pad box alone (a box profile with no pad_offset): the engines' plain
+        build."""
+        return self.robot is None and self.pad_offset == 0
+
+    @property
+    def pad_span(self) -> tuple[float, float]:
+        """The pad's near end and its tip along z in the gripper frame (m): pad_offset - palm_clearance and
+        that plus the pad's length."""
+        near = self.pad_offset - self.palm_clearance
+        return near, near + self.pad_size[2]
 
     @property
     def half_travel(self) -> float:
@@ -310,7 +375,11 @@ class GripperSpec:
         gap = self.max_opening if opening is None else opening
         sign = -1.0 if finger == 0 else 1.0
         return np.array([sign * (0.5 * gap + 0.5 * self.pad_size[0]), 0.0,
-                         0.5 * self.pad_size[2] - self.palm_clearance])
+                         0.5 * self.pad_size[2] - self.palm_clearance + self.pad_offset])
+
+
+# The keys a box profile may leave out (GripperSpec's defaults).
+OPTIONAL_KEYS = frozenset({"description", "pad_offset", "stem_recess"})
 
 
 def box_gripper(path: Path, data: dict) -> GripperSpec:
@@ -320,14 +389,15 @@ def box_gripper(path: Path, data: dict) -> GripperSpec:
     unknown = sorted(set(data) - known)
     if unknown:
         raise GripperError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
-    missing = sorted(k for k in known - {"description"} - set(data))
+    missing = sorted(k for k in known - OPTIONAL_KEYS - set(data))
     if missing:
         raise GripperError(f"{path}: missing key {missing[0]!r}")
     try:
         data["pad_size"] = tuple(float(v) for v in data["pad_size"])
         for key in ("max_opening", "finger_mass", "palm_thickness", "palm_mass", "closing_speed", "grip_force",
-                    "palm_clearance"):
-            data[key] = float(data[key])
+                    "palm_clearance", "pad_offset", "stem_recess"):
+            if key in data:
+                data[key] = float(data[key])
     except (TypeError, ValueError) as exc:
         raise GripperError(f"{path}: {exc}") from None
     try:

@@ -168,7 +168,7 @@ def scene_spec(obj: PreparedObject, assets: CollisionAssets, spec: GripperSpec, 
     box = mujoco.mjtGeom.mjGEOM_BOX
     # The profile's boxes with flat pads keep their geoms' own masses (the model as it always was); robot
     # hands and fingertip spheres give the bodies explicit inertials, so a drawn-only part weighs nothing.
-    plain = spec.robot is None and fingertips == "pads" and not grid
+    plain = spec.box_fingers and fingertips == "pads" and not grid
     if plain:
         palm.add_geom(gripper_class, name="palm", type=box, pos=spec.palm_center,
                       size=np.asarray(spec.palm_size) / 2.0, mass=spec.palm_mass, rgba=_PALM_RGBA)

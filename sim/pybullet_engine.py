@@ -230,7 +230,7 @@ class PybulletEngine(Engine):
         self._finger_of_link = {-1: -1, 0: 0, 1: 1}
         # The fingers' prismatic joints (link indices).
         self._joints = (0, 1)
-        if spec.robot is not None or config.fingertips != "pads" or uses_grid(spec, config.fingertips, config.pads):
+        if not spec.box_fingers or config.fingertips != "pads" or uses_grid(spec, config.fingertips, config.pads):
             return self._build_parts(visual)
         pad_half = (np.asarray(spec.pad_size) / 2.0).tolist()
         palm_half = (np.asarray(spec.palm_size) / 2.0).tolist()
