@@ -14,6 +14,8 @@ at the tip of a longer finger): the pad then runs from z = pad_offset -
 palm_clearance to its tip, and a stem box joins it to the palm, the pad's
 width, its back flush with the pad's and its inner face ``stem_recess``
 behind the pad face, so that an object held on the pad touches the pad only.
+``pad_radius`` rounds the pad face across its width (a convex mesh part:
+the crown line y = 0 on the flat face's plane, the edges set back).
 
 The fingers are coupled (as on the PR2, the Franka hand and the Robotiq 2F-85
 in parallel mode): both move by the same amount. Each is driven by a
@@ -52,8 +54,11 @@ from sim.config import Fingertips, PadSettings
 
 # Openings that differ by less than this (m) are the same gripper.
 WIDTH_TOLERANCE = 1e-6
-# Where the OBJ files of mesh parts (robot hands' pieces) are written, by content.
+# Where the OBJ files of mesh parts (robot hands' pieces, rounded pads) are written, by content.
 GRIPPER_CACHE = Path(tempfile.gettempdir()) / "dexsim-grippers"
+# Points on a rounded pad's arc (odd, so that one lies on the crown, y = 0): on a half circle the
+# chords then stay within 0.5 % of the radius of the arc (0.04 mm on a 9 mm radius).
+ROUNDED_PAD_POINTS = 17
 
 
 FINGERTIPS: tuple[str, ...] = get_args(Fingertips)
@@ -165,6 +170,13 @@ class GripperSpec:
     stem_recess: how far (m) the stem's inner face lies behind the pad face (outwards, away from the
         object), less than the pad's thickness; the stem's back is flush with the pad's. Only used with
         a pad_offset.
+    pad_radius: the pad face's radius of curvature across its width (m; None: flat). The face is a
+        circular arc about an axis along z: its crown line (y = 0) lies on the flat face's plane (the
+        opening is unchanged), its edges (y = -/+ width / 2) are set back by the sagitta r - sqrt(r^2 -
+        width^2 / 4), which must be less than the pad's thickness. Built as a convex mesh; the planner's
+        pad box bounds it exactly. The analytic predictors do not model the curvature: the jaw line
+        (planning.grasp) meets the crown, and the seated-pad predictor (planning.pads) samples the flat
+        face's patch, as for a flat pad.
     """
 
     name: str
@@ -180,6 +192,7 @@ class GripperSpec:
     robot: RobotHand | None = field(default=None, compare=False)
     pad_offset: float = 0.0
     stem_recess: float = 0.002
+    pad_radius: float | None = None
 
     def __post_init__(self) -> None:
         if len(self.pad_size) != 3 or min(self.pad_size) <= 0:
@@ -189,7 +202,7 @@ class GripperSpec:
             value = getattr(self, key)
             if not (np.isfinite(value) and value > 0):
                 raise GripperError(f"gripper {self.name!r}: {key} must be positive, got {value}")
-        thickness, _, length = self.pad_size
+        thickness, width, length = self.pad_size
         if not (np.isfinite(self.pad_offset) and self.pad_offset >= 0):
             raise GripperError(f"gripper {self.name!r}: pad_offset must be zero or positive, got {self.pad_offset}")
         if not self.pad_offset < self.palm_clearance < self.pad_offset + length:
@@ -199,6 +212,13 @@ class GripperSpec:
         if self.pad_offset > 0 and not 0 < self.stem_recess < thickness:
             raise GripperError(f"gripper {self.name!r}: stem_recess must be positive and less than the pad's "
                                f"thickness {thickness}, got {self.stem_recess}")
+        if self.pad_radius is not None:
+            if not (np.isfinite(self.pad_radius) and self.pad_radius >= 0.5 * width):
+                raise GripperError(f"gripper {self.name!r}: pad_radius must be at least half the pad's width "
+                                   f"({0.5 * width:.6g}), got {self.pad_radius}")
+            if self.pad_sagitta >= thickness:
+                raise GripperError(f"gripper {self.name!r}: pad_radius {self.pad_radius} sets the pad's edges "
+                                   f"back by {self.pad_sagitta:.6g}, not less than its thickness {thickness}")
 
     def jaw_geometry(self, approach_standoff: float = DEFAULT_APPROACH_STANDOFF) -> JawGeometry:
         """The boxes as the planner sees them (collision-free approaches, gripper-body checks), swept
@@ -276,7 +296,7 @@ class GripperSpec:
 
     def finger_parts(self, finger: int, fingertips: str = "pads", radius: float = 0.004) -> list[Part]:
         """Finger ``finger``'s shapes (0: the -x jaw, 1: the +x jaw) in its body frame (the body sits at
-        pad_center(finger) when open). fingertips "pads": the pad box
+        pad_center(finger) when open). fingertips "pads": the pad (a box, or a convex mesh with a pad_radius)
         and its stem (with a pad_offset), or the robot finger's pieces; "spheres": a rigid sphere of
         ``radius`` (m) on the jaw line (y = 0, z = 0 of the gripper frame) whose innermost point is the pad
         face's, so the opening is unchanged, and the pad drawn but never touched (the stem still collides):
@@ -306,8 +326,22 @@ class GripperSpec:
         return [Part(f"tip{finger}", "sphere", centre, np.array([radius])), *drawn, *stem]
 
     def _pad(self, finger: int) -> Part:
-        """Finger ``finger``'s pad box in its body frame."""
-        return Part(f"pad{finger}", "box", np.zeros(3), 0.5 * np.asarray(self.pad_size, dtype=float))
+        """Finger ``finger``'s pad in its body frame: the box, or with a pad_radius the convex mesh of its
+        rounded face (an arc of ROUNDED_PAD_POINTS points, the crown on the box's inner face) and its back
+        face, along the pad's length."""
+        half = 0.5 * np.asarray(self.pad_size, dtype=float)
+        if self.pad_radius is None:
+            return Part(f"pad{finger}", "box", np.zeros(3), half)
+        r, (t, w, length) = self.pad_radius, half
+        reach = np.arcsin(min(1.0, w / r))
+        theta = np.linspace(-reach, reach, ROUNDED_PAD_POINTS)
+        # Finger 0's inner face is its +x side (it faces the object, at +x of it); finger 1 is its mirror.
+        inward = 1.0 if finger == 0 else -1.0
+        section = np.concatenate([np.stack([inward * (t - r * (1.0 - np.cos(theta))), r * np.sin(theta)], axis=1),
+                                  [[-inward * t, w], [-inward * t, -w]]])
+        vertices = np.concatenate([np.column_stack([section, np.full(len(section), z)]) for z in (-length, length)])
+        file = write_pieces(f"{self.name}-pad", {f"pad{finger}": [vertices]})[f"pad{finger}"][0]
+        return Part(f"pad{finger}", "mesh", np.zeros(3), np.zeros(3), vertices, file)
 
     def _stem(self, finger: int) -> list[Part]:
         """Finger ``finger``'s stem in its body frame ([] without a pad_offset): a box from the palm's face
@@ -332,21 +366,24 @@ class GripperSpec:
         uniform density, or the robot finger's pieces'), whatever its fingertips."""
         if self.robot is not None:
             return self.robot.finger_inertial[finger]
-        boxes = [self._pad(finger), *self._stem(finger)]
-        volumes = [float(np.prod(2.0 * box.size)) for box in boxes]
+        parts = [self._pad(finger), *self._stem(finger)]
+        hulls = [None if p.kind == "box" else trimesh.convex.convex_hull(p.vertices) for p in parts]
+        volumes = [float(np.prod(2.0 * p.size)) if h is None else float(h.volume) for p, h in zip(parts, hulls)]
+        centres = [p.pos if h is None else p.pos + h.center_mass for p, h in zip(parts, hulls)]
         masses = [self.finger_mass * (v / sum(volumes)) for v in volumes]
-        com = sum(m * box.pos for m, box in zip(masses, boxes)) / self.finger_mass
+        com = sum(m * c for m, c in zip(masses, centres)) / self.finger_mass
         inertia = np.zeros((3, 3))
-        for m, box in zip(masses, boxes):
-            d = box.pos - com
-            inertia += box_inertia(m, box.size) + m * (d @ d * np.eye(3) - np.outer(d, d))
+        for p, h, m, c in zip(parts, hulls, masses, centres):
+            d = c - com
+            own = box_inertia(m, p.size) if h is None else m * h.moment_inertia / h.volume
+            inertia += own + m * (d @ d * np.eye(3) - np.outer(d, d))
         return Inertial(self.finger_mass, tuple(map(float, com)), tuple(map(tuple, inertia)))
 
     @property
     def box_fingers(self) -> bool:
-        """Whether each finger is its pad box alone (a box profile with no pad_offset): the engines' plain
-        build."""
-        return self.robot is None and self.pad_offset == 0
+        """Whether each finger is its pad box alone (a box profile with no pad_offset and a flat pad): the
+        engines' plain build."""
+        return self.robot is None and self.pad_offset == 0 and self.pad_radius is None
 
     @property
     def pad_span(self) -> tuple[float, float]:
@@ -354,6 +391,13 @@ class GripperSpec:
         that plus the pad's length."""
         near = self.pad_offset - self.palm_clearance
         return near, near + self.pad_size[2]
+
+    @property
+    def pad_sagitta(self) -> float:
+        """How far (m) a rounded pad's edges lie behind its crown (0 for a flat pad)."""
+        if self.pad_radius is None:
+            return 0.0
+        return self.pad_radius - float(np.sqrt(max(self.pad_radius ** 2 - 0.25 * self.pad_size[1] ** 2, 0.0)))
 
     @property
     def half_travel(self) -> float:
@@ -379,7 +423,7 @@ class GripperSpec:
 
 
 # The keys a box profile may leave out (GripperSpec's defaults).
-OPTIONAL_KEYS = frozenset({"description", "pad_offset", "stem_recess"})
+OPTIONAL_KEYS = frozenset({"description", "pad_offset", "stem_recess", "pad_radius"})
 
 
 def box_gripper(path: Path, data: dict) -> GripperSpec:
@@ -395,7 +439,7 @@ def box_gripper(path: Path, data: dict) -> GripperSpec:
     try:
         data["pad_size"] = tuple(float(v) for v in data["pad_size"])
         for key in ("max_opening", "finger_mass", "palm_thickness", "palm_mass", "closing_speed", "grip_force",
-                    "palm_clearance", "pad_offset", "stem_recess"):
+                    "palm_clearance", "pad_offset", "stem_recess", "pad_radius"):
             if key in data:
                 data[key] = float(data[key])
     except (TypeError, ValueError) as exc:

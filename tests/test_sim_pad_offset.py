@@ -1,6 +1,6 @@
-"""Pads shorter than the finger (a pad_offset from the palm, a stem behind it): the spec's parts, the
-planner's boxes, both engines' contacts, bad values, and a run end to end with the bundled franka_tip_pads
-profile."""
+"""Pads shorter than the finger (a pad_offset from the palm, a stem behind it) and rounded pads: the spec's
+parts, the planner's boxes, both engines' contacts, bad values, and a run end to end with the bundled
+franka_tip_pads profile."""
 
 from __future__ import annotations
 
@@ -125,6 +125,8 @@ def test_no_offset_is_the_finger_as_it_always_was(tmp_path):
     ("pad_offset = 0.035\n", "must put the grasp centre on the pad"),
     ("pad_offset = 0.01\nstem_recess = 0.008\n", "stem_recess must be positive and less than the pad's thickness"),
     ("pad_offset = 0.01\nstem_recess = 0.0\n", "stem_recess must be positive"),
+    ("pad_radius = 0.01\n", "pad_radius must be at least half the pad's width"),
+    ("pad_radius = 0.0115\n", "sets the pad's edges back by"),
     ("pad_offset = 'far'\n", "could not convert"),
 ])
 def test_bad_offsets_and_radii_are_refused_in_one_line(tmp_path, extra, problem):
@@ -177,6 +179,38 @@ def test_an_offset_pad_holds_the_box_on_the_pad_and_the_stem_never_touches(engin
     # (which the box's faces pass for 16.5 mm, 2 mm away).
     assert np.abs(np.abs(points[:, 0]) - 0.015).max() < 0.0015
     assert points[:, 2].min() >= PAD_SPAN[0] - 1e-4 and points[:, 2].max() <= PAD_SPAN[1] + 1e-4
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_rounded_pad_holds_a_box_on_its_crown_line(engine, tmp_path):
+    # pr2 pads rounded with a 22 mm radius across their 22 mm width: the edges 2.95 mm behind the crown.
+    gripper = _profile(tmp_path, "pad_radius = 0.022\n", name="rounded.toml")
+    spec = load_gripper(gripper)
+    assert spec.pad_sagitta == pytest.approx(0.022 - np.sqrt(0.022 ** 2 - 0.011 ** 2))
+    (pad,) = spec.finger_parts(0)
+    assert pad.kind == "mesh" and pad.file.is_file()
+    # The planner's pad box bounds the mesh exactly: the crown on the box's inner face, the back on its back.
+    assert pad.vertices.min(axis=0) == pytest.approx(-np.asarray(spec.pad_size) / 2)
+    assert pad.vertices.max(axis=0) == pytest.approx(np.asarray(spec.pad_size) / 2)
+    obj = prepare_mesh(trimesh.creation.box((0.05, 0.04, 0.08)), "box",
+                       PrepareConfig(sdf=SdfConfig(resolution=24)))
+    assets = collision_assets(obj, tmp_path / "collision")
+    # Across the box's 40 mm faces, 10 mm below its top (z = 40 mm in its frame).
+    grasp = GraspSet(np.array([[0.0, 0.0, 0.03]]), np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 0.0, -1.0]]),
+                     0.10)[0]
+    outcome, points, finger = _held_contacts(engine, obj, assets, gripper, grasp)
+    assert outcome.outcome == HELD, outcome
+    # The crown line meets each face along x = -/+ 20 mm, y = 0, from the box's top (z = -10 mm) to the
+    # pad's tip (z = 55 - 35 = 20 mm); Bullet's contacts lie up to 1 mm out and short of the tip.
+    for k, side in ((0, -1.0), (1, 1.0)):
+        p = points[finger == k]
+        assert len(p) >= 2
+        assert np.abs(side * p[:, 0] - 0.020).max() < 0.0015
+        assert np.abs(p[:, 1]).max() < 5e-4
+        assert p[:, 2].min() == pytest.approx(-0.010, abs=5e-4) and p[:, 2].max() == pytest.approx(0.020, abs=0.0015)
+    # The flat pads, for contrast, touch the face across their width.
+    _, points, _ = _held_contacts(engine, obj, assets, "pr2", grasp)
+    assert np.abs(points[:, 1]).max() > 0.003
 
 
 def test_label_and_simulate_run_end_to_end_with_the_tip_pads(tmp_path, capsys):
