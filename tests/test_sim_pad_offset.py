@@ -182,6 +182,32 @@ def test_an_offset_pad_holds_the_box_on_the_pad_and_the_stem_never_touches(engin
 
 
 @pytest.mark.parametrize("engine", ENGINES)
+def test_a_grid_pad_on_an_offset_pad_holds_on_the_pad(engine, tall_box):
+    obj, assets = tall_box
+    pads = PadSettings(model="grid")
+    spec = load_gripper(TIP_PADS)
+    stem = [p for p in spec.grid_parts(0, pads) if p.name == "stem0"]
+    assert len(stem) == 1 and stem[0].collides                      # the stem stays solid beside the grid
+    grasp = GraspSet(np.array([[0.0, 0.0, 0.005]]), np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 0.0, -1.0]]),
+                     0.08)[0]
+    seen = {}
+
+    def hook(e, t, phase, state):
+        if phase == "hold":
+            points, _ = e.contacts()
+            seen["z"] = ((points - state.palm_pose[:3, 3]) @ state.palm_pose[:3, :3])[:, 2]
+
+    with open_session(engine, obj, assets, SimConfig(gripper=TIP_PADS, pads=pads), friction_mean=0.5) as s:
+        outcome = s.run(grasp, I4, I4, 0.5, on_tick=hook)
+    assert outcome.outcome == HELD, outcome
+    # Every contact is a sphere's, on one of the rows that fit on the pad (z = -5.5, 0, 5.5 and 11 mm: the
+    # 2.75 mm spheres every 5.5 mm from the jaw line inside -13.5 to 14 mm), none on the stem.
+    rows = np.unique(np.round(spec.grid_points(pads)[:, 1], 6))
+    assert rows == pytest.approx([-0.0055, 0.0, 0.0055, 0.011])
+    assert np.abs(seen["z"][:, None] - rows[None]).min(axis=1).max() < 1e-4
+
+
+@pytest.mark.parametrize("engine", ENGINES)
 def test_a_rounded_pad_holds_a_box_on_its_crown_line(engine, tmp_path):
     # pr2 pads rounded with a 22 mm radius across their 22 mm width: the edges 2.95 mm behind the crown.
     gripper = _profile(tmp_path, "pad_radius = 0.022\n", name="rounded.toml")
