@@ -35,6 +35,8 @@ CONDITION = ["noise", "grip", "support", "engine", "variant", "protocol", "crite
 # The nested success criteria (sim.trial): each a column of the trials table; "strict" is the main one.
 CRITERIA = {"strict": "held", "loose": "held_loose", "in gripper": "held_in_gripper"}
 TOP_K = (1, 5, 10)
+# How many of the most surprising trials the report lists.
+SURPRISING = 12
 
 
 # A trial's condition: every part but the criterion (each criterion judges the same trial).
@@ -701,7 +703,7 @@ def analyse(t: RunTables, reps: int = 1000) -> Analysis:
         agreement=engine_agreement(t.trials, reps), disagreements=engine_disagreements(t.trials, mains),
         spread=variant_spread(per_grasp), objects=per_object(per_grasp),
         mains=mains, main_grasps=main_grasps, calibration=calibration_table(main_grasps, reps=reps),
-        bins=outcome_bins(main_trials), surprising=surprising_draws(t.trials, 12),
+        bins=outcome_bins(main_trials), surprising=surprising_draws(t.trials, SURPRISING),
         budgets=budget_table(t, per_grasp, reps), effects=element_effects(per_grasp, predictors, reps),
         condition_deltas=condition_effects(per_grasp, reps), real=real_agreement(t, per_grasp, predictors, reps),
         real_grasps=real_per_grasp(t, per_grasp), robustness=robustness(per_grasp, decomp, reps))
