@@ -379,10 +379,13 @@ class MujocoEngine(Engine):
         # midphase (a body's tree of its geoms' boxes) culls without the widened margin, so it is off for it.
         m, d = self.model, self.data
         saved = m.geom_margin[self._gripper_geoms].copy()
+        # Grid pads touch the object through explicit pairs, whose margins are their own, not their geoms'.
+        saved_pairs = m.pair_margin.copy()
         gaps = np.full(3, float(reach))
         flags = m.opt.disableflags
         try:
             m.geom_margin[self._gripper_geoms] = reach
+            m.pair_margin[:] = reach
             m.opt.disableflags = flags | mujoco.mjtDisableBit.mjDSBL_MIDPHASE
             mujoco.mj_kinematics(m, d)
             mujoco.mj_collision(m, d)
@@ -394,6 +397,7 @@ class MujocoEngine(Engine):
                     gaps[k] = min(gaps[k], max(0.0, float(dist[mine].min())))
         finally:
             m.geom_margin[self._gripper_geoms] = saved
+            m.pair_margin[:] = saved_pairs
             m.opt.disableflags = flags
             mujoco.mj_collision(m, d)
         return gaps

@@ -83,6 +83,22 @@ def test_each_sphere_on_the_box_face_makes_one_contact_and_the_box_keeps_its_wid
 
 
 @pytest.mark.parametrize("engine", ENGINES)
+def test_clearances_see_the_grid_spheres(engine, torque_box):
+    # The open gripper at the identity, fingers up, around the 50 x 200 x 40 mm box laid along world x, y, z:
+    # the pad faces (the spheres' innermost points) are 50 - 25 mm from its sides, the palm's face 35 - 20 mm
+    # below it. The free travel moves the gripper by these gaps (sim.trial), so a sphere it missed would be
+    # driven into the box.
+    box, shifted = torque_box
+    obj, assets = shifted.at(np.zeros(3), 0.4)
+    with open_session(engine, obj, assets, GRID, friction_mean=0.5) as s:
+        s.engine.reset(_axes_pose(box, TORQUE_BOX), np.eye(4), 0.5, 5.0)
+        got = s.engine.clearances(0.05)
+    slack = 2e-3 if engine == "pybullet" else 2e-4           # Bullet reads short by its margins
+    assert (got <= np.array([0.025, 0.025, 0.015]) + 1e-4).all(), got
+    assert (got >= np.array([0.025, 0.025, 0.015]) - slack).all(), got
+
+
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("direction", ["top", "side"])
 def test_the_grid_holds_an_off_centre_box_up_to_the_uniform_pressure_limit(engine, direction, torque_box):
     # 3x the holding force: held at 0.85 of the closed form's largest offset, dropped at 1.2 of it (the
