@@ -12,7 +12,7 @@ higher priority, so MuJoCo takes their friction for every object contact:
 the object-finger coefficient is exactly the draw's (tested on a tilted
 pad). Torsional friction is (2/3) mu a (condim 4 or 6), rolling friction
 a / 4 with condim 6 (off otherwise). Elliptic cones and impratio > 1 by default.
-Grid pads (sim.config.PadSettings, model "grid", the default): each finger is a
+Grid pads (sim.config.PadSettings, model "grid"; the default is "box"): each finger is a
 lattice of spheres that touches the object through explicit contact pairs (one
 per sphere and object piece: MuJoCo sets a separate solref for the friction
 directions, mujoco.grid_solreffriction, only on pairs), with mujoco.grid_solimp,

@@ -14,7 +14,7 @@ palm have lateral friction 1 and spinning 0; the object has lateral
 friction mu and spinning friction (2/3) mu a; so every object-gripper
 contact gets exactly mu and (2/3) mu a (tested on a tilted pad).
 
-Grid pads (sim.config.PadSettings, model "grid", the default): each finger is a
+Grid pads (sim.config.PadSettings, model "grid"; the default is "box"): each finger is a
 lattice of spheres (more than 16 shapes ride on fixed child links of the finger)
 whose contacts are compliant (pads.stiffness, pads.damping), the step and solver
 iterations are bullet.grid_timestep / grid_solver_iterations (the step divided
