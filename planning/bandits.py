@@ -136,39 +136,37 @@ class TableOracle:
         return bool(self.closure[arm, n])
 
 
-class LazyClosureOracle:
-    """Force closure of draw n of grasp k, computed on demand in chunks and cached.
+class LazyOracle:
+    """Outcomes of draw n of arm k, computed on demand in chunks and cached.
 
-    The draws are ``draws_for_grasps(noise, seed, obj.name, [k], [n])``, as in
-    ``dexsim label``, evaluated by ``planning.pf.evaluate_draws``. When arm k needs a
-    draw it has not got, the next max(chunk, computed so far) draws of that arm are
-    evaluated at once (geometric growth: an arm pulled n times costs O(log n) calls).
-    prefetch: the first such request evaluates the first ``chunk`` draws of every arm
-    that has none, in one call vectorised over arms (a per-arm call costs milliseconds
-    of fixed overhead, more than its 64 draws). table (K, N) bool, if given, holds draws
-    0 .. N - 1 already computed (e.g. a label run's closures) and starts the cache.
+    evaluate(arms, first, count) -> (len(arms), count) bool: the outcomes of draws first ..
+    first + count - 1 of each of the arms (an int array), a pure function of its arguments.
+    When arm k needs a draw it has not got, the next max(chunk, computed so far) draws of that
+    arm are evaluated at once (geometric growth: an arm pulled n times costs O(log n) calls).
+    prefetch: the first such request evaluates the first ``chunk`` draws of every arm that has
+    none, in one call vectorised over arms (a per-arm call costs milliseconds of fixed
+    overhead, more than its 64 draws). table (K, N) bool, if given, holds draws 0 .. N - 1
+    already computed (e.g. a label run's verdicts) and starts the cache.
     """
 
-    def __init__(self, obj: PreparedObject, grasps: GraspSet, noise: NoiseModel, seed: int,
-                 model: FrictionModel = FrictionModel(), chunk: int = 64, table: np.ndarray | None = None,
+    def __init__(self, n_arms: int, evaluate, chunk: int = 64, table: np.ndarray | None = None,
                  prefetch: bool = True):
         if chunk < 1:
             raise ValueError(f"chunk must be at least 1, got {chunk}")
-        self.obj, self.grasps, self.noise, self.seed, self.model = obj, grasps, noise, int(seed), model
+        self.evaluate = evaluate
         self.chunk = int(chunk)
         self.prefetch = prefetch
-        k = len(grasps)
-        start = np.zeros((k, 0), dtype=bool) if table is None else np.asarray(table, dtype=bool)
-        if start.shape[0] != k:
-            raise ValueError(f"table has {start.shape[0]} rows for {k} grasps")
-        self._cache = np.zeros((k, max(start.shape[1], self.chunk)), dtype=bool)
+        start = np.zeros((n_arms, 0), dtype=bool) if table is None else np.asarray(table, dtype=bool)
+        if start.shape[0] != n_arms:
+            raise ValueError(f"table has {start.shape[0]} rows for {n_arms} grasps")
+        self._cache = np.zeros((n_arms, max(start.shape[1], self.chunk)), dtype=bool)
         self._cache[:, :start.shape[1]] = start
-        self.computed = np.full(k, start.shape[1], dtype=np.int64)
+        self.computed = np.full(n_arms, start.shape[1], dtype=np.int64)
         self.evaluated = 0   # grasp-draws evaluated here (not taken from the table)
 
     @property
     def cached(self) -> np.ndarray:
-        """Closures computed so far, (K, C) bool; row k is valid up to ``computed[k]``."""
+        """Outcomes computed so far, (K, C) bool; row k is valid up to ``computed[k]``."""
         return self._cache
 
     def outcome(self, arm: int, n: int) -> bool:
@@ -188,11 +186,28 @@ class LazyClosureOracle:
             grown = np.zeros((len(self._cache), max(2 * self._cache.shape[1], first + count)), dtype=bool)
             grown[:, :self._cache.shape[1]] = self._cache
             self._cache = grown
-        draws = draws_for_grasps(self.noise, self.seed, self.obj.name, arms, np.arange(first, first + count))
-        out = evaluate_draws(self.obj, self.grasps.take(arms), draws, self.model)
-        self._cache[arms, first:first + count] = out.closure
+        self._cache[arms, first:first + count] = self.evaluate(arms, first, count)
         self.computed[arms] = first + count
         self.evaluated += count * len(arms)
+
+
+class LazyClosureOracle(LazyOracle):
+    """Force closure of draw n of grasp k, computed on demand (a :class:`LazyOracle`).
+
+    The draws are ``draws_for_grasps(noise, seed, obj.name, [k], [n])``, as in
+    ``dexsim label``, evaluated by ``planning.pf.evaluate_draws``; chunk, table and prefetch
+    as :class:`LazyOracle`'s.
+    """
+
+    def __init__(self, obj: PreparedObject, grasps: GraspSet, noise: NoiseModel, seed: int,
+                 model: FrictionModel = FrictionModel(), chunk: int = 64, table: np.ndarray | None = None,
+                 prefetch: bool = True):
+        self.obj, self.grasps, self.noise, self.seed, self.model = obj, grasps, noise, int(seed), model
+        super().__init__(len(grasps), self._closure, chunk, table, prefetch)
+
+    def _closure(self, arms: np.ndarray, first: int, count: int) -> np.ndarray:
+        draws = draws_for_grasps(self.noise, self.seed, self.obj.name, arms, np.arange(first, first + count))
+        return evaluate_draws(self.obj, self.grasps.take(arms), draws, self.model).closure
 
 
 def bandit_rng(seed: int, object_id: str, trial: int) -> np.random.Generator:

@@ -3,8 +3,11 @@ features psi, and nearest neighbours in psi space.
 
 One HDF5 file (layout in docs/database.md, versioned by ``SCHEMA_VERSION``).
 Per object: the prepared object, K antipodal grasps, P_F by brute force with
-successes S and trials N, the per-draw force-closure table (K, N_s), the
-grasp features of ``planning.features``, and the multi-view renders. Global:
+successes S and trials N, the per-draw force-closure table (K, N_s), the per-draw
+verdicts of the other predictors a planner may maximise (planning.objectives: the
+load on the jaw line, the load on the seated pads, the gripper's clearance, at a
+stated grip-force rule), the grasp features of ``planning.features``, and the
+multi-view renders. Global:
 psi (M, 100), the D2 baseline, the trained shape model (MV-CNN + PCA) and
 the objects that failed, with their reasons.
 
@@ -30,9 +33,11 @@ from scipy.spatial import cKDTree
 
 from planning.features import grasp_features
 from planning.grasp import AntipodalConfig, GraspSet, sample_antipodal
+from planning.grip import GripForce
 from planning.mesh import MassProperties, PrepareConfig, PreparedObject
-from planning.noise import NoiseModel, stream_seed
-from planning.pf import estimate_pf
+from planning.noise import NoiseModel, draws_for_grasps, stream_seed
+from planning.objectives import Objective, predictor_columns
+from planning.pf import PredictorConfig, estimate_pf, evaluate_predictors, gripper_clearance
 from planning.quality import FrictionModel
 from planning.sdf import SdfConfig, SignedDistanceField
 from planning.shape.d2 import d2_descriptor
@@ -49,6 +54,42 @@ _GZIP = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 
 
 @dataclass(frozen=True)
+class DrawPredictors:
+    """The per-draw predictors a database stores beside force closure, so that a planner
+    maximising one of them (planning.objectives) gets its priors from the same predictor."""
+
+    store: bool = True
+    """Label them; off, the database holds force closure only (Dex-Net 1.0's objective)."""
+    draws: int = 25
+    """On the first this-many of the closure table's draws: the pad predictor costs about 12 times
+    the closure (3 s an object of 250 grasps and 100 draws on a free core), and a grasp's prior
+    holds at most tens of pseudo-observations (the capped strength), which 25 draws of each of
+    its neighbours' grasps carry."""
+    grip: GripForce = field(default_factory=GripForce)
+    """The grip-force rule the load predictors assume (planning.grip): by default 1.5 times the
+    holding force of the object at the mean friction, capped at ``rated_force``."""
+    rated_force: float = 50.0
+    """N per finger: the gripper's rated force (the bundled PR2 profile's), the relative rule's cap."""
+    predictors: PredictorConfig = field(default_factory=lambda: PredictorConfig(contacts="sdf", epsilon_draws=0))
+    """The predictors' settings: the paper's SDF contacts (as the closure table's), every soft-finger
+    model, no epsilon. Its jaws are replaced by the sampler's and its grip force by ``grip`` per
+    object; ``lift_acceleration`` is the simulated lift's (the build sets it)."""
+
+    def __post_init__(self) -> None:
+        if self.draws < 1:
+            raise ValueError(f"predictors.draws must be at least 1, got {self.draws}")
+        if not (np.isfinite(self.rated_force) and self.rated_force > 0):
+            raise ValueError(f"predictors.rated_force must be positive (N), got {self.rated_force}")
+        if "paper" not in self.predictors.soft_fingers:
+            raise ValueError("predictors.predictors.soft_fingers must include 'paper' (the stored closure)")
+
+    def config_for(self, obj: PreparedObject, jaws, friction_mean: float) -> PredictorConfig:
+        """The predictor settings for one object: the sampler's jaws and the grip rule's force on it."""
+        force = self.grip.newtons(obj.mass.mass, friction_mean, self.rated_force)
+        return dataclasses.replace(self.predictors, jaws=jaws, grip_force=force)
+
+
+@dataclass(frozen=True)
 class DatabaseConfig:
     """Everything that determines a database entry's numbers.
 
@@ -60,6 +101,7 @@ class DatabaseConfig:
     40,000-point limit): the collision-free approach search dominates
     sampling, and smaller rounds stop sooner once 250 grasps are found
     (0.15-0.4 s per object instead of 0.3-3 s). d2_bins: bins of the D2 baseline.
+    predictors: the per-draw predictors stored beside closure (:class:`DrawPredictors`).
     """
 
     seed: int = 0
@@ -74,6 +116,7 @@ class DatabaseConfig:
     d2_bins: int = 32
     train: TrainConfig = field(default_factory=TrainConfig)
     net: NetConfig = field(default_factory=NetConfig)
+    predictors: DrawPredictors = field(default_factory=DrawPredictors)
 
     def __post_init__(self) -> None:
         if self.n_draws < 1:
@@ -84,7 +127,9 @@ class DatabaseConfig:
 class ObjectEntry:
     """One labelled object as stored: its prepared form, K grasps, S (K,) and N (K,) with
     pf = S / N, closure (K, N_s) bool and contact status (K, N_s) int8 per draw, grasp
-    features {key: (K, d)}, views uint8 (V, S, S), d2 (bins,), and stage timings (s)."""
+    features {key: (K, d)}, views uint8 (V, S, S), d2 (bins,), stage timings (s), and the
+    other predictors' per-draw verdicts {draws.parquet column: (K, N_s) bool} (empty when
+    the config stores none)."""
 
     name: str
     category: str
@@ -98,6 +143,7 @@ class ObjectEntry:
     views: np.ndarray
     d2: np.ndarray
     seconds: dict[str, float] = field(default_factory=dict)
+    draws: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def pf(self) -> np.ndarray:
@@ -109,7 +155,9 @@ class GraspRecord:
     """An object's labelled grasps: grasps (K), features {key: (K, d)}, successes (K,),
     trials (K,), pf (K,) = successes / trials, closure (K, N_s) bool per draw (draw i of grasp
     k is draw i of ``planning.noise.draws_for_grasps`` with the database's seed and noise),
-    contact_status (K, N_s) int8 (planning.grasp CONTACT_*)."""
+    contact_status (K, N_s) int8 (planning.grasp CONTACT_*), and draws: the other stored
+    predictors' per-draw verdicts {draws.parquet column: (K, N_p) bool} on the first N_p of
+    those draws."""
 
     grasps: GraspSet
     features: dict[str, np.ndarray]
@@ -118,6 +166,26 @@ class GraspRecord:
     pf: np.ndarray
     closure: np.ndarray
     contact_status: np.ndarray
+    draws: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def outcomes(self, objective: Objective) -> np.ndarray:
+        """The objective's per-draw verdict (K, N) bool: on the closure table's N_s draws for force
+        closure, else on the N_p draws the other predictors were stored for. Raises KeyError when the
+        database does not store a column it needs (built without ``predictors.store``)."""
+        n = min((v.shape[1] for v in self.draws.values()), default=self.closure.shape[1])
+        closure = self.closure if objective.columns == ("closure",) else self.closure[:, :n]
+        try:
+            return objective.outcomes({"closure": closure, **self.draws})
+        except KeyError as exc:
+            raise KeyError(f"{exc.args[0]}: the database stores no such per-draw predictor (build it with "
+                           "database.predictors.store = true)") from None
+
+    def counts(self, objective: Objective) -> tuple[np.ndarray, np.ndarray]:
+        """S (K,) and N (K,) of the objective's per-draw verdicts: successes and draws per grasp."""
+        if objective.column == "closure" and not objective.clear:
+            return self.successes, self.trials
+        verdict = self.outcomes(objective)
+        return verdict.sum(axis=1).astype(np.int64), np.full(len(verdict), verdict.shape[1], dtype=np.int64)
 
 
 def build_entry(obj: PreparedObject, category: str, config: DatabaseConfig,
@@ -139,10 +207,25 @@ def build_entry(obj: PreparedObject, category: str, config: DatabaseConfig,
     features = timed("features", grasp_features, obj, grasps)
     views = timed("renders", object_views, obj, config.views)
     d2 = timed("d2", d2_descriptor, obj.mesh, config.d2_bins, seed=stream_seed(config.seed, obj.name, "d2"))
+    draws = timed("predictors", stored_predictors, obj, grasps, config) if config.predictors.store else {}
     successes = outcomes.closure.sum(axis=1).astype(np.int32)
     return ObjectEntry(obj.name, category, obj, grasps, successes,
                        np.full(len(grasps), estimate.n_draws, dtype=np.int32), outcomes.closure,
-                       outcomes.status.astype(np.int8), features, views, d2, times)
+                       outcomes.status.astype(np.int8), features, views, d2, times, draws)
+
+
+def stored_predictors(obj: PreparedObject, grasps: GraspSet, config: DatabaseConfig) -> dict[str, np.ndarray]:
+    """The per-draw verdicts (K, N_p) bool a database stores beside closure, on the first N_p =
+    ``config.predictors.draws`` of the closure table's draws: every predictor of
+    ``config.predictors`` and the open gripper's clearance (with the sampler's jaws), named as
+    draws.parquet's columns; the paper's closure is left out (it is the closure table)."""
+    n = min(config.predictors.draws, config.n_draws)
+    draws = draws_for_grasps(config.noise, config.seed, obj.name, np.arange(len(grasps)), np.arange(n))
+    jaws = config.sampler.jaws
+    pred = evaluate_predictors(obj, grasps, draws, config.predictors.config_for(obj, jaws, config.noise.friction_mean))
+    cols = predictor_columns(pred, gripper_clearance(obj, grasps, draws, jaws))
+    cols.pop("closure")
+    return cols
 
 
 def write_entry(group: h5py.Group, entry: ObjectEntry) -> None:
@@ -161,6 +244,10 @@ def write_entry(group: h5py.Group, entry: ObjectEntry) -> None:
     group.create_dataset("pf", data=entry.pf)
     group.create_dataset("closure", data=entry.closure, **_GZIP)
     group.create_dataset("contact_status", data=entry.contact_status, **_GZIP)
+    if entry.draws:
+        d = group.create_group("draws")
+        for key, value in entry.draws.items():
+            d.create_dataset(key, data=np.asarray(value, dtype=bool), **_GZIP)
     f = group.create_group("features")
     for key, value in entry.features.items():
         f.create_dataset(key, data=np.asarray(value), **_GZIP)
@@ -201,8 +288,10 @@ def read_record(group: h5py.Group) -> GraspRecord:
     grasps = GraspSet(np.asarray(g["centers"]), np.asarray(g["axes"]), np.asarray(g["approaches"]),
                       float(g.attrs["width"]))
     features = {k: np.asarray(v) for k, v in group["features"].items()}
+    draws = {k: np.asarray(v) for k, v in group["draws"].items()} if "draws" in group else {}
     return GraspRecord(grasps, features, np.asarray(group["successes"]), np.asarray(group["trials"]),
-                       np.asarray(group["pf"]), np.asarray(group["closure"]), np.asarray(group["contact_status"]))
+                       np.asarray(group["pf"]), np.asarray(group["closure"]), np.asarray(group["contact_status"]),
+                       draws)
 
 
 def _from_plain(cls, data: dict):
@@ -222,8 +311,11 @@ def _from_plain(cls, data: dict):
 
 
 def config_from_json(text: str) -> DatabaseConfig:
-    """The DatabaseConfig stored in a database's ``config`` attribute."""
-    return _from_plain(DatabaseConfig, json.loads(text))
+    """The DatabaseConfig stored in a database's ``config`` attribute (a database from before the
+    per-draw predictors stores none of them)."""
+    data = json.loads(text)
+    data.setdefault("predictors", {"store": False})
+    return _from_plain(DatabaseConfig, data)
 
 
 def config_to_json(config: DatabaseConfig) -> str:

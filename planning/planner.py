@@ -14,7 +14,9 @@ and a :class:`PlanConfig`, and
    than the object's own draws can overturn: docs/bandits.md has the measurements),
 4. runs the policy for the budget on the object's own label draws: the n-th pull of grasp
    k is draw n of ``planning.noise.draws_for_grasps(db.noise, db.seed, obj.name, [k], [n])``,
-   the draws of ``dexsim label`` and of both simulators (a lazy force-closure oracle),
+   the draws of ``dexsim label`` and of both simulators (a lazy oracle of the objective: force
+   closure as the paper, or any other per-draw predictor, planning.objectives, whose priors then
+   come from the same predictor's labels in the database),
 5. returns a :class:`PlanResult`: per-grasp posterior, lower confidence bound and prior,
    the ranking, the neighbours, the grasp the policy returned at each budget of a list, and
    stage timings.
@@ -42,17 +44,23 @@ from typing import Literal, get_args
 import numpy as np
 from scipy.special import betaincinv
 
-from planning.bandits import BanditConfig, BanditTrace, Beliefs, LazyClosureOracle, bandit_rng, run_bandit
+from planning.bandits import (BanditConfig, BanditTrace, Beliefs, LazyClosureOracle, LazyOracle, Oracle, bandit_rng,
+                              run_bandit)
 from planning.choices import check_choices
 from planning.features import grasp_features
 from planning.grasp import AntipodalConfig, GraspSet, sample_antipodal
 from planning.mesh import PreparedObject
-from planning.noise import stream_seed
+from planning.noise import draws_for_grasps, stream_seed
+from planning.objectives import DEFAULT_OBJECTIVE, Objective, evaluate_objective, objective
 from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, KernelWeights, PriorObject,
                              PriorStrength, ValidationObject, WeightGrid, fit_prior_cap, fit_prior_scale,
                              kernel_matrix, prior_sums, select_weights, strength_prior)
 
 log = logging.getLogger(__name__)
+# The novelty gate's default, as a multiple of the database's median nearest-neighbour distance
+# (PriorFitConfig.gate_multiple): none, until a multiple is measured to help on the validation seed
+# (a converge config's gate_multiples reports candidates).
+DEFAULT_GATE_MULTIPLE = float("inf")
 
 PlanPolicy = Literal["dexnet", "dexnet_no_prior", "thompson", "uniform", "bayes_ucb"]
 PLAN_POLICIES: tuple[str, ...] = get_args(PlanPolicy)
@@ -68,7 +76,10 @@ class PlanConfig:
     n_neighbours: N_n prior objects; among: restrict them to these database objects
     (empty: all). weights: the kernel weights (choose them per database with
     :func:`fit_prior`); strength: the prior-strength rule. confidence: p of the lower
-    confidence bound that picks the returned grasp. seed, trial: the bandit's stream."""
+    confidence bound that picks the returned grasp. seed, trial: the bandit's stream.
+    objective: what the bandit's pulls observe and the returned grasp maximises
+    (planning.objectives; "fc_paper", force closure, is the paper's), the priors built from the
+    same predictor's labels in the database (fit the weights and strength for it too)."""
 
     policy: PlanPolicy = "dexnet"
     n_iterations: int = 1000
@@ -80,9 +91,11 @@ class PlanConfig:
     confidence: float = 0.75
     seed: int = 0
     trial: int = 0
+    objective: str = DEFAULT_OBJECTIVE
 
     def __post_init__(self) -> None:
         check_choices(self)
+        objective(self.objective)
         if self.n_iterations < 0:
             raise ValueError(f"n_iterations must be non-negative, got {self.n_iterations}")
         bad = [b for b in self.budgets if not 0 <= b <= self.n_iterations]
@@ -126,7 +139,8 @@ class PlanResult:
     the posterior mean. prior_pseudo_observations: mean alpha + beta - alpha0 - beta0 of the
     prior. trace: the bandit run (``planning.bandits.BanditTrace``). seconds: wall-clock per
     stage ("features", "shape", "neighbours", "priors", "kernel", "closure", "bandit"; the
-    bandit's time excludes the force-closure evaluations, which are "closure").
+    bandit's time excludes the objective's evaluations, which are "closure"). objective: the
+    objective's name (planning.objectives).
     """
 
     name: str
@@ -148,6 +162,7 @@ class PlanResult:
     confidence: float
     trace: BanditTrace
     seconds: dict[str, float]
+    objective: str = DEFAULT_OBJECTIVE
 
     @property
     def best(self) -> int:
@@ -174,11 +189,13 @@ def candidate_grasps(obj: PreparedObject, db, seed: int | None = None) -> GraspS
     return sample_antipodal(obj, database_sampler(db), seed=seed)
 
 
-def prior_object(db, name: str) -> PriorObject:
-    """A database object as a prior object: its grasps' features, psi, S and N."""
+def prior_object(db, name: str, goal: str = DEFAULT_OBJECTIVE) -> PriorObject:
+    """A database object as a prior object: its grasps' features, psi, and the S and N of the
+    objective ``goal``'s per-draw labels. Raises KeyError when the database does not store them."""
     r = db.grasp_record(name)
-    return PriorObject(name, r.features, db.psi(name), np.asarray(r.successes, dtype=float),
-                       np.asarray(r.trials, dtype=float))
+    successes, trials = r.counts(objective(goal))
+    return PriorObject(name, r.features, db.psi(name), np.asarray(successes, dtype=float),
+                       np.asarray(trials, dtype=float))
 
 
 def nearest_neighbours(db, psi: np.ndarray, n: int, among=()) -> tuple[Neighbour, ...]:
@@ -188,14 +205,32 @@ def nearest_neighbours(db, psi: np.ndarray, n: int, among=()) -> tuple[Neighbour
 
 
 def neighbour_sums(db, features: dict[str, np.ndarray], psi: np.ndarray, neighbours, weights: KernelWeights,
-                   cache: dict[str, PriorObject] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The kernel sums (K,), (K,) of Equations IV.1 / IV.2 over the neighbours' labelled grasps
-    (``planning.priors.prior_sums``). cache: prior objects already read, by name (filled)."""
+                   cache: dict | None = None, goal: str = DEFAULT_OBJECTIVE) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel sums (K,), (K,) of Equations IV.1 / IV.2 over the neighbours' grasps labelled with
+    the objective ``goal`` (``planning.priors.prior_sums``). cache: prior objects already read, by
+    (objective, name) (filled)."""
     cache = {} if cache is None else cache
     for nb in neighbours:
-        if nb.name not in cache:
-            cache[nb.name] = prior_object(db, nb.name)
-    return prior_sums(features, psi, [cache[nb.name] for nb in neighbours], weights)
+        if (goal, nb.name) not in cache:
+            cache[(goal, nb.name)] = prior_object(db, nb.name, goal)
+    return prior_sums(features, psi, [cache[(goal, nb.name)] for nb in neighbours], weights)
+
+
+def objective_oracle(obj: PreparedObject, grasps: GraspSet, db, goal: Objective) -> Oracle:
+    """The lazy oracle of an objective on the object's own draws with the database's noise, seed
+    and settings: force closure as the database labels it (planning.bandits.LazyClosureOracle), or
+    the objective's predictor at the database's stored predictor settings (its grip-force rule on
+    this object's mass, the sampler's jaws)."""
+    if goal.column == "closure" and not goal.clear:
+        return LazyClosureOracle(obj, grasps, db.noise, db.seed, db.config.friction)
+    jaws = db.config.sampler.jaws
+    predictors = db.config.predictors.config_for(obj, jaws, db.noise.friction_mean)
+
+    def evaluate(arms: np.ndarray, first: int, count: int) -> np.ndarray:
+        draws = draws_for_grasps(db.noise, db.seed, obj.name, arms, np.arange(first, first + count))
+        return evaluate_objective(obj, grasps.take(arms), draws, goal, predictors, jaws)
+
+    return LazyOracle(len(grasps), evaluate)
 
 
 class _TimedOracle:
@@ -213,14 +248,16 @@ class _TimedOracle:
 
 
 def plan_grasps(obj: PreparedObject, grasps: GraspSet, db, config: PlanConfig = PlanConfig(),
-                features: dict[str, np.ndarray] | None = None, psi: np.ndarray | None = None) -> PlanResult:
+                features: dict[str, np.ndarray] | None = None, psi: np.ndarray | None = None,
+                oracle: Oracle | None = None) -> PlanResult:
     """Plan grasps for a prepared object with a database (see the module docstring).
 
     obj: the prepared object (its name keys its draws); grasps: its K candidates (e.g.
     :func:`candidate_grasps`); db: an open GraspDatabase (its noise, seed and friction model
     label the object's draws; its shape model embeds the object); features, psi: the
     object's grasp features and shape feature if already computed (they are otherwise
-    computed here and timed).
+    computed here and timed); oracle: the objective's verdict on evaluation n of grasp k (e.g. a
+    run's own label draws and settings); default :func:`objective_oracle` with the database's.
     """
     k = len(grasps)
     if k < 1:
@@ -245,13 +282,14 @@ def plan_grasps(obj: PreparedObject, grasps: GraspSet, db, config: PlanConfig = 
         if len(neighbours) < config.n_neighbours:
             log.info("%s: %d prior objects, not %d: the database (or `among`) holds no more", obj.name,
                      len(neighbours), config.n_neighbours)
-        succ, fail = timed("priors", neighbour_sums, db, features, psi, neighbours, config.weights)
+        succ, fail = timed("priors", neighbour_sums, db, features, psi, neighbours, config.weights,
+                           goal=config.objective)
         prior = strength_prior(succ, fail, config.strength,
                                nearest_distance=neighbours[0].distance if neighbours else 0.0)
     kernel = timed("kernel", kernel_matrix, features, features, config.weights) if config.correlated else None
     policy = "thompson" if config.correlated else config.policy
     bandit = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
-    oracle = _TimedOracle(LazyClosureOracle(obj, grasps, db.noise, db.seed, db.config.friction))
+    oracle = _TimedOracle(oracle or objective_oracle(obj, grasps, db, objective(config.objective)))
     start = time.perf_counter()
     trace = run_bandit(oracle, k, bandit, bandit_rng(config.seed, obj.name, config.trial), prior=prior, kernel=kernel)
     seconds["closure"] = oracle.seconds
@@ -272,7 +310,8 @@ def plan_grasps(obj: PreparedObject, grasps: GraspSet, db, config: PlanConfig = 
         psi=np.asarray(psi, dtype=float) if psi is not None else np.zeros(0), budgets=budgets,
         returned=tuple(int(trace.best_lcb[b]) for b in budgets),
         returned_mean=tuple(int(trace.best_mean[b]) for b in budgets),
-        prior_pseudo_observations=pseudo, confidence=config.confidence, trace=trace, seconds=seconds)
+        prior_pseudo_observations=pseudo, confidence=config.confidence, trace=trace, seconds=seconds,
+        objective=config.objective)
 
 
 @dataclass(frozen=True)
@@ -289,7 +328,11 @@ class PriorFitConfig:
     rule). hold_out_categories: fit the cap also on each validation object with its own
     category held out of its neighbours (the database's own novel shapes: without them the
     fit sees only near neighbours and cannot tell how fast trust should fall with distance).
-    seed."""
+    seed. objective: the predictor whose per-draw labels the priors are built from and scored
+    against (planning.objectives; the paper's force closure by default). gate_multiple: an object
+    whose nearest prior object lies farther than this multiple of the median squared psi distance
+    between database objects and their nearest neighbours gets no prior (PriorStrength.gate; psi's
+    scale is the database's own, so the gate is set relative to it; inf: no gate)."""
 
     validation_objects: int = 20
     n_neighbours: int = 10
@@ -304,8 +347,13 @@ class PriorFitConfig:
     hold_out_categories: bool = True
     strength: PriorStrength = field(default_factory=PriorStrength)
     seed: int = 0
+    objective: str = DEFAULT_OBJECTIVE
+    gate_multiple: float = DEFAULT_GATE_MULTIPLE
 
     def __post_init__(self) -> None:
+        objective(self.objective)
+        if not self.gate_multiple > 0:
+            raise ValueError(f"gate_multiple must be positive (inf: no gate), got {self.gate_multiple}")
         if self.validation_objects < 1:
             raise ValueError(f"validation_objects must be at least 1, got {self.validation_objects}")
         if self.n_neighbours < 1:
@@ -323,9 +371,9 @@ class PriorFitConfig:
 @dataclass(frozen=True)
 class PriorFit:
     """A database's kernel weights and prior strength (:func:`fit_prior`): the fitted scale
-    and cap (empirical Bayes), the strength they give the configured rule, and the report
+    and cap (empirical Bayes), the strength they give the configured rule, the report
     of how they were chosen (validation objects, the search's best combinations, both fits'
-    likelihood curves; JSON-able)."""
+    likelihood curves; JSON-able), and the novelty gate (squared psi distance)."""
 
     weights: KernelWeights
     strength: PriorStrength
@@ -333,6 +381,7 @@ class PriorFit:
     fitted_cap: float
     fitted_novelty_scale: float
     report: dict
+    gate: float = float("inf")
 
     def apply(self, config: PlanConfig) -> PlanConfig:
         """config with these weights and this strength."""
@@ -365,24 +414,25 @@ def fit_prior(db, config: PriorFitConfig = PriorFitConfig(), progress=None) -> P
 
     def prior(name: str) -> PriorObject:
         if name not in cache:
-            cache[name] = prior_object(db, name)
+            cache[name] = prior_object(db, name, config.objective)
         return cache[name]
 
     pool = set(config.among) if config.among else set(db.names)
     items, held_out = [], []
     names = validation_names(db, config.validation_objects, config.seed)
     for name in names:
-        r = db.grasp_record(name)
-        psi = db.psi(name)
-        found = db.nearest(psi, config.n_neighbours, exclude=(name,), among=tuple(sorted(pool)))
-        items.append(ValidationObject(name, r.features, psi, r.pf, [prior(m) for m, _ in found], r.trials))
+        own = prior(name)
+        pf = own.successes / np.maximum(own.trials, 1)
+        found = db.nearest(own.shape, config.n_neighbours, exclude=(name,), among=tuple(sorted(pool)))
+        items.append(ValidationObject(name, own.features, own.shape, pf, [prior(m) for m, _ in found], own.trials))
         if config.hold_out_categories:
             others = tuple(sorted(m for m in pool if db.category(m) != db.category(name)))
             if others:
-                found = db.nearest(psi, config.n_neighbours, among=others)
-                held_out.append(ValidationObject(name, r.features, psi, r.pf, [prior(m) for m, _ in found],
-                                                 r.trials))
-    report: dict = {"validation": names, "searched": config.search_weights, "held_out_categories": len(held_out)}
+                found = db.nearest(own.shape, config.n_neighbours, among=others)
+                held_out.append(ValidationObject(name, own.features, own.shape, pf, [prior(m) for m, _ in found],
+                                                 own.trials))
+    report: dict = {"validation": names, "searched": config.search_weights, "held_out_categories": len(held_out),
+                    "objective": config.objective}
     weights = config.weights
     if config.search_weights:
         search = select_weights(items, config.grid, max_grasps=config.search_grasps, seed=config.seed,
@@ -398,9 +448,20 @@ def fit_prior(db, config: PriorFitConfig = PriorFitConfig(), progress=None) -> P
                            "tried": [{"scale": c, "log_likelihood": v} for c, v in scale.tried]}
     report["cap_fit"] = {"best": cap.cap, "novelty_scale": cap.novelty_scale, "beta_binomial_log_likelihood": cap.score,
                          "tried": [{"cap": c, "novelty_scale": d0, "log_likelihood": v} for c, d0, v in cap.tried]}
-    strength = config.strength
+    spacing = nearest_spacing(db)
+    gate = config.gate_multiple * spacing if np.isfinite(config.gate_multiple) and spacing > 0 else float("inf")
+    report["gate"] = {"multiple": config.gate_multiple, "median_nearest_distance": spacing, "gate": gate}
+    strength = dataclasses.replace(config.strength, gate=gate)
     if strength.rule == "scaled":
         strength = dataclasses.replace(strength, scale=scale.best)
     elif strength.rule == "capped":
         strength = dataclasses.replace(strength, scale=1.0, cap=cap.cap, novelty_scale=cap.novelty_scale)
-    return PriorFit(weights, strength, scale.best, cap.cap, cap.novelty_scale, report)
+    return PriorFit(weights, strength, scale.best, cap.cap, cap.novelty_scale, report, gate)
+
+
+def nearest_spacing(db) -> float:
+    """The median over a database's objects of the squared psi distance to their nearest other
+    object: the scale of "near" in its psi space (0 for a database of fewer than two objects)."""
+    if len(db) < 2:
+        return 0.0
+    return float(np.median([db.neighbours(name, 1)[0][1] for name in db.names]))

@@ -442,13 +442,16 @@ class PriorStrength:
     object lies at squared psi distance d (:func:`fit_prior_cap` fits both). scale: c >= 0
     ("scaled", "capped"); cap: pseudo-observations per grasp at most ("capped");
     novelty_scale: the squared psi distance over which the cap falls by a factor e (inf: the
-    cap does not depend on the shape's novelty).
+    cap does not depend on the shape's novelty). gate: the squared psi distance to the nearest
+    prior object beyond which the shape is novel and gets no prior at all, every rule (inf: none):
+    a database that holds nothing like the object can only cost exploration (docs/bandits.md).
     """
 
     rule: StrengthRule = "capped"
     scale: float = 1.0
     cap: float = 20.0
     novelty_scale: float = float("inf")
+    gate: float = float("inf")
 
     def __post_init__(self) -> None:
         check_choices(self, "strength")
@@ -458,6 +461,8 @@ class PriorStrength:
             raise ValueError(f"strength cap must be positive and finite, got {self.cap}")
         if not self.novelty_scale > 0:
             raise ValueError(f"strength novelty_scale must be positive (inf: none), got {self.novelty_scale}")
+        if not self.gate > 0:
+            raise ValueError(f"strength gate must be positive (inf: none), got {self.gate}")
 
     def cap_at(self, nearest_distance: float) -> float:
         """The cap for an object at squared psi distance nearest_distance from its nearest prior object."""
@@ -468,8 +473,11 @@ def strength_prior(successes: np.ndarray, failures: np.ndarray, strength: PriorS
                    alpha0: float = 1.0, beta0: float = 1.0, nearest_distance: float = 0.0) -> Beliefs:
     """The Beta priors (K,) from the kernel sums (K,), (K,) of :func:`prior_sums` under a
     strength rule (see :class:`PriorStrength`); nearest_distance: the object's squared psi
-    distance to its nearest prior object (used by a "capped" rule with a finite novelty_scale)."""
+    distance to its nearest prior object (used by a "capped" rule with a finite novelty_scale, and by
+    every rule's gate: farther than the gate, every grasp gets Beta(alpha0, beta0))."""
     s, f = np.asarray(successes, dtype=float), np.asarray(failures, dtype=float)
+    if nearest_distance > strength.gate:
+        return Beliefs(np.full(s.shape, float(alpha0)), np.full(s.shape, float(beta0)))
     if strength.rule == "paper":
         return Beliefs(alpha0 + s, beta0 + f)
     factor = np.full(s.shape, strength.scale)

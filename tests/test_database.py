@@ -108,6 +108,32 @@ def test_grasp_records_hold_counts_and_replayable_draws(db):
     np.testing.assert_array_equal(replay.closure, record.closure[:5])
 
 
+def test_the_other_predictors_are_stored_per_draw_at_the_stated_grip(db):
+    from planning.objectives import OBJECTIVES, evaluate_objective, objective
+    name = "bottle_0002"
+    record = db.grasp_record(name)
+    stored = db.config.predictors
+    assert stored.store and stored.grip.name == "1.5x" and stored.rated_force == 50.0
+    # The build took the simulated lift's peak acceleration (the default protocol's).
+    assert stored.predictors.lift_acceleration > 0
+    n = min(stored.draws, N_DRAWS)
+    assert set(record.draws) == {"closure_paper_literal", "closure_two_sided", "closure_coupled", "load_held",
+                                 "pad_seated", "pads_held", "gripper_clear"}
+    assert all(v.shape == (len(record.grasps), n) and v.dtype == bool for v in record.draws.values())
+    obj = db.prepared(name)
+    ids = np.arange(6)
+    draws = draws_for_grasps(db.noise, db.seed, name, ids, np.arange(n))
+    settings = stored.config_for(obj, db.config.sampler.jaws, db.noise.friction_mean)
+    for goal in OBJECTIVES.values():
+        replay = evaluate_objective(obj, record.grasps.take(ids), draws, goal, settings, db.config.sampler.jaws)
+        np.testing.assert_array_equal(replay, record.outcomes(goal)[:6], err_msg=goal.name)
+        s, trials = record.counts(goal)
+        np.testing.assert_array_equal(trials, N_DRAWS if goal.name == "fc_paper" else n)
+    # Force closure keeps all its draws; with the clearance it is read on the predictors' draws.
+    assert record.outcomes(objective("fc_paper")).shape[1] == N_DRAWS
+    assert record.outcomes(objective("fc_paper_clear")).shape[1] == n
+
+
 def test_psi_of_a_stored_object_is_shape_feature_of_its_prepared_object(db):
     for name in ("bottle_0001", "random_001"):
         psi = shape_feature(db.prepared(name), db.shape_model)

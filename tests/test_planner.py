@@ -20,7 +20,7 @@ from planning.mesh import prepare_mesh
 from planning.pf import estimate_pf
 from planning.planner import (PLAN_POLICIES, PriorFit, PriorFitConfig, PlanConfig, fit_prior, candidate_grasps,
                               plan_grasps)
-from planning.priors import KernelWeights, PriorStrength, kernel_matrix
+from planning.priors import KernelWeights, PriorStrength, kernel_matrix, strength_prior
 from planning.shape.model import shape_feature
 
 SMALL_DB = {
@@ -208,3 +208,57 @@ def test_calibration_picks_a_scale_from_its_candidates(mixed_db):
 def test_bad_plan_configs_are_rejected(overrides, message):
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
         PlanConfig(**overrides)
+
+
+def test_an_objective_plans_on_its_own_verdicts_with_priors_from_its_labels(mixed_db):
+    from planning.noise import draws_for_grasps
+    from planning.objectives import evaluate_objective, objective
+    from planning.planner import nearest_neighbours, neighbour_sums, prior_object
+    goal = objective("pads_clear")
+    with GraspDatabase.open(mixed_db) as db:
+        obj, grasps = _unseen(db, "mug", 505)
+        config = _fitted(db, n_iterations=150, budgets=(0, 150), objective=goal.name)
+        r = plan_grasps(obj, grasps, db, config)
+        assert r.objective == "pads_clear"
+        # The pulls are the objective's verdicts on the database's draws, at its stated grip rule.
+        jaws = db.config.sampler.jaws
+        settings = db.config.predictors.config_for(obj, jaws, db.noise.friction_mean)
+        draws = draws_for_grasps(db.noise, db.seed, obj.name, np.arange(len(grasps)), np.arange(150))
+        truth = evaluate_objective(obj, grasps, draws, goal, settings, jaws)
+        for t in range(150):
+            assert r.trace.outcomes[t] == truth[r.trace.arms[t], r.trace.draw_index[t]]
+        # The prior: kernel sums over the neighbours' stored pads-and-clear labels (25 draws a grasp).
+        rec = db.grasp_record(r.neighbours[0].name)
+        s, n = rec.counts(goal)
+        assert (n == 25).all() and 0 < s.sum() < rec.counts(objective("fc_paper"))[0].sum()
+        np.testing.assert_array_equal(s, rec.outcomes(goal).sum(axis=1))
+        np.testing.assert_array_equal(prior_object(db, r.neighbours[0].name, goal.name).successes, s)
+        found = nearest_neighbours(db, r.psi, config.n_neighbours)
+        succ, fail = neighbour_sums(db, grasp_features(obj, grasps), r.psi, found, config.weights, goal=goal.name)
+        paper = neighbour_sums(db, grasp_features(obj, grasps), r.psi, found, config.weights)
+        np.testing.assert_allclose(r.prior.alpha, strength_prior(succ, fail, config.strength,
+                                                                 nearest_distance=found[0].distance).alpha)
+        assert not np.allclose(succ, paper[0])
+        # On the same draws the objective's verdicts are not force closure's (a pad seats where the jaw
+        # line does not close, and the reverse).
+        closure = evaluate_objective(obj, grasps, draws, objective("fc_paper"), settings)
+        assert (truth & ~closure).any() and (closure & ~truth).any()
+
+
+def test_the_fitted_gate_is_a_multiple_of_the_databases_spacing(mixed_db):
+    from planning.planner import nearest_spacing
+    with GraspDatabase.open(mixed_db) as db:
+        spacing = nearest_spacing(db)
+        cal = fit_prior(db, build(PriorFitConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID,
+                                                   "gate_multiple": 2.0, "objective": "load"}))
+        assert spacing == np.median([db.neighbours(n, 1)[0][1] for n in db.names]) > 0
+        assert cal.gate == cal.strength.gate == pytest.approx(2.0 * spacing)
+        assert cal.report["objective"] == "load" and cal.report["gate"]["median_nearest_distance"] == spacing
+        # An unseen shape farther from its nearest prior object than the gate plans without a prior.
+        obj, grasps = _unseen(db, "drill", 506)
+        base = cal.apply(PlanConfig(n_iterations=10, budgets=(10,)))
+        near = plan_grasps(obj, grasps, db, dataclasses.replace(base, strength=dataclasses.replace(
+            cal.strength, gate=np.inf)))
+        far = plan_grasps(obj, grasps, db, dataclasses.replace(base, strength=dataclasses.replace(
+            cal.strength, gate=near.neighbours[0].distance / 2)))
+    assert near.prior_pseudo_observations > 0 and far.prior_pseudo_observations == 0

@@ -320,3 +320,17 @@ def test_fast_weight_search_equals_the_reference(rng):
     assert [w for w, _ in fast.tried] == [w for w, _ in slow.tried] == grid.combinations()
     np.testing.assert_allclose([v for _, v in fast.tried], [v for _, v in slow.tried], rtol=1e-10, atol=1e-12)
     assert fast.best == slow.best
+
+
+def test_a_novelty_gate_drops_the_prior_of_every_rule_beyond_it():
+    s, f = np.array([600.0, 0.0]), np.array([2400.0, 30.0])
+    for rule in ("paper", "scaled", "capped"):
+        gated = PriorStrength(rule, scale=0.5, cap=50.0, gate=80.0)
+        within = strength_prior(s, f, gated, nearest_distance=80.0)
+        np.testing.assert_array_equal(within.alpha, strength_prior(s, f, PriorStrength(rule, scale=0.5,
+                                                                                        cap=50.0)).alpha)
+        beyond = strength_prior(s, f, gated, alpha0=2.0, beta0=3.0, nearest_distance=80.5)
+        np.testing.assert_array_equal(beyond.alpha, [2.0, 2.0])
+        np.testing.assert_array_equal(beyond.beta, [3.0, 3.0])
+    with pytest.raises(ValueError, match="gate"):
+        PriorStrength(gate=0.0)

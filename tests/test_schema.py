@@ -23,7 +23,8 @@ def test_every_column_has_a_known_type_and_tables_have_unique_columns():
 
 
 def test_a_table_with_a_missing_or_extra_column_is_refused():
-    cols = {"object": ["a"], "selector": ["all"], "budget": [0], "trial": [0], "grasp_id": [0], "rank": [0]}
+    cols = {"object": ["a"], "selector": ["all"], "objective": [""], "grip": [""], "budget": [0], "trial": [0],
+            "grasp_id": [0], "rank": [0]}
     assert schema.SELECTION.table(cols).num_rows == 1
     with pytest.raises(ValueError, match=r"missing columns \['rank'\]"):
         schema.SELECTION.table({k: v for k, v in cols.items() if k != "rank"})
@@ -32,7 +33,8 @@ def test_a_table_with_a_missing_or_extra_column_is_refused():
 
 
 def test_columns_are_cast_to_their_declared_types():
-    t = schema.SELECTION.table({"object": ["a", "b"], "selector": ["all"] * 2, "budget": [0, 0],
+    t = schema.SELECTION.table({"object": ["a", "b"], "selector": ["all"] * 2, "objective": [""] * 2,
+                                "grip": [""] * 2, "budget": [0, 0],
                                 "trial": [0, 0], "grasp_id": np.array([1, 2], np.int32), "rank": [0, 1]})
     assert t.schema == schema.SELECTION.arrow_schema
     row = {c: [None] for c in schema.DRAWS.names} | {"object": ["a"], "grasp_id": [0], "noise": ["full"],

@@ -12,9 +12,11 @@ from experiments.cli.common import (EXIT_FAILURES, EXIT_OK, EXIT_USAGE, add_exec
                                     positive_int, relative, reporter)
 from experiments.pipeline.simulate import DEFAULT_CACHE_DIR
 from experiments.run.config import apply_overrides, build, load_toml
+from experiments.run.errors import UsageError
 from experiments.run.objects import BUNDLED_MANIFEST, load_manifest, sources_from_paths
 from planning.files.meshes import GEOMETRY_KINDS
 from planning.grasp_io import FORMATS, FRAMES, WIDTH_POLICIES
+from planning.objectives import DEFAULT_OBJECTIVE, objective
 from planning.planner import PLAN_POLICIES
 from planning.units import UNIT_CHOICES
 from sim.gripper_profiles import DEFAULT_GRIPPER, available_grippers
@@ -170,9 +172,13 @@ def cmd_plan(args) -> int:
     from experiments.pipeline.plan import PlannerConfig, label_for_database
     from experiments.pipeline.selection import SelectionConfig
     from experiments.run import schema
+    try:
+        objective(args.objective)
+    except ValueError as exc:
+        raise UsageError(f"--objective: {exc}") from None
     planner = PlannerConfig(database=str(args.db), policy=args.policy, n_iterations=args.iterations,
                             budgets=tuple(b for b in args.budgets if b <= args.iterations),
-                            n_neighbours=args.neighbours, top=args.top)
+                            n_neighbours=args.neighbours, top=args.top, objective=args.objective)
     label = label_for_database(args.db, LabelConfig().for_gripper(args.gripper or DEFAULT_GRIPPER))
     sources = sources_from_paths(args.meshes, scale=args.scale, units=args.units or "")
     result = execute(args.out, label, sources, SelectionConfig(mode="plan", grasps_per_object=args.top),
@@ -184,10 +190,12 @@ def cmd_plan(args) -> int:
     for name, rows in plan.groupby("object", sort=True):
         top = rows.sort_values("rank").head(min(5, args.top)).merge(grasps[["object", "grasp_id", "pf"]])
         near = neighbours[neighbours.object == name].sort_values("rank")
-        print(f"{name}: {args.policy}, {args.iterations} iterations; prior objects: "
+        print(f"{name}: {args.policy} maximising {args.objective}, {args.iterations} iterations; prior objects: "
               + (", ".join(f"{n.neighbour} ({n.category})" for n in near.head(5).itertuples()) or "none"))
-        print(top[["rank", "grasp_id", "mean", "lcb", "pulls", "pf"]].rename(
-            columns={"mean": "posterior mean", "lcb": "lower bound", "pf": "label P_F"}).to_string(
+        columns = ["rank", "grasp_id", "mean", "lcb", "pulls", "pf"] + (["label_rate"] if args.objective != "fc_paper"
+                                                                         else [])
+        print(top[columns].rename(columns={"mean": "posterior mean", "lcb": "lower bound", "pf": "label P_F",
+                                           "label_rate": f"label {args.objective}"}).to_string(
             index=False, float_format=lambda v: f"{v:.3f}"))
     print(f"plan written to {relative(result.folder)}; simulate its top {args.top} grasps with "
           f"`dexsim simulate {relative(result.folder)}`")
@@ -401,7 +409,14 @@ def _register_plan(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("results/plan"), help="run folder (default results/plan)")
     p.add_argument("--policy", choices=PLAN_POLICIES, default="dexnet",
                    help="the planner (default dexnet: correlated Thompson sampling with priors)")
-    p.add_argument("--iterations", type=positive_int, default=1000, help="force-closure evaluations (default 1000)")
+    # Checked in cmd_plan, not by argparse choices: a bad name is refused in one line, with the choices.
+    p.add_argument("--objective", default=DEFAULT_OBJECTIVE, metavar="NAME",
+                   help="what the planner maximises, a per-draw predictor: fc_paper (force closure, the paper's; "
+                        "default), load (the load on the jaw line), pads (the load on the seated pads), their "
+                        "_clear forms (also the gripper's clearance), ...; the priors come from the database's "
+                        "labels of the same predictor")
+    p.add_argument("--iterations", type=positive_int, default=1000,
+                   help="evaluations of the objective (default 1000)")
     p.add_argument("--budgets", type=non_negative_int, nargs="+", default=[1, 10, 100, 1000],
                    help="also record the grasp returned after these many iterations")
     p.add_argument("--top", type=positive_int, default=10, help="grasps to rank and simulate (default 10)")

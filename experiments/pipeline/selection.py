@@ -25,6 +25,7 @@ from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
 from experiments.run.store import RunStore
 from planning.choices import check_choices
 from planning.noise import stream_seed
+from planning.objectives import DEFAULT_OBJECTIVE, check_objectives
 
 if TYPE_CHECKING:
     from experiments.pipeline.plan import PlannerConfig
@@ -41,7 +42,10 @@ class SelectionConfig:
     planning policies (planning.planner.PLAN_POLICIES, e.g. "uniform", "thompson",
     "dexnet_no_prior", "dexnet") returns after each budget of iterations, in each of
     ``trials`` bandit runs, with the priors of ``database`` (the run's plan settings') for
-    "dexnet": the paper's Fig. 9, in physics. Empty policies: none."""
+    "dexnet": the paper's Fig. 9, in physics. Empty policies: none.
+    objectives: what the policies maximise, each in turn (planning.objectives: "fc_paper" force
+    closure as the paper, "load", "pads", their "_clear" forms, ...); "dexnet"'s priors come from
+    the database's labels of the same objective."""
 
     mode: SelectionMode = "stratified"
     grasps_per_object: int = 50
@@ -51,9 +55,13 @@ class SelectionConfig:
     policies: tuple[str, ...] = ()
     budgets: tuple[int, ...] = (1, 10, 100, 1000)
     trials: int = 3
+    objectives: tuple[str, ...] = (DEFAULT_OBJECTIVE,)
 
     def __post_init__(self) -> None:
         check_choices(self, "selection")
+        object.__setattr__(self, "objectives", check_objectives(self.objectives, "selection.objectives"))
+        if not self.objectives:
+            raise ValueError("selection.objectives must name at least one objective")
         if self.grasps_per_object < 1 or self.bins < 1 or self.iterations < 0 or self.trials < 1:
             raise ValueError("grasps_per_object, bins and trials must be at least 1, iterations non-negative")
         from planning.planner import PLAN_POLICIES
@@ -95,8 +103,9 @@ def bandit_picks(obj, grasps, label: LabelConfig, policy: str, iterations: int, 
 
 
 def select_object(run: Path, name: str, config: SelectionConfig, label: LabelConfig,
-                  plan: "PlanConfig | None" = None, database_path: str = "") -> pa.Table:
-    """Worker: the selection rows of one labelled object of the run in folder ``run``."""
+                  plans: "dict[str, PlanConfig] | None" = None, database_path: str = "") -> pa.Table:
+    """Worker: the selection rows of one labelled object of the run in folder ``run``; plans: the
+    planning policies' PlanConfig per objective."""
     import pyarrow.parquet as pq
 
     from planning.mesh import load_prepared
@@ -111,19 +120,23 @@ def select_object(run: Path, name: str, config: SelectionConfig, label: LabelCon
     elif config.mode == "plan":
         ranked = pq.read_table(Path(run) / "chunks" / "plan" / f"{name}.parquet").to_pandas().sort_values("rank")
         picks = np.searchsorted(ids, ranked.grasp_id.to_numpy()[:config.grasps_per_object])
-        selector = "plan"
+        selector, goal, grip = "plan", ranked.objective.iloc[0], ranked.grip.iloc[0]
     else:
         obj = load_prepared(Path(run) / "objects" / name / "prepared")
         picks = bandit_picks(obj, grasps_from_table(rows), label, config.policy, config.iterations,
                              config.grasps_per_object)
         selector = config.policy
+    if config.mode != "plan":
+        goal = DEFAULT_OBJECTIVE if config.mode == "bandit" else ""
+        grip = ""
     table = schema.SELECTION.table({"object": [name] * len(picks), "selector": [selector] * len(picks),
+                                    "objective": [goal] * len(picks), "grip": [grip] * len(picks),
                                     "budget": np.full(len(picks), -1), "trial": np.zeros(len(picks), dtype=int),
                                     "grasp_id": ids[picks], "rank": np.arange(len(picks))})
     if config.policies:
         from experiments.pipeline.plan import policy_picks
-        table = pa.concat_tables([table, policy_picks(run, name, database_path, plan, config.policies,
-                                                      config.trials)])
+        table = pa.concat_tables([table, policy_picks(run, name, database_path, plans, config.policies,
+                                                      config.trials, label)])
     return table
 
 
@@ -131,13 +144,15 @@ def selection_stage(store: RunStore, executor: Executor, names: list[str], confi
                     label: LabelConfig, reporter: Reporter = SILENT, planner: "PlannerConfig | None" = None) -> StageResult:
     """Select the grasps of every labelled object not selected yet. planner: the run's plan settings
     (its database), needed by the "plan" mode and by policies that use the database."""
-    plan = None
+    plans = None
     if config.policies:
         from experiments.pipeline.plan import PlannerConfig, plan_config
         planner = planner or PlannerConfig()
-        plan = plan_config(planner, n_iterations=max(config.budgets), budgets=tuple(config.budgets))
+        plans = {goal: plan_config(planner, n_iterations=max(config.budgets), budgets=tuple(config.budgets), goal=goal)
+                 for goal in config.objectives}
     path = planner.database if planner is not None else ""
-    tasks = [Task(n, select_object, (store.folder, n, config, label, plan, path), labels={"object": n}) for n in names]
+    tasks = [Task(n, select_object, (store.folder, n, config, label, plans, path), labels={"object": n})
+             for n in names]
 
     def on_result(result: TaskResult) -> None:
         store.write_chunk("selection", result.task.id, result.value)

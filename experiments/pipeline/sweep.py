@@ -14,7 +14,7 @@ from experiments.pipeline.selection import SelectionConfig
 from experiments.pipeline.simulate import SimulationConfig, variant_configs
 from experiments.run.config import ConfigError, apply_overrides, build, load_toml
 from experiments.run.executors import ExecutorConfig
-from experiments.run.objects import ObjectSource, load_manifest, sources_from_paths
+from experiments.run.objects import ObjectSource, corpus_sources, load_manifest, sources_from_paths, unique_names
 from experiments.run.stages import SILENT, Reporter
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -22,8 +22,33 @@ DEMO_CONFIG = CONFIG_DIR / "demo.toml"
 
 
 @dataclass(frozen=True)
+class CorpusObjects:
+    """Procedural corpus objects (planning.corpus) in a sweep, e.g. shapes held out of the database and of
+    every choice of a default by their corpus seed (experiments.run.objects.corpus_sources names them)."""
+
+    categories: tuple[str, ...] = ()
+    """Corpus categories (empty: every one of planning.corpus.CATEGORY_NAMES)."""
+    per_category: int = 0
+    """Objects of each category (0: no corpus objects)."""
+    first_index: int = 1000
+    """The first object's index in its category (the default database holds indices 0..24 of seed 0)."""
+    seeds: tuple[int, ...] = (3,)
+    """Corpus seeds, each giving its own objects (0: the database's own; 7: the planner's validation seed)."""
+
+    def __post_init__(self) -> None:
+        if self.per_category < 0 or self.first_index < 0:
+            raise ValueError("objects.corpus.per_category and first_index must be non-negative")
+        if len(set(self.seeds)) != len(self.seeds) or any(s < 0 for s in self.seeds):
+            raise ValueError(f"objects.corpus.seeds must be distinct non-negative seeds, got {list(self.seeds)}")
+
+    def sources(self) -> list[ObjectSource]:
+        from planning.corpus import CATEGORY_NAMES
+        return corpus_sources(self.categories or CATEGORY_NAMES, self.per_category, self.first_index, self.seeds)
+
+
+@dataclass(frozen=True)
 class ObjectsConfig:
-    """Which objects: a manifest and/or mesh paths (files or folders), optionally
+    """Which objects: a manifest and/or mesh paths (files or folders) and/or corpus objects, optionally
     filtered by name and truncated to the first ``limit`` (0 = all)."""
 
     manifest: str = ""
@@ -31,6 +56,7 @@ class ObjectsConfig:
     scale: float = 1.0
     names: tuple[str, ...] = ()
     limit: int = 0
+    corpus: CorpusObjects = field(default_factory=CorpusObjects)
 
 
 @dataclass(frozen=True)
@@ -94,6 +120,7 @@ def resolve_sources(config: ObjectsConfig, base: Path) -> list[ObjectSource]:
         manifest = Path(config.manifest)
         sources += load_manifest(manifest if manifest.is_absolute() else base / manifest)
     sources += sources_from_paths([p if Path(p).is_absolute() else base / p for p in config.paths], config.scale)
+    sources = unique_names(sources + config.corpus.sources())
     if config.names:
         keep = set(config.names)
         sources = [s for s in sources if s.name in keep]
@@ -104,7 +131,8 @@ def run_sweep(config: SweepConfig, sources: list[ObjectSource], out: str | Path,
               reporter: Reporter = SILENT) -> RunResult:
     """Every stage of a sweep into ``out`` (resuming it if it holds the same sweep)."""
     if not sources:
-        raise ConfigError("the config selects no objects (objects.manifest / objects.paths / objects.names)")
+        raise ConfigError("the config selects no objects (objects.manifest / objects.paths / objects.corpus / "
+                          "objects.names)")
     uses_plan = config.selection.mode == "plan" or bool(config.selection.policies)
     return execute(out, config.label, sources, config.selection, config.simulation, config.executor, reporter,
                    planner=config.plan if uses_plan else None)

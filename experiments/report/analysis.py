@@ -542,32 +542,117 @@ def per_object(per_grasp: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+# The per-grasp column of predictions.parquet holding each planner objective's label rate (planning.objectives).
+_OBJECTIVE_RATES = {"fc_paper": "pf", "fc_literal": "pf_paper_literal", "fc_two_sided": "pf_two_sided",
+                    "fc_coupled": "pf_coupled", "load": "pf_load", "pads_seated": "pf_pads_closure", "pads": "pf_pads"}
+# The lines of the budget table that are no policy: what the candidates offer.
+ORACLE, HELD_OUT_ORACLE, RANDOM = "oracle", "oracle, held-out draws", "random candidate"
+
+
+def objective_rate_column(objective: str) -> str:
+    """The predictions.parquet column of an objective's per-grasp label rate ("pf" for force closure)."""
+    base = objective.removesuffix("_clear")
+    column = _OBJECTIVE_RATES.get(base, "")
+    if objective.endswith("_clear") and column:
+        return "pf_clear" if column == "pf" else f"{column}_clear"
+    return column
+
+
+def _weighted_mean(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Mean (R,) of x (G,) under weights (R, G), NaN entries of x left out."""
+    ok = np.isfinite(x)
+    return (w[:, ok] @ x[ok]) / w[:, ok].sum(axis=1)
+
+
+def _held_out_best(trials: pd.DataFrame) -> pd.Series:
+    """Per object: the success, on the odd draws, of the candidate with the best success on the even ones,
+    and the same with the halves swapped, averaged (an oracle that cannot be lucky on its own draws)."""
+    t = trials.assign(half=trials.draw % 2)
+    rate = t.groupby(["object", "grasp_id", "half"]).held.mean().unstack("half")
+    out = {}
+    for name, g in rate.groupby(level="object"):
+        g = g.dropna()
+        if g.shape[1] < 2 or g.empty:
+            continue
+        out[name] = 0.5 * (g[1].iloc[int(np.argmax(g[0].to_numpy()))] + g[0].iloc[int(np.argmax(g[1].to_numpy()))])
+    return pd.Series(out, dtype=float)
+
+
 def budget_table(t: RunTables, per_grasp: pd.DataFrame, reps: int = 1000, seed: int = 0) -> pd.DataFrame:
-    """The paper's Fig. 9 in physics: per planning policy, budget and main condition, the simulated
-    success rate of the grasp the policy returned (mean over objects of the mean over trials, with a
-    95 % interval from a bootstrap over objects) beside its analytic normalised P_F (its P_F over the
-    best P_F among the object's candidates)."""
+    """The paper's Fig. 9 in physics: per planning policy, objective, budget, engine and grip of the run (the
+    other parts of the condition the main ones), the simulated success rate of the grasp the policy returned
+    (mean over objects of the mean over trials, with a 95 % interval from a bootstrap over objects) beside
+    the objective's normalised analytic rate (its label rate over the best among the object's candidates;
+    for force closure, the normalised P_F). Beside the policies, what the candidates offer, on the objects
+    whose every candidate was simulated: the oracle (per object the candidate with the best simulated
+    success on these draws: an upper bound, lucky on its own draws), the oracle on held-out draws (the
+    best candidate on the even draws scored on the odd ones and the reverse) and a random candidate (the
+    mean over candidates). ``share`` is a line's success over the oracle's (ratio of means over objects);
+    ``prior_gain``, on Dex-Net rows, its success minus that of the correlated policy without prior
+    ("dexnet_no_prior") of the same objective and budget. Every interval resamples the same objects for
+    every line of an engine and grip, so that shares and gains are paired. A grip-dependent objective's
+    picks are those planned at that grip (selection.grip); the others hold for every grip."""
     picks = t.selection[t.selection.budget >= 0] if len(t.selection) else t.selection
     if picks.empty:
         return pd.DataFrame()
-    full = t.predictions[t.predictions.noise == "full"]
-    best = full.groupby("object").pf.max()
-    pf = full.set_index(["object", "grasp_id"]).pf
+    if "objective" not in picks:           # selected before planners had objectives: the paper's
+        picks = picks.assign(objective="fc_paper", grip="")
+    budgets = sorted(picks.budget.unique())
+    n_candidates = t.grasps.groupby("object").size()
     rows = []
-    for key in main_conditions(t.trials):
-        g = per_grasp.set_index(CONDITION).loc[[key]].set_index(["object", "grasp_id"]).success
-        d = picks.assign(success=[g.get((o, i), np.nan) for o, i in zip(picks.object, picks.grasp_id)],
-                         npf=[pf.get((o, i), np.nan) / best.get(o, np.nan) if best.get(o, 0) > 0 else np.nan
-                              for o, i in zip(picks.object, picks.grasp_id)])
-        for (policy, budget), sub in d.groupby(["selector", "budget"], sort=True):
-            per_object = sub.groupby("object")[["success", "npf"]].mean().dropna(subset=["success"])
-            if per_object.empty:
-                continue
-            boot = ObjectBootstrap(per_object.index.to_numpy(), reps, seed)
-            e = boot.estimate(lambda x, w: (w @ x) / w.sum(axis=1), per_object.success.to_numpy(float))
-            rows.append({"policy": policy, "budget": int(budget), "engine": part(key, "engine"), "objects": len(per_object),
-                         "trials": int(sub.trial.nunique()), "success": e.value, "success_low": e.low,
-                         "success_high": e.high, "npf": float(per_object.npf.mean())})
+    for key in axis_conditions(t.trials, "grip"):
+        grip, support = part(key, "grip"), part(key, "support")
+        g = per_grasp.set_index(CONDITION).loc[[key]].reset_index()
+        success = g.set_index(["object", "grasp_id"]).success
+        simulated = g.groupby("object").size()
+        whole = sorted(o for o in simulated.index if simulated[o] == n_candidates.get(o, -1))
+        mine = picks[(picks.grip == "") | (picks.grip == grip)]
+        pred = t.predictions[(t.predictions.noise == part(key, "noise")) & (t.predictions.grip == grip)
+                             & (t.predictions.support == support)].set_index(["object", "grasp_id"])
+        lines: dict[tuple, pd.Series] = {}
+        analytic: dict[tuple, float] = {}
+        counts: dict[tuple, int] = {}
+        for (policy, goal, budget), sub in mine.groupby(["selector", "objective", "budget"], sort=True):
+            sub = sub.assign(success=[success.get((o, i), np.nan) for o, i in zip(sub.object, sub.grasp_id)])
+            lines[(policy, goal, budget)] = sub.groupby("object").success.mean().dropna()
+            counts[(policy, goal, budget)] = int(sub.trial.nunique())
+            column = objective_rate_column(goal)
+            if column in pred:
+                rate = pred[column]
+                best = rate.groupby(level="object").max()
+                npf = [rate.get((o, i), np.nan) / best.get(o, np.nan) if best.get(o, 0) > 0 else np.nan
+                       for o, i in zip(sub.object, sub.grasp_id)]
+                analytic[(policy, goal, budget)] = float(pd.Series(npf, index=sub.object.to_numpy())
+                                                          .groupby(level=0).mean().mean())
+        if whole:
+            per_object = success[success.index.get_level_values("object").isin(whole)].groupby(level="object")
+            trials = t.trials.set_index(TRIAL_CONDITION).loc[[key[:-1]]].reset_index()
+            held = CRITERIA[part(key, "criterion")]
+            trials = trials[trials.object.isin(whole)].assign(held=lambda d: d[held].astype(bool))
+            offers = {ORACLE: per_object.max(), HELD_OUT_ORACLE: _held_out_best(trials), RANDOM: per_object.mean()}
+            for name, values in offers.items():
+                for budget in budgets:
+                    lines[(name, "", budget)] = values
+        objects = sorted(set().union(*(v.index for v in lines.values())))
+        if not objects:
+            continue
+        boot = ObjectBootstrap(np.array(objects), reps, seed)
+        aligned = {k: v.reindex(objects).to_numpy(float) for k, v in lines.items()}
+        for (policy, goal, budget), x in aligned.items():
+            e = boot.estimate(_weighted_mean, x)
+            row = {"policy": policy, "objective": goal, "grip": grip, "budget": int(budget),
+                   "engine": part(key, "engine"), "objects": int(np.isfinite(x).sum()),
+                   "trials": counts.get((policy, goal, budget), 0), "success": e.value, "success_low": e.low,
+                   "success_high": e.high, "npf": analytic.get((policy, goal, budget), np.nan)}
+            oracle = aligned.get((ORACLE, "", budget))
+            if oracle is not None:
+                share = boot.estimate(lambda a, b, w: _weighted_mean(a, w) / _weighted_mean(b, w), x, oracle)
+                row |= {"share": share.value, "share_low": share.low, "share_high": share.high}
+            base = aligned.get(("dexnet_no_prior", goal, budget))
+            if policy == "dexnet" and base is not None:
+                gain = boot.estimate(lambda a, b, w: _weighted_mean(a - b, w), x, base)
+                row |= {"prior_gain": gain.value, "prior_gain_low": gain.low, "prior_gain_high": gain.high}
+            rows.append(row)
     return pd.DataFrame(rows)
 
 

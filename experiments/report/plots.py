@@ -11,6 +11,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from experiments.run.store import atomic_write_bytes
+from planning.grip import GripForce
 
 OUTCOME_COLOURS = {"held": "#2a9d8f", "dropped": "#e76f51", "missed": "#f4a261", "start_in_collision": "#8d99ae",
                    "unstable": "#6d597a"}
@@ -192,24 +193,35 @@ def predictor_auc_plot(decomp: pd.DataFrame, path: Path) -> Path:
 
 def budget_plot(budgets: pd.DataFrame, path: Path) -> Path:
     """Simulated success of the grasp each policy returns against its budget of iterations, per
-    engine, with 95 % intervals, beside the analytic normalised P_F of the same grasps."""
+    engine, with 95 % intervals, one line per policy and objective (at the run's main grip, the
+    smallest), the oracle and random-candidate lines dashed, beside the objective's analytic
+    normalised rate of the same grasps."""
+    if "grip" in budgets and budgets.grip.notna().any():
+        budgets = budgets[budgets.grip == min(budgets.grip.dropna().unique(), key=GripForce.order)]
+    if "objective" not in budgets:
+        budgets = budgets.assign(objective="fc_paper")
     engines = sorted(budgets.engine.unique())
     fig = Figure(figsize=(4.4 * (len(engines) + 1), 3.8))
     axes = np.atleast_1d(fig.subplots(1, len(engines) + 1, sharex=True))
-    for k, policy in enumerate(sorted(budgets.policy.unique())):
+    lines = budgets[["policy", "objective"]].drop_duplicates().sort_values(["objective", "policy"])
+    for k, (policy, goal) in enumerate(lines.itertuples(index=False)):
+        name = f"{policy} / {goal}" if goal else policy
+        style = "o-" if goal else "s--"
+        line = budgets[(budgets.policy == policy) & (budgets.objective == goal)]
         for ax, engine in zip(axes, engines):
-            t = budgets[(budgets.policy == policy) & (budgets.engine == engine)].sort_values("budget")
+            t = line[line.engine == engine].sort_values("budget")
             err = np.vstack([t.success - t.success_low, t.success_high - t.success])
-            ax.errorbar(t.budget, t.success, yerr=np.nan_to_num(np.clip(err, 0, None)), fmt="o-", capsize=3,
-                        color=f"C{k}", label=policy)
+            ax.errorbar(t.budget, t.success, yerr=np.nan_to_num(np.clip(err, 0, None)), fmt=style, capsize=3,
+                        color=f"C{k % 10}", label=name)
             ax.set_title(f"{engine}: simulated success of the returned grasp", fontsize=9)
-        t = budgets[(budgets.policy == policy) & (budgets.engine == engines[0])].sort_values("budget")
-        axes[-1].plot(t.budget, t.npf, "o-", color=f"C{k}", label=policy)
-    axes[-1].set_title("analytic: normalised P_F of the returned grasp", fontsize=9)
+        if goal:
+            t = line[line.engine == engines[0]].sort_values("budget")
+            axes[-1].plot(t.budget, t.npf, style, color=f"C{k % 10}", label=name)
+    axes[-1].set_title("analytic: normalised rate of the objective", fontsize=9)
     for ax in axes:
         ax.set_xscale("log")
         ax.set_ylim(0, 1.05)
         ax.set_xlabel("iterations (budget)")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="lower right")
+    axes[0].legend(fontsize=6, loc="lower right")
     return _save(fig, path)

@@ -6,7 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from experiments.report.analysis import BASELINE, CONDITION, DEEP_PENETRATION, SUBSETS, main_conditions, part
+from experiments.report.analysis import (BASELINE, CONDITION, DEEP_PENETRATION, HELD_OUT_ORACLE, ORACLE, RANDOM, SUBSETS,
+                                         main_conditions, part)
+from planning.grip import GripForce
 
 def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
     v, lo, hi = e_row[metric], e_row[f"{metric}_low"], e_row[f"{metric}_high"]
@@ -117,12 +119,26 @@ def _effects_paragraphs(effects: pd.DataFrame | None, condition_deltas: pd.DataF
     return paras
 
 
+def _interval(v: float, lo: float, hi: float, signed: bool = False) -> str:
+    f = "+.2f" if signed else ".2f"
+    return f"{v:{f}} [{lo:{f}}, {hi:{f}}]" if np.isfinite(lo) else f"{v:{f}}"
+
+
 def budget_conclusion(budgets: pd.DataFrame) -> list[str]:
-    """A sentence per engine: each policy's simulated success at its smallest and largest budget."""
+    """A sentence per engine: each policy's simulated success at its smallest and largest budget (for
+    the paper's objective); then, when the run executed every candidate (the oracle lines) or several
+    objectives, which objective and policy get closest to the oracle and whether the database's priors
+    help (objective_paragraphs)."""
     if budgets.empty:
         return []
+    grip = min(budgets.grip, key=GripForce.order) if "grip" in budgets else None
+    main = budgets if grip is None else budgets[budgets.grip == grip]
+    policies = main[~main.policy.isin([ORACLE, HELD_OUT_ORACLE, RANDOM])]
+    if "objective" in policies:
+        paper = policies[policies.objective == "fc_paper"]
+        policies = paper if not paper.empty else policies[policies.objective == policies.objective.iloc[0]]
     paras = []
-    for engine, b in budgets.groupby("engine", sort=True):
+    for engine, b in policies.groupby("engine", sort=True):
         parts = []
         for policy, p in b.groupby("policy", sort=False):
             p = p.sort_values("budget")
@@ -130,6 +146,46 @@ def budget_conclusion(budgets: pd.DataFrame) -> list[str]:
             parts.append(f"{policy} {first.success:.2f} after {first.budget} and {last.success:.2f} "
                          f"[{last.success_low:.2f}, {last.success_high:.2f}] after {last.budget} iterations")
         paras.append(f"The grasp each planner returns, held in {engine}: " + "; ".join(parts) + ".")
+    return paras + objective_paragraphs(budgets)
+
+
+def objective_paragraphs(budgets: pd.DataFrame) -> list[str]:
+    """Per engine and grip, at the largest budget: the policy and objective whose returned grasp comes
+    closest to the oracle (success and share of the oracle's, with intervals), the best of the paper's
+    objective, what a random candidate and the oracles reach; and per objective what the database's
+    priors add over the same correlated policy without them (paired intervals over objects)."""
+    if "share" not in budgets or budgets.share.isna().all():
+        return []
+    paras = []
+    for (engine, grip), b in budgets.groupby(["engine", "grip"], sort=True):
+        last = b[b.budget == b.budget.max()]
+        offers = last.set_index("policy")
+        runs = last[~last.policy.isin([ORACLE, HELD_OUT_ORACLE, RANDOM])].dropna(subset=["share"])
+        if runs.empty or ORACLE not in offers.index:
+            continue
+        best = runs.loc[runs.success.idxmax()]
+        text = (f"In {engine} at grip {grip}, after {int(best.budget)} iterations, the returned grasp closest to "
+                f"the oracle is {best.policy}'s maximising {best.objective}: success "
+                f"{_interval(best.success, best.success_low, best.success_high)}, "
+                f"{_interval(best.share, best.share_low, best.share_high)} of the oracle's "
+                f"{offers.loc[ORACLE].success:.2f} (the best candidate on these draws; on held-out draws "
+                f"{offers.loc[HELD_OUT_ORACLE].success:.2f}); a random candidate holds "
+                f"{_interval(offers.loc[RANDOM].success, offers.loc[RANDOM].success_low, offers.loc[RANDOM].success_high)}")
+        paper = runs[runs.objective == "fc_paper"]
+        if not paper.empty and best.objective != "fc_paper":
+            p = paper.loc[paper.success.idxmax()]
+            text += (f"; maximising force closure (the paper's objective) the best is {p.policy} with "
+                     f"{_interval(p.success, p.success_low, p.success_high)} "
+                     f"({_interval(p.share, p.share_low, p.share_high)} of the oracle's)")
+        gains = runs.dropna(subset=["prior_gain"]) if "prior_gain" in runs else runs.iloc[:0]
+        if not gains.empty:
+            resolved = gains[(gains.prior_gain_low > 0) | (gains.prior_gain_high < 0)]
+            verdict = ("no measurable change under any objective (every interval holds zero)" if resolved.empty else
+                       "a measurable change under " + ", ".join(resolved.objective))
+            text += (". The database's priors (Dex-Net against the same correlated policy without them): "
+                     + "; ".join(f"{r.objective} {_interval(r.prior_gain, r.prior_gain_low, r.prior_gain_high, True)}"
+                                 for r in gains.itertuples()) + f": {verdict}")
+        paras.append(text + ".")
     return paras
 
 

@@ -85,6 +85,18 @@ def corpus_source(category: str, index: int, seed: int = 0, name: str = "") -> O
                         corpus_seed=seed)
 
 
+def corpus_sources(categories, per_category: int, first_index: int, seeds) -> list[ObjectSource]:
+    """per_category corpus objects (indices first_index, first_index + 1, ...) of each category, for each
+    corpus seed, in that order: seed 0 keeps the corpus name ("drill_1000"), seed s > 0 appends "_s<s>"
+    ("drill_1000_s3"). Objects a database of the default selection never holds are those of another seed
+    than its own, or of indices past its per_category. Raises ConfigError for an unknown category."""
+    unknown = sorted(set(categories) - set(CATEGORY_NAMES))
+    if unknown:
+        raise ConfigError(f"not corpus categories: {', '.join(unknown)} (known: {', '.join(CATEGORY_NAMES)})")
+    return [corpus_source(c, first_index + i, seed, object_name(c, first_index + i) + (f"_s{seed}" if seed else ""))
+            for seed in seeds for c in categories for i in range(per_category)]
+
+
 def source_digest(source: ObjectSource) -> str:
     """sha256 of what an object is made from: its file ("" for a missing file), or the generated
     corpus mesh."""

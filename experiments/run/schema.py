@@ -243,11 +243,15 @@ PREDICTIONS = TableSpec("predictions", "one per (grasp, label condition): every 
     *GRASP_PREDICTORS,
 ))
 
-SELECTION = TableSpec("selection", "one per (object, selector, budget, trial, grasp) chosen for simulation",
-                      ("object", "selector", "budget", "trial", "rank"), (
+SELECTION = TableSpec("selection", "one per (object, selector, objective, grip, budget, trial, grasp) chosen for "
+                                   "simulation", ("object", "selector", "objective", "grip", "budget", "trial", "rank"), (
     OBJECT,
     Column("selector", "string", doc='which rule chose the grasp: "all", "stratified", "plan", or a bandit or '
                                      'planning policy ("thompson", "uniform", "dexnet", "dexnet_no_prior", ...)'),
+    Column("objective", "string", doc='for a planning policy: what its bandit maximised (planning.objectives: '
+                                      '"fc_paper" force closure, "load", "pads", "pads_clear", ...); "" otherwise'),
+    Column("grip", "string", doc='the grip condition the objective was evaluated at (a load objective depends on '
+                                 'it); "" when the choice holds for every grip'),
     Column("budget", "int64", doc="for a policy: the iterations after which it returned the grasp (-1: not a "
                                   "budgeted pick)"),
     Column("trial", "int64", doc="for a policy: the bandit run (its random stream); 0 otherwise"),
@@ -259,14 +263,20 @@ PLAN = TableSpec("plan", "one per (object, grasp) of a plan run: the planner's b
                  ("object", "grasp_id"), (
     OBJECT, GRASP_ID,
     Column("policy", "string", doc='the planner ("dexnet": correlated Thompson sampling with priors from the database)'),
+    Column("objective", "string", doc='what it maximised: the per-draw predictor its pulls observe and its priors '
+                                      'come from (planning.objectives; "fc_paper": force closure, the paper\'s)'),
+    Column("grip", "string", doc='the grip condition the objective was evaluated at ("" when it does not depend '
+                                 'on the grip)'),
+    Column("label_rate", "float64", doc="the fraction of the grasp's label draws the objective holds on (for "
+                                        "fc_paper: P_F)"),
     Column("prior_alpha", "float64", doc="the Beta prior from the nearest prior objects (CCBP, capped strength)"),
     Column("prior_beta", "float64"),
     Column("alpha", "float64", doc="the posterior after the budget"), Column("beta", "float64"),
     Column("mean", "float64", doc="posterior mean: the planner's estimate of P_F"),
     Column("lcb", "float64", doc="the lower confidence bound the returned grasp maximises"),
     Column("rank", "int64", doc="0 = the grasp the planner returns"),
-    Column("pulls", "int64", doc="force-closure evaluations of the grasp (label draws 0 .. pulls-1)"),
-    Column("successes", "int64", doc="of them in force closure"),
+    Column("pulls", "int64", doc="evaluations of the objective on the grasp (label draws 0 .. pulls-1)"),
+    Column("successes", "int64", doc="of them where it held"),
 ))
 
 NEIGHBOURS = TableSpec("neighbours", "one per (object, prior object) whose grasps seeded the object's priors",

@@ -92,8 +92,20 @@ class BuildConfig:
 
 def build_config(mapping: dict | None = None) -> BuildConfig:
     """A BuildConfig from a (partial) nested mapping; every key not given keeps its default
-    (experiments.run.config.build merges a partial table over the field's own default)."""
-    return build(BuildConfig, mapping or {})
+    (experiments.run.config.build merges a partial table over the field's own default). The
+    stored load predictors assume the simulated lift's peak acceleration (sim.trial, the default
+    protocol), as a run's labels do, unless the mapping sets one."""
+    mapping = mapping or {}
+    config = build(BuildConfig, mapping)
+    given = mapping.get("database", {}).get("predictors", {}).get("predictors", {})
+    if "lift_acceleration" in given:
+        return config
+    from sim.config import SimConfig
+    from sim.trial import lift_peak_acceleration
+    stored = config.database.predictors
+    lifted = dataclasses.replace(stored, predictors=dataclasses.replace(
+        stored.predictors, lift_acceleration=lift_peak_acceleration(SimConfig().timing)))
+    return dataclasses.replace(config, database=dataclasses.replace(config.database, predictors=lifted))
 
 
 def select_objects(selection: ObjectSelection) -> list[ObjectSource]:
@@ -195,7 +207,10 @@ def build_database(config: BuildConfig, out: str | Path, reporter: Reporter = SI
                    progress: bool = False) -> BuildResult:
     """Build (or resume, or grow) the database in folder ``out``; see the module docstring."""
     t0 = time.perf_counter()
-    with RunStore(out, "database", {"database": config.pinned()}) as store, \
+    # A folder built before the database stored per-draw predictors resumes when none are asked for.
+    without = dataclasses.replace(config, database=dataclasses.replace(
+        config.database, predictors=dataclasses.replace(config.database.predictors, store=False)))
+    with RunStore(out, "database", {"database": config.pinned()}, {"database": without.pinned()}) as store, \
             Executor(config.executor, ray_temp_dir=store.folder / "ray") as executor:
         folder = store.folder
         parts_dir = folder / "parts"
