@@ -47,19 +47,19 @@ from tqdm import tqdm
 
 from experiments.run.config import ConfigError, build, to_dict
 from experiments.run.executors import Executor, ExecutorConfig, Task
-from experiments.run.objects import (ObjectSource, corpus_source, load_manifest, prepare_source, sources_from_paths,
+from experiments.run.objects import (ObjectSource, corpus_sources, load_manifest, prepare_source, sources_from_paths,
                                      unique_names)
 from experiments.run.stages import SILENT, Reporter, TaskFailure, run_stage
 from experiments.run.store import RunFolderError, RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
 from planning.noise import stream_seed
-from planning.planner import PriorFitConfig, fit_prior, nearest_neighbours, neighbour_sums
+from planning.planner import DEFAULT_GATE_MULTIPLE, PriorFitConfig, fit_prior, nearest_neighbours, neighbour_sums
 from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, KernelWeights, PriorStrength,
                              WeightGrid, kernel_matrix, strength_prior)
 
 BASELINES = ("uniform", "thompson", "bayes_ucb")
 log = logging.getLogger(__name__)
-_DEXNET = re.compile(r"^dexnet_(\d+)(_fitted|_capped)?$")
+_DEXNET = re.compile(r"^dexnet_(\d+)(_fitted|_capped|_nogate)?$")
 LEVELS = (0.90, 0.95)
 RULES = ("lcb", "mean")
 GROUPS = ("known categories", "novel categories", "mesh files")
@@ -106,7 +106,12 @@ class ConvergeConfig:
     (1: the paper), "dexnet_<n>_fitted" times the empirical-Bayes scale, "dexnet_<n>_capped"
     at most prior_cap pseudo-observations per grasp (empty: the empirical-Bayes cap, falling
     with the object's psi distance to its nearest prior object by the fitted novelty scale;
-    the planner's default rule, see planning.priors.PriorStrength). truth_draws: brute-force
+    the planner's default rule, see planning.priors.PriorStrength, with the novelty gate
+    gate_multiple, none by default: no prior for an object whose nearest prior object lies farther
+    than gate_multiple times the database's median nearest-neighbour distance; "dexnet_<n>_nogate"
+    the same never gated).
+    gate_multiples: candidate gates whose effect ``gates.csv`` reports (each dexnet method of the
+    largest prior with dexnet_0's curve beyond the gate; needs dexnet_0). truth_draws: brute-force
     draws per grasp (at least n_iterations, so no arm runs out). scales, caps,
     novelty_scales: candidates of the fits. weights: used as given when search_weights is
     false. validation_objects: database objects (across categories) the weights and
@@ -136,6 +141,8 @@ class ConvergeConfig:
     search_grasps: int = 64
     figure_categories: tuple[str, ...] = ()
     margin_from: int = 100
+    gate_multiple: float = DEFAULT_GATE_MULTIPLE
+    gate_multiples: tuple[float, ...] = ()
     executor: ExecutorConfig = field(default_factory=lambda: ExecutorConfig(kind="pool", workers=2))
 
     def __post_init__(self) -> None:
@@ -157,6 +164,10 @@ class ConvergeConfig:
             raise ValueError("prior_cap and every candidate in caps must be positive")
         if self.margin_from < 0:
             raise ValueError(f"margin_from must be non-negative, got {self.margin_from}")
+        if not self.gate_multiple > 0 or any(not g > 0 for g in self.gate_multiples):
+            raise ValueError("gate_multiple and every gate_multiples must be positive (inf: no gate)")
+        if self.gate_multiples and "dexnet_0" not in self.methods:
+            raise ValueError("gate_multiples needs the method dexnet_0 (the curve beyond a gate)")
 
     @property
     def prior_sizes(self) -> list[int]:
@@ -192,7 +203,8 @@ class TestObject:
 def method_label(method: str) -> str:
     m = _DEXNET.match(method)
     if m:
-        suffix = {"_fitted": " (fitted strength)", "_capped": " (capped strength)"}.get(m.group(2) or "", "")
+        suffix = {"_fitted": " (fitted strength)", "_capped": " (capped strength)",
+                  "_nogate": " (capped strength, no gate)"}.get(m.group(2) or "", "")
         return f"Dex-Net 1.0, {m.group(1)} prior objects{suffix}"
     return {"uniform": "uniform allocation", "thompson": "Thompson sampling", "bayes_ucb": "Bayes-UCB"}[method]
 
@@ -216,7 +228,7 @@ def _file_objects(split: SplitConfig) -> list[TestObject]:
 
 def select_test_objects(db, split: SplitConfig) -> list[TestObject]:
     """The test objects of a split against a database (names never in the database)."""
-    from planning.corpus import CATEGORY_NAMES, object_name
+    from planning.corpus import CATEGORY_NAMES
     held = set(db.categories)
     known = [c for c in CATEGORY_NAMES if c in held and (not split.categories or c in split.categories)]
     for c in split.novel_categories:
@@ -230,11 +242,9 @@ def select_test_objects(db, split: SplitConfig) -> list[TestObject]:
     novel_count = split.per_category if split.novel_per_category is None else split.novel_per_category
     out = []
     for seed in split.corpus_seeds:
-        suffix = f"_s{seed}" if seed else ""
-        out += [TestObject(corpus_source(c, split.first_index + i, seed, object_name(c, split.first_index + i) + suffix),
-                           kind)
-                for c, kind in [*((c, "known") for c in known), *((c, "novel") for c in split.novel_categories)]
-                for i in range(novel_count if kind == "novel" else split.per_category)]
+        out += [TestObject(s, "known") for s in corpus_sources(known, split.per_category, split.first_index, [seed])]
+        out += [TestObject(s, "novel") for s in corpus_sources(split.novel_categories, novel_count, split.first_index,
+                                                                [seed])]
     out += _file_objects(split)
     names = [t.name for t in out]
     clash = [n for n in names if n in set(db.names)]
@@ -266,11 +276,13 @@ def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWe
     cal_config = PriorFitConfig(validation_objects=config.validation_objects, n_neighbours=config.n_neighbours,
                                    among=tuple(among), search_weights=config.search_weights, weights=config.weights,
                                    grid=config.grid, search_grasps=config.search_grasps, scales=config.scales,
-                                   caps=config.caps, novelty_scales=config.novelty_scales, seed=config.seed)
+                                   caps=config.caps, novelty_scales=config.novelty_scales, seed=config.seed,
+                                   gate_multiple=config.gate_multiple)
     cal = fit_prior(db, cal_config, progress=lambda it: tqdm(it, desc="weight search", unit="object",
                                                              disable=not progress))
     return cal.weights, {"weights": cal.weights.as_dict(), "prior_scale_fitted": cal.fitted_scale,
                          "prior_cap_fitted": cal.fitted_cap, "prior_novelty_scale_fitted": cal.fitted_novelty_scale,
+                         "prior_gate_fitted": cal.gate,
                          **cal.report}
 
 
@@ -279,11 +291,12 @@ def method_strength(method: str, config: ConvergeConfig, fitted: dict) -> PriorS
     suffix = _DEXNET.match(method).group(2) or ""
     if suffix == "_fitted":
         return PriorStrength("scaled", scale=fitted["prior_scale_fitted"])
-    if suffix == "_capped":
+    if suffix in ("_capped", "_nogate"):
+        gate = fitted.get("prior_gate_fitted", float("inf")) if suffix == "_capped" else float("inf")
         if config.prior_cap is not None:
-            return PriorStrength("capped", scale=1.0, cap=config.prior_cap)
+            return PriorStrength("capped", scale=1.0, cap=config.prior_cap, gate=gate)
         return PriorStrength("capped", scale=1.0, cap=fitted["prior_cap_fitted"],
-                             novelty_scale=fitted["prior_novelty_scale_fitted"])
+                             novelty_scale=fitted["prior_novelty_scale_fitted"], gate=gate)
     return PriorStrength("paper") if config.prior_scale == 1.0 else PriorStrength("scaled", scale=config.prior_scale)
 
 
@@ -568,8 +581,8 @@ def run_converge(config: ConvergeConfig, out: str | Path, reporter: Reporter = S
                 atomic_write_json(weights_path, record)
             fitted = json.loads(weights_path.read_text())
         db_path = str(db.path)
-        weights_json = json.dumps({k: fitted[k] for k in ("weights", "prior_scale_fitted", "prior_cap_fitted",
-                                                          "prior_novelty_scale_fitted")})
+        weights_json = json.dumps({k: fitted.get(k, float("inf")) for k in (
+            "weights", "prior_scale_fitted", "prior_cap_fitted", "prior_novelty_scale_fitted", "prior_gate_fitted")})
 
         def setup_path(name: str) -> Path:
             return folder / "objects" / name / "setup.npz"
@@ -637,6 +650,11 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[TestObject], se
         iter_rows += [r | {"rule": rule} for r in i]
     atomic_write_text(folder / "curves.csv", _csv(curve_rows))
     atomic_write_text(folder / "iterations.csv", _csv(iter_rows))
+    if config.gate_multiples:
+        nearest = {name: float(_load_setup(folder / "objects" / name / "setup.npz")[f"nearest_{max(config.prior_sizes)}"])
+                   for name in usable}
+        spacing = fitted.get("gate", {}).get("median_nearest_distance", float("nan"))
+        atomic_write_text(folder / "gates.csv", _csv(gate_rows(npf["lcb"], groups, nearest, spacing, config)))
     failure_rows = [{"stage": f.stage, "object": f.labels.get("object", ""), "method": f.labels.get("variant", ""),
                      "reason": f.error} for f in failures]
     atomic_write_text(folder / "failures.csv", _csv(failure_rows) if failure_rows else "stage,object,method,reason\n")
@@ -658,6 +676,45 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[TestObject], se
                "neighbours": {n: s.get("neighbours") for n, s in setups.items()}}
     atomic_write_json(folder / "summary.json", summary)
     return iter_rows, targets
+
+
+def gate_rows(npf: dict[tuple[str, str], np.ndarray], groups: dict[str, list[str]], nearest: dict[str, float],
+              spacing: float, config: ConvergeConfig) -> list[dict]:
+    """What each candidate novelty gate (config.gate_multiples, times the database's median
+    nearest-neighbour distance ``spacing``) would give each ungated Dex-Net method of the largest
+    prior: its curve on the objects whose nearest prior object (``nearest``: squared psi distance)
+    lies within the gate, dexnet_0's (the same correlated bandit without a prior) beyond it, on the
+    same trials. One row per (method, multiple) with the targets as _targets measures them on the
+    pooled groups, and how many known and novel objects the gate turned away."""
+    top = max(config.prior_sizes)
+    bases = [m for m in config.methods if _DEXNET.match(m) and int(_DEXNET.match(m).group(1)) == top
+             and (_DEXNET.match(m).group(2) or "") != "_capped" and top > 0]
+    pooled = {g: v for g, v in groups.items() if g in GROUPS[:2]}
+    rows = []
+    for multiple in config.gate_multiples:
+        gate = multiple * spacing
+        gated = {(o, m): v for (o, m), v in npf.items() if m in ("thompson", "dexnet_0")}
+        for base in bases:
+            for o in nearest:
+                source = base if nearest[o] <= gate else "dexnet_0"
+                if (o, source) in npf:
+                    gated[(o, f"{base}@{multiple:g}")] = npf[(o, source)]
+        methods = ("thompson", "dexnet_0", *(f"{b}@{multiple:g}" for b in bases))
+        _, iters = summarise_curves(gated, pooled, methods, config.margin_from, seed=config.seed)
+        for base in bases:
+            name = f"{base}@{multiple:g}"
+            by_group = {r["group"]: r for r in iters if r["method"] == name}
+            known, novel = by_group.get(GROUPS[0], {}), by_group.get(GROUPS[1], {})
+            turned = {g: sum(nearest.get(o, 0.0) > gate for o in v) for g, v in pooled.items()}
+            rows.append({"method": base, "gate_multiple": multiple, "gate": gate,
+                         "known_gated": turned.get(GROUPS[0], 0), "novel_gated": turned.get(GROUPS[1], 0),
+                         "known_first": known.get("first", np.nan), "known_first_low": known.get("first_low", np.nan),
+                         "known_speedup_to_90": known.get("speedup_to_90", np.nan),
+                         "known_speedup_to_90_low": known.get("speedup_to_90_low", np.nan),
+                         "novel_final": novel.get("final", np.nan),
+                         "novel_margin": novel.get("margin_vs_thompson_low", np.nan),
+                         "novel_margin_at": novel.get("margin_worst_at", -1)})
+    return rows
 
 
 def _targets(iter_rows: list[dict], config: ConvergeConfig) -> dict:
