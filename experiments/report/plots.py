@@ -204,19 +204,26 @@ def budget_plot(budgets: pd.DataFrame, path: Path) -> Path:
     fig = Figure(figsize=(4.4 * (len(engines) + 1), 3.8))
     axes = np.atleast_1d(fig.subplots(1, len(engines) + 1, sharex=True))
     lines = budgets[["policy", "objective"]].drop_duplicates().sort_values(["objective", "policy"])
-    for k, (policy, goal) in enumerate(lines.itertuples(index=False)):
-        name = f"{policy} / {goal}" if goal else policy
-        style = "o-" if goal else "s--"
+    # A colour per policy, a marker per objective; the lines that are no policy (oracle, random) dashed grey.
+    policies = sorted(lines.policy[lines.objective != ""].unique())
+    goals = sorted(lines.objective[lines.objective != ""].unique())
+    offers = sorted(lines.policy[lines.objective == ""].unique())
+    for policy, goal in lines.itertuples(index=False):
+        if goal:
+            name, fmt = f"{policy} / {goal}", "osD^vP*X"[goals.index(goal) % 8] + "-"
+            color = f"C{policies.index(policy) % 10}"
+        else:
+            name, fmt, color = policy, "--", str(0.2 + 0.25 * offers.index(policy))
         line = budgets[(budgets.policy == policy) & (budgets.objective == goal)]
         for ax, engine in zip(axes, engines):
             t = line[line.engine == engine].sort_values("budget")
             err = np.vstack([t.success - t.success_low, t.success_high - t.success])
-            ax.errorbar(t.budget, t.success, yerr=np.nan_to_num(np.clip(err, 0, None)), fmt=style, capsize=3,
-                        color=f"C{k % 10}", label=name)
+            ax.errorbar(t.budget, t.success, yerr=np.nan_to_num(np.clip(err, 0, None)), fmt=fmt, capsize=3,
+                        color=color, label=name)
             ax.set_title(f"{engine}: simulated success of the returned grasp", fontsize=9)
         if goal:
             t = line[line.engine == engines[0]].sort_values("budget")
-            axes[-1].plot(t.budget, t.npf, style, color=f"C{k % 10}", label=name)
+            axes[-1].plot(t.budget, t.npf, fmt, color=color, label=name)
     axes[-1].set_title("analytic: normalised rate of the objective", fontsize=9)
     for ax in axes:
         ax.set_xscale("log")
