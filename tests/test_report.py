@@ -264,3 +264,24 @@ def test_videos_filmed_before_are_shown_and_none_is_not_called_rendered(tmp_path
     assert [p.name for _, p in films] == [video_name(r) for r in list(picks.itertuples(index=False))[:2]]
     text = build_report(run, reps=50, videos=films).read_text()
     assert text.count("<video") == 2 and "none filmed" not in text
+
+
+def test_the_headline_names_the_grip_force_it_does_not_survive(tmp_path):
+    # At 1.5x the clearance check decides every hold; at the rated force P_F does, and the clearance
+    # check says nothing: the best predictor of the main grip does not beat P_F there.
+    run = _write_run(tmp_path / "g", informative=False, identical_engines=False, clearance_matters=True)
+    trials, predictions = pd.read_parquet(run / "trials.parquet"), pd.read_parquet(run / "predictions.parquet")
+    rng = np.random.default_rng(1)
+    rated = trials.assign(grip="rated")
+    rated["held"] = rng.random(len(rated)) < rated.pf
+    rated["outcome"] = np.where(rated.held, "held", "dropped")
+    pd.concat([trials, rated], ignore_index=True).to_parquet(run / "trials.parquet")
+    pd.concat([predictions, predictions.assign(grip="rated")], ignore_index=True).to_parquet(
+        run / "predictions.parquet")
+    page = build_report(run, reps=100)
+    robust = pd.read_csv(page.parent / "robustness.csv").query("axis == 'grip'").set_index(["value", "engine"])
+    assert robust.loc[("1.5x", "mujoco"), "holds"] and not robust.loc[("rated", "mujoco"), "holds"]
+    assert robust.loc[("rated", "mujoco"), "delta_auc_high"] < 0             # reversed there, not kept
+    first = (page.parent / "conclusion.txt").read_text().split("\n\n")[0]
+    assert "The best predictor is gripper clear" in first
+    assert "Its lead over P_F is gone under grip force rated in mujoco" in first and "grip force 1.5x" not in first

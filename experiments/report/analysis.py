@@ -370,7 +370,9 @@ def robustness(per_grasp: pd.DataFrame, decomp: pd.DataFrame, reps: int = 1000, 
                              "baseline_auc": auc_b.value, "baseline_auc_low": auc_b.low,
                              "baseline_auc_high": auc_b.high, "delta_auc": d.value, "delta_auc_low": d.low,
                              "delta_auc_high": d.high,
-                             "resolved": bool(np.isfinite(d.low) and (d.low > 0 or d.high < 0))})
+                             # The headline holds where the best predictor beats P_F by an interval above zero
+                             # (below zero P_F beats it: the finding is reversed there, not kept).
+                             "holds": bool(np.isfinite(d.low) and d.low > 0)})
     return pd.DataFrame(rows)
 
 

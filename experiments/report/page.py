@@ -112,7 +112,7 @@ def robustness_html(robust: pd.DataFrame) -> str:
                     cells.append("<td></td>")
                     continue
                 x = m.iloc[0]
-                mark = "" if x.resolved else " (not resolved)"
+                mark = "" if x.holds else " (does not hold)"
                 cells.append(f"<td>{x.delta_auc:+.2f}{html.escape(mark)}<br><small>{x.delta_auc_low:+.2f} to "
                              f"{x.delta_auc_high:+.2f}; {html.escape(x.predictor_label)} {x.auc:.2f}, P_F "
                              f"{x.baseline_auc:.2f}; held {x.held:.2f}</small></td>")
@@ -151,7 +151,7 @@ def build_report(run: str | Path, reps: int = 1000, videos: list[tuple[str, Path
     out.mkdir(exist_ok=True)
     a = analyse(load_tables(run), reps)
     counts = event_counts(a.main_grasps)
-    first = headline(a.decomposition, counts)
+    first = headline(a.decomposition, counts, a.robustness)
     paragraphs = (conclusion(a.decomposition, a.agreement, a.summary, a.effects, a.condition_deltas, counts)
                   + robustness_paragraphs(a.robustness) + disagreement_paragraph(a.disagreements)
                   + budget_conclusion(a.budgets))

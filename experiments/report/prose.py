@@ -35,10 +35,11 @@ def _counts_text(c: pd.DataFrame) -> str:
                      f"object{'s' if r.objects != 1 else ''}" for r in c.itertuples())
 
 
-def headline(decomp: pd.DataFrame, counts: pd.DataFrame) -> list[str]:
+def headline(decomp: pd.DataFrame, counts: pd.DataFrame, robust: pd.DataFrame | None = None) -> list[str]:
     """The page's first sentences, for someone who has not read the rest: how well P_F ranks simulated
-    holds in the main conditions (each engine's ROC-AUC), then the best predictor; or, when the trials
-    are too few to rank anything, that, with the counts."""
+    holds in the main conditions (each engine's ROC-AUC), then the best predictor, then the protocol
+    values (robustness_paragraphs' rows) under which it does not beat P_F; or, when the trials are too
+    few to rank anything, that, with the counts."""
     if decomp.empty or counts.empty:
         return ["No predictor could be scored: no simulated trial has an analytic label."]
     if not counts.enough.all():
@@ -64,10 +65,25 @@ def headline(decomp: pd.DataFrame, counts: pd.DataFrame) -> list[str]:
         rows = main[main.predictor == best]
         out.append(f"The best predictor is {rows.predictor_label.iloc[0]}: "
                    + " and ".join(f"{_fmt(r)} in {r.engine}" for _, r in rows.iterrows()) + ".")
+        out += _fragile(robust)
     if (counts.objects < MIN_OBJECTS).any():
         out.append(f"Only {int(counts.objects.min())} object(s): no interval over objects, and nothing here says "
                    "how other objects would fare.")
     return out
+
+
+def _fragile(robust: pd.DataFrame | None) -> list[str]:
+    """A sentence naming the protocol values (grip force, success criterion, ...) under which an engine's
+    best predictor no longer beats P_F, with the paired difference; none when it does under every one."""
+    if robust is None or robust.empty:
+        return []
+    fails = robust[~robust.holds.astype(bool)]
+    if fails.empty:
+        return [f"Its lead over P_F holds under every "
+                f"{' and every '.join(AXIS_NAMES.get(a, a) for a in robust.axis.unique())} tried."]
+    parts = [f"{AXIS_NAMES.get(x.axis, x.axis)} {x.value} in {x.engine} ({_delta(x)})" for x in fails.itertuples()]
+    return ["Its lead over P_F is gone under " + " and ".join(parts) + ": the paired difference is not above zero "
+            "there."]
 
 
 def _fmt(e_row: pd.Series, metric: str = "auc") -> str:
@@ -272,10 +288,10 @@ def robustness_paragraphs(robust: pd.DataFrame) -> list[str]:
         for engine, r in rows.groupby("engine", sort=True):
             held = [f"{x.value} {_delta(x)} (held {x.held:.2f}; P_F {x.baseline_auc:.2f}, {x.predictor_label} "
                     f"{x.auc:.2f})" for x in r.itertuples()]
-            fails = [x.value for x in r.itertuples() if not x.resolved]
+            fails = [x.value for x in r.itertuples() if not x.holds]
             verdict = ("it holds at every one" if not fails else
-                       f"it is not resolved at {', '.join(map(str, fails))}" if len(fails) < len(r) else
-                       "it is resolved at none")
+                       f"it does not hold at {', '.join(map(str, fails))}" if len(fails) < len(r) else
+                       "it holds at none")
             parts.append(f"in {engine}, {r.predictor_label.iloc[0]} against P_F: " + "; ".join(held) + f": {verdict}")
         paras.append(f"The headline under each {AXIS_NAMES.get(axis, axis)} (ROC-AUC difference with a paired 95 % "
                      "interval over objects): " + ". ".join(parts) + ".")
