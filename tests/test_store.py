@@ -114,3 +114,20 @@ def test_the_stage_runner_skips_done_tasks_says_so_and_records_failures(tmp_path
     failure = second.failures[0]
     assert failure.task == "t3" and failure.labels == {"object": "o3"} and failure.error == "ValueError: three"
     assert sorted(p.stem for p in (tmp_path / "r" / "chunks" / "failures").glob("*.parquet")) == ["squares__t3"]
+
+
+def test_selection_chunks_from_before_objectives_resume_with_the_values_written_today(tmp_path):
+    from experiments.pipeline.selection import read_selection
+    old = pa.table({"object": ["a", "a", "b"], "selector": ["stratified", "stratified", "thompson"],
+                    "budget": [-1, -1, -1], "trial": [0, 0, 0], "grasp_id": [4, 1, 7], "rank": [0, 1, 0]})
+    with RunStore(tmp_path / "r", "run", {"selection": {"mode": "all"}}) as store:
+        store.write_chunk("selection", "a", old.slice(0, 2))
+        store.write_chunk("selection", "b", old.slice(2, 1))
+        df = read_selection(store).to_pandas()
+        assert df.objective.tolist() == ["", "", "fc_paper"] and df.grip.tolist() == ["", "", ""]
+        assert df.grasp_id.tolist() == [4, 1, 7]
+        # A planner's picks of that age name no objective: refused, naming the stage to redo.
+        store.write_chunk("selection", "c", pa.table({"object": ["c"], "selector": ["plan"], "budget": [-1],
+                                                      "trial": [0], "grasp_id": [0], "rank": [0]}))
+        with pytest.raises(RunFolderError, match="no objective for its plan picks"):
+            read_selection(store)

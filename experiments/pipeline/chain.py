@@ -28,7 +28,7 @@ from experiments.pipeline.label import LABEL_STAGES, LabelConfig, label_stage, l
 from experiments.pipeline.pinned import RUN_KIND, label_of_run, label_section, planner_of_run
 from experiments.pipeline.plan import PLAN_STAGES, PlannerConfig, plan_stage, write_plan_tables
 from experiments.pipeline.plan import to_pinned as plan_section
-from experiments.pipeline.selection import SelectionConfig, selected_grasps, selection_stage
+from experiments.pipeline.selection import SelectionConfig, read_selection, selected_grasps, selection_stage
 from experiments.pipeline.simulate import (SimulationConfig, assets_stage, simulation_stage,
                                            simulation_tasks, write_trial_tables)
 from experiments.run import schema
@@ -136,7 +136,7 @@ def execute(out: str | Path, label: LabelConfig, sources: list[ObjectSource],
 
 def write_tables(store: RunStore, sources: list[ObjectSource]) -> None:
     """Every final table, rebuilt from the chunks (deterministic, whatever order tasks ran in)."""
-    selection = store.read_stage("selection", list(schema.SELECTION.key))
+    selection = read_selection(store)
     chosen = set()
     if selection is not None:
         store.write_table("selection", selection)

@@ -22,10 +22,11 @@ from experiments.pipeline.label import LabelConfig, grasps_from_table
 from experiments.run import schema
 from experiments.run.executors import Executor, Task, TaskResult
 from experiments.run.stages import SILENT, Reporter, StageResult, run_stage
-from experiments.run.store import RunStore
+from experiments.run.store import RunFolderError, RunStore
 from planning.choices import check_choices
 from planning.noise import stream_seed
 from planning.objectives import DEFAULT_OBJECTIVE, check_objectives
+from planning.planner import PLAN_POLICIES
 
 if TYPE_CHECKING:
     from experiments.pipeline.plan import PlannerConfig
@@ -161,9 +162,32 @@ def selection_stage(store: RunStore, executor: Executor, names: list[str], confi
                      is_done=lambda t: store.has_chunk("selection", t.id))
 
 
+# Selectors whose choice holds for every objective and grip: their chunks from before the selection table
+# had those columns take the values written for them now.
+_ANY_OBJECTIVE = {"all": "", "stratified": "", **{policy: DEFAULT_OBJECTIVE for policy in PLAN_POLICIES}}
+
+
+def read_selection(store: RunStore) -> pa.Table | None:
+    """The selection stage's chunks, sorted by the table's key; chunks written before the table had an
+    objective and a grip (selections of every grasp, stratified or by a bandit on force closure) read with
+    the values written for them today. None if there are none."""
+    old = ["object", "selector", "budget", "trial", "rank"]
+    table = store.read_stage("selection", old)
+    if table is None or {"objective", "grip"} <= set(table.column_names):
+        return None if table is None else store.read_stage("selection", list(schema.SELECTION.key))
+    df = table.to_pandas()
+    unknown = sorted(set(df.selector) - set(_ANY_OBJECTIVE))
+    if unknown:
+        raise RunFolderError(f"{store.folder}/chunks/selection: written by an older dexsim (no objective for its "
+                             f"{', '.join(unknown)} picks); delete that folder and run the command again to redo "
+                             "the stage")
+    df["objective"], df["grip"] = df.selector.map(_ANY_OBJECTIVE), ""
+    return schema.SELECTION.from_frame(df.sort_values(list(schema.SELECTION.key), kind="stable"))
+
+
 def selected_grasps(store: RunStore) -> dict[str, np.ndarray]:
     """{object: sorted distinct grasp ids} chosen by any selector."""
-    table = store.read_stage("selection", list(schema.SELECTION.key))
+    table = read_selection(store)
     if table is None:
         return {}
     df = table.to_pandas()
