@@ -1,8 +1,12 @@
 """Collision assets of a prepared object: convex pieces (cached on disk), a URDF and an MJCF from the same pieces.
 
-The cache key is a hash of the prepared mesh (principal frame, float32),
-its watertightness, its mass properties and the decomposition settings, so
-a second run over the same objects does no decomposition. Each entry is a
+The cache key (:func:`cache_key`) is a content hash: of the prepared mesh
+(principal frame, float32), its watertightness, its mass properties, the SDF
+when the mesh is not watertight (its level set is what is decomposed), the
+decomposition settings, the versions of the libraries that make the pieces
+and ASSET_VERSION; never of a path, a name or a time. So a second run over the
+same objects does no decomposition, on this machine or on any other that
+shares the cache folder, whatever the objects are called. Each entry is a
 folder written under a temporary name and renamed into place, so parallel
 workers and interrupted runs never see half an entry.
 
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.metadata
 import json
 import os
 import shutil
@@ -31,8 +36,11 @@ from planning.mesh import PreparedObject
 from sim.config import DecompositionConfig
 from sim.decompose import decompose
 
-# Bump when the files written here change meaning, so old cache entries are not reused.
-ASSET_VERSION = 2
+# Bump when the files written here change meaning, so old cache entries are not reused
+# (3: convex components kept as they are, open meshes decomposed as their SDF's level set).
+ASSET_VERSION = 3
+# The libraries whose versions change the pieces (CoACD's cuts, the level set's simplification).
+DECOMPOSERS = ("coacd", "manifold3d", "scikit-image")
 DEFAULT_CACHE_DIR = Path("results") / "cache" / "collision"
 OBJECT_RGBA = (0.85, 0.55, 0.3, 1.0)
 
@@ -79,7 +87,9 @@ class CollisionAssets:
 
 
 def cache_key(obj: PreparedObject, config: DecompositionConfig) -> str:
-    """Hex sha256 of what determines the assets: mesh, watertightness, mass properties, settings."""
+    """Hex sha256 of what determines the assets: the mesh (float32, so a last-bit difference in its
+    preparation does not matter), watertightness, mass properties, the SDF of a mesh that is not
+    watertight, the settings, the decomposers' versions and ASSET_VERSION. No path, name or time."""
     h = hashlib.sha256()
     h.update(f"v{ASSET_VERSION}".encode())
     h.update(np.ascontiguousarray(obj.mesh.vertices, dtype=np.float32).tobytes())
@@ -87,7 +97,12 @@ def cache_key(obj: PreparedObject, config: DecompositionConfig) -> str:
     h.update(str(bool(obj.watertight)).encode())
     m = obj.mass
     h.update(np.asarray([m.mass, *m.com, *np.asarray(m.inertia).ravel()], dtype=np.float32).tobytes())
+    if not obj.watertight:
+        sdf = obj.sdf
+        h.update(np.ascontiguousarray(sdf.values, dtype=np.float32).tobytes())
+        h.update(np.asarray([*sdf.origin, sdf.spacing, *sdf.shape], dtype=np.float64).tobytes())
     h.update(json.dumps(dataclasses.asdict(config), sort_keys=True).encode())
+    h.update(json.dumps({name: importlib.metadata.version(name) for name in DECOMPOSERS}).encode())
     return h.hexdigest()
 
 
@@ -96,9 +111,11 @@ def collision_assets(obj: PreparedObject, cache_dir: str | Path = DEFAULT_CACHE_
     """The object's collision assets, from the cache or made now (CoACD, or the convex hull on failure)."""
     cache_dir = Path(cache_dir)
     key = cache_key(obj, config)
+    # The name only makes the folder readable: an entry made for the same mesh under another name is reused.
+    found = sorted(cache_dir.glob(f"*-{key[:16]}/assets.json"))
+    if found:
+        return _read(found[0].parent, cached=True)
     folder = cache_dir / f"{obj.name}-{key[:16]}"
-    if (folder / "assets.json").exists():
-        return _read(folder, cached=True)
     dec = decompose(obj, config)
     cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=cache_dir, prefix=f".{folder.name}."))

@@ -261,17 +261,26 @@ class DecompositionConfig:
     resolution: int = 1000
     time_limit: float = 120.0
     """Seconds before giving up on CoACD and using the convex hull."""
+    convex_tolerance: float = 0.02
+    """A closed component of the mesh whose volume is within this fraction of its convex hull's is one
+    piece as it is, without CoACD (meshes that are unions of hulls, such as pybullet's teddy and random
+    objects, are exactly convex parts)."""
+    level_set_tolerance: float = 0.5
+    """A mesh that is not watertight is decomposed as the zero level set of its SDF, simplified to within
+    this many grid cells (the planner's SDF is already that coarse; CoACD's time grows with triangles)."""
     seed: int = 0
     """CoACD's random seed (fixed: the same mesh gives the same pieces)."""
-    max_outside_fraction: float = 0.05
+    max_outside_fraction: float = 0.10
     """The bound on the pieces' volume outside the true surface, as a fraction of the object's volume
-    (5 % is an added layer of under 1 mm on a household object) ..."""
+    (10 % of a bundled object is an added layer of 0.3-0.7 mm spread over its surface; in practice it
+    bridges concavities, whose depth assets.json records as max_outside_depth) ..."""
     max_outside_distance: float = 0.002
     """... and on their vertices' largest distance outside it (m): twice the trial's start_penetration,
     so an added layer thinner than that cannot turn a clear start into a collision by itself."""
-    refinements: int = 2
-    """While the fit exceeds a bound, CoACD runs again at half the threshold and twice the pieces, this
-    many times at most (the best fit is kept; one still outside the bounds is flagged in assets.json)."""
+    refinements: int = 1
+    """While the fit exceeds a bound, CoACD runs again at a quarter of the threshold and four times the
+    pieces (sim.decompose.refined), this many times at most (the best fit is kept; one still outside the
+    bounds is flagged in assets.json). One round takes the mug from 30 % outside to 7 %."""
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.threshold <= 1.0:
@@ -286,6 +295,11 @@ class DecompositionConfig:
                   max_outside_distance=self.max_outside_distance)
         if self.refinements < 0:
             raise ValueError(f"decomposition.refinements must be non-negative, got {self.refinements}")
+        if not 0.0 <= self.convex_tolerance < 1.0:
+            raise ValueError(f"decomposition.convex_tolerance must be in [0, 1), got {self.convex_tolerance}")
+        if not 0.0 <= self.level_set_tolerance <= 2.0:
+            raise ValueError(f"decomposition.level_set_tolerance must be in [0, 2] grid cells, got "
+                             f"{self.level_set_tolerance}")
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -14,10 +15,12 @@ import trimesh
 
 from planning.corpus import generate
 from planning.mesh import PrepareConfig, prepare_mesh
-from planning.sdf import SdfConfig
-from sim.assets import collision_assets
+from planning.sdf import SdfConfig, SignedDistanceField
+from planning.mesh import load_prepared, save_prepared
+from sim.assets import cache_key, collision_assets
 from sim.config import DecompositionConfig
-from sim.decompose import convex_piece, measure_fit, outside_exact, outside_grid, refined, run_coacd_limited
+from sim.decompose import (convex_piece, decompose, measure_fit, outside_exact, outside_grid, refined,
+                           run_coacd_limited)
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +54,7 @@ def test_time_limit_falls_back_to_the_hull_and_records_it(tmp_path, tube):
 
 def test_a_crashing_coacd_is_reported_not_raised(tube):
     # CoACD throws a C++ exception (which aborts its process) for a threshold outside [0.01, 1].
-    parts, reason = run_coacd_limited(tube.mesh.vertices, tube.mesh.faces, {"threshold": 5.0}, 60.0)
+    parts, reason = run_coacd_limited([(tube.mesh.vertices, tube.mesh.faces, {"threshold": 5.0})], 60.0)
     assert parts is None and "crashed" in reason
 
 
@@ -114,5 +117,75 @@ def test_fit_is_recorded_and_a_decomposition_outside_the_bounds_is_refined_then_
     strict = collision_assets(tube, tmp_path, DecompositionConfig(refinements=1, max_outside_fraction=1e-6))
     assert strict.refinements == 1 and strict.flagged
     assert strict.outside_fraction <= loose.outside_fraction + 1e-12
-    assert refined(DecompositionConfig(), 2) == DecompositionConfig(threshold=0.02, max_hulls=64,
+    assert refined(DecompositionConfig(), 1) == DecompositionConfig(threshold=0.02, max_hulls=64,
                                                                     preprocess_resolution=120)
+
+
+@pytest.fixture(scope="module")
+def two_blocks():
+    """Two 30 mm blocks 10 mm apart: a watertight mesh of two convex components."""
+    a = trimesh.creation.box((0.03, 0.03, 0.03))
+    b = trimesh.creation.box((0.03, 0.03, 0.03))
+    b.apply_translation((0.04, 0.0, 0.0))
+    return prepare_mesh(trimesh.util.concatenate([a, b]), "two_blocks", PrepareConfig(sdf=SdfConfig(resolution=32)))
+
+
+def test_convex_components_are_pieces_as_they_are(two_blocks):
+    dec = decompose(two_blocks, DecompositionConfig())
+    assert dec.method == "coacd" and len(dec.pieces) == 2 and dec.params["coacd"] == []       # CoACD never ran
+    assert dec.params["components"] == dec.params["convex_components"] == 2
+    assert dec.fit.outside_fraction == pytest.approx(0.0, abs=1e-6) and dec.fit.max_outside_distance < 1e-9
+    assert sum(p.volume for p in dec.pieces) == pytest.approx(two_blocks.mass.volume, rel=1e-6)
+
+
+def test_the_inside_of_overlapping_components_is_inside(two_blocks):
+    # Two closed blocks that overlap by 10 mm (a union of hulls, as pybullet's teddy is): a parity test over
+    # the whole mesh calls the overlap outside, and with it the vertices of each block that lie in the other.
+    a = trimesh.creation.box((0.03, 0.03, 0.03))
+    b = trimesh.creation.box((0.03, 0.03, 0.03))
+    b.apply_translation((0.02, 0.0, 0.0))
+    overlapping = dataclasses.replace(two_blocks, mesh=trimesh.util.concatenate([a, b]))
+    assert not overlapping.mesh.contains([[0.01, 0.0, 0.0]])[0]         # what the parity test says
+    fit = measure_fit(overlapping, [convex_piece(a.vertices, 48), convex_piece(b.vertices, 48)])
+    assert fit.max_outside_distance < 1e-9 and fit.outside_fraction < 1e-6
+
+
+@pytest.fixture(scope="module")
+def open_cup():
+    """A cup with 4 mm walls whose surface has a hole (two triangles of its outer wall missing): not
+    watertight, so the planner seals it through its SDF."""
+    outer = trimesh.creation.cylinder(radius=0.03, height=0.06, sections=32)
+    inner = trimesh.creation.cylinder(radius=0.026, height=0.06, sections=32)
+    inner.apply_translation((0.0, 0.0, 0.006))
+    cup = trimesh.boolean.difference([outer, inner], engine="manifold")
+    side = np.flatnonzero(np.abs(cup.face_normals[:, 2]) < 0.1)
+    faces = np.delete(cup.faces, side[:2], axis=0)
+    return prepare_mesh(trimesh.Trimesh(cup.vertices, faces), "open_cup", PrepareConfig(sdf=SdfConfig(resolution=48)))
+
+
+def test_an_open_mesh_is_decomposed_as_its_sdf_level_set(open_cup, tmp_path):
+    assert not open_cup.watertight
+    assets = collision_assets(open_cup, tmp_path)
+    meta = json.loads((assets.folder / "assets.json").read_text())
+    assert meta["coacd_params"]["solid"].startswith("SDF level set")
+    assert all(p["preprocess_mode"] == "off" for p in meta["coacd_params"]["coacd"])     # no manifold pre-pass
+    # The cup's walls are kept: CoACD's own pre-pass (a 30^3 grid) thickened such walls into the cavity.
+    assert assets.outside_fraction <= DecompositionConfig().max_outside_fraction and not assets.flagged
+
+
+def test_the_cache_is_keyed_by_content(tmp_path, two_blocks, open_cup):
+    first = collision_assets(two_blocks, tmp_path / "cache")
+    # The same object read back from a run folder, and under another name: the same entry.
+    save_prepared(two_blocks, tmp_path / "prepared")
+    again = load_prepared(tmp_path / "prepared")
+    assert cache_key(again, DecompositionConfig()) == first.key
+    renamed = collision_assets(dataclasses.replace(again, name="other"), tmp_path / "cache")
+    assert renamed.cached and renamed.folder == first.folder
+    # What is decomposed changes the key: the mesh, the settings, and an open mesh's SDF (its level set).
+    moved = dataclasses.replace(two_blocks, mesh=two_blocks.mesh.copy().apply_translation((1e-4, 0, 0)))
+    assert cache_key(moved, DecompositionConfig()) != first.key
+    assert cache_key(two_blocks, DecompositionConfig(threshold=0.1)) != first.key
+    values = open_cup.sdf.values.copy()
+    values[0, 0, 0] += 1e-3
+    other_sdf = dataclasses.replace(open_cup, sdf=SignedDistanceField(values, open_cup.sdf.origin, open_cup.sdf.spacing))
+    assert cache_key(other_sdf, DecompositionConfig()) != cache_key(open_cup, DecompositionConfig())
