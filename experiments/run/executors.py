@@ -30,8 +30,9 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class ExecutorConfig:
     """kind: "serial", "pool" (local processes, the default) or "ray".
-    workers: processes (pool) or CPUs (local Ray); 0 means all cores.
-    address: an existing Ray cluster ("auto" or "ray://host:port"); empty starts a local one.
+    workers: processes (pool) or CPUs (local Ray); 0 means all cores (on a Ray cluster at ``address``:
+        all the cluster's CPUs, as many tasks in flight as it can run).
+    address: an existing Ray cluster ("auto", "host:6379" or "ray://host:10001"); empty starts a local one.
     retries: further attempts after a task raises or its worker dies.
     """
 
@@ -213,20 +214,31 @@ class Executor:
         if self.config.address:
             ray.init(address=self.config.address, log_to_driver=False)
         else:
-            kwargs = {"_temp_dir": str(_short_ray_dir(Path(self.ray_temp_dir)))} if self.ray_temp_dir else {}
+            kwargs = {"_temp_dir": str(short_ray_dir(Path(self.ray_temp_dir)))} if self.ray_temp_dir else {}
             ray.init(num_cpus=self.config.n_workers, include_dashboard=False, log_to_driver=False,
                      configure_logging=False, **kwargs)
         self._ray_started = True
 
+    def _ray_slots(self) -> int:
+        """CPUs to keep busy: the configured workers, or on a cluster at an address every CPU it has (this
+        machine's core count would leave the other nodes idle)."""
+        import ray
+        if self.config.workers or not self.config.address:
+            return self.config.n_workers
+        return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
     def _run_ray(self, tasks: list[Task], on_result: Callback) -> None:
         import ray
         self._start_ray()
+        # Ray's own retries stay off: a task lost with its node comes back here as a RayError and is retried
+        # by _finish like any other failure, so every executor counts attempts alike.
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
         attempts = {t.id: 0 for t in tasks}
         queue = list(reversed(tasks))
         running: dict[Any, Task] = {}
+        slots = self._ray_slots()
         while queue or running:
-            while queue and len(running) < 2 * self.config.n_workers:
+            while queue and len(running) < 2 * slots:
                 task = queue.pop()
                 attempts[task.id] += 1
                 running[remote.remote(task.fn, task.args)] = task
@@ -235,7 +247,7 @@ class Executor:
                 task = running.pop(ref)
                 try:
                     out = ray.get(ref)
-                except ray.exceptions.RayError as exc:   # the worker died
+                except ray.exceptions.RayError as exc:   # the worker or its whole node died
                     out = _Outcome(error=f"Ray worker failed: {type(exc).__name__}")
                 self._finish(task, out, attempts, queue, on_result)
 
@@ -245,7 +257,7 @@ def _ray_call(fn: Callable, args: tuple) -> _Outcome:
     return _call(fn, args)
 
 
-def _short_ray_dir(folder: Path) -> Path:
+def short_ray_dir(folder: Path) -> Path:
     """A path to folder short enough for Ray's Unix sockets (at most 107 bytes including
     Ray's ~65-byte session suffix): a symlink in /tmp when the folder's own path is long,
     so that Ray's files still live in the folder."""
