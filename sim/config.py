@@ -262,9 +262,9 @@ class DecompositionConfig:
     time_limit: float = 120.0
     """Seconds before giving up on CoACD and using the convex hull."""
     convex_tolerance: float = 0.02
-    """A closed component of the mesh whose volume is within this fraction of its convex hull's is one
-    piece as it is, without CoACD (meshes that are unions of hulls, such as pybullet's teddy and random
-    objects, are exactly convex parts)."""
+    """A closed component of the mesh whose volume is within this fraction of its convex hull's, with at
+    most max_hull_vertices vertices, is one piece as it is, without CoACD (meshes that are unions of
+    hulls, such as pybullet's random objects, are exactly convex parts)."""
     level_set_tolerance: float = 0.5
     """A mesh that is not watertight is decomposed as the zero level set of its SDF, simplified to within
     this many grid cells (the planner's SDF is already that coarse; CoACD's time grows with triangles)."""

@@ -307,14 +307,18 @@ def solid_mesh(obj: PreparedObject, config: DecompositionConfig) -> tuple[trimes
 
 def split_solid(mesh: trimesh.Trimesh, config: DecompositionConfig) -> tuple[list[trimesh.Trimesh], list[trimesh.Trimesh]]:
     """(convex, concave) components of a closed surface: a component whose volume is within
-    config.convex_tolerance of its hull's is convex (one piece as it is); the others go to CoACD. A mesh
-    with a cavity (an inner shell) stays whole: its components are not solids of their own."""
+    config.convex_tolerance of its hull's and that has at most config.max_hull_vertices vertices is
+    convex (one piece exactly as it is); the others go to CoACD. A convex component with more vertices
+    goes to CoACD too: its decimation to the cap fits a round shape (a capsule, a ball) better than a
+    subset of the vertices, and keeps such objects' pieces what they were. A mesh with a cavity (an inner
+    shell) stays whole: its components are not solids of their own."""
     parts = _closed_components(mesh) if mesh.is_watertight else [mesh]
     convex, concave = [], []
     for part in parts:
         hull = ConvexHull(part.vertices)
         closed = part.is_watertight and part.volume > 0
-        (convex if closed and part.volume >= (1.0 - config.convex_tolerance) * hull.volume else concave).append(part)
+        exact = closed and len(part.vertices) <= config.max_hull_vertices
+        (convex if exact and part.volume >= (1.0 - config.convex_tolerance) * hull.volume else concave).append(part)
     return convex, concave
 
 

@@ -19,7 +19,7 @@ from planning.sdf import SdfConfig, SignedDistanceField
 from planning.mesh import load_prepared, save_prepared
 from sim.assets import cache_key, collision_assets
 from sim.config import DecompositionConfig
-from sim.decompose import (convex_piece, decompose, measure_fit, outside_exact, outside_grid, refined,
+from sim.decompose import (coacd_params, convex_piece, decompose, measure_fit, outside_exact, outside_grid, refined,
                            run_coacd_limited)
 
 
@@ -189,3 +189,19 @@ def test_the_cache_is_keyed_by_content(tmp_path, two_blocks, open_cup):
     values[0, 0, 0] += 1e-3
     other_sdf = dataclasses.replace(open_cup, sdf=SignedDistanceField(values, open_cup.sdf.origin, open_cup.sdf.spacing))
     assert cache_key(other_sdf, DecompositionConfig()) != cache_key(open_cup, DecompositionConfig())
+
+
+def test_a_convex_component_over_the_vertex_cap_goes_to_coacd():
+    # A capsule is convex but has more vertices than a piece may keep: CoACD's decimated hull, the pieces
+    # the whole mesh got from CoACD before components were split off, not a subset of its vertices.
+    capsule = prepare_mesh(trimesh.creation.capsule(height=0.04, radius=0.022), "capsule",
+                           PrepareConfig(sdf=SdfConfig(resolution=32)))
+    config = DecompositionConfig()
+    assert len(capsule.mesh.vertices) > config.max_hull_vertices
+    dec = decompose(capsule, config)
+    assert dec.params["convex_components"] == 0 and len(dec.params["coacd"]) == 1
+    parts, reason = run_coacd_limited([(capsule.mesh.vertices, capsule.mesh.faces, coacd_params(True, config))], 60.0)
+    assert reason == ""
+    whole = [p for p in (convex_piece(v, config.max_hull_vertices) for v, _ in parts[0]) if p is not None]
+    assert len(dec.pieces) == len(whole)
+    assert all(np.allclose(a.vertices, b.vertices) for a, b in zip(dec.pieces, whole))

@@ -93,12 +93,14 @@ def test_sweep_tables_are_pinned(serial_run):
     digests of the trials and grasps tables. They were recorded from the pipeline before the
     stage runner (which the stage runner reproduced exactly), and changed deliberately when the
     label moved to exact mesh contacts and bounded-torsion epsilon (issue 10) and the trial to an
-    approach phase, success bounds and a relative grip force (issue 9). A change here is a change
-    of results: say why in the commit."""
+    approach phase, success bounds and a relative grip force (issue 9), and when a convex component
+    with few vertices became one piece exactly as it is instead of CoACD's copy of it (issue 18: the
+    block's box; every outcome the same as before, the block's slip within 0.22 mm). A change here
+    is a change of results: say why in the commit."""
     _, run = serial_run
     t = _tables(run)
     assert _digest(t["trials"], ["object", "grasp_id", "draw", "engine", "outcome", "slip", "closure"],
-                   ["object", "grasp_id", "draw", "engine"], {"slip": 6}) == "a0b13f44fa76fdc9"
+                   ["object", "grasp_id", "draw", "engine"], {"slip": 6}) == "34fc551e8496ed2d"
     assert _digest(t["grasps"], ["object", "grasp_id", "pf", "pf_clear", "epsilon", "selected"],
                    ["object", "grasp_id"], {"epsilon": 9}) == "2991887ddbc58293"
 
