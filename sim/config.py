@@ -280,7 +280,7 @@ class DecompositionConfig:
     refinements: int = 1
     """While the fit exceeds a bound, CoACD runs again at a quarter of the threshold and four times the
     pieces (sim.decompose.refined), this many times at most (the best fit is kept; one still outside the
-    bounds is flagged in assets.json). One round takes the mug from 30 % outside to 7 %."""
+    bounds is flagged in assets.json)."""
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.threshold <= 1.0:

@@ -269,8 +269,9 @@ def measure_fit(obj: PreparedObject, pieces: tuple[trimesh.Trimesh, ...] | list[
     return Fit(fraction, distance, depth)
 
 
-# Each refinement round divides the threshold and multiplies the piece budget by this: halving took the mug
-# from 30 % outside to 15 % and needed a second round for 7 %, one CoACD run more (measured: bench.decompose).
+# Each refinement round divides the threshold and multiplies the piece budget by this: one round of a
+# quarter (0.02, 64 pieces) brings the procedural bowl, flower pot and tube under 10 % outside in 13-27 CPU s
+# in all, where a halving needs a second round, one CoACD run more (bench.decompose --procedural).
 REFINEMENT_FACTOR = 4
 
 
