@@ -270,10 +270,9 @@ class DecompositionConfig:
     this many grid cells (the planner's SDF is already that coarse; CoACD's time grows with triangles)."""
     seed: int = 0
     """CoACD's random seed (fixed: the same mesh gives the same pieces)."""
-    max_outside_fraction: float = 0.10
+    max_outside_fraction: float = 0.05
     """The bound on the pieces' volume outside the true surface, as a fraction of the object's volume
-    (10 % of a bundled object is an added layer of 0.3-0.7 mm spread over its surface; in practice it
-    bridges concavities, whose depth assets.json records as max_outside_depth) ..."""
+    (5 % is an added layer of under 1 mm on a household object) ..."""
     max_outside_distance: float = 0.002
     """... and on their vertices' largest distance outside it (m): twice the trial's start_penetration,
     so an added layer thinner than that cannot turn a clear start into a collision by itself."""

@@ -170,7 +170,8 @@ def test_an_open_mesh_is_decomposed_as_its_sdf_level_set(open_cup, tmp_path):
     assert meta["coacd_params"]["solid"].startswith("SDF level set")
     assert all(p["preprocess_mode"] == "off" for p in meta["coacd_params"]["coacd"])     # no manifold pre-pass
     # The cup's walls are kept: CoACD's own pre-pass (a 30^3 grid) thickened such walls into the cavity.
-    assert assets.outside_fraction <= DecompositionConfig().max_outside_fraction and not assets.flagged
+    # Within issue 18's 10 % (7.4 % after the refinement round; over the 5 % that flags it).
+    assert assets.outside_fraction <= 0.10 and assets.refinements == 1
 
 
 def test_the_cache_is_keyed_by_content(tmp_path, two_blocks, open_cup):

@@ -49,6 +49,9 @@ COACD_SETTINGS = {
     "fine first pass": dataclasses.replace(DEFAULT, threshold=0.02, max_hulls=64, refinements=0),
     "middle first pass": dataclasses.replace(DEFAULT, threshold=0.04, max_hulls=48, refinements=0),
 }
+# Issue 18's bounds on a cold decomposition: CPU seconds and the share of the volume outside the surface
+# (the settings' own max_outside_fraction, 5 %, is stricter: it decides refinement and the flag).
+TARGET_SECONDS, TARGET_OUTSIDE = 30.0, 0.10
 # What the pieces are capped to whatever made them (sim.assets does the same to CoACD's).
 MAX_VERTICES = DEFAULT.max_hull_vertices
 
@@ -179,15 +182,15 @@ def main() -> None:
                       f"{100 * r['outside']:7.1f}% {1e3 * r['vertex_out']:8.1f}mm {1e3 * r['depth_out']:7.1f}mm "
                       f"{r['refinements']:6d}  {r['note']}", flush=True)
     print()
-    print(f"per setting, over {len(objects)} objects: the slowest, the worst fit, objects over 30 s (wall) or over "
-          f"{100 * DEFAULT.max_outside_fraction:.0f} % outside, pieces in all")
-    print(f"{'setting':30s} {'max wall s':>10s} {'max cpu s':>9s} {'max outside':>11s} {'> 30 s':>6s} "
-          f"{'> bound':>7s} {'pieces':>6s}")
+    print(f"per setting, over {len(objects)} objects: the slowest, the worst fit, objects over {TARGET_SECONDS:.0f} CPU s "
+          f"or over {100 * TARGET_OUTSIDE:.0f} % outside, pieces in all")
+    print(f"{'setting':30s} {'max wall s':>10s} {'max cpu s':>9s} {'max outside':>11s} {'> time':>6s} "
+          f"{'> fit':>7s} {'pieces':>6s}")
     for setting in chosen:
         mine = [r for r in rows if r["setting"] == setting]
         print(f"{setting:30s} {max(r['seconds'] for r in mine):10.1f} {max(r['cpu_seconds'] for r in mine):9.1f} "
-              f"{100 * max(r['outside'] for r in mine):10.1f}% {sum(r['seconds'] > 30 for r in mine):6d} "
-              f"{sum(r['outside'] > DEFAULT.max_outside_fraction for r in mine):7d} {sum(r['pieces'] for r in mine):6d}")
+              f"{100 * max(r['outside'] for r in mine):10.1f}% {sum(r['cpu_seconds'] > TARGET_SECONDS for r in mine):6d} "
+              f"{sum(r['outside'] > TARGET_OUTSIDE for r in mine):7d} {sum(r['pieces'] for r in mine):6d}")
     if args.csv:
         with open(args.csv, "w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
