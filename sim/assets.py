@@ -24,6 +24,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -107,8 +108,10 @@ def cache_key(obj: PreparedObject, config: DecompositionConfig) -> str:
 
 
 def collision_assets(obj: PreparedObject, cache_dir: str | Path = DEFAULT_CACHE_DIR,
-                     config: DecompositionConfig = DecompositionConfig()) -> CollisionAssets:
-    """The object's collision assets, from the cache or made now (CoACD, or the convex hull on failure)."""
+                     config: DecompositionConfig = DecompositionConfig(),
+                     progress: Callable[[str], None] | None = None) -> CollisionAssets:
+    """The object's collision assets, from the cache or made now (CoACD, or the convex hull on failure;
+    progress: told each step of the decomposition, sim.decompose.decompose)."""
     cache_dir = Path(cache_dir)
     key = cache_key(obj, config)
     # The name only makes the folder readable: an entry made for the same mesh under another name is reused.
@@ -116,7 +119,7 @@ def collision_assets(obj: PreparedObject, cache_dir: str | Path = DEFAULT_CACHE_
     if found:
         return _read(found[0].parent, cached=True)
     folder = cache_dir / f"{obj.name}-{key[:16]}"
-    dec = decompose(obj, config)
+    dec = decompose(obj, config, progress)
     cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=cache_dir, prefix=f".{folder.name}."))
     try:

@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -359,11 +360,14 @@ def _coacd_pieces(concave: list[trimesh.Trimesh], whole: trimesh.Trimesh, config
     return pieces, params, reason
 
 
-def decompose(obj: PreparedObject, config: DecompositionConfig) -> Decomposition:
+def decompose(obj: PreparedObject, config: DecompositionConfig,
+              progress: Callable[[str], None] | None = None) -> Decomposition:
     """Convex pieces of a prepared object: its convex components as they are and CoACD's pieces of the
     others (each run within config.time_limit), measured against the true object and run again at finer
     settings while the fit exceeds the bounds (at most config.refinements rounds; the best fit is kept,
-    and flagged if still outside them); else the convex hull (recorded)."""
+    and flagged if still outside them); else the convex hull (recorded). progress(text) is told each
+    step as it starts ("CoACD", "measuring the fit", ...)."""
+    say = progress or (lambda text: None)
     start = time.perf_counter()
     solid, made_from = solid_mesh(obj, config)
     convex, concave = split_solid(solid, config)
@@ -372,16 +376,21 @@ def decompose(obj: PreparedObject, config: DecompositionConfig) -> Decomposition
     if not concave:
         pieces, params, reason = [], [], ""
     else:
+        say("CoACD")
         pieces, params, reason = _coacd_pieces(concave, solid, config, config.time_limit)
     if kept + pieces:
+        say(f"measuring the fit of {len(kept + pieces)} pieces")
         fit = measure_fit(obj, kept + pieces)
         best, rounds = (fit, pieces, params), 0
         while concave and not best[0].within(config) and rounds < config.refinements:
             rounds += 1
+            say(f"CoACD, refinement {rounds} of at most {config.refinements} "
+                f"({100 * best[0].outside_fraction:.1f} % of the volume outside)")
             finer, finer_params, why = _coacd_pieces(concave, solid, refined(config, rounds), config.time_limit)
             if not finer:
                 log.info("%s: refinement %d of the decomposition failed (%s)", obj.name, rounds, why)
                 break
+            say(f"measuring the fit of refinement {rounds}")
             finer_fit = measure_fit(obj, kept + finer)
             if finer_fit.outside_fraction < best[0].outside_fraction:
                 best = (finer_fit, finer, finer_params)
@@ -394,6 +403,7 @@ def decompose(obj: PreparedObject, config: DecompositionConfig) -> Decomposition
         return Decomposition(tuple(kept + pieces), "coacd", False, "", about | {"coacd": params},
                              time.perf_counter() - start, fit, rounds, flagged)
     log.info("%s: convex hull instead of CoACD (%s)", obj.name, reason)
+    say("convex hull (CoACD failed)")
     hull = convex_piece(obj.mesh.vertices, config.max_hull_vertices)
     if hull is None:
         raise ValueError("the mesh's convex hull is degenerate")

@@ -9,6 +9,14 @@ run from there to their tips at z = pad_length - palm_clearance, so a
 grasp's contacts fall on the pads, ``pad_length - palm_clearance`` short of
 the tips. The palm is a box behind the fingers, spanning both of them.
 
+A profile may set the pad ``pad_offset`` in front of the palm's face (a pad
+at the tip of a longer finger): the pad then runs from z = pad_offset -
+palm_clearance to its tip, and a stem box joins it to the palm, the pad's
+width, its back flush with the pad's and its inner face ``stem_recess``
+behind the pad face, so that an object held on the pad touches the pad only.
+``pad_radius`` rounds the pad face across its width (a convex mesh part:
+the crown line y = 0 on the flat face's plane, the edges set back).
+
 The fingers are coupled (as on the PR2, the Franka hand and the Robotiq 2F-85
 in parallel mode): both move by the same amount. Each is driven by a
 velocity servo at ``closing_speed`` whose force saturates at ``grip_force``,
@@ -30,17 +38,27 @@ option: flat pads (the profile's) or small rigid spheres on the jaw line.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, get_args
 
 import numpy as np
+import trimesh
 
 from planning.approach import DEFAULT_APPROACH_STANDOFF, Box, JawGeometry
 from sim.config import Fingertips, PadSettings
 
 # Openings that differ by less than this (m) are the same gripper.
 WIDTH_TOLERANCE = 1e-6
+# Where the OBJ files of mesh parts (robot hands' pieces, rounded pads) are written, by content.
+GRIPPER_CACHE = Path(tempfile.gettempdir()) / "dexsim-grippers"
+# Points on a rounded pad's arc (odd, so that one lies on the crown, y = 0): on a half circle the
+# chords then stay within 0.5 % of the radius of the arc (0.04 mm on a 9 mm radius).
+ROUNDED_PAD_POINTS = 17
 
 
 FINGERTIPS: tuple[str, ...] = get_args(Fingertips)
@@ -99,6 +117,33 @@ class RobotHand:
     notes: tuple[str, ...] = ()
 
 
+def write_pieces(name: str, groups: dict[str, list[np.ndarray]]) -> dict[str, list[Path]]:
+    """OBJ files of every piece (for engines that load shapes from files), in a content-addressed folder."""
+    h = hashlib.sha256()
+    for key in sorted(groups):
+        for v in groups[key]:
+            h.update(key.encode())
+            h.update(np.ascontiguousarray(v, dtype=np.float64).tobytes())
+    folder = GRIPPER_CACHE / f"{name}-{h.hexdigest()[:16]}"
+    files = {key: [folder / f"{key}_{i:03d}.obj" for i in range(len(vs))] for key, vs in groups.items()}
+    if not folder.is_dir():
+        GRIPPER_CACHE.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=GRIPPER_CACHE, prefix=f".{folder.name}."))
+        try:
+            for key, vs in groups.items():
+                for v, f in zip(vs, files[key]):
+                    trimesh.convex.convex_hull(v).export(tmp / f.name)
+            try:
+                os.rename(tmp, folder)
+            except OSError:
+                if not folder.is_dir():        # another process wrote the same folder first: theirs is identical
+                    raise
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp)
+    return files
+
+
 def box_inertia(mass: float, half: np.ndarray) -> np.ndarray:
     """Inertia (3, 3) about its centre of a uniform box of ``mass`` kg and half sizes ``half`` (3,) m."""
     a, b, c = (2.0 * np.asarray(half, dtype=float)) ** 2
@@ -112,12 +157,26 @@ class GripperSpec:
     max_opening: gap between the pad faces when fully open (m).
     pad_size: (thickness along x, width along y, length along z) of each pad box (m).
     finger_mass, palm_mass: kg. palm_thickness: depth of the palm box along z (m).
-    palm_clearance: from the grasp centre back to the palm's face (m), less than the pad length.
+    palm_clearance: from the grasp centre back to the palm's face (m); the grasp centre lies on the pad:
+        pad_offset < palm_clearance < pad_offset + pad length.
     closing_speed: speed of each finger while closing (m/s).
     grip_force: the most each finger presses with (N).
     robot: the hand's pieces when the profile comes from a robot file (None: the boxes above). The pad
         fields then describe the pad's contact face (thickness of the finger behind it, its width and
         length) and palm_clearance the distance from the grasp centre back to the face's near end.
+    pad_offset: from the palm's face to the pad's near end (m; 0: the pad starts at the palm, as it
+        always did). The finger between them is a stem box (see stem_recess); the finger is pad_offset
+        + pad length long.
+    stem_recess: how far (m) the stem's inner face lies behind the pad face (outwards, away from the
+        object), less than the pad's thickness; the stem's back is flush with the pad's. Only used with
+        a pad_offset.
+    pad_radius: the pad face's radius of curvature across its width (m; None: flat). The face is a
+        circular arc about an axis along z: its crown line (y = 0) lies on the flat face's plane (the
+        opening is unchanged), its edges (y = -/+ width / 2) are set back by the sagitta r - sqrt(r^2 -
+        width^2 / 4), which must be less than the pad's thickness. Built as a convex mesh; the planner's
+        pad box bounds it exactly. The analytic predictors do not model the curvature: the jaw line
+        (planning.grasp) meets the crown, and the seated-pad predictor (planning.pads) samples the flat
+        face's patch, as for a flat pad.
     """
 
     name: str
@@ -131,6 +190,9 @@ class GripperSpec:
     palm_clearance: float
     description: str = ""
     robot: RobotHand | None = field(default=None, compare=False)
+    pad_offset: float = 0.0
+    stem_recess: float = 0.002
+    pad_radius: float | None = None
 
     def __post_init__(self) -> None:
         if len(self.pad_size) != 3 or min(self.pad_size) <= 0:
@@ -140,9 +202,23 @@ class GripperSpec:
             value = getattr(self, key)
             if not (np.isfinite(value) and value > 0):
                 raise GripperError(f"gripper {self.name!r}: {key} must be positive, got {value}")
-        if self.palm_clearance >= self.pad_size[2]:
-            raise GripperError(f"gripper {self.name!r}: palm_clearance {self.palm_clearance} must be shorter "
-                               f"than the pads ({self.pad_size[2]})")
+        thickness, width, length = self.pad_size
+        if not (np.isfinite(self.pad_offset) and self.pad_offset >= 0):
+            raise GripperError(f"gripper {self.name!r}: pad_offset must be zero or positive, got {self.pad_offset}")
+        if not self.pad_offset < self.palm_clearance < self.pad_offset + length:
+            raise GripperError(f"gripper {self.name!r}: palm_clearance {self.palm_clearance} must put the grasp "
+                               f"centre on the pad: between pad_offset {self.pad_offset} and pad_offset + pad "
+                               f"length {self.pad_offset + length:.6g}")
+        if self.pad_offset > 0 and not 0 < self.stem_recess < thickness:
+            raise GripperError(f"gripper {self.name!r}: stem_recess must be positive and less than the pad's "
+                               f"thickness {thickness}, got {self.stem_recess}")
+        if self.pad_radius is not None:
+            if not (np.isfinite(self.pad_radius) and self.pad_radius >= 0.5 * width):
+                raise GripperError(f"gripper {self.name!r}: pad_radius must be at least half the pad's width "
+                                   f"({0.5 * width:.6g}), got {self.pad_radius}")
+            if self.pad_sagitta >= thickness:
+                raise GripperError(f"gripper {self.name!r}: pad_radius {self.pad_radius} sets the pad's edges "
+                                   f"back by {self.pad_sagitta:.6g}, not less than its thickness {thickness}")
 
     def jaw_geometry(self, approach_standoff: float = DEFAULT_APPROACH_STANDOFF) -> JawGeometry:
         """The boxes as the planner sees them (collision-free approaches, gripper-body checks), swept
@@ -150,6 +226,8 @@ class GripperSpec:
         hand's boxes bound its pieces, so a pose the planner calls clear is clear in both engines."""
         boxes = {} if self.robot is None else dict(palm_boxes=self.robot.palm_boxes,
                                                    finger_boxes=self.robot.finger_boxes)
+        if self.pad_offset > 0:
+            boxes.update(pad_offset=self.pad_offset, stem_recess=self.stem_recess)
         return JawGeometry(pad_thickness=self.pad_size[0], pad_width=self.pad_size[1],
                            pad_length=self.pad_size[2], palm_clearance=self.palm_clearance,
                            palm_thickness=self.palm_thickness, approach_standoff=approach_standoff, **boxes)
@@ -171,22 +249,24 @@ class GripperSpec:
     def grid_points(self, pads: PadSettings) -> np.ndarray:
         """The grid pad's sphere centres (P, 2) as (y, z) in the gripper frame (m): pads.columns across the
         width at the centres of equal strips, rows every pads.pitch along the length anchored on the jaw line
-        (z = 0), every row whose spheres lie inside the pad face."""
+        (z = 0), every row whose spheres lie inside the pad face (never on the stem)."""
         _, width, length = self.pad_size
+        near, tip = self.pad_span
         r = self.grid_radius(pads)
         n = int(pads.columns)
         ys = (np.arange(n) - 0.5 * (n - 1)) * width / n
         ys = ys[np.abs(ys) <= 0.5 * width - r + 1e-12]
         zs = pads.pitch * np.arange(-int(length / pads.pitch) - 1, int(length / pads.pitch) + 2)
-        zs = zs[(zs >= -self.palm_clearance + r - 1e-12) & (zs <= length - self.palm_clearance - r + 1e-12)]
+        zs = zs[(zs >= near + r - 1e-12) & (zs <= tip - r + 1e-12)]
         yy, zz = np.meshgrid(ys, zs, indexing="ij")
         return np.stack([yy.ravel(), zz.ravel()], axis=1)
 
     def grid_parts(self, finger: int, pads: PadSettings) -> list[Part]:
         """Finger ``finger``'s shapes with a grid pad (sim.config.PadSettings, model "grid"), in its body frame:
         a sphere at each of grid_points, its innermost point on the pad face (x = -/+ max_opening / 2 when
-        open), and the pad box drawn only. Raises GripperError for spheres that would stick out of the pad
-        box (the planner's), none that fit, or a robot hand (its fingers are its own pieces)."""
+        open), the pad box drawn only, and the stem (with a pad_offset), which collides. Raises GripperError
+        for spheres that would stick out of the pad box (the planner's), none that fit, or a robot hand (its
+        fingers are its own pieces)."""
         if self.robot is not None:
             raise GripperError(f"gripper {self.name!r}: a grid pad replaces a box pad; a robot hand's fingers are "
                                "its own pieces (use pads.model = 'box')")
@@ -205,7 +285,7 @@ class GripperSpec:
                  for i, (y, z) in enumerate(points)]
         parts.append(Part(f"pad{finger}", "box", np.zeros(3), 0.5 * np.asarray(self.pad_size, dtype=float),
                           collides=False))
-        return parts
+        return parts + self._stem(finger)
 
     def grid_cell_arm(self, pads: PadSettings) -> float:
         """The torsion arm (m per unit mu) of one grid cell (a strip's width by the pitch) under uniform
@@ -216,22 +296,26 @@ class GripperSpec:
 
     def finger_parts(self, finger: int, fingertips: str = "pads", radius: float = 0.004) -> list[Part]:
         """Finger ``finger``'s shapes (0: the -x jaw, 1: the +x jaw) in its body frame (the body sits at
-        pad_center(finger) when open). fingertips "pads": the pad box (or the robot finger's pieces);
-        "spheres": a rigid sphere of ``radius`` (m) on the jaw line (y = 0, z = 0 of the gripper frame)
-        whose innermost point is the pad face's, so the opening is unchanged, and the pad drawn but never
-        touched: one point contact per finger, as the analytic model's. Raises GripperError for a sphere
-        that would stick out of the pad's box the planner checks."""
+        pad_center(finger) when open). fingertips "pads": the pad (a box, or a convex mesh with a pad_radius)
+        and its stem (with a pad_offset), or the robot finger's pieces; "spheres": a rigid sphere of
+        ``radius`` (m) on the jaw line (y = 0, z = 0 of the gripper frame) whose innermost point is the pad
+        face's, so the opening is unchanged, and the pad drawn but never touched (the stem still collides):
+        one point contact per finger, as the analytic model's. Raises GripperError for a sphere that would
+        stick out of the pad's box the planner checks."""
         if fingertips not in FINGERTIPS:
             raise GripperError(f"fingertips must be one of {', '.join(FINGERTIPS)}, got {fingertips!r}")
         if self.robot is None:
-            parts = [Part(f"pad{finger}", "box", np.zeros(3), 0.5 * np.asarray(self.pad_size))]
+            parts = [self._pad(finger)]
+            stem = self._stem(finger)
         else:
             parts = [Part(f"pad{finger}" if i == 0 else f"pad{finger}_{i}", "mesh", np.zeros(3), np.zeros(3), v, f)
                      for i, (v, f) in enumerate(zip(self.robot.finger_pieces[finger], self.robot.finger_files[finger]))]
+            stem = []
         if fingertips == "pads":
-            return parts
-        t, width, length = self.pad_size
-        room = min(0.5 * t, 0.5 * width, self.palm_clearance, length - self.palm_clearance)
+            return parts + stem
+        t, width, _ = self.pad_size
+        near, tip = self.pad_span
+        room = min(0.5 * t, 0.5 * width, -near, tip)
         if not 0 < radius <= room + 1e-12:
             raise GripperError(f"gripper {self.name!r}: a fingertip sphere of radius {radius * 1e3:.3g} mm does not fit "
                                f"in its pad's box (at most {room * 1e3:.3g} mm: half the pad's thickness and width, "
@@ -239,7 +323,36 @@ class GripperSpec:
         sign = -1.0 if finger == 0 else 1.0
         centre = np.array([sign * (0.5 * self.max_opening + radius), 0.0, 0.0]) - self.pad_center(finger)
         drawn = [Part(p.name + "_drawn", p.kind, p.pos, p.size, p.vertices, p.file, collides=False) for p in parts]
-        return [Part(f"tip{finger}", "sphere", centre, np.array([radius])), *drawn]
+        return [Part(f"tip{finger}", "sphere", centre, np.array([radius])), *drawn, *stem]
+
+    def _pad(self, finger: int) -> Part:
+        """Finger ``finger``'s pad in its body frame: the box, or with a pad_radius the convex mesh of its
+        rounded face (an arc of ROUNDED_PAD_POINTS points, the crown on the box's inner face) and its back
+        face, along the pad's length."""
+        half = 0.5 * np.asarray(self.pad_size, dtype=float)
+        if self.pad_radius is None:
+            return Part(f"pad{finger}", "box", np.zeros(3), half)
+        r, (t, w, length) = self.pad_radius, half
+        reach = np.arcsin(min(1.0, w / r))
+        theta = np.linspace(-reach, reach, ROUNDED_PAD_POINTS)
+        # Finger 0's inner face is its +x side (it faces the object, at +x of it); finger 1 is its mirror.
+        inward = 1.0 if finger == 0 else -1.0
+        section = np.concatenate([np.stack([inward * (t - r * (1.0 - np.cos(theta))), r * np.sin(theta)], axis=1),
+                                  [[-inward * t, w], [-inward * t, -w]]])
+        vertices = np.concatenate([np.column_stack([section, np.full(len(section), z)]) for z in (-length, length)])
+        file = write_pieces(f"{self.name}-pad", {f"pad{finger}": [vertices]})[f"pad{finger}"][0]
+        return Part(f"pad{finger}", "mesh", np.zeros(3), np.zeros(3), vertices, file)
+
+    def _stem(self, finger: int) -> list[Part]:
+        """Finger ``finger``'s stem in its body frame ([] without a pad_offset): a box from the palm's face
+        to the pad's near end, the pad's width, its back flush with the pad's, its inner face stem_recess
+        behind the pad face."""
+        if self.pad_offset <= 0:
+            return []
+        t, w, length = self.pad_size
+        outward = -1.0 if finger == 0 else 1.0
+        pos = np.array([0.5 * outward * self.stem_recess, 0.0, -0.5 * (self.pad_offset + length)])
+        return [Part(f"stem{finger}", "box", pos, 0.5 * np.array([t - self.stem_recess, w, self.pad_offset]))]
 
     def palm_inertial(self) -> Inertial:
         """The palm body's mass, centre of mass and inertia in the gripper frame."""
@@ -249,12 +362,42 @@ class GripperSpec:
                         tuple(map(tuple, box_inertia(self.palm_mass, 0.5 * np.asarray(self.palm_size)))))
 
     def finger_inertial(self, finger: int) -> Inertial:
-        """Finger ``finger``'s mass, centre of mass and inertia in its body frame (the pad box's, or the robot
-        finger's pieces'), whatever its fingertips."""
+        """Finger ``finger``'s mass, centre of mass and inertia in its body frame (its pad and stem at one
+        uniform density, or the robot finger's pieces'), whatever its fingertips."""
         if self.robot is not None:
             return self.robot.finger_inertial[finger]
-        return Inertial(self.finger_mass, (0.0, 0.0, 0.0),
-                        tuple(map(tuple, box_inertia(self.finger_mass, 0.5 * np.asarray(self.pad_size)))))
+        parts = [self._pad(finger), *self._stem(finger)]
+        hulls = [None if p.kind == "box" else trimesh.convex.convex_hull(p.vertices) for p in parts]
+        volumes = [float(np.prod(2.0 * p.size)) if h is None else float(h.volume) for p, h in zip(parts, hulls)]
+        centres = [p.pos if h is None else p.pos + h.center_mass for p, h in zip(parts, hulls)]
+        masses = [self.finger_mass * (v / sum(volumes)) for v in volumes]
+        com = sum(m * c for m, c in zip(masses, centres)) / self.finger_mass
+        inertia = np.zeros((3, 3))
+        for p, h, m, c in zip(parts, hulls, masses, centres):
+            d = c - com
+            own = box_inertia(m, p.size) if h is None else m * h.moment_inertia / h.volume
+            inertia += own + m * (d @ d * np.eye(3) - np.outer(d, d))
+        return Inertial(self.finger_mass, tuple(map(float, com)), tuple(map(tuple, inertia)))
+
+    @property
+    def box_fingers(self) -> bool:
+        """Whether each finger is its pad box alone (a box profile with no pad_offset and a flat pad): the
+        engines' plain build."""
+        return self.robot is None and self.pad_offset == 0 and self.pad_radius is None
+
+    @property
+    def pad_span(self) -> tuple[float, float]:
+        """The pad's near end and its tip along z in the gripper frame (m): pad_offset - palm_clearance and
+        that plus the pad's length."""
+        near = self.pad_offset - self.palm_clearance
+        return near, near + self.pad_size[2]
+
+    @property
+    def pad_sagitta(self) -> float:
+        """How far (m) a rounded pad's edges lie behind its crown (0 for a flat pad)."""
+        if self.pad_radius is None:
+            return 0.0
+        return self.pad_radius - float(np.sqrt(max(self.pad_radius ** 2 - 0.25 * self.pad_size[1] ** 2, 0.0)))
 
     @property
     def half_travel(self) -> float:
@@ -276,7 +419,11 @@ class GripperSpec:
         gap = self.max_opening if opening is None else opening
         sign = -1.0 if finger == 0 else 1.0
         return np.array([sign * (0.5 * gap + 0.5 * self.pad_size[0]), 0.0,
-                         0.5 * self.pad_size[2] - self.palm_clearance])
+                         0.5 * self.pad_size[2] - self.palm_clearance + self.pad_offset])
+
+
+# The keys a box profile may leave out (GripperSpec's defaults).
+OPTIONAL_KEYS = frozenset({"description", "pad_offset", "stem_recess", "pad_radius"})
 
 
 def box_gripper(path: Path, data: dict) -> GripperSpec:
@@ -286,14 +433,15 @@ def box_gripper(path: Path, data: dict) -> GripperSpec:
     unknown = sorted(set(data) - known)
     if unknown:
         raise GripperError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
-    missing = sorted(k for k in known - {"description"} - set(data))
+    missing = sorted(k for k in known - OPTIONAL_KEYS - set(data))
     if missing:
         raise GripperError(f"{path}: missing key {missing[0]!r}")
     try:
         data["pad_size"] = tuple(float(v) for v in data["pad_size"])
         for key in ("max_opening", "finger_mass", "palm_thickness", "palm_mass", "closing_speed", "grip_force",
-                    "palm_clearance"):
-            data[key] = float(data[key])
+                    "palm_clearance", "pad_offset", "stem_recess", "pad_radius"):
+            if key in data:
+                data[key] = float(data[key])
     except (TypeError, ValueError) as exc:
         raise GripperError(f"{path}: {exc}") from None
     try:

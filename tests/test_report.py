@@ -111,6 +111,35 @@ def test_the_conclusion_is_computed_from_the_numbers(tmp_path):
     assert any("agree on" in p and "started clear" in p for p in texts["clear"])
 
 
+def test_the_first_screen_is_one_headline_sentence_then_one_figure(tmp_path):
+    run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
+    page = build_report(run, reps=100)
+    body = page.read_text().split("<body>", 1)[1]
+    order = [body.index(s) for s in ('class="headline"', "headline.png", "What the numbers say", "<table")]
+    assert order == sorted(order)                     # the headline, its figure, then the details and tables
+    first = (page.parent / "conclusion.txt").read_text().split("\n\n")[0]
+    auc = _decomp(run, 100).set_index(["engine", "predictor"]).auc
+    assert first.startswith("P_F ranks simulated holds ")
+    for engine in ("mujoco", "pybullet"):             # each engine's number is the table's
+        assert f"ROC-AUC {auc[(engine, 'fc_paper')]:.2f} [" in first or f"and {auc[(engine, 'fc_paper')]:.2f} [" in first
+    assert (page.parent / "headline.png").stat().st_size > 10_000
+
+
+def test_too_few_holds_give_their_counts_and_no_headline(tmp_path):
+    run = _write_run(tmp_path / "one", informative=True, identical_engines=False, objects=("a",))
+    trials = pd.read_parquet(run / "trials.parquet")
+    held = np.zeros(len(trials), dtype=bool)
+    held[trials.groupby("engine").head(1).index] = True           # one held trial per engine
+    trials = trials.assign(held=held, outcome=np.where(held, "held", "dropped"))
+    trials.to_parquet(run / "trials.parquet")
+    page = build_report(run, reps=50)
+    text = (page.parent / "conclusion.txt").read_text()
+    assert text.startswith("Too few outcomes to say how well P_F predicts a hold: mujoco 1 held of 96 trials on 1 "
+                           "object; pybullet 1 held of 96 trials on 1 object.")
+    assert "best predictor" not in text and "In mujoco, 1 of 96 trials held: too few" in text
+    assert "1 held / 96" in page.read_text()                       # the table says what its numbers come from
+
+
 def test_element_effects_are_the_paired_differences_of_the_tables_aucs(tmp_path):
     run = _write_run(tmp_path / "c", informative=True, identical_engines=False, clearance_matters=True)
     t = load_tables(run)
@@ -145,9 +174,23 @@ def test_condition_effects_compare_each_condition_with_the_main_one_on_the_same_
 
 def test_engine_agreement_on_all_draws_and_on_clear_starts(tmp_path):
     run = _write_run(tmp_path / "s", informative=True, identical_engines=True)
-    agree = engine_agreement(pd.read_parquet(run / "trials.parquet")).set_index("draws")
+    trials = pd.read_parquet(run / "trials.parquet")
+    agree = engine_agreement(trials, 200).set_index("draws")
     assert agree.loc["all draws", "agreement"] == 1.0 and agree.loc["all draws", "kappa"] == 1.0
     assert agree.loc["clear start in both", "n"] < agree.loc["all draws", "n"]
+    # A pad sunk 3 mm into object "a" in one engine: those draws leave the third subset, and are counted.
+    sunk = (trials.object == "a") & (trials.engine == "pybullet") & (trials.outcome != "start_in_collision")
+    trials["max_penetration"] = np.where(sunk, 0.003, 0.0002)
+    agree = engine_agreement(trials, 200).set_index("draws")
+    deep = agree.loc["clear start, no deep penetration"]
+    assert deep.deep_excluded == int(sunk.sum()) and deep.n == agree.loc["clear start in both", "n"] - sunk.sum()
+    # Engines that disagree on a random half of the draws: agreement near 0.5, with an interval over objects.
+    rng = np.random.default_rng(0)
+    flipped = trials.copy()
+    pick = (flipped.engine == "pybullet") & (rng.random(len(flipped)) < 0.5)
+    flipped.loc[pick, "held"] = ~flipped.loc[pick, "held"]
+    row = engine_agreement(flipped, 200).set_index("draws").loc["all draws"]
+    assert 0.35 < row.agreement < 0.65 and row.agreement_low < row.agreement < row.agreement_high
 
 
 def test_surprising_draws_are_distinct_grasps_and_real_surprises(tmp_path):
@@ -174,10 +217,11 @@ def test_report_writes_page_plots_and_csvs(tmp_path):
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="needs Debian's chromium (make report-screenshot)")
 def test_the_page_fits_a_1280_px_window_in_chromium(tmp_path):
-    from experiments.report.browser import layout_width, screenshot
+    from experiments.report.browser import layout_width, measure, screenshot
     run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
     page = build_report(run, reps=50)
-    assert layout_width(page, 1280) <= 1280
+    width, bottom = measure(page, 1280)
+    assert width <= 1280 and 0 < bottom <= 800             # the headline and its figure fill the first screen
     png = screenshot(page, tmp_path / "shot.png", 1280, 3000)
     assert png.stat().st_size > 50_000
     # The measurement can fail: a page with a table wider than the window is caught.
@@ -204,3 +248,19 @@ def test_per_object_replays_have_their_own_full_width_section(tmp_path):
     assert section.count('<figure class="wide">') == 2 and 'src="videos/b_best_worst.mp4"' in section
     assert "a: best grasp 11 held" in section
     assert "Per object: the best and the worst" not in build_report(run, reps=50).read_text()
+
+
+def test_videos_filmed_before_are_shown_and_none_is_not_called_rendered(tmp_path):
+    from experiments.report.analysis import surprising_draws
+    from experiments.report.videos import surprising_videos, video_name
+    run = _write_run(tmp_path / "r", informative=True, identical_engines=False)
+    assert "none filmed" in build_report(run, reps=50).read_text()
+    picks = surprising_draws(pd.read_parquet(run / "trials.parquet"), 12)
+    folder = run / "report" / "videos"
+    folder.mkdir(parents=True)
+    for row in list(picks.itertuples(index=False))[:2]:           # as `dexsim simulate --videos 2` left them
+        (folder / video_name(row)).write_bytes(b"mp4")
+    films = surprising_videos(run, 0)                               # nothing filmed now, the two found
+    assert [p.name for _, p in films] == [video_name(r) for r in list(picks.itertuples(index=False))[:2]]
+    text = build_report(run, reps=50, videos=films).read_text()
+    assert text.count("<video") == 2 and "none filmed" not in text
