@@ -26,7 +26,9 @@ def _config(tmp: Path) -> Path:
     trimesh.creation.box((0.04, 0.05, 0.06)).export(meshes / "block.stl")
     trimesh.creation.capsule(height=0.04, radius=0.022).export(meshes / "capsule.obj")
     path = tmp / "sweep.toml"
-    # Blocks of 3 trials: 24 simulation tasks, so that both worker nodes are busy when one dies.
+    # One task of 18 trials per (object, engine): 4 long simulation tasks, 4 in flight on the two nodes, so
+    # that the node killed when the first one is written is running another (with blocks of 3 trials,
+    # after the trial got faster, the node could be idle by then and no task was lost).
     path.write_text(f"""
 [objects]
 paths = ["{meshes}"]
@@ -39,8 +41,8 @@ resolution = 32
 [selection]
 grasps_per_object = 3
 [simulation]
-draws = 3
-trials_per_task = 3
+draws = 6
+trials_per_task = 18
 cache_dir = "{tmp / 'cache'}"
 [executor]
 kind = "serial"
