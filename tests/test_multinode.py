@@ -26,9 +26,7 @@ def _config(tmp: Path) -> Path:
     trimesh.creation.box((0.04, 0.05, 0.06)).export(meshes / "block.stl")
     trimesh.creation.capsule(height=0.04, radius=0.022).export(meshes / "capsule.obj")
     path = tmp / "sweep.toml"
-    # One task of 18 trials per (object, engine): 4 long simulation tasks, 4 in flight on the two nodes, so
-    # that the node killed when the first one is written is running another (with blocks of 3 trials,
-    # after the trial got faster, the node could be idle by then and no task was lost).
+    # One task of 18 trials per (object, engine): 4 simulation tasks, long enough to be caught running.
     path.write_text(f"""
 [objects]
 paths = ["{meshes}"]
@@ -56,11 +54,30 @@ def _tables(run: Path) -> dict[str, pd.DataFrame]:
     return {name: pq.read_table(run / f"{name}.parquet").to_pandas() for name in TABLES}
 
 
-def _kill_when_simulating(cluster, node, chunks: Path, killed: list, timeout: float = 600.0) -> None:
-    """Kill ``node`` (SIGKILL, not a graceful stop) once the first simulation chunk is written."""
+def _running_a_task(node) -> bool:
+    """Whether one of the node's Ray workers (the children of its raylet) is executing a task: Ray
+    titles a busy worker process "ray::<function>" (here the executor's _ray_call), an idle one
+    "ray::IDLE"."""
+    raylet = node.all_processes["raylet"][0].process.pid
+    for proc in Path("/proc").iterdir():
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            busy = ppid == raylet and (proc / "cmdline").read_bytes().startswith(b"ray::_ray_call")
+        except (OSError, ValueError, IndexError):     # not a process, or one that has just exited
+            continue
+        if busy:
+            return True
+    return False
+
+
+def _kill_when_simulating(cluster, node, run: Path, killed: list, timeout: float = 600.0) -> None:
+    """Kill ``node`` (SIGKILL, not a graceful stop) once both objects' assets are written (the tasks
+    that follow are the simulation's) and the node is running one of them."""
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and not any(chunks.glob("*.parquet")):
+    while time.monotonic() < deadline and len(list((run / "chunks" / "assets").glob("*.parquet"))) < 2:
         time.sleep(0.05)
+    while time.monotonic() < deadline and not _running_a_task(node):
+        time.sleep(0.01)
     cluster.remove_node(node, allow_graceful=False)
     killed.append(time.monotonic())
 
@@ -86,7 +103,7 @@ def test_a_sweep_across_two_nodes_survives_losing_one(tmp_path, capsys, monkeypa
         run = tmp_path / "ray-run"
         killed: list = []
         killer = threading.Thread(target=_kill_when_simulating,
-                                  args=(cluster, workers[0], run / "chunks" / "sim", killed), daemon=True)
+                                  args=(cluster, workers[0], run, killed), daemon=True)
         killer.start()
         started = time.monotonic()
         code = main(["sweep", str(config), "--out", str(run), "--quiet", "-v", "--set", "executor.kind=ray",
