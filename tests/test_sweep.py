@@ -182,9 +182,13 @@ def test_broken_meshes_are_reported_and_the_rest_labelled(tmp_path, cache, capsy
     assert "unit unclear" in reasons["centimetres"] and "--units" in reasons["centimetres"]
     assert "no antipodal grasp fits" in reasons["huge_ball"]
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 6                                       # one line per unusable object
+    errors = [line for line in err if line.startswith("dexsim: error: ")]
+    assert len(errors) == 6                                    # one line per unusable object
     for name in ("empty", "words", "nan", "enormous", "centimetres", "huge_ball"):
-        assert any(line.startswith(f"dexsim: error: {d / name}.") for line in err), name
+        assert any(line.startswith(f"dexsim: error: {d / name}.") for line in errors), name
+    # Anything else is a warning about a usable object: the open box's convex pieces, cut from its
+    # SDF's level set, may miss the fit bounds.
+    assert all("open:" in line for line in err if line not in errors)
     trials = pd.read_parquet(tmp_path / "run" / "trials.parquet")
     assert set(trials.object) == {"good", "open"}
 
