@@ -23,6 +23,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -42,6 +43,9 @@ def main() -> None:
     parser.add_argument("--db", default="results/db", help="database folder (default results/db)")
     parser.add_argument("--iterations", type=int, default=1000, help="bandit iterations (default 1000)")
     args = parser.parse_args()
+    if not Path(args.db).is_dir():
+        parser.error(f"{args.db}: no grasp database here; build one (dexsim db build --out {args.db}) or give "
+                     "--db (make demo builds results/cache/demo-db)")
 
     with GraspDatabase.open(args.db) as db:
         start = time.perf_counter()
