@@ -168,20 +168,22 @@ _ANY_OBJECTIVE = {"all": "", "stratified": "", **{policy: DEFAULT_OBJECTIVE for 
 
 
 def read_selection(store: RunStore) -> pa.Table | None:
-    """The selection stage's chunks, sorted by the table's key; chunks written before the table had an
-    objective and a grip (selections of every grasp, stratified or by a bandit on force closure) read with
+    """The selection stage's chunks, sorted by the table's key; rows of chunks written before the table had
+    an objective and a grip (selections of every grasp, stratified or by a bandit on force closure) read with
     the values written for them today. None if there are none."""
-    old = ["object", "selector", "budget", "trial", "rank"]
-    table = store.read_stage("selection", old)
-    if table is None or {"objective", "grip"} <= set(table.column_names):
-        return None if table is None else store.read_stage("selection", list(schema.SELECTION.key))
+    table = store.read_stage("selection", ["object", "selector", "budget", "trial", "rank"])
+    if table is None:
+        return None
     df = table.to_pandas()
-    unknown = sorted(set(df.selector) - set(_ANY_OBJECTIVE))
-    if unknown:
-        raise RunFolderError(f"{store.folder}/chunks/selection: written by an older dexsim (no objective for its "
-                             f"{', '.join(unknown)} picks); delete that folder and run the command again to redo "
-                             "the stage")
-    df["objective"], df["grip"] = df.selector.map(_ANY_OBJECTIVE), ""
+    stale = df.objective.isna() if "objective" in df else np.ones(len(df), dtype=bool)
+    if stale.any():
+        unknown = sorted(set(df.selector[stale]) - set(_ANY_OBJECTIVE))
+        if unknown:
+            raise RunFolderError(f"{store.folder}/chunks/selection: written by an older dexsim (no objective for "
+                                 f"its {', '.join(unknown)} picks); delete that folder and run the command again "
+                                 "to redo the stage")
+        df.loc[stale, "objective"] = df.selector[stale].map(_ANY_OBJECTIVE)
+        df.loc[stale, "grip"] = ""
     return schema.SELECTION.from_frame(df.sort_values(list(schema.SELECTION.key), kind="stable"))
 
 
