@@ -262,11 +262,14 @@ RATED_MULTIPLE = 4.0
 # each jaw line), mass (kg).
 CYLINDER = (0.020, 0.060, 24)
 CYLINDER_MASS = 0.3
+# The twisted cylinder: radius, length and sections as CYLINDER, long enough for the lever arms; mass (kg).
+TWIST_CYLINDER = (0.020, 0.200, 24)
+TWIST_MASS = 0.4
 # Light cubes squeezed at the rated force (kg), their side 70 % of the pad width.
 LIGHT_MASSES = (0.003, 0.010, 0.030)
 # Bisection resolution of the offset (m).
 OFFSET_RESOLUTION = 2e-4
-TORQUE_CASES = ("box top", "box side", "cylinder roll", "light")
+TORQUE_CASES = ("box top", "box side", "twist top", "twist side", "cylinder roll", "light")
 
 
 @dataclass(frozen=True)
@@ -274,13 +277,16 @@ class TorqueRow:
     """One engine and case of the torque test (SI units).
 
     case: "box top" (gravity along the pads' length, the lever across their width), "box side" (gravity
-        across their width, the lever along their length), "cylinder roll" (a cylinder across the jaws, its
+        across their width, the lever along their length), "twist top" and "twist side" (a cylinder lying
+        across the jaws, its axis along the pads' width or length and its centre of mass along its axis: the
+        weight twists it about the closing axis against two line contacts, the seated patch of a curved
+        face), "cylinder roll" (a cylinder across the jaws, its
         centre of mass towards one pad: the weight rolls it about its axis), "light" (a light cube at the
         gripper's rated force, through its centre of mass).
     multiple: the grip force over the holding force m g / (2 mu) (NaN for "light"); grip_force N per pad;
     mass: kg; patch: the seated patch (s_y, s_z) m the closed form uses (NaN for the cylinder and "light");
-    reference: the closed form's largest offset (m; planning.limit_surface for the box, the line contacts'
-        radius (k - 1) for the cylinder; NaN for "light"); offset: the largest held, bisected to
+    reference: the closed form's largest offset (m; planning.limit_surface for the box and the twisted
+        cylinder's line, the line contacts' radius (k - 1) for the rolled cylinder; NaN for "light"); offset: the largest held, bisected to
         OFFSET_RESOLUTION (NaN if not held through the centre of mass); ratio: offset / reference;
     max_penetration: the deepest gripper-object penetration of the row's held trials (m; "light": its one trial);
     outcome, closed_gap (m), width (m): "light" only, the trial's outcome, pad gap and the cube's side;
@@ -409,6 +415,17 @@ def box_patch(spec: GripperSpec, direction: str, size: tuple[float, float, float
     return min(width, size[2]), 2.0 * half
 
 
+def line_patch(spec: GripperSpec, direction: str, length: float = TWIST_CYLINDER[1]) -> tuple[float, float]:
+    """The seated patch (s_y, s_z) m of the twisted cylinder on a pad of ``spec``: a line (one side zero) along
+    the pad's width ("top": the axis across the pad) or along its length ("side": the axis along the approach,
+    the span either side of the jaw line the pad reaches on both sides, as box_patch)."""
+    if direction == "top":
+        return min(spec.pad_size[1], length), 0.0
+    near, front = spec.pad_span
+    back = min(-near, spec.palm_clearance - 0.005)
+    return 0.0, 2.0 * min(front, back, 0.5 * length)
+
+
 def held_offsets(engines: tuple[str, ...] | list[str] = ("mujoco", "pybullet"),
                      multiples: tuple[float, ...] | list[float] = (1.5, 3.0), rated: bool = True,
                      friction: float = 0.5, config: SimConfig = SimConfig(),
@@ -441,12 +458,20 @@ def held_offsets(engines: tuple[str, ...] | list[str] = ("mujoco", "pybullet"),
         cyl = prepared(trimesh.creation.cylinder(radius=radius, height=length, sections=sections), "torque_cylinder",
                        CYLINDER_MASS)
         cyl_assets = collision_assets(cyl, cache, hold.decomposition)
+        twist_radius, twist_length, twist_sections = TWIST_CYLINDER
+        twist = None
+        if any(c.startswith("twist") for c in cases):
+            twist = prepared(trimesh.creation.cylinder(radius=twist_radius, height=twist_length,
+                                                       sections=twist_sections), "torque_twist", TWIST_MASS)
+            twist_assets = collision_assets(twist, cache, hold.decomposition)
         loads = [(float(k), TORQUE_MASS) for k in multiples]
         if rated:
             loads.append((RATED_MULTIPLE, 2.0 * friction * spec.grip_force / (RATED_MULTIPLE * GRAVITY)))
         for engine in engines:
             shifted = {"box": _Shifted(box, box_assets, Path(tmp) / engine / "box"),
                        "cyl": _Shifted(cyl, cyl_assets, Path(tmp) / engine / "cyl")}
+            if twist is not None:
+                shifted["twist"] = _Shifted(twist, twist_assets, Path(tmp) / engine / "twist")
 
             def trial(kind, pose, com_world, mass, force, grasp):
                 """One static-hold trial of ``kind``'s object with its centre of mass at ``com_world`` (3,) m."""
@@ -454,28 +479,35 @@ def held_offsets(engines: tuple[str, ...] | list[str] = ("mujoco", "pybullet"),
                 with open_session(engine, obj, assets, hold, friction_mean=friction) as session:
                     return session.run(grasp, pose, np.eye(4), friction, grip_force=force)
 
-            for case in [c for c in cases if c in ("box top", "box side")]:
-                direction = case.split()[1]
-                # "top": the box centred on the grasp, fingers down; "side": fingers along world +y, the box's
-                # near face as far from the jaw line as the patch reaches, so the patch is centred on it.
-                patch = box_patch(spec, direction)
-                if direction == "top":
-                    pose = _axes_pose(box, TORQUE_BOX)
-                    approach, reach = [0.0, 0.0, -1.0], 0.5 * TORQUE_BOX[1] - 0.001
+            for case in [c for c in cases if c.split()[0] in ("box", "twist")]:
+                shape, direction = case.split()
+                # "top": the object centred on the grasp, fingers down; "side": fingers along world +y, the
+                # object's near end as far from the jaw line as the patch reaches, so the patch is centred on it.
+                if shape == "box":
+                    kind, size, patch = "box", TORQUE_BOX[1], box_patch(spec, direction)
                 else:
-                    centre = 0.5 * TORQUE_BOX[1] - 0.5 * patch[1]        # the box's centre beyond the jaw line
-                    pose = _axes_pose(box, TORQUE_BOX, (0.0, centre, 0.0))
-                    approach, reach = [0.0, 1.0, 0.0], TORQUE_BOX[1] - patch[1] - 0.001
+                    kind, size, patch = "twist", twist_length, line_patch(spec, direction)
+                span = patch[1]
+                centre = (0.0, 0.0, 0.0) if direction == "top" else (0.0, 0.5 * size - 0.5 * span, 0.0)
+                if shape == "box":
+                    pose = _axes_pose(box, TORQUE_BOX, centre)
+                else:
+                    pose = _cylinder_pose(twist, twist_sections)
+                    pose[:3, 3] = centre
+                if direction == "top":
+                    approach, reach = [0.0, 0.0, -1.0], 0.5 * size - 0.001
+                else:
+                    approach, reach = [0.0, 1.0, 0.0], size - span - 0.001
                 grasp = GraspSet(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), np.array([approach]),
                                  spec.max_opening)[0]
                 axis = 1 if direction == "top" else 0
-                for k, mass in loads:
+                for k, mass in loads if shape == "box" else [(float(k), TWIST_MASS) for k in multiples]:
                     force = k * holding_force(mass, friction)
                     ref = largest_offset(k, patch, axis)
                     pens: list[float] = []
 
                     def held(d):
-                        out = trial("box", pose, (0.0, d, 0.0), mass, force, grasp)
+                        out = trial(kind, pose, (0.0, d, 0.0), mass, force, grasp)
                         if out.outcome == HELD:
                             pens.append(out.max_penetration)
                         return out.outcome == HELD

@@ -189,13 +189,17 @@ def test_held_offsets_rows_compare_with_the_closed_form(tmp_path):
 def test_calibrate_torque_prints_every_row_with_its_ratio_and_verdict(capsys, tmp_path):
     from experiments.cli import main
     assert main(["calibrate", "--engines", "mujoco", "--directions", "top", "--multiples", "3", "--torque",
+                 "--torque-cases", "box top", "twist top", "light",
                  "--set", "pads.model=grid", "--cache", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     table = out[out.index("torque test (pads: grid)"):].splitlines()
     lines = {" ".join(line.split()[:3]): line for line in table}
-    for key in ("box top 1.5x", "box top 3x", "box top rated", "box side 1.5x", "box side 3x", "box side rated",
-                "cylinder roll 1.5x", "cylinder roll 2x"):
+    for key in ("box top 1.5x", "box top 3x", "box top rated", "twist top 1.5x", "twist top 3x"):
         assert key in lines, key
+    assert not any(key.startswith(("box side", "cylinder roll")) for key in lines)
+    # The twisted cylinder's closed form: uniform pressure along the pads' 22 mm line contact (planning.limit_surface).
+    assert float(lines["twist top 1.5x"].split()[5]) == pytest.approx(largest_offset(1.5, (0.022, 0.0), 1) * 1e3,
+                                                                     abs=0.01)
     ratio = float(lines["box top 3x"].split()[8])                    # box top 3x force N closed mm mujoco ratio
     assert 0.85 <= ratio <= 1.15 and lines["box top 3x"].rstrip().endswith("yes")
     light = [line for line in table if " g " in line and " mujoco " in line]

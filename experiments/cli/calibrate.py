@@ -47,14 +47,14 @@ def cmd_calibrate(args) -> int:
           f"{MAX_SLIP_AT_3X * 1e3:g} mm; docs/sim.md explains the protocol")
     if args.torque:
         print()
-        print_torque(settings, tuple(args.engines), args.friction, args.cache)
+        print_torque(settings, tuple(args.engines), args.friction, args.cache, tuple(args.torque_cases))
     return EXIT_OK
 
 
-def print_torque(settings, engines: tuple[str, ...], friction: float, cache) -> None:
+def print_torque(settings, engines: tuple[str, ...], friction: float, cache, cases: tuple[str, ...]) -> None:
     """The torque test's table: one line per case, the engines side by side, and the light objects."""
     from sim.calibration import held_offsets
-    rows = held_offsets(engines=engines, friction=friction, config=settings, cache_dir=cache)
+    rows = held_offsets(engines=engines, friction=friction, config=settings, cache_dir=cache, cases=cases)
     print(f"torque test (pads: {settings.pads.model}): the largest centre-of-mass offset held in a static hold, "
           f"against uniform pressure over the seated patch (planning.limit_surface), friction {friction:g}")
     keyed = {(r.case, r.multiple, r.rated, r.engine): r for r in rows if r.case != "light"}
@@ -79,9 +79,11 @@ def print_torque(settings, engines: tuple[str, ...], friction: float, cache) -> 
         note = f" ({details})" if details else ""
         line += f" {engine_ratio:8.3f} {pen * 1e3:7.2f}  {'yes' if ok else 'no'}{note}"
         print(line)
-    print(f"{'light cube':14s} {'mass':>6s} {'force':>7s} {'engine':>9s} {'outcome':>9s} {'pen mm':>7s} "
-          f"{'gap mm':>7s} {'side mm':>8s}  within target")
-    for r in (r for r in rows if r.case == "light"):
+    light = [r for r in rows if r.case == "light"]
+    if light:
+        print(f"{'light cube':14s} {'mass':>6s} {'force':>7s} {'engine':>9s} {'outcome':>9s} {'pen mm':>7s} "
+              f"{'gap mm':>7s} {'side mm':>8s}  within target")
+    for r in light:
         ok = r.outcome == "held" and not r.pass_through and r.max_penetration < LIGHT_MAX_PENETRATION
         print(f"{'':14s} {r.mass * 1e3:4.0f} g {r.grip_force:5.1f} N {r.engine:>9s} {r.outcome:>9s} "
               f"{r.max_penetration * 1e3:7.2f} {r.closed_gap * 1e3:7.2f} {r.width * 1e3:8.2f}  "
@@ -91,7 +93,7 @@ def print_torque(settings, engines: tuple[str, ...], friction: float, cache) -> 
 
 
 def register(sub) -> None:
-    from sim.calibration import DIRECTIONS
+    from sim.calibration import DIRECTIONS, TORQUE_CASES
     from sim.session import ENGINES
     p = sub.add_parser("calibrate", help="friction and grip-force calibration of both engines",
                        description="Grasp a box of known mass through its centre of mass, sweep the grip force, and "
@@ -108,7 +110,10 @@ def register(sub) -> None:
     add_set_option(p, "gripper=franka --set bullet.solver_iterations=150")
     p.add_argument("--cache", type=Path, help="collision-asset cache folder (default: a temporary one)")
     p.add_argument("--torque", action="store_true",
-                   help="also the torque test: off-centre boxes (top and side, 1.5x, 3x and the rated force), a "
-                        "rolled cylinder and light cubes at the rated force, against the pads' closed form")
+                   help="also the torque test: off-centre boxes (top and side, 1.5x, 3x and the rated force), "
+                        "cylinders twisted on their line contacts (top and side, 1.5x and 3x), a rolled cylinder and "
+                        "light cubes at the rated force, against the pads' closed form")
+    p.add_argument("--torque-cases", nargs="+", choices=list(TORQUE_CASES), default=list(TORQUE_CASES),
+                   help="the torque test's cases (default all)")
     add_output_options(p)
     p.set_defaults(func=cmd_calibrate)
