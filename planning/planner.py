@@ -58,9 +58,10 @@ from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALE
 
 log = logging.getLogger(__name__)
 # The novelty gate's default, as a multiple of the database's median nearest-neighbour distance
-# (PriorFitConfig.gate_multiple): none, until a multiple is measured to help on the validation seed
-# (a converge config's gate_multiples reports candidates).
-DEFAULT_GATE_MULTIPLE = float("inf")
+# (PriorFitConfig.gate_multiple). Chosen on the validation corpus seed 7 (docs/bandits.md, "The
+# novelty gate"): with Thompson sampling beyond the gate and the fitted scale, the largest of
+# 2, 3, 5 and 10 that met all three of issue 19's targets there.
+DEFAULT_GATE_MULTIPLE = 5.0
 
 PlanPolicy = Literal["dexnet", "dexnet_no_prior", "thompson", "uniform", "bayes_ucb"]
 PLAN_POLICIES: tuple[str, ...] = get_args(PlanPolicy)
@@ -274,6 +275,7 @@ def plan_grasps(obj: PreparedObject, grasps: GraspSet, db, config: PlanConfig = 
         features = timed("features", grasp_features, obj, grasps)
     neighbours: tuple[Neighbour, ...] = ()
     prior: Beliefs | None = None
+    uncorrelated = False
     if config.uses_database:
         if psi is None:
             from planning.shape.model import shape_feature
@@ -284,9 +286,15 @@ def plan_grasps(obj: PreparedObject, grasps: GraspSet, db, config: PlanConfig = 
                      len(neighbours), config.n_neighbours)
         succ, fail = timed("priors", neighbour_sums, db, features, psi, neighbours, config.weights,
                            goal=config.objective)
-        prior = strength_prior(succ, fail, config.strength,
-                               nearest_distance=neighbours[0].distance if neighbours else 0.0)
-    kernel = timed("kernel", kernel_matrix, features, features, config.weights) if config.correlated else None
+        nearest = neighbours[0].distance if neighbours else 0.0
+        uncorrelated = config.strength.uncorrelated(nearest)
+        if uncorrelated:
+            log.info("%s: nearest prior object at squared psi distance %.3g, beyond the gate %.3g: planned by "
+                     "Thompson sampling", obj.name, nearest, config.strength.gate)
+        else:
+            prior = strength_prior(succ, fail, config.strength, nearest_distance=nearest)
+    correlated = config.correlated and not uncorrelated
+    kernel = timed("kernel", kernel_matrix, features, features, config.weights) if correlated else None
     policy = "thompson" if config.correlated else config.policy
     bandit = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
     oracle = _TimedOracle(oracle or objective_oracle(obj, grasps, db, objective(config.objective)))
@@ -345,7 +353,8 @@ class PriorFitConfig:
     caps: tuple[float, ...] = DEFAULT_CAPS
     novelty_scales: tuple[float, ...] = DEFAULT_NOVELTY_SCALES
     hold_out_categories: bool = True
-    strength: PriorStrength = field(default_factory=PriorStrength)
+    # The planner's default rule: the empirical-Bayes scale, with the novelty gate (DEFAULT_GATE_MULTIPLE).
+    strength: PriorStrength = field(default_factory=lambda: PriorStrength("scaled"))
     seed: int = 0
     objective: str = DEFAULT_OBJECTIVE
     gate_multiple: float = DEFAULT_GATE_MULTIPLE

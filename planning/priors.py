@@ -426,6 +426,7 @@ def fit_prior_cap(validation: list[ValidationObject], weights: KernelWeights,
 
 
 StrengthRule = Literal["paper", "scaled", "capped"]
+BeyondGate = Literal["thompson", "correlated"]
 
 
 @dataclass(frozen=True)
@@ -445,6 +446,9 @@ class PriorStrength:
     cap does not depend on the shape's novelty). gate: the squared psi distance to the nearest
     prior object beyond which the shape is novel and gets no prior at all, every rule (inf: none):
     a database that holds nothing like the object can only cost exploration (docs/bandits.md).
+    beyond_gate: how a planner plans such a shape: "thompson" (independent Thompson sampling,
+    which assumes nothing: neither the database's labels nor the grasp kernel's correlations) or
+    "correlated" (correlated Thompson sampling without a prior, the kernel kept).
     """
 
     rule: StrengthRule = "capped"
@@ -452,6 +456,7 @@ class PriorStrength:
     cap: float = 20.0
     novelty_scale: float = float("inf")
     gate: float = float("inf")
+    beyond_gate: BeyondGate = "thompson"
 
     def __post_init__(self) -> None:
         check_choices(self, "strength")
@@ -463,6 +468,14 @@ class PriorStrength:
             raise ValueError(f"strength novelty_scale must be positive (inf: none), got {self.novelty_scale}")
         if not self.gate > 0:
             raise ValueError(f"strength gate must be positive (inf: none), got {self.gate}")
+
+    def gated(self, nearest_distance: float) -> bool:
+        """Whether an object at squared psi distance nearest_distance from its nearest prior object is novel."""
+        return nearest_distance > self.gate
+
+    def uncorrelated(self, nearest_distance: float) -> bool:
+        """Whether such an object is planned by independent Thompson sampling (gated, beyond_gate "thompson")."""
+        return self.gated(nearest_distance) and self.beyond_gate == "thompson"
 
     def cap_at(self, nearest_distance: float) -> float:
         """The cap for an object at squared psi distance nearest_distance from its nearest prior object."""
@@ -476,7 +489,7 @@ def strength_prior(successes: np.ndarray, failures: np.ndarray, strength: PriorS
     distance to its nearest prior object (used by a "capped" rule with a finite novelty_scale, and by
     every rule's gate: farther than the gate, every grasp gets Beta(alpha0, beta0))."""
     s, f = np.asarray(successes, dtype=float), np.asarray(failures, dtype=float)
-    if nearest_distance > strength.gate:
+    if strength.gated(nearest_distance):
         return Beliefs(np.full(s.shape, float(alpha0)), np.full(s.shape, float(beta0)))
     if strength.rule == "paper":
         return Beliefs(alpha0 + s, beta0 + f)

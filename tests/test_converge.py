@@ -32,6 +32,9 @@ validation_objects = 3
 search_grasps = 10
 figure_categories = ["box"]
 margin_from = 20
+# Every rule's prior on every object (the default gate turns this tiny database's test objects away;
+# test_objects_beyond_the_gate_follow_the_fallback_policy sets one).
+gate_multiple = inf
 
 [test]
 categories = ["box", "can"]
@@ -106,6 +109,27 @@ def test_end_to_end_writes_curves_and_iterations(tiny_db, tmp_path, capsys):
     assert "target, Dex-Net 1.0, 5 prior objects (capped strength)" in printed
 
 
+@pytest.mark.parametrize("beyond_gate, fallback", [("thompson", "thompson"), ("correlated", "dexnet_0")])
+def test_objects_beyond_the_gate_follow_the_fallback_policy(tiny_db, tmp_path, beyond_gate, fallback):
+    """A gate below every distance turns every test object away: the gated methods ("_capped", "_fitted")
+    plan it as beyond_gate says, trial for trial, and gates.csv substitutes the same curve."""
+    out = tmp_path / beyond_gate
+    assert main(["converge", str(_config(tmp_path, tiny_db)), "--out", str(out), "--quiet",
+                 "--set", "gate_multiple=1e-9", "--set", "gate_multiples=[1e-9]",
+                 "--set", f"beyond_gate='{beyond_gate}'"]) == 0
+    curves = pd.read_csv(out / "curves.csv")
+    curves = curves[curves.rule == "lcb"].set_index(["group", "method", "iteration"])["mean"].unstack("method")
+    for gated in ("dexnet_5_capped", "dexnet_5_fitted"):
+        np.testing.assert_array_equal(curves[gated].to_numpy(), curves[fallback].to_numpy())
+    assert not np.array_equal(curves["dexnet_5"].to_numpy(), curves[fallback].to_numpy())
+    gates = pd.read_csv(out / "gates.csv")
+    assert set(gates["method"]) == {"dexnet_5"}                      # the one ungated Dex-Net method
+    row = gates.iloc[0]
+    assert (row.known_gated, row.novel_gated) == (2, 1)
+    first = curves.loc[("known categories", 1), fallback]
+    assert row.known_first == pytest.approx(first)
+
+
 def test_rerun_resumes_and_is_deterministic(tiny_db, tmp_path):
     cfg = _config(tmp_path, tiny_db)
     a, b = tmp_path / "a", tmp_path / "b"
@@ -157,6 +181,7 @@ def test_missing_database_is_one_clear_line(tmp_path, capsys):
     ("test.novel_categories=['box']", "the database holds 'box' objects"),
     ("test.first_index=0", "are in the database"),
     ("colour=1", "unknown config key 'colour'"),
+    ("beyond_gate='prior'", "'beyond_gate' must be one of ('thompson', 'correlated')"),
 ])
 def test_bad_configs_are_rejected(tiny_db, tmp_path, capsys, override, message):
     cfg = _config(tmp_path, tiny_db)

@@ -18,8 +18,8 @@ from planning.database import GraspDatabase
 from planning.features import grasp_features
 from planning.mesh import prepare_mesh
 from planning.pf import estimate_pf
-from planning.planner import (PLAN_POLICIES, PriorFit, PriorFitConfig, PlanConfig, fit_prior, candidate_grasps,
-                              plan_grasps)
+from planning.planner import (DEFAULT_GATE_MULTIPLE, PLAN_POLICIES, PriorFit, PriorFitConfig, PlanConfig, fit_prior,
+                              candidate_grasps, nearest_spacing, plan_grasps)
 from planning.priors import KernelWeights, PriorStrength, kernel_matrix, strength_prior
 from planning.shape.model import shape_feature
 
@@ -66,16 +66,21 @@ def _truth(db, obj, grasps):
     return est.pf
 
 
-def _fitted(db, **overrides) -> PlanConfig:
-    cal = fit_prior(db, build(PriorFitConfig, {"validation_objects": 6, "search_grasps": 16, "grid": GRID}))
+def _fitted(db, fit: dict | None = None, **overrides) -> PlanConfig:
+    cal = fit_prior(db, build(PriorFitConfig, {"validation_objects": 6, "search_grasps": 16, "grid": GRID} | (fit or {})))
     return cal.apply(dataclasses.replace(PlanConfig(), **overrides))
+
+
+# The correlated planner with a prior on every object: the capped rule, no novelty gate (the default gate
+# would send a mug against boxes, cans and bottles to Thompson sampling).
+UNGATED = {"strength": {"rule": "capped"}, "gate_multiple": float("inf")}
 
 
 def test_posterior_means_track_label_pf_on_an_unseen_mesh(mixed_db):
     with GraspDatabase.open(mixed_db) as db:
         obj, grasps = _unseen(db)
         assert obj.name not in db.names and "mug" not in db.categories
-        config = _fitted(db, n_iterations=400, budgets=(0, 400))
+        config = _fitted(db, UNGATED, n_iterations=400, budgets=(0, 400))
         result = plan_grasps(obj, grasps, db, config)
         pf = _truth(db, obj, grasps)
     assert {n.category for n in result.neighbours} <= {"box", "can", "bottle"}
@@ -98,15 +103,15 @@ def test_posterior_means_track_label_pf_on_an_unseen_mesh(mixed_db):
 
 
 def test_single_shape_database_does_not_trap_the_planner(boxes_db):
-    """Priors from boxes only, a mug to plan: the planner's default (capped, calibrated)
-    prior must return grasps as good as Thompson sampling's (no database) at the same
+    """Priors from boxes only, a mug to plan: the capped, calibrated prior, never gated (the default gate
+    would plan the mug by Thompson sampling itself), must return grasps as good as Thompson sampling's (no database) at the same
     budgets, within 0.05 of normalised P_F averaged over 16 seeded trials (Thompson
     sampling's own standard error there is 0.002-0.02)."""
     budgets, trials, tolerance = (100, 300), 16, 0.05
     with GraspDatabase.open(boxes_db) as db:
         obj, grasps = _unseen(db, "mug", 501)
         pf = _truth(db, obj, grasps)
-        base = _fitted(db, n_iterations=max(budgets), budgets=budgets)
+        base = _fitted(db, UNGATED, n_iterations=max(budgets), budgets=budgets)
         features = grasp_features(obj, grasps)
         psi = shape_feature(obj, db.shape_model)
         assert {n.category for n in plan_grasps(obj, grasps, db, dataclasses.replace(base, n_iterations=0, budgets=(0,)),
@@ -185,18 +190,23 @@ def test_calibration_picks_a_scale_from_its_candidates(mixed_db):
     assert isinstance(cal, PriorFit)
     assert cal.fitted_scale in [t["scale"] for t in cal.report["scale_fit"]["tried"]]
     assert cal.fitted_cap in [t["cap"] for t in cal.report["cap_fit"]["tried"]]
-    # The default rule is the capped one, and calibration sets its cap and novelty scale (scale 1).
-    assert cal.strength == PriorStrength("capped", scale=1.0, cap=cal.fitted_cap,
-                                         novelty_scale=cal.fitted_novelty_scale)
+    # The default rule is the scaled one at the empirical-Bayes scale, gated at DEFAULT_GATE_MULTIPLE times the
+    # database's nearest-neighbour spacing, with Thompson sampling beyond the gate.
+    with GraspDatabase.open(mixed_db) as db:
+        spacing = nearest_spacing(db)
+    assert cal.strength == PriorStrength("scaled", scale=cal.fitted_scale, gate=cal.gate, beyond_gate="thompson")
+    assert cal.gate == pytest.approx(DEFAULT_GATE_MULTIPLE * spacing) and np.isfinite(cal.gate)
     best = max(cal.report["cap_fit"]["tried"], key=lambda t: t["log_likelihood"])
     assert (best["cap"], best["novelty_scale"]) == (cal.fitted_cap, cal.fitted_novelty_scale)
     # Every validation object was also fitted with its own category held out of its neighbours.
     assert len(cal.report["validation"]) == 4 and cal.report["held_out_categories"] == 4
     with GraspDatabase.open(mixed_db) as db:
-        scaled = fit_prior(db, build(PriorFitConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID,
-                                                         "strength": {"rule": "scaled"}}))
-    assert scaled.strength == PriorStrength("scaled", scale=scaled.fitted_scale)
-    assert scaled.weights == cal.weights
+        capped = fit_prior(db, build(PriorFitConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID,
+                                                         "strength": {"rule": "capped"}, "gate_multiple": float("inf")}))
+    # The capped rule takes the fitted cap and novelty scale (scale 1); no gate asked, none set.
+    assert capped.strength == PriorStrength("capped", scale=1.0, cap=cal.fitted_cap,
+                                            novelty_scale=cal.fitted_novelty_scale)
+    assert capped.weights == cal.weights
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -246,7 +256,6 @@ def test_an_objective_plans_on_its_own_verdicts_with_priors_from_its_labels(mixe
 
 
 def test_the_fitted_gate_is_a_multiple_of_the_databases_spacing(mixed_db):
-    from planning.planner import nearest_spacing
     with GraspDatabase.open(mixed_db) as db:
         spacing = nearest_spacing(db)
         cal = fit_prior(db, build(PriorFitConfig, {"validation_objects": 4, "search_grasps": 8, "grid": GRID,
@@ -259,6 +268,18 @@ def test_the_fitted_gate_is_a_multiple_of_the_databases_spacing(mixed_db):
         base = cal.apply(PlanConfig(n_iterations=10, budgets=(10,)))
         near = plan_grasps(obj, grasps, db, dataclasses.replace(base, strength=dataclasses.replace(
             cal.strength, gate=np.inf)))
+        gate = near.neighbours[0].distance / 2
         far = plan_grasps(obj, grasps, db, dataclasses.replace(base, strength=dataclasses.replace(
-            cal.strength, gate=near.neighbours[0].distance / 2)))
+            cal.strength, gate=gate)))
+        correlated = plan_grasps(obj, grasps, db, dataclasses.replace(base, strength=dataclasses.replace(
+            cal.strength, gate=gate, beyond_gate="correlated")))
+        # Beyond the gate the default plans by independent Thompson sampling, pull for pull; "correlated"
+        # keeps the grasp kernel (the correlated bandit without a prior).
+        thompson = plan_grasps(obj, grasps, db, dataclasses.replace(base, policy="thompson"))
+        no_prior = plan_grasps(obj, grasps, db, dataclasses.replace(base, policy="dexnet_no_prior"))
     assert near.prior_pseudo_observations > 0 and far.prior_pseudo_observations == 0
+    assert cal.strength.beyond_gate == "thompson" and far.neighbours == near.neighbours
+    np.testing.assert_array_equal(far.trace.arms, thompson.trace.arms)
+    np.testing.assert_array_equal(far.posterior.alpha, thompson.posterior.alpha)
+    np.testing.assert_array_equal(correlated.posterior.alpha, no_prior.posterior.alpha)
+    assert not np.array_equal(correlated.posterior.alpha, far.posterior.alpha)

@@ -52,10 +52,11 @@ from experiments.run.objects import (ObjectSource, corpus_sources, load_manifest
 from experiments.run.stages import SILENT, Reporter, TaskFailure, run_stage
 from experiments.run.store import RunFolderError, RunStore, atomic_write_bytes, atomic_write_json, atomic_write_text
 from planning.bandits import BanditConfig, Beliefs, TableOracle, bandit_rng, normalised_pf, run_bandit
+from planning.choices import check_choices
 from planning.noise import stream_seed
 from planning.planner import DEFAULT_GATE_MULTIPLE, PriorFitConfig, fit_prior, nearest_neighbours, neighbour_sums
-from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, KernelWeights, PriorStrength,
-                             WeightGrid, kernel_matrix, strength_prior)
+from planning.priors import (DEFAULT_CAPS, DEFAULT_NOVELTY_SCALES, DEFAULT_SCALES, BeyondGate, KernelWeights,
+                             PriorStrength, WeightGrid, kernel_matrix, strength_prior)
 
 BASELINES = ("uniform", "thompson", "bayes_ucb")
 log = logging.getLogger(__name__)
@@ -106,12 +107,14 @@ class ConvergeConfig:
     (1: the paper), "dexnet_<n>_fitted" times the empirical-Bayes scale, "dexnet_<n>_capped"
     at most prior_cap pseudo-observations per grasp (empty: the empirical-Bayes cap, falling
     with the object's psi distance to its nearest prior object by the fitted novelty scale;
-    the planner's default rule, see planning.priors.PriorStrength, with the novelty gate
-    gate_multiple, none by default: no prior for an object whose nearest prior object lies farther
-    than gate_multiple times the database's median nearest-neighbour distance; "dexnet_<n>_nogate"
-    the same never gated).
-    gate_multiples: candidate gates whose effect ``gates.csv`` reports (each dexnet method of the
-    largest prior with dexnet_0's curve beyond the gate; needs dexnet_0). truth_draws: brute-force
+    see planning.priors.PriorStrength); "_fitted" and "_capped" take the novelty gate gate_multiple,
+    none by default: an object whose nearest prior object lies farther than gate_multiple times the
+    database's median nearest-neighbour distance gets no prior and is planned as beyond_gate says
+    ("thompson": independent Thompson sampling; "correlated": the correlated bandit, no prior);
+    "dexnet_<n>_nogate" is "_capped" never gated, "dexnet_<n>" never gated either.
+    gate_multiples: candidate gates whose effect ``gates.csv`` reports (each ungated dexnet method
+    of the largest prior with, beyond the gate, the curve of "thompson" or of "dexnet_0" as
+    beyond_gate says; needs that method). truth_draws: brute-force
     draws per grasp (at least n_iterations, so no arm runs out). scales, caps,
     novelty_scales: candidates of the fits. weights: used as given when search_weights is
     false. validation_objects: database objects (across categories) the weights and
@@ -143,6 +146,7 @@ class ConvergeConfig:
     margin_from: int = 100
     gate_multiple: float = DEFAULT_GATE_MULTIPLE
     gate_multiples: tuple[float, ...] = ()
+    beyond_gate: BeyondGate = PriorStrength().beyond_gate
     executor: ExecutorConfig = field(default_factory=lambda: ExecutorConfig(kind="pool", workers=2))
 
     def __post_init__(self) -> None:
@@ -166,8 +170,15 @@ class ConvergeConfig:
             raise ValueError(f"margin_from must be non-negative, got {self.margin_from}")
         if not self.gate_multiple > 0 or any(not g > 0 for g in self.gate_multiples):
             raise ValueError("gate_multiple and every gate_multiples must be positive (inf: no gate)")
-        if self.gate_multiples and "dexnet_0" not in self.methods:
-            raise ValueError("gate_multiples needs the method dexnet_0 (the curve beyond a gate)")
+        check_choices(self, "converge")
+        if self.gate_multiples and self.fallback_method not in self.methods:
+            raise ValueError(f"gate_multiples with beyond_gate = {self.beyond_gate!r} needs the method "
+                             f"{self.fallback_method} (the curve beyond a gate)")
+
+    @property
+    def fallback_method(self) -> str:
+        """The method whose curve an object beyond a gate follows."""
+        return "thompson" if self.beyond_gate == "thompson" else "dexnet_0"
 
     @property
     def prior_sizes(self) -> list[int]:
@@ -289,14 +300,15 @@ def choose_weights(db, config: ConvergeConfig, progress: bool) -> tuple[KernelWe
 def method_strength(method: str, config: ConvergeConfig, fitted: dict) -> PriorStrength:
     """The prior-strength rule of a dexnet method (fitted: weights.json's record)."""
     suffix = _DEXNET.match(method).group(2) or ""
+    gate = fitted.get("prior_gate_fitted", float("inf")) if suffix in ("_fitted", "_capped") else float("inf")
     if suffix == "_fitted":
-        return PriorStrength("scaled", scale=fitted["prior_scale_fitted"])
+        return PriorStrength("scaled", scale=fitted["prior_scale_fitted"], gate=gate, beyond_gate=config.beyond_gate)
     if suffix in ("_capped", "_nogate"):
-        gate = fitted.get("prior_gate_fitted", float("inf")) if suffix == "_capped" else float("inf")
         if config.prior_cap is not None:
-            return PriorStrength("capped", scale=1.0, cap=config.prior_cap, gate=gate)
+            return PriorStrength("capped", scale=1.0, cap=config.prior_cap, gate=gate, beyond_gate=config.beyond_gate)
         return PriorStrength("capped", scale=1.0, cap=fitted["prior_cap_fitted"],
-                             novelty_scale=fitted["prior_novelty_scale_fitted"], gate=gate)
+                             novelty_scale=fitted["prior_novelty_scale_fitted"], gate=gate,
+                             beyond_gate=config.beyond_gate)
     return PriorStrength("paper") if config.prior_scale == 1.0 else PriorStrength("scaled", scale=config.prior_scale)
 
 
@@ -384,10 +396,13 @@ def run_method(setup_path: str, name: str, method: str, config_json: str, weight
     prior = kernel = None
     if m:
         n = int(m.group(1))
-        prior = strength_prior(data[f"succ_{n}"], data[f"fail_{n}"],
-                               method_strength(method, config, json.loads(weights_json)),
-                               nearest_distance=float(data[f"nearest_{n}"]))
-        kernel = data["kernel"]
+        strength = method_strength(method, config, json.loads(weights_json))
+        nearest = float(data[f"nearest_{n}"])
+        if strength.uncorrelated(nearest):
+            policy = "thompson"                       # independent arms: no prior, no kernel
+        else:
+            prior = strength_prior(data[f"succ_{n}"], data[f"fail_{n}"], strength, nearest_distance=nearest)
+            kernel = data["kernel"]
     cfg = BanditConfig(policy=policy, n_iterations=config.n_iterations, confidence=config.confidence)
     oracle = TableOracle(data["closure"])
     rows = {"object": [], "method": [], "trial": [], "best_lcb": [], "best_mean": []}
@@ -654,7 +669,7 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[TestObject], se
         nearest = {name: float(_load_setup(folder / "objects" / name / "setup.npz")[f"nearest_{max(config.prior_sizes)}"])
                    for name in usable}
         spacing = fitted.get("gate", {}).get("median_nearest_distance", float("nan"))
-        atomic_write_text(folder / "gates.csv", _csv(gate_rows(npf["lcb"], groups, nearest, spacing, config)))
+        atomic_write_text(folder / "gates.csv", _csv(gate_rows(npf["lcb"], groups, nearest, spacing, config, fitted)))
     failure_rows = [{"stage": f.stage, "object": f.labels.get("object", ""), "method": f.labels.get("variant", ""),
                      "reason": f.error} for f in failures]
     atomic_write_text(folder / "failures.csv", _csv(failure_rows) if failure_rows else "stage,object,method,reason\n")
@@ -679,27 +694,29 @@ def _report(store: RunStore, config: ConvergeConfig, tests: list[TestObject], se
 
 
 def gate_rows(npf: dict[tuple[str, str], np.ndarray], groups: dict[str, list[str]], nearest: dict[str, float],
-              spacing: float, config: ConvergeConfig) -> list[dict]:
+              spacing: float, config: ConvergeConfig, fitted: dict) -> list[dict]:
     """What each candidate novelty gate (config.gate_multiples, times the database's median
     nearest-neighbour distance ``spacing``) would give each ungated Dex-Net method of the largest
-    prior: its curve on the objects whose nearest prior object (``nearest``: squared psi distance)
-    lies within the gate, dexnet_0's (the same correlated bandit without a prior) beyond it, on the
+    prior (``fitted``: weights.json's record): its curve on the objects whose nearest prior object
+    (``nearest``: squared psi distance) lies within the gate, beyond it the curve of
+    config.fallback_method (Thompson sampling, or the correlated bandit without a prior), on the
     same trials. One row per (method, multiple) with the targets as _targets measures them on the
     pooled groups, and how many known and novel objects the gate turned away."""
     top = max(config.prior_sizes)
     bases = [m for m in config.methods if _DEXNET.match(m) and int(_DEXNET.match(m).group(1)) == top
-             and (_DEXNET.match(m).group(2) or "") != "_capped" and top > 0]
+             and not np.isfinite(method_strength(m, config, fitted).gate) and top > 0]
     pooled = {g: v for g, v in groups.items() if g in GROUPS[:2]}
+    fallback = config.fallback_method
     rows = []
     for multiple in config.gate_multiples:
         gate = multiple * spacing
-        gated = {(o, m): v for (o, m), v in npf.items() if m in ("thompson", "dexnet_0")}
+        gated = {(o, m): v for (o, m), v in npf.items() if m in ("thompson", fallback)}
         for base in bases:
             for o in nearest:
-                source = base if nearest[o] <= gate else "dexnet_0"
+                source = base if nearest[o] <= gate else fallback
                 if (o, source) in npf:
                     gated[(o, f"{base}@{multiple:g}")] = npf[(o, source)]
-        methods = ("thompson", "dexnet_0", *(f"{b}@{multiple:g}" for b in bases))
+        methods = tuple(dict.fromkeys(("thompson", fallback, *(f"{b}@{multiple:g}" for b in bases))))
         _, iters = summarise_curves(gated, pooled, methods, config.margin_from, seed=config.seed)
         for base in bases:
             name = f"{base}@{multiple:g}"
