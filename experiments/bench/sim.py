@@ -13,8 +13,8 @@ the approach), scene built once and reset per trial, measured side by side in on
     .venv/bin/python -m experiments.bench.sim [--trials 60] [--grasps 12] [--objects mug bunny] [--cache DIR]
                                               [--pads box grid]
 
---pads times each pad model (sim.config.PadSettings) on the same grasps and draws in the same run, the first
-one in every table, the others in the default protocol against it.
+--pads times each pad model (PAD_MODELS: box, grid, grid_cell_noslip) on the same grasps and draws in the
+same run, the first one in every table, the others in the default protocol against it.
 
 Single process, single core. Targets (issue 18): 60 held trials/s in MuJoCo, 30 in PyBullet, with the approach.
 """
@@ -41,6 +41,19 @@ from sim.trial import OUTCOMES
 
 TARGETS = {"mujoco": 60.0, "pybullet": 30.0}
 OBJECTS = ("mug", "bunny")
+# The pad models --pads times (docs/sim.md, "Pad contact model"): the box pads, the grid, and the grid with
+# each sphere a cell's torsion and MuJoCo's no-slip post-solver (the candidate that meets every torque row
+# in MuJoCo).
+PAD_MODELS = {"box": {"model": "box"}, "grid": {"model": "grid"},
+              "grid_cell_noslip": {"model": "grid", "torsion": "cell", "noslip_iterations": 10}}
+
+
+def _with_pads(config: SimConfig, name: str) -> SimConfig:
+    """config with the pad model PAD_MODELS[name]."""
+    settings = dict(PAD_MODELS[name])
+    noslip = settings.pop("noslip_iterations", config.mujoco.noslip_iterations)
+    return dataclasses.replace(config, pads=dataclasses.replace(config.pads, **settings),
+                               mujoco=dataclasses.replace(config.mujoco, noslip_iterations=noslip))
 # A sweep this size per object decides the decomposition share printed at the end.
 SWEEP_GRASPS, SWEEP_DRAWS = 250, 10
 # Timesteps tried per engine, and the finer one each is compared with.
@@ -116,15 +129,14 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=None,
                         help="a collision cache to reuse (default: a fresh one, so 'cold' times CoACD)")
     parser.add_argument("--no-convergence", action="store_true", help="leave out the timestep table")
-    parser.add_argument("--pads", nargs="+", choices=("box", "grid"), default=None,
+    parser.add_argument("--pads", nargs="+", choices=list(PAD_MODELS), default=None,
                         help="pad models to time side by side (default: the config's)")
     args = parser.parse_args()
     sources = {s.name: s for s in load_manifest()}
     default = SimConfig(protocol="lift")
     pads = args.pads or [default.pads.model]
-    default = dataclasses.replace(default, pads=dataclasses.replace(default.pads, model=pads[0]))
-    models = [(f"pads={m}", dataclasses.replace(default, pads=dataclasses.replace(default.pads, model=m)))
-              for m in pads[1:]]
+    default = _with_pads(default, pads[0])
+    models = [(f"pads={m}", _with_pads(default, m)) for m in pads[1:]]
     stepping = dataclasses.replace(default, timing=dataclasses.replace(default.timing, skip_free_travel=False))
     noise = NoiseModel()
     jaws = load_gripper(default.gripper).jaw_geometry(default.timing.approach_standoff)
