@@ -63,7 +63,7 @@ class DrawPredictors:
     draws: int = 25
     """On the first this-many of the closure table's draws: the pad predictor costs about 12 times
     the closure (3 s an object of 250 grasps and 100 draws on a free core), and a grasp's prior
-    holds at most tens of pseudo-observations (the capped strength), which 25 draws of each of
+    holds tens of pseudo-observations (the fitted scale: median 22 on the default database), which 25 draws of each of
     its neighbours' grasps carry."""
     grip: GripForce = field(default_factory=GripForce)
     """The grip-force rule the load predictors assume (planning.grip): by default 1.5 times the

@@ -276,7 +276,8 @@ PLAN = TableSpec("plan", "one per (object, grasp) of a plan run: the planner's b
                                  'on the grip)'),
     Column("label_rate", "float64", doc="the fraction of the grasp's label draws the objective holds on (for "
                                         "fc_paper: P_F)"),
-    Column("prior_alpha", "float64", doc="the Beta prior from the nearest prior objects (CCBP, capped strength)"),
+    Column("prior_alpha", "float64", doc="the Beta prior from the nearest prior objects (CCBP at the planner's strength; "
+                                         "Beta(1, 1) for an object beyond the novelty gate)"),
     Column("prior_beta", "float64"),
     Column("alpha", "float64", doc="the posterior after the budget"), Column("beta", "float64"),
     Column("mean", "float64", doc="posterior mean: the planner's estimate of P_F"),
