@@ -169,6 +169,8 @@ def test_kd_tree_neighbours_match_brute_force(db, rng):
         db.psi("nan_mesh")
 
 
+# 55 s; the default run keeps its budget with the kill-9 resume of tests/test_sweep.py and test_interrupts.
+@pytest.mark.slow
 def test_a_build_killed_mid_way_resumes_to_the_same_database(built, db, tmp_path):
     root, config, _ = built
     out = tmp_path / "killed"

@@ -121,6 +121,8 @@ def test_sweep_writes_joined_tables_and_a_report(serial_run):
     assert (run / "report" / "index.html").exists() and (run / "report" / "summary.csv").exists()
 
 
+# 52 s; Ray against the serial executor stays in the default run through tests/test_executors.py.
+@pytest.mark.slow
 def test_pool_and_ray_give_identical_tables(serial_run, tmp_path):
     config, run = serial_run
     reference = _tables(run)
