@@ -401,14 +401,20 @@ def _largest_held(held, hi: float, resolution: float) -> tuple[float, int, str]:
     return 0.5 * (lo + hi), runs, ""
 
 
+def _pad_reach(spec: GripperSpec) -> tuple[float, float]:
+    """How far (m) a pad of ``spec`` reaches from the jaw line towards its tip and back towards the palm, 5 mm
+    clear of the palm (or to the pad's near end, if that is nearer the jaw line)."""
+    near, front = spec.pad_span
+    return front, min(-near, spec.palm_clearance - 0.005)
+
+
 def box_patch(spec: GripperSpec, direction: str, size: tuple[float, float, float] = TORQUE_BOX) -> tuple[float, float]:
     """The seated patch (s_y, s_z) m of the torque test's box on a pad of ``spec``, centred on the jaw line: the
     pad's width (the box is wider) by the overlap of the pad's length with the box's height ("top") or with the
     span either side of the jaw line the pad reaches on both sides, at most half the height ("side"), 5 mm
     clear of the palm (or the pad's near end, if that is nearer the jaw line)."""
     width = spec.pad_size[1]
-    near, front = spec.pad_span
-    back = min(-near, spec.palm_clearance - 0.005)
+    front, back = _pad_reach(spec)
     if direction == "top":
         return min(width, size[1]), min(front, 0.5 * size[2]) + min(back, 0.5 * size[2])
     half = min(front, back, 0.5 * size[2])
@@ -421,8 +427,7 @@ def line_patch(spec: GripperSpec, direction: str, length: float = TWIST_CYLINDER
     the span either side of the jaw line the pad reaches on both sides, as box_patch)."""
     if direction == "top":
         return min(spec.pad_size[1], length), 0.0
-    near, front = spec.pad_span
-    back = min(-near, spec.palm_clearance - 0.005)
+    front, back = _pad_reach(spec)
     return 0.0, 2.0 * min(front, back, 0.5 * length)
 
 
@@ -483,16 +488,14 @@ def held_offsets(engines: tuple[str, ...] | list[str] = ("mujoco", "pybullet"),
                 shape, direction = case.split()
                 # "top": the object centred on the grasp, fingers down; "side": fingers along world +y, the
                 # object's near end as far from the jaw line as the patch reaches, so the patch is centred on it.
-                if shape == "box":
-                    kind, size, patch = "box", TORQUE_BOX[1], box_patch(spec, direction)
-                else:
-                    kind, size, patch = "twist", twist_length, line_patch(spec, direction)
+                size = TORQUE_BOX[1] if shape == "box" else twist_length
+                patch = box_patch(spec, direction) if shape == "box" else line_patch(spec, direction)
                 span = patch[1]
                 centre = (0.0, 0.0, 0.0) if direction == "top" else (0.0, 0.5 * size - 0.5 * span, 0.0)
                 if shape == "box":
-                    pose = _axes_pose(box, TORQUE_BOX, centre)
+                    kind, pose = "box", _axes_pose(box, TORQUE_BOX, centre)
                 else:
-                    pose = _cylinder_pose(twist, twist_sections)
+                    kind, pose = "twist", _cylinder_pose(twist, twist_sections)
                     pose[:3, 3] = centre
                 if direction == "top":
                     approach, reach = [0.0, 0.0, -1.0], 0.5 * size - 0.001
